@@ -1,0 +1,39 @@
+//! The RTG anti-twist wire protocol: what crosses a process boundary, and the
+//! pure rules that two processes must apply identically.
+//!
+//! Every process of the loop (plant-sim, controller, gateway, monitor) speaks
+//! through this crate and nothing else, so that a controller cannot tell the
+//! simulated crane from the real one.
+//!
+//! - [`messages`]: the typed messages (state samples, commands, telemetry,
+//!   health and operator commands).
+//! - [`wire`]: the one strict `encode`/`decode` pair. The body is postcard,
+//!   which is **positional**: the order of fields and enum variants is part of
+//!   the wire. Reordering a field is a protocol change; the golden vectors in
+//!   `tests/golden.rs` fail when that happens, and a failing golden vector
+//!   means "bump [`wire::WIRE_VERSION`]", never "update the vector".
+//! - [`keys`]: the Zenoh key expressions, in one place.
+//! - [`acceptance`]: the command-acceptance rules (crane id, sequence,
+//!   staleness, travel and rate clamps, watchdog and ramp to the safe state),
+//!   used by plant-sim's direct mode and by the gateway.
+//! - [`rate_estimator`]: the filter from quantized encoder angles to angle and
+//!   angular rate, shared by both plant edges.
+//! - [`record`]: the run-record file format written by every recorder.
+//! - [`sections`]: the top-level section names of a scenario file.
+//!
+//! Units are SI throughout (radians, metres, seconds); a field whose unit is
+//! not obvious carries it in its name (`_rad`, `_m`, `_ns`).
+//!
+//! This crate depends on serde, postcard, thiserror and crc32fast only: no
+//! async runtime, no Zenoh, so that any process (or firmware) can use it.
+
+pub mod acceptance;
+pub mod keys;
+pub mod messages;
+pub mod rate_estimator;
+pub mod record;
+pub mod sections;
+pub mod wire;
+
+pub use messages::*;
+pub use wire::{decode, encode, DecodeError, WireMessage};

@@ -1,0 +1,144 @@
+//! Health, faults and operator commands.
+
+use serde::{Deserialize, Serialize};
+
+use super::CraneId;
+use crate::wire::{MessageKind, WireMessage};
+
+/// The kind of node an event comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Role {
+    /// The simulated crane (direct mode or emulated CAN devices).
+    PlantSim,
+    /// The controller service.
+    Controller,
+    /// The CAN gateway.
+    Gateway,
+    /// A skew trolley servo drive (CiA 402).
+    Drive,
+    /// The twist-angle encoder (CiA 406).
+    Encoder,
+    /// The hoist's rope-length measurement.
+    Hoist,
+    /// A monitor (never publishes commands).
+    Monitor,
+    /// An operator console.
+    Operator,
+}
+
+/// A node: its role, and its CANopen node id where it has one (1..=127).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct NodeRef {
+    /// What the node is.
+    pub role: Role,
+    /// CANopen node id for bus devices; `None` for processes.
+    pub canopen_node_id: Option<u8>,
+}
+
+/// A service's lifecycle state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum NodeState {
+    /// Bringing up (configuring drives, waiting for peers).
+    Starting,
+    /// In the loop.
+    Running,
+    /// In (or ramping to) the safe state because of a fault.
+    SafeStop,
+    /// Shutting down cleanly.
+    Stopping,
+}
+
+/// What went wrong. Payloads carry the device's own codes where there are any.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum FaultCode {
+    /// No valid fresh command for k control periods.
+    CommandTimeout,
+    /// A servo drive reported a fault (CiA 402 statusword bit 3).
+    DriveFault,
+    /// A node's heartbeat (or its SYNC-driven PDOs) stopped.
+    NodeLost,
+    /// The encoder stopped sending, or its value froze.
+    EncoderSilent,
+    /// An EMCY frame: CiA 301 error code and error register.
+    Emergency {
+        /// Emergency error code (CiA 301 table 21).
+        error_code: u16,
+        /// Error register, object 0x1001.
+        error_register: u8,
+    },
+    /// A drive could not be brought to Operation Enabled in its budget.
+    BringUpFailed,
+    /// The measured trolley position left the configured travel.
+    TravelExceeded,
+    /// A control-loop deadline was missed.
+    DeadlineMissed,
+}
+
+/// A fault attached to a health event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Fault {
+    /// What went wrong.
+    pub code: FaultCode,
+    /// Latched faults stay until an operator acknowledges them; unlatched
+    /// ones (controller silence) clear when the cause goes away.
+    pub latched: bool,
+    /// `true` when the fault is raised, `false` when it clears.
+    pub active: bool,
+}
+
+/// A health report or fault event, published on `rtg/<crane>/health`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HealthEvent {
+    /// The crane.
+    pub crane_id: CraneId,
+    /// Event number, increasing per service run.
+    pub seq: u64,
+    /// Wall clock of the event, ns since the epoch.
+    pub time_unix_ns: u64,
+    /// The node the event is about (a drive, or the service itself).
+    pub node: NodeRef,
+    /// The reporting service's state.
+    pub state: NodeState,
+    /// The fault raised or cleared, if this event is about one.
+    pub fault: Option<Fault>,
+    /// The reporting service's version (its crate version and git hash).
+    pub version: String,
+    /// A hash of the reporting service's effective configuration, so that a
+    /// monitor can tell two differently configured services apart.
+    pub config_hash: u64,
+}
+
+impl WireMessage for HealthEvent {
+    const KIND: MessageKind = MessageKind::Health;
+}
+
+/// What an operator asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum OperatorAction {
+    /// Acknowledge latched faults; the drives may be enabled again.
+    AcknowledgeFault,
+    /// Enable the skew drives (after bring-up or an acknowledge).
+    Enable,
+    /// Disable: ramp to zero skew and hold with the drives disabled.
+    Disable,
+}
+
+/// An operator command, on `rtg/<crane>/operator` (allowed to the operator
+/// role only, by the router's access control).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OperatorCommand {
+    /// The crane.
+    pub crane_id: CraneId,
+    /// Command number, increasing per console session.
+    pub seq: u64,
+    /// Wall clock when issued, ns since the epoch.
+    pub time_unix_ns: u64,
+    /// Who issued it (the console's user name), for the record.
+    pub operator: String,
+    /// What to do.
+    pub action: OperatorAction,
+}
+
+impl WireMessage for OperatorCommand {
+    const KIND: MessageKind = MessageKind::Operator;
+}

@@ -1,0 +1,116 @@
+//! One fixed example of every message, shared by the golden-vector and the
+//! property tests.
+
+use protocol::*;
+
+pub fn state() -> StateSample {
+    StateSample {
+        crane_id: 12,
+        seq: 4500,
+        sample_time_ns: 45_000_000_000,
+        publish_unix_ns: 1_796_000_000_123_456_789,
+        twist_angle_rad: 2.5f64.to_radians(),
+        twist_rate_rad_s: -0.0125,
+        rope_length_m: 20.0,
+        skew_position_1_m: 0.125,
+        skew_position_2_m: -0.125,
+        status: StatusBits::SIMULATED | StatusBits::LOCKSTEP,
+    }
+}
+
+pub fn command() -> ActuatorCommand {
+    ActuatorCommand {
+        crane_id: 12,
+        seq: 4499,
+        answers_state_seq: 4500,
+        state_receive_unix_ns: 1_796_000_000_123_500_000,
+        publish_unix_ns: 1_796_000_000_123_520_000,
+        skew_displacement_m: -0.25,
+        mode: CommandMode::Track,
+    }
+}
+
+pub fn controller_telemetry() -> ControllerTelemetry {
+    ControllerTelemetry {
+        crane_id: 12,
+        seq: 45,
+        answers_state_seq: 4500,
+        sample_time_ns: 45_000_000_000,
+        publish_unix_ns: 1_796_000_000_200_000_000,
+        law: LawKind::Irl,
+        feedback_gain_f: [3.5, 4.25],
+        feedforward_gain_g: 1.0,
+        lyapunov_p: [2.0, 0.5, 1.5],
+        irl_updates_accepted: 7,
+        irl_updates_rejected: 2,
+        irl_last_outcome: IrlOutcome::IllConditioned,
+        saturated: false,
+        step_time_ns: 180,
+        residence_ns: 21_000,
+    }
+}
+
+pub fn loop_telemetry() -> LoopTelemetry {
+    LoopTelemetry {
+        crane_id: 12,
+        seq: 3,
+        publish_unix_ns: 1_796_000_001_000_000_000,
+        first_state_seq: 300,
+        samples: 100,
+        round_trip: Percentiles {
+            min_ns: 55_000,
+            p50_ns: 68_000,
+            p99_ns: 120_000,
+            p999_ns: 400_000,
+            max_ns: 1_300_000,
+        },
+        missed_deadlines: 1,
+        commands_rejected: 0,
+        commands_malformed: 2,
+    }
+}
+
+pub fn health() -> HealthEvent {
+    HealthEvent {
+        crane_id: 12,
+        seq: 9,
+        time_unix_ns: 1_796_000_002_000_000_000,
+        node: NodeRef {
+            role: Role::Drive,
+            canopen_node_id: Some(2),
+        },
+        state: NodeState::SafeStop,
+        fault: Some(Fault {
+            code: FaultCode::Emergency {
+                error_code: 0x2310,
+                error_register: 0x03,
+            },
+            latched: true,
+            active: true,
+        }),
+        version: "0.1.0".into(),
+        config_hash: 0x0123_4567_89ab_cdef,
+    }
+}
+
+pub fn operator() -> OperatorCommand {
+    OperatorCommand {
+        crane_id: 12,
+        seq: 1,
+        time_unix_ns: 1_796_000_003_000_000_000,
+        operator: "op1".into(),
+        action: OperatorAction::AcknowledgeFault,
+    }
+}
+
+/// Every example, encoded, with its name.
+pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
+    vec![
+        ("state", encode(&state())),
+        ("command", encode(&command())),
+        ("controller_telemetry", encode(&controller_telemetry())),
+        ("loop_telemetry", encode(&loop_telemetry())),
+        ("health", encode(&health())),
+        ("operator", encode(&operator())),
+    ]
+}

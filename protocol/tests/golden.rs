@@ -1,0 +1,151 @@
+//! Golden byte vectors: the wire, frozen. A failing vector here means the
+//! encoding of a message changed, which is a protocol change: bump
+//! `WIRE_VERSION` and write new vectors deliberately, never just update them.
+
+mod examples;
+
+use protocol::wire::{DecodeError, WIRE_VERSION};
+use protocol::*;
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+        .collect()
+}
+
+const STATE: &str = "01010c94238084d6d1a701959ad7bfc08fabf6188744e74a1857a63f9a999999999989bf0000000000003440000000000000c03f000000000000c0bf8201";
+const COMMAND: &str = "01020c93239423e0ebd9bfc08fabf6188088dbbfc08fabf618000000000000d0bf00";
+const CONTROLLER_TELEMETRY: &str = "01030c2d94238084d6d1a701808497e4c08fabf618030000000000000c400000000000001140000000000000f03f0000000000000040000000000000e03f000000000000f83f07020300b40188a401";
+const LOOP_TELEMETRY: &str = "01040c038094d3e1c38fabf618ac0264d8ad03a09304c0a90780b518a0ac4f010002";
+const HEALTH: &str = "01050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
+const OPERATOR: &str = "01060c0180bca99bcb8fabf618036f703100";
+
+fn check<T: WireMessage + PartialEq + std::fmt::Debug>(msg: &T, golden: &str) {
+    let bytes = encode(msg);
+    assert_eq!(hex(&bytes), golden, "encoding changed: this is a protocol change");
+    assert_eq!(&decode::<T>(&unhex(golden)).unwrap(), msg);
+}
+
+#[test]
+fn state_sample() {
+    check(&examples::state(), STATE);
+}
+
+#[test]
+fn actuator_command() {
+    check(&examples::command(), COMMAND);
+}
+
+#[test]
+fn controller_telemetry() {
+    check(&examples::controller_telemetry(), CONTROLLER_TELEMETRY);
+}
+
+#[test]
+fn loop_telemetry() {
+    check(&examples::loop_telemetry(), LOOP_TELEMETRY);
+}
+
+#[test]
+fn health_event() {
+    check(&examples::health(), HEALTH);
+}
+
+#[test]
+fn operator_command() {
+    check(&examples::operator(), OPERATOR);
+}
+
+#[test]
+fn encoded_sizes() {
+    assert_eq!(encode(&examples::state()).len(), 62);
+    assert_eq!(encode(&examples::command()).len(), 34);
+    assert_eq!(encode(&examples::controller_telemetry()).len(), 79);
+    assert_eq!(encode(&examples::loop_telemetry()).len(), 34);
+    assert_eq!(encode(&examples::health()).len(), 39);
+    assert_eq!(encode(&examples::operator()).len(), 18);
+}
+
+/// The worst state sample in service: the largest crane id, a year of running
+/// at 1 kHz (seq < 2^35, sample time < 2^55 ns), a wall clock before 2262 and
+/// every status bit set. The struct docs account for each field's bytes.
+#[test]
+fn a_state_sample_stays_under_80_bytes() {
+    let worst = StateSample {
+        crane_id: u32::MAX,
+        seq: (1 << 35) - 1,
+        sample_time_ns: (1 << 55) - 1,
+        publish_unix_ns: i64::MAX as u64,
+        status: StatusBits(u16::MAX),
+        ..examples::state()
+    };
+    let len = encode(&worst).len();
+    assert_eq!(len, 2 + 5 + 5 + 8 + 9 + 5 * 8 + 3);
+    assert!(len < 80, "{len} bytes");
+}
+
+#[test]
+fn decode_any_dispatches_on_the_kind_tag() {
+    for (name, bytes) in examples::all_encoded() {
+        let msg = Message::decode_any(&bytes).unwrap();
+        assert_eq!(msg.crane_id(), 12, "{name}");
+        assert_eq!(msg.kind().name().is_empty(), false);
+    }
+}
+
+#[test]
+fn other_versions_are_refused_with_a_clear_error() {
+    let mut bytes = unhex(STATE);
+    bytes[0] = WIRE_VERSION + 1;
+    let err = decode::<StateSample>(&bytes).unwrap_err();
+    assert_eq!(
+        err,
+        DecodeError::Version {
+            found: WIRE_VERSION + 1,
+            expected: WIRE_VERSION
+        }
+    );
+    assert!(err.to_string().contains("upgrade"));
+}
+
+#[test]
+fn the_wrong_message_type_is_refused() {
+    let err = decode::<ActuatorCommand>(&unhex(STATE)).unwrap_err();
+    assert_eq!(
+        err,
+        DecodeError::WrongKind {
+            expected: "cmd",
+            found: "state"
+        }
+    );
+}
+
+#[test]
+fn trailing_bytes_are_refused() {
+    let mut bytes = unhex(COMMAND);
+    bytes.push(0);
+    assert_eq!(
+        decode::<ActuatorCommand>(&bytes).unwrap_err(),
+        DecodeError::TrailingBytes {
+            kind: "cmd",
+            count: 1
+        }
+    );
+}
+
+#[test]
+fn every_truncation_is_refused() {
+    for (name, bytes) in examples::all_encoded() {
+        for len in 0..bytes.len() {
+            assert!(
+                Message::decode_any(&bytes[..len]).is_err(),
+                "{name} truncated to {len} bytes decoded"
+            );
+        }
+    }
+}

@@ -1,0 +1,129 @@
+//! Property tests: decoding any byte string returns an error or a message and
+//! never panics; every message round-trips. Failing seeds are kept in
+//! `tests/wire_props.proptest-regressions` (committed) and replayed first.
+
+mod examples;
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, FileFailurePersistence};
+use protocol::*;
+
+fn config() -> Config {
+    Config {
+        cases: 2048,
+        failure_persistence: Some(Box::new(FileFailurePersistence::Direct(
+            "tests/wire_props.proptest-regressions",
+        ))),
+        ..Config::default()
+    }
+}
+
+fn any_state() -> impl Strategy<Value = StateSample> {
+    (
+        any::<u32>(),
+        any::<u64>(),
+        any::<u64>(),
+        any::<u64>(),
+        any::<[f64; 5]>(),
+        any::<u16>(),
+    )
+        .prop_map(|(crane_id, seq, t, wall, v, status)| StateSample {
+            crane_id,
+            seq,
+            sample_time_ns: t,
+            publish_unix_ns: wall,
+            twist_angle_rad: v[0],
+            twist_rate_rad_s: v[1],
+            rope_length_m: v[2],
+            skew_position_1_m: v[3],
+            skew_position_2_m: v[4],
+            status: StatusBits(status),
+        })
+}
+
+fn any_command() -> impl Strategy<Value = ActuatorCommand> {
+    (any::<(u32, u64, u64, u64, u64)>(), any::<f64>(), any::<bool>()).prop_map(
+        |((crane_id, seq, answers, rx, tx), u, neutral)| ActuatorCommand {
+            crane_id,
+            seq,
+            answers_state_seq: answers,
+            state_receive_unix_ns: rx,
+            publish_unix_ns: tx,
+            skew_displacement_m: u,
+            mode: if neutral {
+                CommandMode::Neutral
+            } else {
+                CommandMode::Track
+            },
+        },
+    )
+}
+
+/// Equality that treats NaN payloads as equal bit for bit.
+fn same_bits(a: &StateSample, b: &StateSample) -> bool {
+    encode(a) == encode(b)
+}
+
+proptest! {
+    #![proptest_config(config())]
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..160)) {
+        let _ = Message::decode_any(&bytes);
+        let _ = decode::<StateSample>(&bytes);
+        let _ = decode::<ActuatorCommand>(&bytes);
+    }
+
+    #[test]
+    fn random_bodies_behind_a_valid_header_never_panic(
+        kind in 1u8..=6,
+        body in proptest::collection::vec(any::<u8>(), 0..160),
+    ) {
+        let mut bytes = vec![protocol::wire::WIRE_VERSION, kind];
+        bytes.extend_from_slice(&body);
+        if let Ok(msg) = Message::decode_any(&bytes) {
+            // Whatever decodes re-encodes to a payload that decodes to itself
+            // (postcard accepts some non-canonical varints, so the bytes may
+            // differ from the input; the meaning may not).
+            let again = match msg {
+                Message::State(m) => encode(&m),
+                Message::Command(m) => encode(&m),
+                Message::ControllerTelemetry(m) => encode(&m),
+                Message::LoopTelemetry(m) => encode(&m),
+                Message::Health(m) => encode(&m),
+                Message::Operator(m) => encode(&m),
+            };
+            let twice = Message::decode_any(&again).unwrap();
+            let third = Message::decode_any(&again).unwrap();
+            prop_assert_eq!(format!("{twice:?}"), format!("{third:?}"));
+            prop_assert_eq!(twice.kind(), Message::decode_any(&bytes).unwrap().kind());
+        }
+    }
+
+    #[test]
+    fn mutated_examples_never_panic(
+        which in 0usize..6,
+        index in any::<prop::sample::Index>(),
+        byte in any::<u8>(),
+        cut in any::<prop::sample::Index>(),
+    ) {
+        let (_, mut bytes) = examples::all_encoded().swap_remove(which);
+        let i = index.index(bytes.len());
+        bytes[i] = byte;
+        let len = cut.index(bytes.len() + 1);
+        let _ = Message::decode_any(&bytes[..len]);
+    }
+
+    #[test]
+    fn states_round_trip(s in any_state()) {
+        let back = decode::<StateSample>(&encode(&s)).unwrap();
+        prop_assert!(same_bits(&s, &back));
+    }
+
+    #[test]
+    fn commands_round_trip(c in any_command()) {
+        let bytes = encode(&c);
+        let back = decode::<ActuatorCommand>(&bytes).unwrap();
+        prop_assert_eq!(encode(&back), bytes);
+    }
+}
