@@ -70,7 +70,9 @@ pub enum Rejection {
         latest: u64,
     },
     /// Answers a state sample that is too old.
-    #[error("command answers state {answers}, {age} samples behind the latest (at most {max_age})")]
+    #[error(
+        "command answers state {answers}, {age} samples behind the latest (at most {max_age})"
+    )]
     Stale {
         /// The state seq the command answers.
         answers: u64,
@@ -287,10 +289,16 @@ mod tests {
     #[test]
     fn refuses_what_it_must_and_names_why() {
         let mut g = CommandGate::new(config());
-        let other = ActuatorCommand { crane_id: 4, ..cmd(0, 0, 0.1) };
+        let other = ActuatorCommand {
+            crane_id: 4,
+            ..cmd(0, 0, 0.1)
+        };
         assert_eq!(
             g.offer(&other, 0),
-            Err(Rejection::WrongCrane { expected: 3, got: 4 })
+            Err(Rejection::WrongCrane {
+                expected: 3,
+                got: 4
+            })
         );
         assert!(g.offer(&cmd(5, 10, 0.1), 10).is_ok());
         assert_eq!(
@@ -299,11 +307,18 @@ mod tests {
         );
         assert_eq!(
             g.offer(&cmd(6, 11, 0.1), 10),
-            Err(Rejection::FromTheFuture { answers: 11, latest: 10 })
+            Err(Rejection::FromTheFuture {
+                answers: 11,
+                latest: 10
+            })
         );
         assert_eq!(
             g.offer(&cmd(6, 7, 0.1), 10),
-            Err(Rejection::Stale { answers: 7, age: 3, max_age: 2 })
+            Err(Rejection::Stale {
+                answers: 7,
+                age: 3,
+                max_age: 2
+            })
         );
         assert!(matches!(
             g.offer(&cmd(6, 10, f64::NAN), 10),
@@ -321,7 +336,9 @@ mod tests {
         assert!(a.clamped);
         let t = g.tick(DT);
         assert!((t.applied_m - 0.01).abs() < 1e-15);
-        assert!(g.status().contains(StatusBits::TRAVEL_CLAMPED | StatusBits::RATE_LIMITED));
+        assert!(g
+            .status()
+            .contains(StatusBits::TRAVEL_CLAMPED | StatusBits::RATE_LIMITED));
     }
 
     #[test]
@@ -337,7 +354,10 @@ mod tests {
         assert!(!g.tick(DT).watchdog_tripped);
         let t = g.tick(DT);
         assert!(t.watchdog_tripped);
-        assert!((t.applied_m - 0.29).abs() < 1e-12, "ramp began in the trip period");
+        assert!(
+            (t.applied_m - 0.29).abs() < 1e-12,
+            "ramp began in the trip period"
+        );
         assert!(g.status().contains(StatusBits::SAFE_STOP));
         assert!((g.time_to_rest_s() - 0.29).abs() < 1e-12);
         let mut periods = 0;
@@ -359,7 +379,10 @@ mod tests {
         let mut g = CommandGate::new(config());
         g.offer(&cmd(0, 0, 0.05), 0).unwrap();
         g.tick(DT);
-        let neutral = ActuatorCommand { mode: CommandMode::Neutral, ..cmd(1, 1, 0.3) };
+        let neutral = ActuatorCommand {
+            mode: CommandMode::Neutral,
+            ..cmd(1, 1, 0.3)
+        };
         assert_eq!(g.offer(&neutral, 1).unwrap().target_m, 0.0);
         assert!(!g.timed_out());
     }

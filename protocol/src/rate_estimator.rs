@@ -137,7 +137,10 @@ mod tests {
         // Plain differencing jumps by a count per period; the filter stays
         // well inside it (the residual bound includes the phase lag).
         assert!(worst_difference > 0.9 * q / dt);
-        assert!(worst_filtered < 0.35 * worst_difference, "{worst_filtered} vs {worst_difference}");
+        assert!(
+            worst_filtered < 0.35 * worst_difference,
+            "{worst_filtered} vs {worst_difference}"
+        );
     }
 
     #[test]

@@ -379,7 +379,10 @@ mod tests {
             assert_eq!(good, 4, "cut {cut}");
             assert!(matches!(
                 results.last(),
-                Some(Err(RecordError::Truncated { complete_frames: 4, .. }))
+                Some(Err(RecordError::Truncated {
+                    complete_frames: 4,
+                    ..
+                }))
             ));
         }
     }

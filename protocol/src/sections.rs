@@ -10,6 +10,7 @@
 //! | `[controller]`   | controller | the law, its parameters and `[controller.model]` |
 //! | `[evaluation]`   | tests      | how a run is judged (settling band)           |
 
+use serde::de::{Deserialize, Deserializer};
 use thiserror::Error;
 
 /// Every top-level section a scenario file may have.
@@ -33,8 +34,79 @@ pub struct UnknownSection {
 /// Checks that every top-level name is a known section.
 pub fn check_sections<'a>(names: impl IntoIterator<Item = &'a str>) -> Result<(), UnknownSection> {
     match names.into_iter().find(|n| !SCENARIO_SECTIONS.contains(n)) {
-        Some(name) => Err(UnknownSection { name: name.to_owned() }),
+        Some(name) => Err(UnknownSection {
+            name: name.to_owned(),
+        }),
         None => Ok(()),
+    }
+}
+
+/// A configuration value that is refused, with the full key that names it
+/// (`plant.actuator.bandwidth_rad_s`) and the reason. Every crate's section
+/// validation reports through this type, so every binary says the same kind
+/// of thing about a bad file.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{key}: {reason}")]
+pub struct ConfigError {
+    /// Dotted path of the offending key, section first.
+    pub key: String,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+impl ConfigError {
+    /// An error about `key` (dotted path).
+    pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        ConfigError {
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Deserializes one section, naming the failing key in the error: an unknown
+/// key, a missing one or a value of the wrong type in `[plant.actuator]`
+/// comes back as `plant.actuator.<key>: <what serde said>`.
+pub fn parse_section<'de, D, T>(section: &str, deserializer: D) -> Result<T, ConfigError>
+where
+    D: Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    serde_path_to_error::deserialize(deserializer).map_err(|e| {
+        let path = e.path().to_string();
+        let key = if path == "." || path.is_empty() {
+            section.to_owned()
+        } else {
+            format!("{section}.{path}")
+        };
+        // Keep serde's first line: the TOML deserializer appends the key
+        // path again ("in `actuator`"), which `key` already says.
+        let reason = e.into_inner().to_string();
+        ConfigError::new(key, reason.lines().next().unwrap_or_default())
+    })
+}
+
+/// Checks that `value` is finite and strictly positive.
+pub fn require_positive(key: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            key,
+            format!("must be a positive number, got {value}"),
+        ))
+    }
+}
+
+/// Checks that `value` is finite and not negative.
+pub fn require_non_negative(key: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            key,
+            format!("must be zero or positive, got {value}"),
+        ))
     }
 }
 

@@ -22,12 +22,17 @@ const STATE: &str = "01010c94238084d6d1a701959ad7bfc08fabf6188744e74a1857a63f9a9
 const COMMAND: &str = "01020c93239423e0ebd9bfc08fabf6188088dbbfc08fabf618000000000000d0bf00";
 const CONTROLLER_TELEMETRY: &str = "01030c2d94238084d6d1a701808497e4c08fabf618030000000000000c400000000000001140000000000000f03f0000000000000040000000000000e03f000000000000f83f07020300b40188a401";
 const LOOP_TELEMETRY: &str = "01040c038094d3e1c38fabf618ac0264d8ad03a09304c0a90780b518a0ac4f010002";
-const HEALTH: &str = "01050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
+const HEALTH: &str =
+    "01050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
 const OPERATOR: &str = "01060c0180bca99bcb8fabf618036f703100";
 
 fn check<T: WireMessage + PartialEq + std::fmt::Debug>(msg: &T, golden: &str) {
     let bytes = encode(msg);
-    assert_eq!(hex(&bytes), golden, "encoding changed: this is a protocol change");
+    assert_eq!(
+        hex(&bytes),
+        golden,
+        "encoding changed: this is a protocol change"
+    );
     assert_eq!(&decode::<T>(&unhex(golden)).unwrap(), msg);
 }
 

@@ -42,21 +42,26 @@ fn any_state() -> impl Strategy<Value = StateSample> {
 }
 
 fn any_command() -> impl Strategy<Value = ActuatorCommand> {
-    (any::<(u32, u64, u64, u64, u64)>(), any::<f64>(), any::<bool>()).prop_map(
-        |((crane_id, seq, answers, rx, tx), u, neutral)| ActuatorCommand {
-            crane_id,
-            seq,
-            answers_state_seq: answers,
-            state_receive_unix_ns: rx,
-            publish_unix_ns: tx,
-            skew_displacement_m: u,
-            mode: if neutral {
-                CommandMode::Neutral
-            } else {
-                CommandMode::Track
-            },
-        },
+    (
+        any::<(u32, u64, u64, u64, u64)>(),
+        any::<f64>(),
+        any::<bool>(),
     )
+        .prop_map(
+            |((crane_id, seq, answers, rx, tx), u, neutral)| ActuatorCommand {
+                crane_id,
+                seq,
+                answers_state_seq: answers,
+                state_receive_unix_ns: rx,
+                publish_unix_ns: tx,
+                skew_displacement_m: u,
+                mode: if neutral {
+                    CommandMode::Neutral
+                } else {
+                    CommandMode::Track
+                },
+            },
+        )
 }
 
 /// Equality that treats NaN payloads as equal bit for bit.
@@ -82,21 +87,12 @@ proptest! {
         let mut bytes = vec![protocol::wire::WIRE_VERSION, kind];
         bytes.extend_from_slice(&body);
         if let Ok(msg) = Message::decode_any(&bytes) {
-            // Whatever decodes re-encodes to a payload that decodes to itself
-            // (postcard accepts some non-canonical varints, so the bytes may
-            // differ from the input; the meaning may not).
-            let again = match msg {
-                Message::State(m) => encode(&m),
-                Message::Command(m) => encode(&m),
-                Message::ControllerTelemetry(m) => encode(&m),
-                Message::LoopTelemetry(m) => encode(&m),
-                Message::Health(m) => encode(&m),
-                Message::Operator(m) => encode(&m),
-            };
-            let twice = Message::decode_any(&again).unwrap();
-            let third = Message::decode_any(&again).unwrap();
-            prop_assert_eq!(format!("{twice:?}"), format!("{third:?}"));
-            prop_assert_eq!(twice.kind(), Message::decode_any(&bytes).unwrap().kind());
+            // Whatever decodes re-encodes canonically: the re-encoding is a
+            // fixed point (postcard accepts some non-canonical varints, so it
+            // may differ from the input bytes, but never in meaning).
+            let again = msg.encode();
+            let back = Message::decode_any(&again).unwrap();
+            prop_assert_eq!(back.encode(), again);
         }
     }
 

@@ -17,7 +17,7 @@ pub use health::{
 pub use state::{StateSample, StatusBits};
 pub use telemetry::{ControllerTelemetry, IrlOutcome, LawKind, LoopTelemetry, Percentiles};
 
-use crate::wire::{decode, peek_kind, DecodeError, MessageKind};
+use crate::wire::{decode, encode, peek_kind, DecodeError, MessageKind};
 
 /// Identifies one crane of a fleet; it is also the `<crane>` segment of every
 /// key expression (see [`crate::keys`]).
@@ -51,6 +51,18 @@ impl Message {
             MessageKind::Health => Message::Health(decode(bytes)?),
             MessageKind::Operator => Message::Operator(decode(bytes)?),
         })
+    }
+
+    /// Encodes the message in its envelope (as [`crate::encode`] would).
+    pub fn encode(&self) -> Vec<u8> {
+        match self {
+            Message::State(m) => encode(m),
+            Message::Command(m) => encode(m),
+            Message::ControllerTelemetry(m) => encode(m),
+            Message::LoopTelemetry(m) => encode(m),
+            Message::Health(m) => encode(m),
+            Message::Operator(m) => encode(m),
+        }
     }
 
     /// The crane the message belongs to.

@@ -1,0 +1,120 @@
+//! The direct-mode plant edge: the simulated crane as the network sees it.
+//!
+//! It wraps the [`Simulation`] with protocol's [`CommandGate`], so that the
+//! in-process harness, plant-sim's Zenoh service and (with the same gate) the
+//! gateway all apply commands by the same rules, and it turns plant samples
+//! into wire [`StateSample`]s. One control period is:
+//!
+//! 1. [`DirectEdge::state_sample`]: publish sample k;
+//! 2. [`DirectEdge::offer`]: zero or more commands arrive (each accepted or
+//!    refused by the gate, refusals counted);
+//! 3. [`DirectEdge::advance`]: the gate's watchdog and ramp run, the applied
+//!    setpoint drives the trolleys for one period, sample k+1 is taken.
+
+use protocol::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection, Tick};
+use protocol::{ActuatorCommand, CraneId, StateSample, StatusBits};
+
+use crate::config::PlantScenario;
+use crate::sim::{PlantSample, SimError, Simulation};
+
+/// The simulated crane behind the acceptance rules.
+#[derive(Debug, Clone)]
+pub struct DirectEdge {
+    sim: Simulation,
+    gate: CommandGate,
+    crane_id: CraneId,
+    extra_status: StatusBits,
+    rejected: u64,
+    watchdog_trips: u64,
+}
+
+impl DirectEdge {
+    /// The crane `crane_id` in the scenario's initial state.
+    pub fn new(scenario: &PlantScenario, crane_id: CraneId) -> Self {
+        let actuator = &scenario.plant.actuator;
+        let gate = CommandGate::new(AcceptanceConfig {
+            crane_id,
+            travel_limit_m: actuator.travel_limit_m,
+            rate_limit_m_s: actuator.speed_limit_m_s,
+            max_age_samples: scenario.simulation.command_max_age_samples,
+            watchdog_periods: scenario.simulation.watchdog_periods,
+        });
+        DirectEdge {
+            sim: Simulation::new(scenario),
+            gate,
+            crane_id,
+            extra_status: StatusBits::SIMULATED,
+            rejected: 0,
+            watchdog_trips: 0,
+        }
+    }
+
+    /// Adds status flags to every published sample (e.g. LOCKSTEP).
+    pub fn with_status(mut self, flags: StatusBits) -> Self {
+        self.extra_status = self.extra_status | flags;
+        self
+    }
+
+    /// The current plant sample, with the truth.
+    pub fn plant_sample(&self) -> &PlantSample {
+        self.sim.sample()
+    }
+
+    /// The current sample as it goes on the wire.
+    pub fn state_sample(&self, publish_unix_ns: u64) -> StateSample {
+        let s = self.sim.sample();
+        let mut status = self.extra_status | self.gate.status();
+        status.set(StatusBits::TRUE_RATE, s.true_rate);
+        StateSample {
+            crane_id: self.crane_id,
+            seq: s.seq,
+            sample_time_ns: s.sample_time_ns,
+            publish_unix_ns,
+            twist_angle_rad: s.twist_angle_rad,
+            twist_rate_rad_s: s.twist_rate_rad_s,
+            rope_length_m: s.rope_length_m,
+            skew_position_1_m: s.skew_positions_m[0],
+            skew_position_2_m: s.skew_positions_m[1],
+            status,
+        }
+    }
+
+    /// Offers a command received during the current period.
+    pub fn offer(&mut self, cmd: &ActuatorCommand) -> Result<Accepted, Rejection> {
+        let result = self.gate.offer(cmd, self.sim.sample().seq);
+        if result.is_err() {
+            self.rejected += 1;
+        }
+        result
+    }
+
+    /// Ends the period: watchdog and ramp, then one period of physics.
+    pub fn advance(&mut self) -> Result<Tick, SimError> {
+        let tick = self.gate.tick(self.sim.period_s());
+        if tick.watchdog_tripped {
+            self.watchdog_trips += 1;
+        }
+        self.sim.advance(tick.applied_m)?;
+        Ok(tick)
+    }
+
+    /// The acceptance gate (applied setpoint, watchdog state).
+    pub fn gate(&self) -> &CommandGate {
+        &self.gate
+    }
+
+    /// The simulation.
+    pub fn simulation(&self) -> &Simulation {
+        &self.sim
+    }
+
+    /// Commands refused so far.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Watchdog trips so far.
+    pub fn watchdog_trips(&self) -> u64 {
+        self.watchdog_trips
+    }
+}

@@ -1,0 +1,243 @@
+//! The plant, stepped by an explicit clock: fixed-step RK4 over the twist and
+//! the two trolleys, the physics step and the sample period set separately,
+//! the setpoint held constant over each sample period (zero-order hold).
+//!
+//! Nothing here reads the wall clock or an unseeded random source, so the same
+//! scenario and seed give the same trajectory bit for bit.
+
+use protocol::rate_estimator::RateEstimator;
+
+use crate::actuator::SkewServo;
+use crate::config::{PlantScenario, RateSource};
+use crate::disturbance::Wind;
+use crate::encoder::Encoder;
+use crate::model::TwistDynamics;
+use crate::profile::RopeProfile;
+use crate::suspension::RopeGeometryError;
+
+/// The integrated state: twist angle, twist rate, trolley 1 and 2 positions.
+type State = [f64; 4];
+
+/// What the plant's sensors report at one sample instant, with the truth
+/// beside it for evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantSample {
+    /// Sample number (0 at the initial state).
+    pub seq: u64,
+    /// Sample time on the plant's clock, ns.
+    pub sample_time_ns: u64,
+    /// Measured twist angle (encoder, or filtered by the rate estimator), rad.
+    pub twist_angle_rad: f64,
+    /// Published twist rate (true or estimated), rad/s.
+    pub twist_rate_rad_s: f64,
+    /// Rope length, m.
+    pub rope_length_m: f64,
+    /// Trolley positions x_s1, x_s2, m.
+    pub skew_positions_m: [f64; 2],
+    /// True twist angle, rad.
+    pub true_twist_angle_rad: f64,
+    /// True twist rate, rad/s.
+    pub true_twist_rate_rad_s: f64,
+    /// Whether the rate is the true one.
+    pub true_rate: bool,
+}
+
+/// The simulation failed: the state left the model's domain.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// A rope would be horizontal: the twist grew beyond the geometry.
+    #[error("at t = {time_s:.3} s: {source}")]
+    RopeGeometry {
+        /// Plant time, s.
+        time_s: f64,
+        /// The geometry error.
+        source: RopeGeometryError,
+    },
+    /// The state is no longer finite.
+    #[error("at t = {time_s:.3} s: the state is no longer finite")]
+    NotFinite {
+        /// Plant time, s.
+        time_s: f64,
+    },
+}
+
+/// The crane's twist, sampled and actuated once per sample period.
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    dynamics: TwistDynamics,
+    servo: SkewServo,
+    profile: RopeProfile,
+    wind: Wind,
+    encoder: Encoder,
+    rate_estimator: Option<RateEstimator>,
+    state: State,
+    seq: u64,
+    period_ns: u64,
+    substeps: u32,
+    last_sample: PlantSample,
+}
+
+impl Simulation {
+    /// A plant at the scenario's initial state (validated scenario).
+    pub fn new(scenario: &PlantScenario) -> Self {
+        let sim = &scenario.simulation;
+        let enc = &scenario.plant.encoder;
+        let period_ns = (sim.sample_period_s * 1e9).round() as u64;
+        let substeps = (sim.sample_period_s / sim.physics_step_s).round() as u32;
+        let rate_estimator = match enc.rate {
+            RateSource::True => None,
+            RateSource::Estimated => Some(RateEstimator::new(
+                enc.rate_bandwidth_rad_s,
+                sim.sample_period_s,
+            )),
+        };
+        let state = [
+            sim.initial_twist_deg.to_radians(),
+            sim.initial_rate_deg_s.to_radians(),
+            0.0,
+            0.0,
+        ];
+        let mut s = Simulation {
+            dynamics: TwistDynamics::new(&scenario.plant),
+            servo: SkewServo::new(&scenario.plant.actuator),
+            profile: RopeProfile::new(&scenario.profile),
+            wind: Wind::new(&scenario.disturbance),
+            encoder: Encoder::new(enc, sim.seed),
+            rate_estimator,
+            state,
+            seq: 0,
+            period_ns,
+            substeps,
+            last_sample: PlantSample {
+                seq: 0,
+                sample_time_ns: 0,
+                twist_angle_rad: 0.0,
+                twist_rate_rad_s: 0.0,
+                rope_length_m: 0.0,
+                skew_positions_m: [0.0; 2],
+                true_twist_angle_rad: 0.0,
+                true_twist_rate_rad_s: 0.0,
+                true_rate: true,
+            },
+        };
+        // The estimator primes itself on the first reading (angle from the
+        // encoder, rate zero), as a gateway's does at bring-up.
+        s.last_sample = s.measure();
+        s
+    }
+
+    /// The sample at the current instant (taken once per period, so that the
+    /// encoder's noise sequence does not depend on how often it is read).
+    pub fn sample(&self) -> &PlantSample {
+        &self.last_sample
+    }
+
+    /// The sample period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// The sample period, s.
+    pub fn period_s(&self) -> f64 {
+        self.period_ns as f64 * 1e-9
+    }
+
+    /// Plant time, s.
+    pub fn time_s(&self) -> f64 {
+        self.time_of(self.seq)
+    }
+
+    fn time_of(&self, seq: u64) -> f64 {
+        (seq * self.period_ns) as f64 * 1e-9
+    }
+
+    /// The model being integrated.
+    pub fn dynamics(&self) -> &TwistDynamics {
+        &self.dynamics
+    }
+
+    /// Advances one sample period with the couple x_s1 = u, x_s2 = -u as the
+    /// trolleys' setpoints.
+    pub fn advance(&mut self, skew_displacement_m: f64) -> Result<&PlantSample, SimError> {
+        self.advance_trolleys([skew_displacement_m, -skew_displacement_m])
+    }
+
+    /// Advances one sample period with separate setpoints for the two
+    /// trolleys (a drive that does not follow the couple).
+    pub fn advance_trolleys(&mut self, setpoints_m: [f64; 2]) -> Result<&PlantSample, SimError> {
+        let setpoints = setpoints_m.map(|x| self.servo.limit_travel(x));
+        if self.servo.is_ideal() {
+            self.state[2] = setpoints[0];
+            self.state[3] = setpoints[1];
+        }
+        let t0 = self.time_s();
+        let h = self.period_s() / f64::from(self.substeps);
+        let mut y = self.state;
+        for i in 0..self.substeps {
+            let t = t0 + f64::from(i) * h;
+            y = self.rk4_step(t, h, y, setpoints)?;
+        }
+        self.seq += 1;
+        let time_s = self.time_s();
+        if !y.iter().all(|v| v.is_finite()) {
+            return Err(SimError::NotFinite { time_s });
+        }
+        self.state = y;
+        self.last_sample = self.measure();
+        Ok(&self.last_sample)
+    }
+
+    fn derivative(&self, t: f64, y: &State, setpoints: [f64; 2]) -> Result<State, SimError> {
+        let l = self.profile.rope_length_m(t);
+        let acc = self
+            .dynamics
+            .acceleration(y[0], y[1], [y[2], y[3]], l, self.wind.torque_nm(t))
+            .map_err(|source| SimError::RopeGeometry { time_s: t, source })?;
+        Ok([
+            y[1],
+            acc,
+            self.servo.speed_m_s(y[2], setpoints[0]),
+            self.servo.speed_m_s(y[3], setpoints[1]),
+        ])
+    }
+
+    fn rk4_step(&self, t: f64, h: f64, y: State, u: [f64; 2]) -> Result<State, SimError> {
+        let add = |a: &State, k: &State, s: f64| -> State {
+            [
+                a[0] + s * k[0],
+                a[1] + s * k[1],
+                a[2] + s * k[2],
+                a[3] + s * k[3],
+            ]
+        };
+        let k1 = self.derivative(t, &y, u)?;
+        let k2 = self.derivative(t + 0.5 * h, &add(&y, &k1, 0.5 * h), u)?;
+        let k3 = self.derivative(t + 0.5 * h, &add(&y, &k2, 0.5 * h), u)?;
+        let k4 = self.derivative(t + h, &add(&y, &k3, h), u)?;
+        let mut next = y;
+        for i in 0..4 {
+            next[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        Ok(next)
+    }
+
+    fn measure(&mut self) -> PlantSample {
+        let [phi, rate, x1, x2] = self.state;
+        let reading = self.encoder.read(phi);
+        let (angle, published_rate) = match self.rate_estimator.as_mut() {
+            Some(est) => est.update(reading),
+            None => (reading, rate),
+        };
+        PlantSample {
+            seq: self.seq,
+            sample_time_ns: self.seq * self.period_ns,
+            twist_angle_rad: angle,
+            twist_rate_rad_s: published_rate,
+            rope_length_m: self.profile.rope_length_m(self.time_s()),
+            skew_positions_m: [x1, x2],
+            true_twist_angle_rad: phi,
+            true_twist_rate_rad_s: rate,
+            true_rate: self.rate_estimator.is_none(),
+        }
+    }
+}
