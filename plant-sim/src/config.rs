@@ -7,6 +7,8 @@ use protocol::sections::{
 };
 use serde::Deserialize;
 
+use crate::profile::RopeProfile;
+
 /// Which twist model plant-sim integrates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -337,38 +339,31 @@ impl PlantScenario {
             }
             Ok(())
         };
-        match &self.profile {
-            ProfileConfig::Constant { rope_length_m } => {
-                check_length("profile.rope_length_m".into(), *rope_length_m)
+        if let ProfileConfig::Piecewise { points } = &self.profile {
+            if points.is_empty() {
+                return Err(ConfigError::new("profile.points", "needs at least one point"));
             }
-            ProfileConfig::PaperHoistHoldLower => Ok(()),
-            ProfileConfig::Piecewise { points } => {
-                if points.is_empty() {
+            if points[0][0] != 0.0 {
+                return Err(ConfigError::new("profile.points[0]", "must start at time 0"));
+            }
+            for (i, w) in points.windows(2).enumerate() {
+                if w[1][0].partial_cmp(&w[0][0]) != Some(std::cmp::Ordering::Greater) {
                     return Err(ConfigError::new(
-                        "profile.points",
-                        "needs at least one point",
+                        format!("profile.points[{}]", i + 1),
+                        "times must increase",
                     ));
                 }
-                if points[0][0] != 0.0 {
-                    return Err(ConfigError::new(
-                        "profile.points[0]",
-                        "must start at time 0",
-                    ));
-                }
-                for (i, w) in points.windows(2).enumerate() {
-                    if !(w[1][0] > w[0][0]) {
-                        return Err(ConfigError::new(
-                            format!("profile.points[{}]", i + 1),
-                            "times must increase",
-                        ));
-                    }
-                }
-                for (i, p) in points.iter().enumerate() {
-                    check_length(format!("profile.points[{i}]"), p[1])?;
-                }
-                Ok(())
+            }
+            for (i, p) in points.iter().enumerate() {
+                check_length(format!("profile.points[{i}]"), p[1])?;
             }
         }
+        let key = match &self.profile {
+            ProfileConfig::Constant { .. } => "profile.rope_length_m",
+            ProfileConfig::PaperHoistHoldLower => "profile.kind",
+            ProfileConfig::Piecewise { .. } => "profile.points",
+        };
+        check_length(key.into(), RopeProfile::new(&self.profile).shortest_m())
     }
 
     /// The shortest rope the physical model can hang the container from: the

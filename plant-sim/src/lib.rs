@@ -28,6 +28,7 @@ pub mod encoder;
 pub mod model;
 pub mod profile;
 pub mod sim;
+pub mod simulate;
 pub mod suspension;
 
 pub use config::{PlantScenario, ScenarioError};

@@ -1,1 +1,65 @@
-fn main() {}
+//! `rtg-plant-sim`: the simulated crane.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand};
+use plant_sim::PlantScenario;
+
+#[derive(Parser)]
+#[command(version, about = "The simulated RTG crane (twist dynamics, skew trolleys, encoder)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario on the plant alone and write its trajectory.
+    Simulate {
+        /// Scenario file (TOML).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Write the trajectory as CSV here ("-" for stdout).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Hold this skew displacement u = x_s1 = -x_s2, metres (default 0:
+        /// uncontrolled).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        skew_m: f64,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Simulate {
+            scenario,
+            csv,
+            skew_m,
+        } => {
+            if !skew_m.is_finite() {
+                bail!("--skew-m must be a finite number of metres, got {skew_m}");
+            }
+            let text = std::fs::read_to_string(&scenario)
+                .with_context(|| format!("reading scenario {}", scenario.display()))?;
+            let scenario_cfg = PlantScenario::from_toml_str(&text)
+                .with_context(|| format!("in scenario {}", scenario.display()))?;
+            let rows = if csv.as_os_str() == "-" {
+                plant_sim::simulate::simulate_to_csv(&scenario_cfg, skew_m, std::io::stdout().lock())?
+            } else {
+                let file = File::create(&csv)
+                    .with_context(|| format!("creating {}", csv.display()))?;
+                plant_sim::simulate::simulate_to_csv(&scenario_cfg, skew_m, BufWriter::new(file))
+                    .with_context(|| format!("writing {}", csv.display()))?
+            };
+            tracing::info!(rows, "trajectory written");
+        }
+    }
+    Ok(())
+}

@@ -14,9 +14,9 @@
 //!
 //! # The paper's eq. 6 checked against eq. 4-5
 //!
-//! Eq. 4 gives h'^2 = l^2 - x_s1^2/4 and eq. 5 gives h''^2 = (a sin(phi/2))^2
-//! - x_s1^2/4. Their difference, which eq. 6 takes as h_perp^2, is
-//! l^2 - (a sin(phi/2))^2: the x_s1 terms cancel and no factor 2 appears, so
+//! Eq. 4 gives h'^2 = l^2 - x_s1^2/4 and eq. 5 gives
+//! h''^2 = (a sin(phi/2))^2 - x_s1^2/4. Their difference, which eq. 6 takes
+//! as h_perp^2, is l^2 - (a sin(phi/2))^2: the x_s1 terms cancel and no factor 2 appears, so
 //! eq. 6's (2a sin(phi/2))^2 does not follow from eq. 4-5. Geometrically a
 //! point at radius rho moves on a chord 2 rho sin(phi/2) when twisted by phi:
 //! eq. 5's a sin(phi/2) is the chord of a point at a/2 (the middle of an end
@@ -121,7 +121,7 @@ impl Suspension {
             let (dx, dy) = (x0 - cx, y0 + skew_positions_m[trolley] - cy);
             let offset_sq = dx * dx + dy * dy;
             let h_sq = rope_length_m * rope_length_m - offset_sq;
-            if !(h_sq > 0.0) {
+            if h_sq.is_nan() || h_sq <= 0.0 {
                 return Err(RopeGeometryError {
                     offset_m: offset_sq.sqrt(),
                     rope_length_m,

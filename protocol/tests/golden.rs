@@ -99,7 +99,7 @@ fn decode_any_dispatches_on_the_kind_tag() {
     for (name, bytes) in examples::all_encoded() {
         let msg = Message::decode_any(&bytes).unwrap();
         assert_eq!(msg.crane_id(), 12, "{name}");
-        assert_eq!(msg.kind().name().is_empty(), false);
+        assert_eq!(msg.encode(), bytes, "{name} re-encodes to its bytes");
     }
 }
 

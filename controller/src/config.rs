@@ -1,0 +1,287 @@
+//! The `[controller]` section: the law, its parameters and
+//! `[controller.model]`, the nominal model the controller assumes (which may
+//! differ from the true crane in `[plant]`).
+//!
+//! The paper leaves Q, R, the reference model, F(0), G(0), T, N and the
+//! sample period open. Each has a stated rule here, applied in code when the
+//! file does not override it (see [`crate::design`]), so that the numbers are
+//! fixed before any result is seen:
+//!
+//! - design twist phi_d (default the paper's requirement, 2.5 degrees) and the
+//!   skew limit u_max (0.4 m);
+//! - reference model: damping ratio zeta_m (default 1/sqrt 2) and bandwidth
+//!   omega_m = sqrt(b(l_0) u_max / phi_d), the bandwidth at which the
+//!   model-matching gain uses exactly the full skew travel at the design twist
+//!   (b(l_0) the nominal input gain at the nominal rope length);
+//! - Q, R by Bryson's rule: Q = diag(1/phi_d^2, 1/(omega_m phi_d)^2),
+//!   R = 1/u_max^2;
+//! - F(0) = F_m, the model-matching gain of eq. 27 on the nominal model;
+//!   G(0) = 1 (G multiplies r = 0, so it never acts);
+//! - IRL: T = one twentieth of the reference model's period 2 pi/omega_m
+//!   (rounded to whole samples), N = 2 n(n+1)/2 = 6, twice the minimum of
+//!   eq. 45, so the regression is overdetermined.
+
+use protocol::sections::{parse_section, require_positive, ConfigError};
+use serde::Deserialize;
+
+/// Which control law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LawName {
+    /// u = 0.
+    None,
+    /// LQR on the nominal model.
+    Lqr,
+    /// Classical Lyapunov MRAC, paper section 3.1.
+    Adaptive,
+    /// IRL-based adaptive control, paper section 3.2.
+    Irl,
+    /// Vrabie's IRL policy iteration.
+    IrlPi,
+}
+
+impl LawName {
+    /// Every law, in the order of the paper's comparison.
+    pub const ALL: [LawName; 5] = [
+        LawName::None,
+        LawName::Lqr,
+        LawName::Adaptive,
+        LawName::Irl,
+        LawName::IrlPi,
+    ];
+
+    /// The key used in files, JSON and the command line.
+    pub fn key(self) -> &'static str {
+        match self {
+            LawName::None => "none",
+            LawName::Lqr => "lqr",
+            LawName::Adaptive => "adaptive",
+            LawName::Irl => "irl",
+            LawName::IrlPi => "irl_pi",
+        }
+    }
+
+    /// The law for a key.
+    pub fn from_key(key: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|l| l.key() == key)
+    }
+}
+
+/// Where the reference model starts (r = 0 throughout).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReferenceStart {
+    /// x_m = 0 for all time, as in the paper's section 3.3: e = -x, and the
+    /// adaptive law raises the gain while the twist persists.
+    Rest,
+    /// x_m(0) = x(0): the plant is made to follow the reference model's decay
+    /// (classical model following).
+    Plant,
+}
+
+/// Where the adaptive feedback gain starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialGain {
+    /// F(0) = F_m, the model-matching gain on the nominal model (eq. 27).
+    ModelMatching,
+    /// F(0) = 0: no prior gain.
+    Zero,
+}
+
+/// `[controller]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// The law.
+    pub law: LawName,
+    /// The period the controller is designed for, s. Each sample's dt comes
+    /// from the sample times and is checked against it.
+    pub nominal_period_s: f64,
+    /// |u| limit, m (the skew travel the law may use).
+    pub skew_limit_m: f64,
+    /// Design twist phi_d, degrees.
+    #[serde(default = "default_design_twist")]
+    pub design_twist_deg: f64,
+    /// Reference model damping ratio zeta_m.
+    #[serde(default = "default_damping")]
+    pub reference_damping_ratio: f64,
+    /// Reference model bandwidth omega_m, rad/s; absent: the rule above.
+    pub reference_bandwidth_rad_s: Option<f64>,
+    /// Q = diag(q), state in radians and rad/s; absent: Bryson's rule.
+    pub q_diag: Option<[f64; 2]>,
+    /// R; absent: Bryson's rule.
+    pub r: Option<f64>,
+    /// LQR: recompute the gain from the measured rope length at every sample.
+    #[serde(default)]
+    pub lqr_schedule_on_rope_length: bool,
+    /// Adaptation gain P_F of eq. 33 (the paper: 10).
+    #[serde(default = "default_pf")]
+    pub adaptation_gain_f: f64,
+    /// Adaptation gain P_G of eq. 33 (the paper: 1).
+    #[serde(default = "default_pg")]
+    pub adaptation_gain_g: f64,
+    /// Where F starts.
+    #[serde(default = "default_initial_gain")]
+    pub initial_gain: InitialGain,
+    /// Where the reference model starts.
+    #[serde(default = "default_reference_start")]
+    pub reference_start: ReferenceStart,
+    /// `[controller.irl]`.
+    #[serde(default)]
+    pub irl: IrlConfig,
+    /// `[controller.model]`.
+    pub model: NominalModel,
+}
+
+/// `[controller.irl]`: the policy evaluation of eq. 42-45 (IRL and IRL-PI).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IrlConfig {
+    /// Interval length T, s; absent: the rule above. Whole samples.
+    pub interval_s: Option<f64>,
+    /// Intervals per least-squares batch, N >= 3.
+    #[serde(default = "default_intervals")]
+    pub intervals: usize,
+    /// Largest condition number of the (scaled) regression accepted.
+    #[serde(default = "default_max_condition")]
+    pub max_condition: f64,
+    /// Smallest excitation accepted: the least eigenvalue of the scaled
+    /// regression's normal matrix, divided by N.
+    #[serde(default = "default_min_excitation")]
+    pub min_excitation: f64,
+}
+
+impl Default for IrlConfig {
+    fn default() -> Self {
+        IrlConfig {
+            interval_s: None,
+            intervals: default_intervals(),
+            max_condition: default_max_condition(),
+            min_excitation: default_min_excitation(),
+        }
+    }
+}
+
+/// `[controller.model]`: the crane as the controller believes it to be
+/// (eq. 21).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NominalModel {
+    /// M, kg.
+    pub mass_kg: f64,
+    /// g, m/s^2.
+    pub gravity_m_s2: f64,
+    /// a, m.
+    pub container_length_m: f64,
+    /// b, m.
+    pub container_width_m: f64,
+    /// k_l, N m/rad.
+    pub twist_stiffness_nm_rad: f64,
+    /// k_c, N m s/(rad m).
+    pub air_damping_coefficient: f64,
+    /// The rope length the fixed designs use, m (gain scheduling and the IRL
+    /// policy update use the measured one).
+    pub rope_length_m: f64,
+}
+
+fn default_design_twist() -> f64 {
+    2.5
+}
+fn default_damping() -> f64 {
+    std::f64::consts::FRAC_1_SQRT_2
+}
+fn default_pf() -> f64 {
+    10.0
+}
+fn default_pg() -> f64 {
+    1.0
+}
+fn default_initial_gain() -> InitialGain {
+    InitialGain::ModelMatching
+}
+fn default_reference_start() -> ReferenceStart {
+    ReferenceStart::Rest
+}
+fn default_intervals() -> usize {
+    6
+}
+fn default_max_condition() -> f64 {
+    1e6
+}
+fn default_min_excitation() -> f64 {
+    1e-6
+}
+
+impl ControllerConfig {
+    /// Parses and validates `[controller]` from a scenario or deployment file.
+    pub fn from_table(table: &toml::Table) -> Result<Self, ConfigError> {
+        let section = table
+            .get("controller")
+            .cloned()
+            .ok_or_else(|| ConfigError::new("controller", "missing section [controller]"))?;
+        let config: ControllerConfig = parse_section("controller", section)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Range checks serde cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        require_positive("controller.nominal_period_s", self.nominal_period_s)?;
+        require_positive("controller.skew_limit_m", self.skew_limit_m)?;
+        require_positive("controller.design_twist_deg", self.design_twist_deg)?;
+        require_positive("controller.reference_damping_ratio", self.reference_damping_ratio)?;
+        if let Some(w) = self.reference_bandwidth_rad_s {
+            require_positive("controller.reference_bandwidth_rad_s", w)?;
+        }
+        if let Some(q) = self.q_diag {
+            require_positive("controller.q_diag[0]", q[0])?;
+            require_positive("controller.q_diag[1]", q[1])?;
+        }
+        if let Some(r) = self.r {
+            require_positive("controller.r", r)?;
+        }
+        require_positive("controller.adaptation_gain_f", self.adaptation_gain_f)?;
+        require_positive("controller.adaptation_gain_g", self.adaptation_gain_g)?;
+        let irl = &self.irl;
+        if let Some(t) = irl.interval_s {
+            require_positive("controller.irl.interval_s", t)?;
+            let samples = t / self.nominal_period_s;
+            if samples < 1.0 - 1e-9 || (samples - samples.round()).abs() > 1e-6 {
+                return Err(ConfigError::new(
+                    "controller.irl.interval_s",
+                    format!(
+                        "{t} s is not a whole number of control periods of {} s",
+                        self.nominal_period_s
+                    ),
+                ));
+            }
+        }
+        if irl.intervals < 3 {
+            return Err(ConfigError::new(
+                "controller.irl.intervals",
+                format!(
+                    "N = {} is below n(n+1)/2 = 3, the number of unknowns in P (eq. 45)",
+                    irl.intervals
+                ),
+            ));
+        }
+        require_positive("controller.irl.max_condition", irl.max_condition)?;
+        require_positive("controller.irl.min_excitation", irl.min_excitation)?;
+        let m = &self.model;
+        require_positive("controller.model.mass_kg", m.mass_kg)?;
+        require_positive("controller.model.gravity_m_s2", m.gravity_m_s2)?;
+        require_positive("controller.model.container_length_m", m.container_length_m)?;
+        require_positive("controller.model.container_width_m", m.container_width_m)?;
+        protocol::sections::require_non_negative(
+            "controller.model.twist_stiffness_nm_rad",
+            m.twist_stiffness_nm_rad,
+        )?;
+        protocol::sections::require_non_negative(
+            "controller.model.air_damping_coefficient",
+            m.air_damping_coefficient,
+        )?;
+        require_positive("controller.model.rope_length_m", m.rope_length_m)?;
+        Ok(())
+    }
+}
