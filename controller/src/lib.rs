@@ -3,9 +3,22 @@
 //! controller of section 3.2, Vrabie's IRL policy iteration) and the
 //! `[controller]` configuration.
 //!
-//! The laws are pure and allocation-free on each sample; all I/O lives in the
-//! service binary.
+//! - [`config`]: `[controller]` and `[controller.model]`, with the rules that
+//!   fix the paper's open choices;
+//! - [`design`]: the nominal model and the derived design (A_m, F_m, Q, R, P);
+//! - [`linalg`]: Lyapunov and Riccati solvers (design time);
+//! - [`laws`]: the control laws behind one pure, allocation-free trait;
+//! - [`crane`]: one crane's controller (sample checks, dt, command,
+//!   telemetry), shared by the in-process harness and the Zenoh service.
+//!
+//! The state is in radians and rad/s; u is in metres.
 
 pub mod config;
+pub mod crane;
+pub mod design;
+pub mod laws;
+pub mod linalg;
 
 pub use config::{ControllerConfig, LawName, NominalModel};
+pub use crane::{CraneController, SampleRejection, Step};
+pub use laws::{ControlLaw, Law, LawInput, LawOutput, LawState};

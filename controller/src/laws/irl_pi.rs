@@ -1,0 +1,100 @@
+//! Vrabie's IRL policy iteration (Vrabie, Pastravanu, Abu-Khalaf, Lewis,
+//! Automatica 2009), the method the paper's ref. [41] uses for P, as a law of
+//! its own:
+//!
+//! ```text
+//! policy evaluation:  x^T(t) P_i x(t) = int_t^{t+T} (x^T Q x + u^T R u) dt + x^T(t+T) P_i x(t+T)
+//! policy update:      K_{i+1} = R^-1 B^T P_i
+//! ```
+//!
+//! from a stabilizing K_0 (here F_m, the model-matching gain of the nominal
+//! design). It needs B (the nominal B at the measured rope length) but not A:
+//! the drift dynamics enter only through the measured trajectory. The cost
+//! includes u^T R u, as the policy update requires (unlike eq. 34 of the
+//! paper's variant, which integrates x^T Q x only). Converged, K is the LQR
+//! gain of the true plant.
+
+use nalgebra::Matrix2;
+use protocol::LawKind;
+
+use super::irl::state_cost;
+use super::policy_evaluation::{Evaluation, Guards, PolicyEvaluator};
+use super::{saturate, upper, ControlLaw, LawInput, LawOutput, LawState};
+use crate::config::ControllerConfig;
+use crate::design::{Design, TwistModel};
+
+/// IRL policy iteration.
+#[derive(Debug, Clone)]
+pub struct IrlPolicyIteration {
+    model: TwistModel,
+    q: Matrix2<f64>,
+    r: f64,
+    limit_m: f64,
+    k: [f64; 2],
+    p: Matrix2<f64>,
+    evaluator: PolicyEvaluator<2, 3>,
+    last: Option<(f64, f64)>,
+    last_saturated: bool,
+}
+
+impl IrlPolicyIteration {
+    /// The law of a design, starting from K_0 = F(0).
+    pub fn new(design: &Design, config: &ControllerConfig) -> Self {
+        IrlPolicyIteration {
+            model: design.model,
+            q: design.q,
+            r: design.r,
+            limit_m: design.skew_limit_m,
+            k: design.f_0,
+            p: design.lyapunov_p,
+            evaluator: PolicyEvaluator::new(
+                design.state_scale,
+                design.irl_interval_samples,
+                config.irl.intervals,
+                Guards {
+                    min_excitation: config.irl.min_excitation,
+                    max_condition: config.irl.max_condition,
+                },
+            ),
+            last: None,
+            last_saturated: false,
+        }
+    }
+}
+
+impl ControlLaw for IrlPolicyIteration {
+    fn update(&mut self, input: &LawInput) -> LawOutput {
+        let x = [input.twist_angle_rad, input.twist_rate_rad_s];
+        let state_cost_now = state_cost(&self.q, x);
+        // The step that ends here: trapezoid for x^T Q x, and R u^2 exactly
+        // for the command held over it (zero-order hold).
+        if let Some((prev_state_cost, prev_u)) = self.last {
+            let increment = 0.5 * input.dt_s * (prev_state_cost + state_cost_now)
+                + input.dt_s * self.r * prev_u * prev_u;
+            let valid = !self.last_saturated;
+            if let Evaluation::Accepted(p) = self.evaluator.observe(&x, increment, valid) {
+                let b = self.model.b(input.rope_length_m);
+                self.k = [b / self.r * p[(0, 1)], b / self.r * p[(1, 1)]];
+                self.p = p;
+            }
+        } else {
+            self.evaluator.observe(&x, 0.0, true);
+        }
+        let out = saturate(-(self.k[0] * x[0] + self.k[1] * x[1]), self.limit_m);
+        self.last = Some((state_cost_now, out.skew_displacement_m));
+        self.last_saturated = out.saturated;
+        out
+    }
+
+    fn state(&self) -> LawState {
+        LawState {
+            law: LawKind::IrlPi,
+            feedback_gain_f: self.k,
+            feedforward_gain_g: 0.0,
+            lyapunov_p: upper(&self.p),
+            irl_updates_accepted: self.evaluator.accepted(),
+            irl_updates_rejected: self.evaluator.rejected(),
+            irl_last_outcome: self.evaluator.last_outcome(),
+        }
+    }
+}

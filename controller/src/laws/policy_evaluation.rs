@@ -1,0 +1,224 @@
+//! IRL policy evaluation (paper eq. 41-45, after Vrabie et al. 2009): the
+//! value x^T P x of the running policy identified from the trajectory alone,
+//! without A.
+//!
+//! For each interval [t, t+T] the data give one equation (eq. 42)
+//!
+//! ```text
+//! p_bar^T (x_bar(t) - x_bar(t+T)) = integral_t^{t+T} cost dt = V1(t+T) - V1(t)
+//! ```
+//!
+//! with x_bar the quadratic basis (eq. 41): x_i x_j for i <= j, the
+//! off-diagonal terms doubled, so that p_bar = [P_11, P_12, ..., P_nn] (the
+//! upper triangle by rows). After N intervals the batch least-squares problem
+//! min |X p_bar - Y| is solved. Eq. 45 prints p_bar = (X X^T)^-1 X Y with X
+//! defined as the N x n(n+1)/2 matrix of stacked rows; with that X the
+//! product X X^T is N x N and X Y does not exist, so the printed transposes
+//! do not fit. We solve the problem it intends, the normal equations
+//! (X^T X) p_bar = X^T Y, accumulated row by row into a fixed-size matrix
+//! (no allocation, and no storage of the rows).
+//!
+//! Step (iii) of the paper ("verify whether p_bar satisfies the specified
+//! conditions") is made concrete with three guards; a batch that fails one
+//! leaves P unchanged:
+//!
+//! 1. excitation: the least eigenvalue of X^T X / N, in scaled coordinates
+//!    (x / scale, so that both states weigh alike), must reach
+//!    `min_excitation`. Once the twist has decayed the rows are nearly zero
+//!    and a least-squares P would be fitted to rounding noise: this is the
+//!    guard that keeps P bounded over a whole run;
+//! 2. conditioning: lambda_max / lambda_min of the scaled X^T X must stay
+//!    below `max_condition` (rows that all point the same way identify only
+//!    one direction of P);
+//! 3. P must be positive definite.
+
+use nalgebra::allocator::Allocator;
+use nalgebra::{Const, DefaultAllocator, DimDiff, DimSub, SMatrix, SVector, U1};
+use protocol::IrlOutcome;
+
+/// What one observation produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Evaluation<const N: usize> {
+    /// The batch is not complete.
+    Pending,
+    /// A batch was solved and P passed the guards.
+    Accepted(SMatrix<f64, N, N>),
+    /// A batch was solved (or attempted) and refused.
+    Rejected(IrlOutcome),
+}
+
+/// The guards' thresholds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Guards {
+    /// Least eigenvalue of the scaled X^T X / N.
+    pub min_excitation: f64,
+    /// Largest condition number of the scaled X^T X.
+    pub max_condition: f64,
+}
+
+/// Batch least-squares policy evaluation for an n-state system with
+/// M = n(n+1)/2 unknowns. Allocation-free.
+#[derive(Debug, Clone)]
+pub struct PolicyEvaluator<const N: usize, const M: usize> {
+    scale: SVector<f64, N>,
+    interval_samples: u32,
+    intervals: usize,
+    guards: Guards,
+    start_basis: Option<SVector<f64, M>>,
+    interval_cost: f64,
+    interval_len: u32,
+    interval_valid: bool,
+    xtx: SMatrix<f64, M, M>,
+    xty: SVector<f64, M>,
+    rows: usize,
+    accepted: u32,
+    rejected: u32,
+    last: IrlOutcome,
+}
+
+impl<const N: usize, const M: usize> PolicyEvaluator<N, M>
+where
+    // What nalgebra's symmetric eigendecomposition asks of a dimension; every
+    // fixed size meets it.
+    Const<N>: DimSub<U1>,
+    Const<M>: DimSub<U1>,
+    DefaultAllocator: Allocator<Const<N>, DimDiff<Const<N>, U1>>
+        + Allocator<DimDiff<Const<N>, U1>>
+        + Allocator<Const<M>, DimDiff<Const<M>, U1>>
+        + Allocator<DimDiff<Const<M>, U1>>,
+{
+    /// An evaluator over intervals of `interval_samples` observations,
+    /// solving every `intervals` intervals, with the state scaled by `scale`.
+    pub fn new(scale: [f64; N], interval_samples: u32, intervals: usize, guards: Guards) -> Self {
+        const { assert!(M == N * (N + 1) / 2, "M must be n(n+1)/2") };
+        PolicyEvaluator {
+            scale: SVector::from(scale),
+            interval_samples: interval_samples.max(1),
+            intervals,
+            guards,
+            start_basis: None,
+            interval_cost: 0.0,
+            interval_len: 0,
+            interval_valid: true,
+            xtx: SMatrix::zeros(),
+            xty: SVector::zeros(),
+            rows: 0,
+            accepted: 0,
+            rejected: 0,
+            last: IrlOutcome::NoAttempt,
+        }
+    }
+
+    /// The quadratic basis of eq. 41 in scaled coordinates.
+    fn basis(&self, x: &SVector<f64, N>) -> SVector<f64, M> {
+        let xs = x.component_div(&self.scale);
+        let mut out = SVector::<f64, M>::zeros();
+        let mut k = 0;
+        for i in 0..N {
+            for j in i..N {
+                let twice = if i == j { 1.0 } else { 2.0 };
+                out[k] = twice * xs[i] * xs[j];
+                k += 1;
+            }
+        }
+        out
+    }
+
+    /// Feeds the state at the end of one step and the cost integrated over
+    /// that step (V1's increment, eq. 44). `valid` is false when the step
+    /// did not follow the policy being evaluated (u saturated): the interval
+    /// is then dropped.
+    pub fn observe(&mut self, x: &[f64; N], cost_increment: f64, valid: bool) -> Evaluation<N> {
+        let x = SVector::from(*x);
+        let basis = self.basis(&x);
+        let Some(start) = self.start_basis else {
+            self.start_basis = Some(basis);
+            return Evaluation::Pending;
+        };
+        self.interval_cost += cost_increment;
+        self.interval_valid &= valid;
+        self.interval_len += 1;
+        if self.interval_len < self.interval_samples {
+            return Evaluation::Pending;
+        }
+        if self.interval_valid {
+            let row = start - basis;
+            self.xtx += row * row.transpose();
+            self.xty += row * self.interval_cost;
+            self.rows += 1;
+        }
+        self.start_basis = Some(basis);
+        self.interval_cost = 0.0;
+        self.interval_len = 0;
+        self.interval_valid = true;
+        if self.rows < self.intervals {
+            return Evaluation::Pending;
+        }
+        let result = self.solve();
+        self.xtx = SMatrix::zeros();
+        self.xty = SVector::zeros();
+        self.rows = 0;
+        match result {
+            Evaluation::Accepted(_) => self.accepted += 1,
+            Evaluation::Rejected(why) => {
+                self.rejected += 1;
+                self.last = why;
+            }
+            Evaluation::Pending => {}
+        }
+        if let Evaluation::Accepted(_) = result {
+            self.last = IrlOutcome::Accepted;
+        }
+        result
+    }
+
+    fn solve(&self) -> Evaluation<N> {
+        let eig = self.xtx.symmetric_eigen();
+        let (lo, hi) = eig
+            .eigenvalues
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| (lo.min(e), hi.max(e)));
+        if !(lo / self.rows as f64 >= self.guards.min_excitation) {
+            return Evaluation::Rejected(IrlOutcome::LowExcitation);
+        }
+        if !(hi / lo <= self.guards.max_condition) {
+            return Evaluation::Rejected(IrlOutcome::IllConditioned);
+        }
+        let Some(chol) = self.xtx.cholesky() else {
+            return Evaluation::Rejected(IrlOutcome::IllConditioned);
+        };
+        let p_bar = chol.solve(&self.xty);
+        // Unscale: x^T P x = xs^T Ps xs with xs = x / scale.
+        let mut p = SMatrix::<f64, N, N>::zeros();
+        let mut k = 0;
+        for i in 0..N {
+            for j in i..N {
+                let v = p_bar[k] / (self.scale[i] * self.scale[j]);
+                p[(i, j)] = v;
+                p[(j, i)] = v;
+                k += 1;
+            }
+        }
+        let positive = p.symmetric_eigen().eigenvalues.iter().all(|&e| e > 0.0);
+        if positive && p.iter().all(|v| v.is_finite()) {
+            Evaluation::Accepted(p)
+        } else {
+            Evaluation::Rejected(IrlOutcome::NotPositiveDefinite)
+        }
+    }
+
+    /// Batches accepted so far.
+    pub fn accepted(&self) -> u32 {
+        self.accepted
+    }
+
+    /// Batches refused so far.
+    pub fn rejected(&self) -> u32 {
+        self.rejected
+    }
+
+    /// The last batch's outcome.
+    pub fn last_outcome(&self) -> IrlOutcome {
+        self.last
+    }
+}
