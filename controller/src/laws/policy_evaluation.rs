@@ -14,22 +14,24 @@
 //! min |X p_bar - Y| is solved. Eq. 45 prints p_bar = (X X^T)^-1 X Y with X
 //! defined as the N x n(n+1)/2 matrix of stacked rows; with that X the
 //! product X X^T is N x N and X Y does not exist, so the printed transposes
-//! do not fit. We solve the problem it intends, the normal equations
-//! (X^T X) p_bar = X^T Y, accumulated row by row into a fixed-size matrix
-//! (no allocation, and no storage of the rows).
+//! do not fit. We solve the problem it intends, min |X p_bar - Y|, by a QR
+//! factorization updated row by row with Givens rotations (a fixed-size
+//! triangular R and Q^T Y: no allocation, no storage of the rows, and none of
+//! the squared conditioning of the normal equations (X^T X) p_bar = X^T Y,
+//! which lose the 4-state example of the tests).
 //!
 //! Step (iii) of the paper ("verify whether p_bar satisfies the specified
 //! conditions") is made concrete with three guards; a batch that fails one
 //! leaves P unchanged:
 //!
-//! 1. excitation: the least eigenvalue of X^T X / N, in scaled coordinates
-//!    (x / scale, so that both states weigh alike), must reach
+//! 1. excitation: the least eigenvalue of X^T X / N (= R^T R / N), in scaled
+//!    coordinates (x / scale, so that both states weigh alike), must reach
 //!    `min_excitation`. Once the twist has decayed the rows are nearly zero
 //!    and a least-squares P would be fitted to rounding noise: this is the
 //!    guard that keeps P bounded over a whole run;
-//! 2. conditioning: lambda_max / lambda_min of the scaled X^T X must stay
-//!    below `max_condition` (rows that all point the same way identify only
-//!    one direction of P);
+//! 2. conditioning: the condition number of the scaled X,
+//!    sqrt(lambda_max / lambda_min) of X^T X, must stay below `max_condition`
+//!    (rows that all point the same way identify only one direction of P);
 //! 3. P must be positive definite.
 
 use nalgebra::allocator::Allocator;
@@ -50,9 +52,9 @@ pub enum Evaluation<const N: usize> {
 /// The guards' thresholds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Guards {
-    /// Least eigenvalue of the scaled X^T X / N.
+    /// Least eigenvalue of the scaled X^T X / N (0 disables the guard).
     pub min_excitation: f64,
-    /// Largest condition number of the scaled X^T X.
+    /// Largest condition number of the scaled X (infinity disables it).
     pub max_condition: f64,
 }
 
@@ -68,8 +70,8 @@ pub struct PolicyEvaluator<const N: usize, const M: usize> {
     interval_cost: f64,
     interval_len: u32,
     interval_valid: bool,
-    xtx: SMatrix<f64, M, M>,
-    xty: SVector<f64, M>,
+    r: SMatrix<f64, M, M>,
+    qty: SVector<f64, M>,
     rows: usize,
     accepted: u32,
     rejected: u32,
@@ -100,8 +102,8 @@ where
             interval_cost: 0.0,
             interval_len: 0,
             interval_valid: true,
-            xtx: SMatrix::zeros(),
-            xty: SVector::zeros(),
+            r: SMatrix::zeros(),
+            qty: SVector::zeros(),
             rows: 0,
             accepted: 0,
             rejected: 0,
@@ -142,9 +144,7 @@ where
             return Evaluation::Pending;
         }
         if self.interval_valid {
-            let row = start - basis;
-            self.xtx += row * row.transpose();
-            self.xty += row * self.interval_cost;
+            self.add_row(start - basis, self.interval_cost);
             self.rows += 1;
         }
         self.start_basis = Some(basis);
@@ -155,8 +155,8 @@ where
             return Evaluation::Pending;
         }
         let result = self.solve();
-        self.xtx = SMatrix::zeros();
-        self.xty = SVector::zeros();
+        self.r = SMatrix::zeros();
+        self.qty = SVector::zeros();
         self.rows = 0;
         match result {
             Evaluation::Accepted(_) => self.accepted += 1,
@@ -172,22 +172,49 @@ where
         result
     }
 
+    /// Folds one row (a, y) into R and Q^T Y with Givens rotations.
+    fn add_row(&mut self, mut a: SVector<f64, M>, mut y: f64) {
+        for i in 0..M {
+            if a[i] == 0.0 {
+                continue;
+            }
+            let (rii, ai) = (self.r[(i, i)], a[i]);
+            let norm = rii.hypot(ai);
+            let (c, s) = (rii / norm, ai / norm);
+            for j in i..M {
+                let (rij, aj) = (self.r[(i, j)], a[j]);
+                self.r[(i, j)] = c * rij + s * aj;
+                a[j] = c * aj - s * rij;
+            }
+            let zi = self.qty[i];
+            self.qty[i] = c * zi + s * y;
+            y = c * y - s * zi;
+        }
+    }
+
     fn solve(&self) -> Evaluation<N> {
-        let eig = self.xtx.symmetric_eigen();
+        let normal = self.r.transpose() * self.r;
+        let eig = normal.symmetric_eigen();
         let (lo, hi) = eig
             .eigenvalues
             .iter()
             .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| (lo.min(e), hi.max(e)));
-        if !(lo / self.rows as f64 >= self.guards.min_excitation) {
+        let g = self.guards;
+        if g.min_excitation > 0.0 && !(lo / self.rows as f64 >= g.min_excitation) {
             return Evaluation::Rejected(IrlOutcome::LowExcitation);
         }
-        if !(hi / lo <= self.guards.max_condition) {
+        if g.max_condition.is_finite() && !((hi / lo).sqrt() <= g.max_condition) {
             return Evaluation::Rejected(IrlOutcome::IllConditioned);
         }
-        let Some(chol) = self.xtx.cholesky() else {
-            return Evaluation::Rejected(IrlOutcome::IllConditioned);
-        };
-        let p_bar = chol.solve(&self.xty);
+        // Back-substitution R p_bar = Q^T Y.
+        let mut p_bar = SVector::<f64, M>::zeros();
+        for i in (0..M).rev() {
+            if self.r[(i, i)] == 0.0 {
+                return Evaluation::Rejected(IrlOutcome::IllConditioned);
+            }
+            let tail: f64 = ((i + 1)..M).map(|j| self.r[(i, j)] * p_bar[j]).sum();
+            p_bar[i] = (self.qty[i] - tail) / self.r[(i, i)];
+        }
         // Unscale: x^T P x = xs^T Ps xs with xs = x / scale.
         let mut p = SMatrix::<f64, N, N>::zeros();
         let mut k = 0;
