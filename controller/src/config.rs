@@ -230,7 +230,10 @@ impl ControllerConfig {
         require_positive("controller.nominal_period_s", self.nominal_period_s)?;
         require_positive("controller.skew_limit_m", self.skew_limit_m)?;
         require_positive("controller.design_twist_deg", self.design_twist_deg)?;
-        require_positive("controller.reference_damping_ratio", self.reference_damping_ratio)?;
+        require_positive(
+            "controller.reference_damping_ratio",
+            self.reference_damping_ratio,
+        )?;
         if let Some(w) = self.reference_bandwidth_rad_s {
             require_positive("controller.reference_bandwidth_rad_s", w)?;
         }

@@ -3,7 +3,9 @@
 //! wall-clock times), so the in-process harness and the Zenoh service run the
 //! very same code and a lockstep run reproduces an in-process one exactly.
 
-use protocol::{ActuatorCommand, CommandMode, ControllerTelemetry, CraneId, StateSample};
+use protocol::{
+    ActuatorCommand, CommandMode, ControllerTelemetry, CraneId, StateSample, StatusBits,
+};
 use thiserror::Error;
 
 use crate::config::ControllerConfig;
@@ -106,6 +108,8 @@ impl CraneController {
         for (field, value) in [
             ("twist_angle_rad", sample.twist_angle_rad),
             ("twist_rate_rad_s", sample.twist_rate_rad_s),
+            ("skew_position_1_m", sample.skew_position_1_m),
+            ("skew_position_2_m", sample.skew_position_2_m),
         ] {
             if !value.is_finite() {
                 return Err(SampleRejection::InvalidValue { field, value });
@@ -147,6 +151,9 @@ impl CraneController {
             twist_angle_rad: sample.twist_angle_rad,
             twist_rate_rad_s: sample.twist_rate_rad_s,
             rope_length_m: sample.rope_length_m,
+            command_overridden: sample.status.contains(StatusBits::RATE_LIMITED)
+                || sample.status.contains(StatusBits::TRAVEL_CLAMPED)
+                || sample.status.contains(StatusBits::SAFE_STOP),
         });
         self.last_output = Some(output);
         self.last_state_seq = sample.seq;

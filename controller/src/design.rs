@@ -100,9 +100,7 @@ impl Design {
         let z = c.reference_damping_ratio;
         let a_m = Matrix2::new(0.0, 1.0, -w * w, -2.0 * z * w);
         let f_m = [(w * w + model.a21) / b0, (2.0 * z * w + model.a22) / b0];
-        let q_diag = c
-            .q_diag
-            .unwrap_or([phi_d.powi(-2), (w * phi_d).powi(-2)]);
+        let q_diag = c.q_diag.unwrap_or([phi_d.powi(-2), (w * phi_d).powi(-2)]);
         let q = Matrix2::new(q_diag[0], 0.0, 0.0, q_diag[1]);
         let r = c.r.unwrap_or(c.skew_limit_m.powi(-2));
         let to_d = |m: &Matrix2<f64>| DMatrix::from_column_slice(2, 2, m.as_slice());

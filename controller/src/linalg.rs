@@ -79,10 +79,7 @@ pub fn care(
             q.ncols()
         )));
     }
-    let r_inv = r
-        .clone()
-        .try_inverse()
-        .ok_or(SolveError::Singular("R"))?;
+    let r_inv = r.clone().try_inverse().ok_or(SolveError::Singular("R"))?;
     let s = b * &r_inv * b.transpose();
     let mut h = DMatrix::<f64>::zeros(2 * n, 2 * n);
     h.view_mut((0, 0), (n, n)).copy_from(a);
@@ -95,10 +92,9 @@ pub fn care(
     let mut converged = false;
     for _ in 0..100 {
         let det = z.determinant().abs();
-        let z_inv = z
-            .clone()
-            .try_inverse()
-            .ok_or(SolveError::Singular("Hamiltonian (imaginary-axis eigenvalues)"))?;
+        let z_inv = z.clone().try_inverse().ok_or(SolveError::Singular(
+            "Hamiltonian (imaginary-axis eigenvalues)",
+        ))?;
         let c = if det > 0.0 && det.is_finite() {
             det.powf(-1.0 / dim)
         } else {
@@ -119,12 +115,14 @@ pub fn care(
     let eye = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
     let mut rhs = DMatrix::<f64>::zeros(2 * n, n);
-    lhs.view_mut((0, 0), (n, n)).copy_from(&z.view((0, n), (n, n)));
+    lhs.view_mut((0, 0), (n, n))
+        .copy_from(&z.view((0, n), (n, n)));
     lhs.view_mut((n, 0), (n, n))
         .copy_from(&(z.view((n, n), (n, n)) + &eye));
     rhs.view_mut((0, 0), (n, n))
         .copy_from(&(-(z.view((0, 0), (n, n)) + &eye)));
-    rhs.view_mut((n, 0), (n, n)).copy_from(&(-z.view((n, 0), (n, n))));
+    rhs.view_mut((n, 0), (n, n))
+        .copy_from(&(-z.view((n, 0), (n, n))));
     let p = lhs
         .svd(true, true)
         .solve(&rhs, 1e-14)
@@ -212,7 +210,12 @@ mod tests {
             let n = 2 + trial % 4;
             let mut a = DMatrix::from_fn(n, n, |_, _| rng.gen_range(-1.0..1.0));
             // Shift the spectrum into the left half plane.
-            let shift = a.clone().complex_eigenvalues().iter().map(|e| e.re).fold(f64::MIN, f64::max);
+            let shift = a
+                .clone()
+                .complex_eigenvalues()
+                .iter()
+                .map(|e| e.re)
+                .fold(f64::MIN, f64::max);
             a -= DMatrix::identity(n, n) * (shift + 0.5);
             let l = DMatrix::from_fn(n, n, |_, _| rng.gen_range(-1.0..1.0));
             let q = &l * l.transpose() + DMatrix::identity(n, n) * 0.1;

@@ -51,14 +51,20 @@ fn lemma_1_policy_evaluation_recovers_the_lyapunov_solution() {
     let b = SVector::<f64, 2>::new(0.0, 40_000.0 * 9.81 * 12.0 / (2.0 * 20.0 * j));
     let phi_d = 2.5f64.to_radians();
     let w = (b[1] * 0.4 / phi_d).sqrt();
-    let f = SVector::<f64, 2>::new((w * w + a[(1, 0)]) / b[1], (2.0f64.sqrt() * w + a[(1, 1)]) / b[1]);
+    let f = SVector::<f64, 2>::new(
+        (w * w + a[(1, 0)]) / b[1],
+        (2.0f64.sqrt() * w + a[(1, 1)]) / b[1],
+    );
     let q = SMatrix::<f64, 2, 2>::new(phi_d.powi(-2), 0.0, 0.0, (w * phi_d).powi(-2));
     let h = 1e-3;
     let mut evaluator = PolicyEvaluator::<2, 3>::new(
         [phi_d, w * phi_d],
         100, // T = 0.1 s
         6,
-        Guards { min_excitation: 1e-12, max_condition: 1e12 },
+        Guards {
+            min_excitation: 1e-12,
+            max_condition: 1e12,
+        },
     );
     let mut x = SVector::<f64, 2>::new(phi_d, 0.0);
     evaluator.observe(&[x[0], x[1]], 0.0, true);
@@ -100,7 +106,10 @@ fn vrabie_policy_iteration_converges_to_the_riccati_solution() {
         [1.0; 4],
         500, // T = 0.05 s
         10,
-        Guards { min_excitation: 0.0, max_condition: f64::INFINITY },
+        Guards {
+            min_excitation: 0.0,
+            max_condition: f64::INFINITY,
+        },
     );
     evaluator.observe(&[x[0], x[1], x[2], x[3]], 0.0, true);
     // Iterate until the policy stops changing (Vrabie's stopping rule,
@@ -135,5 +144,8 @@ fn vrabie_policy_iteration_converges_to_the_riccati_solution() {
     )
     .unwrap();
     let rel = relative(&p, &exact);
-    assert!(rel < 1e-3, "relative error {rel:e} after {updates} updates:\n{p}\nvs\n{exact}");
+    assert!(
+        rel < 1e-3,
+        "relative error {rel:e} after {updates} updates:\n{p}\nvs\n{exact}"
+    );
 }

@@ -341,10 +341,16 @@ impl PlantScenario {
         };
         if let ProfileConfig::Piecewise { points } = &self.profile {
             if points.is_empty() {
-                return Err(ConfigError::new("profile.points", "needs at least one point"));
+                return Err(ConfigError::new(
+                    "profile.points",
+                    "needs at least one point",
+                ));
             }
             if points[0][0] != 0.0 {
-                return Err(ConfigError::new("profile.points[0]", "must start at time 0"));
+                return Err(ConfigError::new(
+                    "profile.points[0]",
+                    "must start at time 0",
+                ));
             }
             for (i, w) in points.windows(2).enumerate() {
                 if w[1][0].partial_cmp(&w[0][0]) != Some(std::cmp::Ordering::Greater) {

@@ -9,7 +9,10 @@ use clap::{Parser, Subcommand};
 use plant_sim::PlantScenario;
 
 #[derive(Parser)]
-#[command(version, about = "The simulated RTG crane (twist dynamics, skew trolleys, encoder)")]
+#[command(
+    version,
+    about = "The simulated RTG crane (twist dynamics, skew trolleys, encoder)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -51,10 +54,14 @@ fn main() -> anyhow::Result<()> {
             let scenario_cfg = PlantScenario::from_toml_str(&text)
                 .with_context(|| format!("in scenario {}", scenario.display()))?;
             let rows = if csv.as_os_str() == "-" {
-                plant_sim::simulate::simulate_to_csv(&scenario_cfg, skew_m, std::io::stdout().lock())?
+                plant_sim::simulate::simulate_to_csv(
+                    &scenario_cfg,
+                    skew_m,
+                    std::io::stdout().lock(),
+                )?
             } else {
-                let file = File::create(&csv)
-                    .with_context(|| format!("creating {}", csv.display()))?;
+                let file =
+                    File::create(&csv).with_context(|| format!("creating {}", csv.display()))?;
                 plant_sim::simulate::simulate_to_csv(&scenario_cfg, skew_m, BufWriter::new(file))
                     .with_context(|| format!("writing {}", csv.display()))?
             };

@@ -6,10 +6,13 @@ use plant_sim::simulate::{simulate, TrajectoryRow};
 use plant_sim::PlantScenario;
 
 fn lab_rig_with_noise(seed: u64) -> PlantScenario {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/lab-rig.toml"))
-        .unwrap()
-        .replace("noise_std_deg = 0.0", "noise_std_deg = 0.05")
-        .replace("seed = 1", &format!("seed = {seed}"));
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/lab-rig.toml"
+    ))
+    .unwrap()
+    .replace("noise_std_deg = 0.0", "noise_std_deg = 0.05")
+    .replace("seed = 1", &format!("seed = {seed}"));
     PlantScenario::from_toml_str(&text).unwrap()
 }
 
@@ -23,8 +26,14 @@ fn bits(rows: &[TrajectoryRow]) -> Vec<[u64; 9]> {
     rows.iter()
         .map(|r| {
             [
-                r.time_s, r.twist_angle_deg, r.twist_rate_deg_s, r.measured_angle_deg,
-                r.measured_rate_deg_s, r.rope_length_m, r.setpoint_m, r.skew_position_1_m,
+                r.time_s,
+                r.twist_angle_deg,
+                r.twist_rate_deg_s,
+                r.measured_angle_deg,
+                r.measured_rate_deg_s,
+                r.rope_length_m,
+                r.setpoint_m,
+                r.skew_position_1_m,
                 r.skew_position_2_m,
             ]
             .map(f64::to_bits)
@@ -45,7 +54,13 @@ fn same_scenario_and_seed_give_the_same_trajectory_bit_for_bit() {
 fn another_seed_gives_other_measurements_but_the_same_physics() {
     let a = run(&lab_rig_with_noise(7), 0.0);
     let b = run(&lab_rig_with_noise(8), 0.0);
-    assert!(a.iter().zip(&b).any(|(x, y)| x.measured_angle_deg != y.measured_angle_deg));
+    assert!(a
+        .iter()
+        .zip(&b)
+        .any(|(x, y)| x.measured_angle_deg != y.measured_angle_deg));
     // Noise is in the measurement only: the true trajectory is unchanged.
-    assert!(a.iter().zip(&b).all(|(x, y)| x.twist_angle_deg == y.twist_angle_deg));
+    assert!(a
+        .iter()
+        .zip(&b)
+        .all(|(x, y)| x.twist_angle_deg == y.twist_angle_deg));
 }

@@ -11,7 +11,13 @@ fn preset(name: &str) -> PlantScenario {
 
 #[test]
 fn all_presets_load() {
-    for name in ["paper-digital", "paper-digital-10deg", "paper-physical", "ci-short", "lab-rig"] {
+    for name in [
+        "paper-digital",
+        "paper-digital-10deg",
+        "paper-physical",
+        "ci-short",
+        "lab-rig",
+    ] {
         preset(name);
     }
     assert_eq!(preset("paper-digital").sample_count(), 4500);
@@ -41,12 +47,18 @@ fn lab_rig_uncontrolled_oscillates_at_the_pendulum_frequency_and_decays() {
         .collect();
     let period = (crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64;
     let expected = 2.0 * std::f64::consts::PI / (3.0 * 9.81 / 1.5f64).sqrt();
-    assert!((period - expected).abs() < 0.02 * expected, "period {period} vs {expected}");
+    assert!(
+        (period - expected).abs() < 0.02 * expected,
+        "period {period} vs {expected}"
+    );
     let settle = rows
         .iter()
         .rposition(|r| r.twist_angle_deg.abs() > 0.5)
         .map(|i| rows[i].time_s)
         .unwrap();
     let cycles = settle / expected;
-    assert!((4.5..7.5).contains(&cycles), "settles after {cycles} cycles");
+    assert!(
+        (4.5..7.5).contains(&cycles),
+        "settles after {cycles} cycles"
+    );
 }

@@ -19,7 +19,7 @@ use protocol::LawKind;
 
 use super::mrac::Mrac;
 use super::policy_evaluation::{Evaluation, Guards, PolicyEvaluator};
-use super::{ControlLaw, LawInput, LawOutput, LawState};
+use super::{followed_policy, ControlLaw, LawInput, LawOutput, LawState};
 use crate::config::ControllerConfig;
 use crate::design::Design;
 
@@ -30,7 +30,7 @@ pub struct IrlAdaptive {
     evaluator: PolicyEvaluator<2, 3>,
     q: Matrix2<f64>,
     last_cost: Option<f64>,
-    last_saturated: bool,
+    last_output: Option<LawOutput>,
 }
 
 impl IrlAdaptive {
@@ -54,7 +54,7 @@ impl IrlAdaptive {
             ),
             q: design.q,
             last_cost: None,
-            last_saturated: false,
+            last_output: None,
         }
     }
 }
@@ -74,7 +74,8 @@ impl ControlLaw for IrlAdaptive {
         if let Some(prev) = self.last_cost {
             let increment = 0.5 * input.dt_s * (prev + cost);
             if let Evaluation::Accepted(p) =
-                self.evaluator.observe(&x, increment, !self.last_saturated)
+                self.evaluator
+                    .observe(&x, increment, followed_policy(self.last_output, input))
             {
                 self.mrac.set_p(p);
             }
@@ -83,7 +84,7 @@ impl ControlLaw for IrlAdaptive {
         }
         self.last_cost = Some(cost);
         let out = self.mrac.step(input);
-        self.last_saturated = out.saturated;
+        self.last_output = Some(out);
         out
     }
 

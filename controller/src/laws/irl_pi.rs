@@ -19,7 +19,7 @@ use protocol::LawKind;
 
 use super::irl::state_cost;
 use super::policy_evaluation::{Evaluation, Guards, PolicyEvaluator};
-use super::{saturate, upper, ControlLaw, LawInput, LawOutput, LawState};
+use super::{followed_policy, saturate, upper, ControlLaw, LawInput, LawOutput, LawState};
 use crate::config::ControllerConfig;
 use crate::design::{Design, TwistModel};
 
@@ -34,7 +34,7 @@ pub struct IrlPolicyIteration {
     p: Matrix2<f64>,
     evaluator: PolicyEvaluator<2, 3>,
     last: Option<(f64, f64)>,
-    last_saturated: bool,
+    last_output: Option<LawOutput>,
 }
 
 impl IrlPolicyIteration {
@@ -57,7 +57,7 @@ impl IrlPolicyIteration {
                 },
             ),
             last: None,
-            last_saturated: false,
+            last_output: None,
         }
     }
 }
@@ -71,7 +71,7 @@ impl ControlLaw for IrlPolicyIteration {
         if let Some((prev_state_cost, prev_u)) = self.last {
             let increment = 0.5 * input.dt_s * (prev_state_cost + state_cost_now)
                 + input.dt_s * self.r * prev_u * prev_u;
-            let valid = !self.last_saturated;
+            let valid = followed_policy(self.last_output, input);
             if let Evaluation::Accepted(p) = self.evaluator.observe(&x, increment, valid) {
                 let b = self.model.b(input.rope_length_m);
                 self.k = [b / self.r * p[(0, 1)], b / self.r * p[(1, 1)]];
@@ -82,7 +82,7 @@ impl ControlLaw for IrlPolicyIteration {
         }
         let out = saturate(-(self.k[0] * x[0] + self.k[1] * x[1]), self.limit_m);
         self.last = Some((state_cost_now, out.skew_displacement_m));
-        self.last_saturated = out.saturated;
+        self.last_output = Some(out);
         out
     }
 

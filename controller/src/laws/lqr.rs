@@ -48,7 +48,12 @@ impl Lqr {
     /// The LQR of a design; `schedule` recomputes K from the measured l.
     pub fn new(design: &Design, schedule: bool) -> Self {
         let q = [design.q[(0, 0)], design.q[(1, 1)]];
-        let (k, p) = care_2x2(&design.model, design.model.b(design.rope_length_m), q, design.r);
+        let (k, p) = care_2x2(
+            &design.model,
+            design.model.b(design.rope_length_m),
+            q,
+            design.r,
+        );
         Lqr {
             model: design.model,
             q,
@@ -64,7 +69,12 @@ impl Lqr {
 impl ControlLaw for Lqr {
     fn update(&mut self, input: &LawInput) -> LawOutput {
         if self.schedule {
-            let (k, p) = care_2x2(&self.model, self.model.b(input.rope_length_m), self.q, self.r);
+            let (k, p) = care_2x2(
+                &self.model,
+                self.model.b(input.rope_length_m),
+                self.q,
+                self.r,
+            );
             self.k = k;
             self.p = p;
         }
@@ -95,8 +105,16 @@ mod tests {
 
     #[test]
     fn closed_form_matches_the_general_solver() {
-        for (a21, a22, b) in [(-2e-8, -1.2e-7, 0.2355), (-3.0, -0.4, 62.9), (0.0, 0.0, 1.0)] {
-            let model = TwistModel { a21, a22, b_times_l: b };
+        for (a21, a22, b) in [
+            (-2e-8, -1.2e-7, 0.2355),
+            (-3.0, -0.4, 62.9),
+            (0.0, 0.0, 1.0),
+        ] {
+            let model = TwistModel {
+                a21,
+                a22,
+                b_times_l: b,
+            };
             let (q, r) = ([525.0, 240.0], 6.25);
             let (k, p) = care_2x2(&model, b, q, r);
             let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, a21, a22]);

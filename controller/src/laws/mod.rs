@@ -8,7 +8,12 @@
 //! units squared, so the same P_F in degrees would adapt 3283 times faster.
 //!
 //! While u is saturated, every law stops adapting (no gain wind-up) and the
-//! IRL laws drop the interval from their regression (u was not -F x).
+//! IRL laws drop the interval from their regression (u was not -F x). The
+//! IRL laws also drop an interval in which the plant edge did not apply the
+//! command as sent (its rate limit, travel clamp or safe stop, reported in
+//! the state's status bits): the policy evaluated must be the policy
+//! applied, or Lemma 1 does not hold. A servo's own lag is not an override:
+//! it is part of the closed loop whose value IRL measures.
 
 pub mod irl;
 pub mod irl_pi;
@@ -29,6 +34,10 @@ pub struct LawInput {
     pub twist_rate_rad_s: f64,
     /// Measured rope length l, m.
     pub rope_length_m: f64,
+    /// The plant edge did not apply the previous command as sent (it was
+    /// rate limited, clamped to the travel, or overridden by a safe stop):
+    /// the sample's status bits say so.
+    pub command_overridden: bool,
 }
 
 /// A law's answer to one sample.
@@ -74,6 +83,12 @@ pub fn saturate(u_raw_m: f64, limit_m: f64) -> LawOutput {
         skew_displacement_m: u,
         saturated: u != u_raw_m,
     }
+}
+
+/// Whether the step that ends at `input` followed the policy: the previous
+/// command did not saturate and the plant edge applied it as sent.
+pub(crate) fn followed_policy(previous: Option<LawOutput>, input: &LawInput) -> bool {
+    !input.command_overridden && previous.is_none_or(|o| !o.saturated)
 }
 
 /// No control: u = 0.

@@ -198,12 +198,17 @@ where
         let (lo, hi) = eig
             .eigenvalues
             .iter()
-            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| (lo.min(e), hi.max(e)));
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
+                (lo.min(e), hi.max(e))
+            });
         let g = self.guards;
-        if g.min_excitation > 0.0 && !(lo / self.rows as f64 >= g.min_excitation) {
+        let excitation = lo / self.rows as f64;
+        if g.min_excitation > 0.0 && (excitation.is_nan() || excitation < g.min_excitation) {
             return Evaluation::Rejected(IrlOutcome::LowExcitation);
         }
-        if g.max_condition.is_finite() && !((hi / lo).sqrt() <= g.max_condition) {
+        // lambda_min <= 0 (rank deficient to rounding) gives NaN: refused.
+        let condition = (hi / lo).sqrt();
+        if g.max_condition.is_finite() && (condition.is_nan() || condition > g.max_condition) {
             return Evaluation::Rejected(IrlOutcome::IllConditioned);
         }
         // Back-substitution R p_bar = Q^T Y.

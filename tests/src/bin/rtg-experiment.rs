@@ -1,0 +1,161 @@
+//! `rtg-experiment`: the paper's comparison, in-process and deterministic:
+//! the scenario with no control and with each controller, Table 1 printed,
+//! optionally the JSON, the figure and run records.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use bench::experiment::{self, Run};
+use bench::scenario::Scenario;
+use clap::Parser;
+use controller::LawName;
+use indicatif::{ProgressBar, ProgressStyle};
+use protocol::record::{RecordClock, RecordWriter, RunHeader};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Reproduce the paper's Table 1 and Figures 6-7 on a scenario"
+)]
+struct Args {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Run only this controller: none, lqr, adaptive, irl, irl_pi.
+    #[arg(long)]
+    controller: Option<String>,
+    /// Override a scenario value, validated like the file: section.key=value.
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Write the metrics as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Draw Figures 6-7 with the gains and P here (.png or .svg).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Write one run record per controller into this directory.
+    #[arg(long)]
+    record: Option<PathBuf>,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let scenario = Scenario::load(&args.scenario, &args.overrides)
+        .with_context(|| format!("in scenario {}", args.scenario.display()))?;
+    let laws: Vec<LawName> = match &args.controller {
+        None => LawName::ALL.to_vec(),
+        Some(key) => match LawName::from_key(key) {
+            Some(l) => vec![l],
+            None => bail!(
+                "--controller {key}: unknown; choose one of {}",
+                LawName::ALL.map(|l| l.key()).join(", ")
+            ),
+        },
+    };
+    if let Some(dir) = &args.record {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let samples = scenario.plant.sample_count() + 1;
+    let bar = ProgressBar::new(samples * laws.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} {msg:10} [{bar:40}] {pos}/{len} samples ({elapsed})",
+        )
+        .expect("static template"),
+    );
+    // Only runs that take over a second draw the bar.
+    bar.enable_steady_tick(std::time::Duration::from_millis(1000));
+    let mut runs: Vec<Run> = Vec::new();
+    for law in &laws {
+        bar.set_message(law.key());
+        let run = match &args.record {
+            Some(dir) => {
+                let path = dir.join(format!("{}-{}.rtgrun", scenario.name, law.key()));
+                let file =
+                    File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+                let header = RunHeader {
+                    writer: format!("rtg-experiment {}", env!("CARGO_PKG_VERSION")),
+                    scenario: scenario.name.clone(),
+                    started_unix_ns: 0,
+                    clock: RecordClock::Simulated,
+                    note: format!("in-process, law {}", law.key()),
+                };
+                let mut writer = RecordWriter::new(BufWriter::new(file), &header)?;
+                let run = experiment::run(&scenario, *law, || bar.inc(1), Some(&mut writer))?;
+                writer.finish()?;
+                run
+            }
+            None => experiment::run::<std::io::Sink>(&scenario, *law, || bar.inc(1), None)?,
+        };
+        runs.push(run);
+    }
+    bar.finish_and_clear();
+
+    let bound = experiment::time_optimal_bound_s(&scenario);
+    print_table(&scenario, bound, &runs);
+    if let Some(path) = &args.json {
+        let controllers: serde_json::Map<String, serde_json::Value> = runs
+            .iter()
+            .map(|r| Ok((r.law.key().to_owned(), serde_json::to_value(r.metrics)?)))
+            .collect::<Result<_, serde_json::Error>>()?;
+        let doc = serde_json::json!({
+            "scenario": scenario.name,
+            "initial_twist_deg": scenario.plant.simulation.initial_twist_deg,
+            "time_optimal_bound_s": bound,
+            "controllers": controllers,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        bench::plot::draw(
+            path,
+            &format!(
+                "{} (initial twist {} deg)",
+                scenario.name, scenario.plant.simulation.initial_twist_deg
+            ),
+            &runs,
+        )?;
+    }
+    Ok(())
+}
+
+fn print_table(scenario: &Scenario, bound: Option<f64>, runs: &[Run]) {
+    let band = scenario.evaluation.settle_band_deg;
+    println!(
+        "{}: initial twist {} deg, settling band +-{band} deg{}",
+        scenario.name,
+        scenario.plant.simulation.initial_twist_deg,
+        bound.map_or(String::new(), |b| format!(", time-optimal bound {b:.2} s")),
+    );
+    println!(
+        "{:<10} {:>12} {:>14} {:>12} {:>12} {:>14} {:>12}",
+        "controller",
+        "max |phi|/deg",
+        "settling/s",
+        "step/ns",
+        "max |u|/m",
+        "overshoot/deg",
+        "IAE/deg s"
+    );
+    for r in runs {
+        let m = &r.metrics;
+        println!(
+            "{:<10} {:>12.3} {:>14} {:>12} {:>12.3} {:>14.3} {:>12.3}",
+            r.law.key(),
+            m.max_abs_phi_deg,
+            m.settling_time_s
+                .map_or("never".to_owned(), |t| format!("{t:.2}")),
+            m.step_time_ns_median,
+            m.max_abs_u_m,
+            m.overshoot_deg,
+            m.iae_deg_s,
+        );
+    }
+}

@@ -1,0 +1,142 @@
+//! The in-process experiment: the plant (behind its acceptance gate) and one
+//! crane controller in one deterministic loop, exactly the steps the
+//! distributed loop takes, without the network.
+
+use std::time::Instant;
+
+use anyhow::{anyhow, Context};
+use controller::{CraneController, LawName, LawState};
+use plant_sim::config::ModelKind;
+use plant_sim::DirectEdge;
+use protocol::record::RecordWriter;
+use protocol::{encode, CraneId};
+
+use crate::metrics::{self, Metrics};
+use crate::scenario::Scenario;
+
+/// The crane id of in-process runs.
+pub const CRANE: CraneId = 1;
+
+/// One sample of a run, with the truth and the law's internals.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Point {
+    /// Plant time, s.
+    pub time_s: f64,
+    /// True twist angle, degrees.
+    pub twist_angle_deg: f64,
+    /// Rope length, m.
+    pub rope_length_m: f64,
+    /// Commanded u, m.
+    pub command_m: f64,
+    /// Applied setpoint after the plant's gate, m.
+    pub applied_m: f64,
+    /// The law's state after this sample.
+    pub law: LawState,
+}
+
+/// A whole run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// Which law.
+    pub law: LawName,
+    /// One point per sample.
+    pub points: Vec<Point>,
+    /// Time of each controller step, ns.
+    pub step_times_ns: Vec<u64>,
+    /// The metrics.
+    pub metrics: Metrics,
+}
+
+/// Runs `law` on the scenario. `progress` is called once per sample;
+/// `record`, if given, receives every state, command and telemetry message.
+pub fn run<W: std::io::Write>(
+    scenario: &Scenario,
+    law: LawName,
+    mut progress: impl FnMut(),
+    mut record: Option<&mut RecordWriter<W>>,
+) -> anyhow::Result<Run> {
+    let mut config = scenario.controller.clone();
+    config.law = law;
+    let mut controller = CraneController::new(CRANE, &config)
+        .with_context(|| format!("designing the {} law", law.key()))?;
+    let mut edge = DirectEdge::new(&scenario.plant, CRANE);
+    let samples = scenario.plant.sample_count();
+    let mut points = Vec::with_capacity(samples as usize + 1);
+    let mut step_times_ns = Vec::with_capacity(samples as usize);
+    for k in 0..=samples {
+        progress();
+        let sample = edge.state_sample(0);
+        let truth = *edge.plant_sample();
+        let time_s = truth.sample_time_ns as f64 * 1e-9;
+        let mut point = Point {
+            time_s,
+            twist_angle_deg: truth.true_twist_angle_rad.to_degrees(),
+            rope_length_m: truth.rope_length_m,
+            command_m: 0.0,
+            applied_m: edge.gate().applied_m(),
+            law: controller.law_state(),
+        };
+        if let Some(r) = record.as_deref_mut() {
+            r.append(truth.sample_time_ns, &encode(&sample))?;
+        }
+        if k == samples {
+            points.push(point);
+            break;
+        }
+        let started = Instant::now();
+        let step = controller
+            .on_sample(&sample, 0)
+            .map_err(|e| anyhow!("sample {k} refused by the controller: {e}"))?;
+        step_times_ns.push(started.elapsed().as_nanos() as u64);
+        point.command_m = step.command.skew_displacement_m;
+        point.law = controller.law_state();
+        points.push(point);
+        if let Some(r) = record.as_deref_mut() {
+            r.append(truth.sample_time_ns, &encode(&step.command))?;
+            let telemetry = controller.telemetry(0, 0, 0);
+            r.append(truth.sample_time_ns, &encode(&telemetry))?;
+        }
+        edge.offer(&step.command)
+            .map_err(|e| anyhow!("command {k} refused by the plant: {e}"))?;
+        edge.advance()
+            .with_context(|| format!("{} run", law.key()))?;
+    }
+    let time: Vec<f64> = points.iter().map(|p| p.time_s).collect();
+    let phi: Vec<f64> = points.iter().map(|p| p.twist_angle_deg).collect();
+    let u: Vec<f64> = points.iter().map(|p| p.command_m).collect();
+    let metrics = metrics::compute(
+        &time,
+        &phi,
+        &u,
+        &step_times_ns,
+        scenario.evaluation.settle_band_deg,
+    );
+    Ok(Run {
+        law,
+        points,
+        step_times_ns,
+        metrics,
+    })
+}
+
+/// The time-optimal bound of the scenario (module [`metrics`]), for the
+/// paper's model; `None` for the physical model, which is not a double
+/// integrator.
+pub fn time_optimal_bound_s(scenario: &Scenario) -> Option<f64> {
+    let p = &scenario.plant.plant;
+    if p.model != ModelKind::Paper {
+        return None;
+    }
+    let j = p.mass_kg * (p.container_length_m.powi(2) + p.container_width_m.powi(2)) / 12.0;
+    let l0 = plant_sim::profile::RopeProfile::new(&scenario.plant.profile).rope_length_m(0.0);
+    let b = p.mass_kg * p.gravity_m_s2 * p.container_length_m / (2.0 * l0 * j);
+    let u_max = p
+        .actuator
+        .travel_limit_m
+        .min(scenario.controller.skew_limit_m);
+    Some(metrics::time_optimal_bound_s(
+        scenario.plant.simulation.initial_twist_deg.to_radians(),
+        b,
+        u_max,
+    ))
+}
