@@ -143,11 +143,12 @@ pub struct IrlConfig {
     /// Intervals per least-squares batch, N >= 3.
     #[serde(default = "default_intervals")]
     pub intervals: usize,
-    /// Largest condition number of the (scaled) regression accepted.
+    /// Largest condition number of the (scaled) regression accepted; `inf`
+    /// disables the guard.
     #[serde(default = "default_max_condition")]
     pub max_condition: f64,
     /// Smallest excitation accepted: the least eigenvalue of the scaled
-    /// regression's normal matrix, divided by N.
+    /// regression's normal matrix, divided by N; 0 disables the guard.
     #[serde(default = "default_min_excitation")]
     pub min_excitation: f64,
 }
@@ -269,8 +270,16 @@ impl ControllerConfig {
                 ),
             ));
         }
-        require_positive("controller.irl.max_condition", irl.max_condition)?;
-        require_positive("controller.irl.min_excitation", irl.min_excitation)?;
+        if !(irl.max_condition > 0.0) {
+            return Err(ConfigError::new(
+                "controller.irl.max_condition",
+                format!("must be positive (inf disables the guard), got {}", irl.max_condition),
+            ));
+        }
+        protocol::sections::require_non_negative(
+            "controller.irl.min_excitation",
+            irl.min_excitation,
+        )?;
         let m = &self.model;
         require_positive("controller.model.mass_kg", m.mass_kg)?;
         require_positive("controller.model.gravity_m_s2", m.gravity_m_s2)?;

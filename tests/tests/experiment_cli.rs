@@ -1,0 +1,107 @@
+//! `rtg-experiment` end to end: the table, the JSON and the figure, as a new
+//! user gets them, and clear errors for bad input.
+
+use std::process::Command;
+
+fn experiment() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rtg-experiment"));
+    c.env("RUST_BACKTRACE", "0");
+    c
+}
+
+fn scenario(name: &str) -> String {
+    format!("{}/../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("rtg-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn table_json_figure_and_records_on_ci_short() {
+    let dir = temp_dir("experiment");
+    let (json, svg, records) = (dir.join("m.json"), dir.join("f.svg"), dir.join("rec"));
+    let out = experiment()
+        .args(["--scenario", &scenario("ci-short")])
+        .arg("--json")
+        .arg(&json)
+        .arg("--plot")
+        .arg(&svg)
+        .arg("--record")
+        .arg(&records)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8(out.stdout).unwrap();
+    for key in ["none", "lqr", "adaptive", "irl", "irl_pi"] {
+        assert!(table.lines().any(|l| l.starts_with(key)), "{key} missing from\n{table}");
+    }
+
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(doc["scenario"], "ci-short");
+    assert_eq!(doc["initial_twist_deg"], 2.5);
+    let bound = doc["time_optimal_bound_s"].as_f64().unwrap();
+    assert!((bound - 1.36).abs() < 0.01, "{bound}");
+    for key in ["none", "lqr", "adaptive", "irl", "irl_pi"] {
+        let m = &doc["controllers"][key];
+        for field in [
+            "max_abs_phi_deg", "overshoot_deg", "settle_band_deg", "max_abs_u_m", "iae_deg_s",
+            "step_time_ns_median",
+        ] {
+            assert!(m[field].is_number(), "{key}.{field} in {m}");
+        }
+        assert!(m["max_abs_u_m"].as_f64().unwrap() <= 0.4 + 1e-12, "{key} exceeded the limit");
+        if key == "none" {
+            assert!(m["settling_time_s"].is_null(), "uncontrolled settled?");
+        } else {
+            let t = m["settling_time_s"].as_f64().unwrap();
+            assert!(t < 2.0, "{key} settled only at {t} s");
+        }
+    }
+
+    let figure = std::fs::read_to_string(&svg).unwrap();
+    assert!(figure.starts_with("<svg") && figure.contains("Figure 6"), "not the figure");
+
+    // The run records hold every state, command and telemetry message.
+    let file = std::fs::File::open(records.join("ci-short-irl.rtgrun")).unwrap();
+    let reader = protocol::record::RecordReader::new(std::io::BufReader::new(file)).unwrap();
+    let mut counts = [0u32; 3];
+    let mut gaps = protocol::record::GapCounter::default();
+    for entry in reader {
+        match entry.unwrap().message().unwrap() {
+            protocol::Message::State(s) => {
+                counts[0] += 1;
+                gaps.observe(s.seq);
+            }
+            protocol::Message::Command(_) => counts[1] += 1,
+            protocol::Message::ControllerTelemetry(_) => counts[2] += 1,
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(counts, [601, 600, 600]);
+    assert_eq!(gaps.missing, 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_input_is_refused_with_a_clear_message() {
+    for (args, expected) in [
+        (vec!["--controller", "pid"], "--controller pid: unknown; choose one of none, lqr"),
+        (vec!["--set", "plant.mass_kg=-1"], "plant.mass_kg: must be a positive number"),
+        (vec!["--set", "simulation.physics_step_s=0.003"], "does not divide the sample period"),
+        (vec!["--set", "controller.law=pid"], "controller.law: unknown variant `pid`"),
+        (vec!["--plot", "/tmp/figure.gif"], "must end in .png or .svg"),
+    ] {
+        let out = experiment()
+            .args(["--scenario", &scenario("ci-short")])
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
+    }
+}
