@@ -270,10 +270,13 @@ impl ControllerConfig {
                 ),
             ));
         }
-        if !(irl.max_condition > 0.0) {
+        if irl.max_condition.is_nan() || irl.max_condition <= 0.0 {
             return Err(ConfigError::new(
                 "controller.irl.max_condition",
-                format!("must be positive (inf disables the guard), got {}", irl.max_condition),
+                format!(
+                    "must be positive (inf disables the guard), got {}",
+                    irl.max_condition
+                ),
             ));
         }
         protocol::sections::require_non_negative(

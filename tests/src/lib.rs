@@ -13,3 +13,4 @@ pub mod experiment;
 pub mod metrics;
 pub mod plot;
 pub mod scenario;
+pub mod sweep;

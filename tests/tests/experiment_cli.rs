@@ -33,13 +33,21 @@ fn table_json_figure_and_records_on_ci_short() {
         .arg(&records)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let table = String::from_utf8(out.stdout).unwrap();
     for key in ["none", "lqr", "adaptive", "irl", "irl_pi"] {
-        assert!(table.lines().any(|l| l.starts_with(key)), "{key} missing from\n{table}");
+        assert!(
+            table.lines().any(|l| l.starts_with(key)),
+            "{key} missing from\n{table}"
+        );
     }
 
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(doc["scenario"], "ci-short");
     assert_eq!(doc["initial_twist_deg"], 2.5);
     let bound = doc["time_optimal_bound_s"].as_f64().unwrap();
@@ -47,12 +55,19 @@ fn table_json_figure_and_records_on_ci_short() {
     for key in ["none", "lqr", "adaptive", "irl", "irl_pi"] {
         let m = &doc["controllers"][key];
         for field in [
-            "max_abs_phi_deg", "overshoot_deg", "settle_band_deg", "max_abs_u_m", "iae_deg_s",
+            "max_abs_phi_deg",
+            "overshoot_deg",
+            "settle_band_deg",
+            "max_abs_u_m",
+            "iae_deg_s",
             "step_time_ns_median",
         ] {
             assert!(m[field].is_number(), "{key}.{field} in {m}");
         }
-        assert!(m["max_abs_u_m"].as_f64().unwrap() <= 0.4 + 1e-12, "{key} exceeded the limit");
+        assert!(
+            m["max_abs_u_m"].as_f64().unwrap() <= 0.4 + 1e-12,
+            "{key} exceeded the limit"
+        );
         if key == "none" {
             assert!(m["settling_time_s"].is_null(), "uncontrolled settled?");
         } else {
@@ -62,7 +77,10 @@ fn table_json_figure_and_records_on_ci_short() {
     }
 
     let figure = std::fs::read_to_string(&svg).unwrap();
-    assert!(figure.starts_with("<svg") && figure.contains("Figure 6"), "not the figure");
+    assert!(
+        figure.starts_with("<svg") && figure.contains("Figure 6"),
+        "not the figure"
+    );
 
     // The run records hold every state, command and telemetry message.
     let file = std::fs::File::open(records.join("ci-short-irl.rtgrun")).unwrap();
@@ -88,11 +106,26 @@ fn table_json_figure_and_records_on_ci_short() {
 #[test]
 fn bad_input_is_refused_with_a_clear_message() {
     for (args, expected) in [
-        (vec!["--controller", "pid"], "--controller pid: unknown; choose one of none, lqr"),
-        (vec!["--set", "plant.mass_kg=-1"], "plant.mass_kg: must be a positive number"),
-        (vec!["--set", "simulation.physics_step_s=0.003"], "does not divide the sample period"),
-        (vec!["--set", "controller.law=pid"], "controller.law: unknown variant `pid`"),
-        (vec!["--plot", "/tmp/figure.gif"], "must end in .png or .svg"),
+        (
+            vec!["--controller", "pid"],
+            "--controller pid: unknown; choose one of none, lqr",
+        ),
+        (
+            vec!["--set", "plant.mass_kg=-1"],
+            "plant.mass_kg: must be a positive number",
+        ),
+        (
+            vec!["--set", "simulation.physics_step_s=0.003"],
+            "does not divide the sample period",
+        ),
+        (
+            vec!["--set", "controller.law=pid"],
+            "controller.law: unknown variant `pid`",
+        ),
+        (
+            vec!["--plot", "/tmp/figure.gif"],
+            "must end in .png or .svg",
+        ),
     ] {
         let out = experiment()
             .args(["--scenario", &scenario("ci-short")])

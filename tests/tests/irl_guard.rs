@@ -11,7 +11,10 @@ use bench::scenario::Scenario;
 use controller::LawName;
 
 fn paper_digital(overrides: &[&str]) -> Scenario {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-digital.toml");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper-digital.toml"
+    );
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     Scenario::load(std::path::Path::new(path), &overrides).unwrap()
 }
@@ -22,7 +25,13 @@ fn worst_drift(r: &Run) -> f64 {
     let p0 = r.points[0].law.lyapunov_p;
     r.points
         .iter()
-        .flat_map(|p| p.law.lyapunov_p.iter().zip(p0).map(|(v, v0)| (v / v0).abs()))
+        .flat_map(|p| {
+            p.law
+                .lyapunov_p
+                .iter()
+                .zip(p0)
+                .map(|(v, v0)| (v / v0).abs())
+        })
         .map(|ratio| if ratio < 1.0 { 1.0 / ratio } else { ratio })
         .fold(1.0, f64::max)
 }
@@ -35,10 +44,16 @@ fn guarded_p_stays_bounded_over_the_whole_paper_scenario() {
     assert!(last.irl_updates_rejected > 10, "the guards refused nothing");
     let drift = worst_drift(&guarded);
     assert!(drift < 3.0, "guarded P drifted by a factor {drift}");
-    assert!(guarded.points.iter().all(|p| p.law.lyapunov_p.iter().all(|v| v.is_finite())));
+    assert!(guarded
+        .points
+        .iter()
+        .all(|p| p.law.lyapunov_p.iter().all(|v| v.is_finite())));
 
     let unguarded = run::<std::io::Sink>(
-        &paper_digital(&["controller.irl.min_excitation=0", "controller.irl.max_condition=inf"]),
+        &paper_digital(&[
+            "controller.irl.min_excitation=0",
+            "controller.irl.max_condition=inf",
+        ]),
         LawName::Irl,
         || {},
         None,

@@ -1,0 +1,14 @@
+//! The short version of the sweep over the open choices (the full one is
+//! `rtg-sweep`, see docs/reproduction.md): it runs, and every grid point
+//! produces both laws' results.
+
+#[test]
+fn short_sweep_runs_every_grid_point() {
+    let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/ci-short.toml"));
+    let factors = bench::sweep::factors(true);
+    let points = bench::sweep::sweep(path, &[], &factors, || {}).unwrap();
+    assert_eq!(points.len(), 4);
+    assert!(points.iter().all(|p| p.adaptive_s.is_some() && p.irl_s.is_some()));
+    let report = bench::sweep::report("ci-short", &factors, &points);
+    assert!(report.contains("| all | all |"), "{report}");
+}
