@@ -185,7 +185,7 @@ pub fn report(title: &str, factors: &[Factor], points: &[Point]) -> String {
         points.len()
     );
     out += "| factor | level | IRL wins | ties | IRL loses | IRL mean/s | classical mean/s |\n|---|---|---|---|---|---|---|\n";
-    out += &format!("| all | all | {} |\n", share(&all).replace(" | ", " | "));
+    out += &format!("| all | all | {} |\n", share(&all));
     for (fi, f) in factors.iter().enumerate() {
         for (li, (label, _)) in f.levels.iter().enumerate() {
             let pts: Vec<&Point> = points.iter().filter(|p| p.levels[fi] == li).collect();
