@@ -53,9 +53,8 @@ pub fn factors(short: bool) -> Vec<Factor> {
             .map(|(l, o)| (l.to_string(), o.iter().map(|s| s.to_string()).collect()))
             .collect(),
     };
-    // Q scaled on both states around Bryson's rule (the Bryson values depend
-    // on omega_m, so they are given as factors through q_diag below only in
-    // relative form: the sweep sets them explicitly per scenario).
+    // The levels are absolute values for the paper-digital design (phi_d =
+    // 2.5 deg, u_max = 0.4 m, l_0 = 20 m), whose rule values they bracket.
     let mut all = vec![
         f(
             "reference bandwidth omega_m",
@@ -64,16 +63,16 @@ pub fn factors(short: bool) -> Vec<Factor> {
                     "0.5 x rule",
                     &["controller.reference_bandwidth_rad_s=0.7371"],
                 ),
-                ("rule (1.474 rad/s)", &[]),
-                ("2 x rule", &["controller.reference_bandwidth_rad_s=2.948"]),
+                ("rule (1.469 rad/s)", &[]),
+                ("2 x rule", &["controller.reference_bandwidth_rad_s=2.9388"]),
             ],
         ),
         f(
-            "Q (Bryson = diag(525, 242))",
+            "Q (Bryson = diag(525, 243))",
             &[
-                ("Bryson / 10", &["controller.q_diag=[52.5, 24.2]"]),
+                ("Bryson / 10", &["controller.q_diag=[52.52, 24.33]"]),
                 ("Bryson (rule)", &[]),
-                ("Bryson x 10", &["controller.q_diag=[5250.0, 2420.0]"]),
+                ("Bryson x 10", &["controller.q_diag=[5252.5, 2432.7]"]),
             ],
         ),
         f(
