@@ -14,7 +14,8 @@
 //! The air damping: eq. 3 writes the moment as k_c a phi' / 3, eq. 16-17 and
 //! the state-space model eq. 21 use k_c a / 2. We use a / 2, as in the model
 //! the controllers are designed on; with k_c = 0.01 either is negligible
-//! beside J_z (a damping ratio below 1e-7 either way).
+//! beside J_z (a damping time constant J_z / (k_c a / 2) of 8e6 s on the
+//! paper's crane).
 
 use crate::config::{ModelKind, PlantConfig};
 use crate::suspension::{RopeGeometryError, Suspension};

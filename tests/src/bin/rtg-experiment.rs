@@ -102,7 +102,22 @@ fn main() -> anyhow::Result<()> {
     if let Some(path) = &args.json {
         let controllers: serde_json::Map<String, serde_json::Value> = runs
             .iter()
-            .map(|r| Ok((r.law.key().to_owned(), serde_json::to_value(r.metrics)?)))
+            .map(|r| {
+                let mut value = serde_json::to_value(r.metrics)?;
+                if let (Some(obj), Some(last)) = (value.as_object_mut(), r.points.last()) {
+                    let s = last.law;
+                    obj.insert(
+                        "final_law_state".into(),
+                        serde_json::json!({
+                            "feedback_gain_f": s.feedback_gain_f,
+                            "lyapunov_p": s.lyapunov_p,
+                            "irl_updates_accepted": s.irl_updates_accepted,
+                            "irl_updates_rejected": s.irl_updates_rejected,
+                        }),
+                    );
+                }
+                Ok((r.law.key().to_owned(), value))
+            })
             .collect::<Result<_, serde_json::Error>>()?;
         let doc = serde_json::json!({
             "scenario": scenario.name,
