@@ -4,11 +4,16 @@
 
 #[test]
 fn short_sweep_runs_every_grid_point() {
-    let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/ci-short.toml"));
+    let path = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/ci-short.toml"
+    ));
     let factors = bench::sweep::factors(true);
     let points = bench::sweep::sweep(path, &[], &factors, || {}).unwrap();
     assert_eq!(points.len(), 4);
-    assert!(points.iter().all(|p| p.adaptive_s.is_some() && p.irl_s.is_some()));
+    assert!(points
+        .iter()
+        .all(|p| p.adaptive_s.is_some() && p.irl_s.is_some()));
     let report = bench::sweep::report("ci-short", &factors, &points);
     assert!(report.contains("| all | all |"), "{report}");
 }

@@ -18,7 +18,7 @@ use nalgebra::Matrix2;
 use protocol::LawKind;
 
 use super::mrac::Mrac;
-use super::policy_evaluation::{Evaluation, Guards, PolicyEvaluator};
+use super::policy_evaluation::{Evaluation, PolicyEvaluator};
 use super::{followed_policy, ControlLaw, LawInput, LawOutput, LawState};
 use crate::config::ControllerConfig;
 use crate::design::Design;
@@ -43,15 +43,7 @@ impl IrlAdaptive {
                 config.adaptation_gain_g,
                 config.reference_start,
             ),
-            evaluator: PolicyEvaluator::new(
-                design.state_scale,
-                design.irl_interval_samples,
-                config.irl.intervals,
-                Guards {
-                    min_excitation: config.irl.min_excitation,
-                    max_condition: config.irl.max_condition,
-                },
-            ),
+            evaluator: PolicyEvaluator::for_twist(design, config),
             q: design.q,
             last_cost: None,
             last_output: None,

@@ -18,7 +18,7 @@ use nalgebra::Matrix2;
 use protocol::LawKind;
 
 use super::irl::state_cost;
-use super::policy_evaluation::{Evaluation, Guards, PolicyEvaluator};
+use super::policy_evaluation::{Evaluation, PolicyEvaluator};
 use super::{followed_policy, saturate, upper, ControlLaw, LawInput, LawOutput, LawState};
 use crate::config::ControllerConfig;
 use crate::design::{Design, TwistModel};
@@ -47,15 +47,7 @@ impl IrlPolicyIteration {
             limit_m: design.skew_limit_m,
             k: design.f_0,
             p: design.lyapunov_p,
-            evaluator: PolicyEvaluator::new(
-                design.state_scale,
-                design.irl_interval_samples,
-                config.irl.intervals,
-                Guards {
-                    min_excitation: config.irl.min_excitation,
-                    max_condition: config.irl.max_condition,
-                },
-            ),
+            evaluator: PolicyEvaluator::for_twist(design, config),
             last: None,
             last_output: None,
         }

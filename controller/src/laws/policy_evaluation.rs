@@ -38,6 +38,25 @@ use nalgebra::allocator::Allocator;
 use nalgebra::{Const, DefaultAllocator, DimDiff, DimSub, SMatrix, SVector, U1};
 use protocol::IrlOutcome;
 
+impl PolicyEvaluator<2, 3> {
+    /// The evaluator of the twist laws: intervals, batch size and guards from
+    /// `[controller.irl]`, state scaled by the design's (phi_d, omega_m phi_d).
+    pub fn for_twist(
+        design: &crate::design::Design,
+        config: &crate::config::ControllerConfig,
+    ) -> Self {
+        PolicyEvaluator::new(
+            design.state_scale,
+            design.irl_interval_samples,
+            config.irl.intervals,
+            Guards {
+                min_excitation: config.irl.min_excitation,
+                max_condition: config.irl.max_condition,
+            },
+        )
+    }
+}
+
 /// What one observation produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Evaluation<const N: usize> {
