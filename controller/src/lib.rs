@@ -18,6 +18,7 @@ pub mod crane;
 pub mod design;
 pub mod laws;
 pub mod linalg;
+pub mod service;
 
 pub use config::{ControllerConfig, LawName, NominalModel};
 pub use crane::{CraneController, SampleRejection, Step};

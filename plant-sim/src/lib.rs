@@ -27,6 +27,7 @@ pub mod edge;
 pub mod encoder;
 pub mod model;
 pub mod profile;
+pub mod service;
 pub mod sim;
 pub mod simulate;
 pub mod suspension;

@@ -20,6 +20,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run a scenario as a Zenoh service in lockstep with a controller.
+    Serve(plant_sim::service::ServeArgs),
     /// Run a scenario on the plant alone and write its trajectory.
     Simulate {
         /// Scenario file (TOML).
@@ -41,6 +43,10 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Serve(args) => {
+            let summary = plant_sim::service::serve(&args)?;
+            println!("{}", serde_json::to_string(&summary)?);
+        }
         Command::Simulate {
             scenario,
             csv,
@@ -69,4 +75,13 @@ fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn flags_are_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
 }

@@ -18,7 +18,11 @@
 //!    control periods latches a [`FaultCode::CommandTimeout`] and ramps the
 //!    setpoint to zero skew (the safe state). Controller silence alone is not
 //!    a drive fault: the first accepted command afterwards clears it, and the
-//!    ramp carries the trolley bumplessly to the new setpoint.
+//!    ramp carries the trolley bumplessly to the new setpoint. A stream that
+//!    returns after a trip is a new stream (typically a restarted controller,
+//!    whose command numbers start again), so rule 2 compares against the new
+//!    stream only: sequence tracking restarts at the first command accepted
+//!    after the trip. Rules 1 and 3-5 still apply to it.
 //!
 //! [`FaultCode::CommandTimeout`]: crate::FaultCode::CommandTimeout
 
@@ -156,7 +160,7 @@ impl CommandGate {
                 got: cmd.crane_id,
             });
         }
-        if let Some(last) = self.last_seq {
+        if let (Some(last), false) = (self.last_seq, self.timed_out) {
             if cmd.seq <= last {
                 return Err(Rejection::OutOfOrder { last, got: cmd.seq });
             }
@@ -366,12 +370,18 @@ mod tests {
             periods += 1;
         }
         assert_eq!(periods, 29);
-        // A fresh stream resumes, bumplessly through the ramp.
-        let a = g.offer(&cmd(100, 100, -0.2), 100).unwrap();
+        // A fresh stream resumes, bumplessly through the ramp, even with
+        // command numbers that start again (a restarted controller).
+        let a = g.offer(&cmd(0, 100, -0.2), 100).unwrap();
         assert!(a.resumed);
         let t = g.tick(DT);
         assert!((t.applied_m + 0.01).abs() < 1e-12);
         assert!(!g.timed_out());
+        // Within the new stream, order is enforced again.
+        assert_eq!(
+            g.offer(&cmd(0, 101, -0.2), 101),
+            Err(Rejection::OutOfOrder { last: 0, got: 0 })
+        );
     }
 
     #[test]

@@ -37,3 +37,32 @@ pub mod wire;
 
 pub use messages::*;
 pub use wire::{decode, encode, DecodeError, WireMessage};
+
+/// A stable 64-bit hash of a service's effective configuration (FNV-1a over
+/// its bytes), reported in health events so that a monitor can tell two
+/// differently configured services apart. Stable across builds and
+/// platforms, unlike std's `DefaultHasher`.
+pub fn config_hash(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Wall-clock time, nanoseconds since the Unix epoch (0 if the clock is
+/// before 1970). For timestamps on messages only: no law or model reads it.
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn config_hash_is_fnv1a() {
+        // FNV-1a 64 test vectors (Fowler, Noll, Vo).
+        assert_eq!(super::config_hash(b""), 0xcbf29ce484222325);
+        assert_eq!(super::config_hash(b"a"), 0xaf63dc4c8601ec8c);
+        assert_eq!(super::config_hash(b"foobar"), 0x85944171f73967e8);
+    }
+}

@@ -1,0 +1,284 @@
+//! `rtg-controller`: the control laws as a Zenoh service, for one crane or
+//! many (each with its own law state).
+//!
+//! Thread layout, per crane:
+//! - Zenoh's receive thread runs the state callback, which only puts the
+//!   payload into a [`LatestSlot`] (newest sample wins; an overwritten one is
+//!   counted, never queued: a stale state is of no use to a controller);
+//! - the crane's control thread waits on the slot, decodes, checks the
+//!   sample ([`CraneController`]), runs the law, publishes the command at
+//!   once, and only then builds and publishes telemetry. Refusals are
+//!   counted in atomics; nothing on this path logs or blocks on I/O other
+//!   than the command's own put.
+//!
+//! On restart the controller starts from its configured initial gains, not
+//! from its last telemetry: a restart is usually the answer to something
+//! having gone wrong, and the adapted gains of the run that went wrong are
+//! the last thing to trust; the configured F(0) is the reviewed design. The
+//! plant edge's ramp makes the change bumpless at the actuator.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context};
+use net::zenoh::sample::SampleKind;
+use net::zenoh::Wait;
+use net::{Flow, LatestSlot, ZenohArgs};
+use protocol::{decode, encode, keys, CraneId, StateSample};
+use serde::Serialize;
+
+use crate::config::{ControllerConfig, LawName};
+use crate::crane::CraneController;
+
+/// `rtg-controller` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ControllerArgs {
+    /// A file with the `[controller]` section (a deployment config, or a
+    /// scenario file: the other sections are left to their owners).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The cranes to serve (repeatable).
+    #[arg(long = "crane", required = true)]
+    pub cranes: Vec<CraneId>,
+    /// Run this law instead of the file's: none, lqr, adaptive, irl, irl_pi.
+    #[arg(long)]
+    pub law: Option<String>,
+    /// Publish telemetry every this many samples.
+    #[arg(long, default_value_t = 10)]
+    pub telemetry_every: u64,
+    /// Exit once every served crane's plant has appeared and gone again
+    /// (its liveliness token), as at the end of a simulated run.
+    #[arg(long)]
+    pub until_plants_leave: bool,
+    /// Zenoh flags.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// What one crane's controller did, printed as a JSON line at exit.
+#[derive(Debug, Clone, Default, Serialize, PartialEq, Eq)]
+pub struct CraneSummary {
+    /// The crane.
+    pub crane_id: CraneId,
+    /// Samples the law ran on.
+    pub samples_used: u64,
+    /// Commands published.
+    pub commands_sent: u64,
+    /// Payloads on the state key that did not decode.
+    pub samples_malformed: u64,
+    /// Samples refused (wrong crane, out of order, invalid values).
+    pub samples_rejected: u64,
+    /// Samples overwritten by a newer one before the law took them.
+    pub samples_overwritten: u64,
+    /// Samples whose dt was not the nominal period.
+    pub period_mismatches: u64,
+}
+
+#[derive(Default)]
+struct Counters {
+    used: AtomicU64,
+    sent: AtomicU64,
+    malformed: AtomicU64,
+    rejected: AtomicU64,
+}
+
+/// Reads `[controller]` from a file, refusing unknown top-level sections.
+pub fn load_config(path: &std::path::Path, law: Option<&str>) -> anyhow::Result<ControllerConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| anyhow!("{}: not valid TOML: {e}", path.display()))?;
+    protocol::sections::check_sections(table.keys().map(String::as_str))
+        .with_context(|| format!("in {}", path.display()))?;
+    let mut config =
+        ControllerConfig::from_table(&table).with_context(|| format!("in {}", path.display()))?;
+    if let Some(key) = law {
+        config.law = LawName::from_key(key).ok_or_else(|| {
+            anyhow!(
+                "--law {key}: unknown; choose one of {}",
+                LawName::ALL.map(|l| l.key()).join(", ")
+            )
+        })?;
+    }
+    Ok(config)
+}
+
+/// Serves the cranes until stopped (Ctrl-C / SIGTERM) or, with
+/// `--until-plants-leave`, until their plants are gone.
+pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
+    let config = load_config(&args.config, args.law.as_deref())?;
+    let text = std::fs::read(&args.config)?;
+    let config_hash = protocol::config_hash(&text);
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second install (several runs in one process, as in tests) is
+        // refused by ctrlc; the first handler still sets its own flag, so
+        // only a standalone process relies on it.
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
+    }
+    let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
+    let mut workers = Vec::new();
+    let mut subscriptions = Vec::new();
+    let mut slots = Vec::new();
+    let plants_seen = Arc::new(Mutex::new(vec![(false, false); args.cranes.len()]));
+    for (index, &crane) in args.cranes.iter().enumerate() {
+        let slot = Arc::new(LatestSlot::<(Vec<u8>, u64)>::new());
+        let put = slot.clone();
+        subscriptions.push(
+            session
+                .declare_subscriber(keys::state(crane))
+                .callback(move |sample| {
+                    put.put((
+                        sample.payload().to_bytes().into_owned(),
+                        protocol::unix_now_ns(),
+                    ))
+                })
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {}: {e}", keys::state(crane)))?,
+        );
+        let seen = plants_seen.clone();
+        let stop_when_gone = stop.clone();
+        let until = args.until_plants_leave;
+        subscriptions.push(
+            session
+                .liveliness()
+                .declare_subscriber(keys::alive(crane, "plant-sim"))
+                .history(true)
+                .callback(move |sample| {
+                    let mut seen = seen.lock().unwrap_or_else(|e| e.into_inner());
+                    match sample.kind() {
+                        SampleKind::Put => seen[index].0 = true,
+                        SampleKind::Delete => seen[index].1 = true,
+                    }
+                    if until && seen.iter().all(|(came, went)| *came && *went) {
+                        stop_when_gone.store(true, Ordering::SeqCst);
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow!("watching the plant of crane {crane}: {e}"))?,
+        );
+        let token = session
+            .liveliness()
+            .declare_token(keys::alive(crane, "controller"))
+            .wait()
+            .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+        let command_pub = net::publisher(&session, keys::command(crane), Flow::Loop)?;
+        let telemetry_pub = net::publisher(&session, keys::telemetry(crane), Flow::Telemetry)?;
+        let controller = CraneController::new(crane, &config)
+            .with_context(|| format!("designing the law for crane {crane}"))?;
+        let counters = Arc::new(Counters::default());
+        let stop = stop.clone();
+        let worker_slot = slot.clone();
+        let every = args.telemetry_every.max(1);
+        let worker = std::thread::Builder::new()
+            .name(format!("crane-{crane}"))
+            .spawn(move || {
+                let _token = token;
+                control_loop(
+                    crane,
+                    controller,
+                    &worker_slot,
+                    &command_pub,
+                    &telemetry_pub,
+                    &counters,
+                    &stop,
+                    every,
+                )
+            })
+            .context("spawning a control thread")?;
+        workers.push((crane, worker, slot.clone()));
+        slots.push(slot);
+    }
+    tracing::info!(cranes = ?args.cranes, law = config.law.key(), config_hash, "controller running");
+    while !stop.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for s in &slots {
+        s.close();
+    }
+    let mut summaries = Vec::new();
+    for (crane, worker, slot) in workers {
+        let mut summary = worker
+            .join()
+            .map_err(|_| anyhow!("the control thread of crane {crane} panicked"))??;
+        summary.samples_overwritten = slot.stats().overwritten;
+        summaries.push(summary);
+    }
+    drop(subscriptions);
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the session: {e}"))?;
+    Ok(summaries)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn control_loop(
+    crane: CraneId,
+    mut controller: CraneController,
+    slot: &LatestSlot<(Vec<u8>, u64)>,
+    command_pub: &net::zenoh::pubsub::Publisher<'_>,
+    telemetry_pub: &net::zenoh::pubsub::Publisher<'_>,
+    counters: &Counters,
+    stop: &AtomicBool,
+    telemetry_every: u64,
+) -> anyhow::Result<CraneSummary> {
+    let mut ready = false;
+    while !stop.load(Ordering::SeqCst) {
+        let Some((bytes, received_unix_ns)) = slot.take_timeout(Duration::from_millis(100)) else {
+            continue;
+        };
+        let received = Instant::now();
+        let sample: StateSample = match decode(&bytes) {
+            Ok(s) => s,
+            Err(_) => {
+                counters.malformed.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+        };
+        if !ready {
+            // The plant's command subscriber must be known before the first
+            // command, or Zenoh drops it at the source.
+            net::wait_for_subscriber(command_pub, Duration::from_secs(5))
+                .with_context(|| format!("crane {crane}: no plant subscribes to commands"))?;
+            ready = true;
+        }
+        let started = Instant::now();
+        let step = match controller.on_sample(&sample, received_unix_ns) {
+            Ok(step) => step,
+            Err(_refused) => {
+                counters.rejected.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+        };
+        let step_ns = started.elapsed().as_nanos() as u32;
+        let mut command = step.command;
+        command.publish_unix_ns = protocol::unix_now_ns();
+        command_pub
+            .put(encode(&command))
+            .wait()
+            .map_err(|e| anyhow!("publishing the command: {e}"))?;
+        let residence_ns = received.elapsed().as_nanos() as u32;
+        let used = counters.used.fetch_add(1, Ordering::Relaxed) + 1;
+        counters.sent.fetch_add(1, Ordering::Relaxed);
+        if used % telemetry_every == 1 || telemetry_every == 1 {
+            let telemetry = controller.telemetry(protocol::unix_now_ns(), step_ns, residence_ns);
+            if let Err(e) = telemetry_pub.put(encode(&telemetry)).wait() {
+                tracing::warn!(crane, error = %e, "telemetry not published");
+            }
+        }
+    }
+    Ok(CraneSummary {
+        crane_id: crane,
+        samples_used: counters.used.load(Ordering::Relaxed),
+        commands_sent: counters.sent.load(Ordering::Relaxed),
+        samples_malformed: counters.malformed.load(Ordering::Relaxed),
+        samples_rejected: counters.rejected.load(Ordering::Relaxed),
+        samples_overwritten: 0,
+        period_mismatches: controller.period_mismatches(),
+    })
+}

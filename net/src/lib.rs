@@ -1,0 +1,19 @@
+//! The Zenoh layer every RTG service shares: how a session is configured
+//! from the common flags, the QoS of each kind of flow, and the
+//! latest-value subscription that keeps stale samples off the control path.
+//!
+//! Zenoh is the only transport: peers on loopback for a laptop, clients of a
+//! router on a crane. Nothing here knows about the messages beyond the key
+//! expressions of [`protocol::keys`]; payloads are protocol's envelopes.
+//!
+//! The API is synchronous (`zenoh::Wait`): the services run their loops on
+//! plain threads, which Zenoh's own runtime serves, so no service needs an
+//! async runtime of its own.
+
+mod latest;
+mod session;
+
+pub use latest::{LatestSlot, SlotStats};
+pub use session::{open, publisher, wait_for_subscriber, Flow, NetError, ZenohArgs};
+
+pub use zenoh;

@@ -1,0 +1,203 @@
+//! Session configuration and publishers.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::{Config, Session, Wait};
+
+/// Why the Zenoh layer failed.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    /// The Zenoh configuration is invalid (bad file, key or value).
+    #[error("zenoh configuration: {0}")]
+    Config(String),
+    /// Zenoh refused an operation (open, declare, put).
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// No subscriber matched within the timeout.
+    #[error("no subscriber on {key} within {timeout:?}")]
+    NoSubscriber {
+        /// The key published on.
+        key: String,
+        /// How long we waited.
+        timeout: Duration,
+    },
+}
+
+fn zerr(e: impl std::fmt::Display) -> NetError {
+    NetError::Zenoh(e.to_string())
+}
+
+/// The Zenoh flags every binary shares (after zenoh's examples' CommonArgs).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// A Zenoh configuration file (JSON5). Without one, an embedded default
+    /// is used: peer mode, multicast scouting off, only the endpoints below.
+    #[arg(long = "zenoh-config", id = "zenoh_config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Zenoh mode: peer, client or router.
+    #[arg(long, value_name = "MODE")]
+    pub mode: Option<String>,
+    /// Endpoints to connect to, e.g. tcp/127.0.0.1:7447 or
+    /// unixsock-stream//tmp/rtg.sock (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+}
+
+impl ZenohArgs {
+    /// Flags that make a peer listen on `endpoint`.
+    pub fn listening(endpoint: &str) -> Self {
+        ZenohArgs {
+            listen: vec![endpoint.to_owned()],
+            ..Default::default()
+        }
+    }
+
+    /// Flags that make a peer connect to `endpoint`.
+    pub fn connecting(endpoint: &str) -> Self {
+        ZenohArgs {
+            connect: vec![endpoint.to_owned()],
+            ..Default::default()
+        }
+    }
+
+    /// The flags as command-line arguments (to pass to a child process).
+    pub fn to_args(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(c) = &self.config {
+            out.extend(["--zenoh-config".to_owned(), c.display().to_string()]);
+        }
+        if let Some(m) = &self.mode {
+            out.extend(["--mode".to_owned(), m.clone()]);
+        }
+        for e in &self.connect {
+            out.extend(["--connect".to_owned(), e.clone()]);
+        }
+        for e in &self.listen {
+            out.extend(["--listen".to_owned(), e.clone()]);
+        }
+        out
+    }
+
+    /// The Zenoh configuration these flags describe.
+    ///
+    /// The embedded default is a peer that does not scout (multicast
+    /// scouting would let parallel tests, or two cranes' services on one
+    /// network, find each other by accident), does not gossip, and listens
+    /// and connects only where it is told: an explicit topology, on loopback
+    /// out of the box. Flags override the file.
+    pub fn to_config(&self) -> Result<Config, NetError> {
+        let cfg_err = |e: Box<dyn std::error::Error + Send + Sync>| NetError::Config(e.to_string());
+        let mut config = match &self.config {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| NetError::Config(format!("{}: {e}", path.display())))?,
+            None => {
+                let mut c = Config::default();
+                c.insert_json5("mode", r#""peer""#).map_err(cfg_err)?;
+                c.insert_json5("scouting/multicast/enabled", "false")
+                    .map_err(cfg_err)?;
+                c.insert_json5("scouting/gossip/enabled", "false")
+                    .map_err(cfg_err)?;
+                c.insert_json5("listen/endpoints", "[]").map_err(cfg_err)?;
+                c
+            }
+        };
+        if let Some(mode) = &self.mode {
+            config
+                .insert_json5("mode", &format!("{mode:?}"))
+                .map_err(|e| NetError::Config(format!("--mode {mode}: {e}")))?;
+        }
+        let list = |v: &[String]| {
+            format!(
+                "[{}]",
+                v.iter()
+                    .map(|e| format!("{e:?}"))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            )
+        };
+        if !self.connect.is_empty() {
+            config
+                .insert_json5("connect/endpoints", &list(&self.connect))
+                .map_err(|e| NetError::Config(format!("--connect: {e}")))?;
+        }
+        if !self.listen.is_empty() {
+            config
+                .insert_json5("listen/endpoints", &list(&self.listen))
+                .map_err(|e| NetError::Config(format!("--listen: {e}")))?;
+        }
+        Ok(config)
+    }
+}
+
+/// Opens a session from the flags.
+pub fn open(args: &ZenohArgs) -> Result<Session, NetError> {
+    zenoh::open(args.to_config()?).wait().map_err(zerr)
+}
+
+/// The kinds of flow, each with its QoS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// State samples and commands: the control loop itself. Express (no
+    /// batching: a sample leaves at once), RealTime priority (measured on
+    /// this kind of machine under a background stream: p99 91 us against
+    /// 1146 us at the default priority), congestion control Drop (Block can
+    /// stall a publisher and, after its timeout, close the session; a lost
+    /// sample is better than a late one, and sequence numbers detect it).
+    Loop,
+    /// Telemetry for monitors: a lower priority than the loop, so that a
+    /// burst cannot delay it; batched; Drop.
+    Telemetry,
+    /// Health and fault events: rare, and each one matters, so above
+    /// telemetry, express, still Drop (a stalled monitor must not stall a
+    /// plant edge).
+    Event,
+}
+
+/// Declares a publisher with the flow's QoS.
+pub fn publisher(
+    session: &Session,
+    key: String,
+    flow: Flow,
+) -> Result<Publisher<'static>, NetError> {
+    let (priority, express) = match flow {
+        Flow::Loop => (Priority::RealTime, true),
+        Flow::Telemetry => (Priority::DataLow, false),
+        Flow::Event => (Priority::InteractiveHigh, true),
+    };
+    session
+        .declare_publisher(key)
+        .priority(priority)
+        .express(express)
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(zerr)
+}
+
+/// Blocks until `publisher` has at least one matching subscriber: the
+/// explicit readiness signal of a peer (never a sleep).
+pub fn wait_for_subscriber(publisher: &Publisher<'_>, timeout: Duration) -> Result<(), NetError> {
+    let listener = publisher.matching_listener().wait().map_err(zerr)?;
+    if publisher.matching_status().wait().map_err(zerr)?.matching() {
+        return Ok(());
+    }
+    let deadline = Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match listener.recv_timeout(left).map_err(zerr)? {
+            Some(status) if status.matching() => return Ok(()),
+            Some(_) => {}
+            None => {
+                return Err(NetError::NoSubscriber {
+                    key: publisher.key_expr().to_string(),
+                    timeout,
+                })
+            }
+        }
+    }
+}
