@@ -2,10 +2,12 @@
 //! many (each with its own law state).
 //!
 //! Thread layout, per crane:
-//! - Zenoh's receive thread runs the state callback, which only puts the
-//!   payload into a [`LatestSlot`] (newest sample wins; an overwritten one is
-//!   counted, never queued: a stale state is of no use to a controller);
-//! - the crane's control thread waits on the slot, decodes, checks the
+//! - Zenoh's receive thread runs the state callback, which decodes the
+//!   payload (malformed ones are counted and dropped there, so garbage can
+//!   never displace a real sample) and puts it into a [`LatestSlot`] (newest
+//!   sample wins; an overwritten one is counted, never queued: a stale state
+//!   is of no use to a controller);
+//! - the crane's control thread waits on the slot, checks the
 //!   sample ([`CraneController`]), runs the law, publishes the command at
 //!   once, and only then builds and publishes telemetry. Refusals are
 //!   counted in atomics; nothing on this path logs or blocks on I/O other
@@ -23,11 +25,14 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
+use net::zenoh::pubsub::Publisher;
 use net::zenoh::sample::SampleKind;
 use net::zenoh::Wait;
 use net::{Flow, LatestSlot, ZenohArgs};
+use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{decode, encode, keys, CraneId, StateSample};
 use serde::Serialize;
+use std::sync::mpsc::{channel, Sender};
 
 use crate::config::{ControllerConfig, LawName};
 use crate::crane::CraneController;
@@ -48,6 +53,10 @@ pub struct ControllerArgs {
     /// Publish telemetry every this many samples.
     #[arg(long, default_value_t = 10)]
     pub telemetry_every: u64,
+    /// Record every command and telemetry message into DIR/crane-<id>.rtgrun
+    /// (written by a recorder thread, off the control path).
+    #[arg(long, value_name = "DIR")]
+    pub record_dir: Option<PathBuf>,
     /// Exit once every served crane's plant has appeared and gone again
     /// (its liveliness token), as at the end of a simulated run.
     #[arg(long)]
@@ -58,7 +67,7 @@ pub struct ControllerArgs {
 }
 
 /// What one crane's controller did, printed as a JSON line at exit.
-#[derive(Debug, Clone, Default, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq, Eq)]
 pub struct CraneSummary {
     /// The crane.
     pub crane_id: CraneId,
@@ -126,16 +135,36 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let mut slots = Vec::new();
     let plants_seen = Arc::new(Mutex::new(vec![(false, false); args.cranes.len()]));
     for (index, &crane) in args.cranes.iter().enumerate() {
-        let slot = Arc::new(LatestSlot::<(Vec<u8>, u64)>::new());
+        let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
         let put = slot.clone();
+        let counters = Arc::new(Counters::default());
+        let filtered = counters.clone();
+        // The newest seq taken, plus one (0: none yet).
+        let newest = AtomicU64::new(0);
         subscriptions.push(
             session
                 .declare_subscriber(keys::state(crane))
                 .callback(move |sample| {
-                    put.put((
-                        sample.payload().to_bytes().into_owned(),
-                        protocol::unix_now_ns(),
-                    ))
+                    // Decoding here (about 50 ns) keeps garbage out of the
+                    // slot: a malformed payload never displaces a real sample.
+                    let received = protocol::unix_now_ns();
+                    // Samples for another crane, or not newer than the newest
+                    // one seen, are refused here for the same reason.
+                    match decode::<StateSample>(&sample.payload().to_bytes()) {
+                        Ok(state)
+                            if state.crane_id == crane
+                                && state.seq.saturating_add(1) > newest.load(Ordering::Relaxed) =>
+                        {
+                            newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
+                            put.put((state, received))
+                        }
+                        Ok(_) => {
+                            filtered.rejected.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(_) => {
+                            filtered.malformed.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
                 })
                 .wait()
                 .map_err(|e| anyhow!("subscribing to {}: {e}", keys::state(crane)))?,
@@ -170,7 +199,13 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         let telemetry_pub = net::publisher(&session, keys::telemetry(crane), Flow::Telemetry)?;
         let controller = CraneController::new(crane, &config)
             .with_context(|| format!("designing the law for crane {crane}"))?;
-        let counters = Arc::new(Counters::default());
+        let (recorder, recorder_thread) = match &args.record_dir {
+            Some(dir) => {
+                let (tx, thread) = spawn_recorder(dir, crane, &config)?;
+                (Some(tx), Some(thread))
+            }
+            None => (None, None),
+        };
         let stop = stop.clone();
         let worker_slot = slot.clone();
         let every = args.telemetry_every.max(1);
@@ -178,19 +213,16 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
             .name(format!("crane-{crane}"))
             .spawn(move || {
                 let _token = token;
-                control_loop(
-                    crane,
-                    controller,
-                    &worker_slot,
-                    &command_pub,
-                    &telemetry_pub,
-                    &counters,
-                    &stop,
-                    every,
-                )
+                let outputs = Outputs {
+                    command: &command_pub,
+                    telemetry: &telemetry_pub,
+                    recorder,
+                    telemetry_every: every,
+                };
+                control_loop(crane, controller, &worker_slot, &outputs, &counters, &stop)
             })
             .context("spawning a control thread")?;
-        workers.push((crane, worker, slot.clone()));
+        workers.push((crane, worker, slot.clone(), recorder_thread));
         slots.push(slot);
     }
     tracing::info!(cranes = ?args.cranes, law = config.law.key(), config_hash, "controller running");
@@ -201,12 +233,16 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         s.close();
     }
     let mut summaries = Vec::new();
-    for (crane, worker, slot) in workers {
+    for (crane, worker, slot, recorder) in workers {
         let mut summary = worker
             .join()
             .map_err(|_| anyhow!("the control thread of crane {crane} panicked"))??;
         summary.samples_overwritten = slot.stats().overwritten;
         summaries.push(summary);
+        if let Some(r) = recorder {
+            r.join()
+                .map_err(|_| anyhow!("the recorder of crane {crane} panicked"))??;
+        }
     }
     drop(subscriptions);
     session
@@ -216,34 +252,70 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     Ok(summaries)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Where a control thread's results go.
+struct Outputs<'a> {
+    command: &'a Publisher<'static>,
+    telemetry: &'a Publisher<'static>,
+    recorder: Option<RecorderInput>,
+    telemetry_every: u64,
+}
+
+type RecorderThread = std::thread::JoinHandle<anyhow::Result<()>>;
+
+/// What the control thread sends its recorder: receive time and payload.
+type RecorderInput = Sender<(u64, Vec<u8>)>;
+
+/// A thread that writes what it is sent into DIR/crane-<id>.rtgrun, so
+/// that file I/O never sits on the control path.
+fn spawn_recorder(
+    dir: &std::path::Path,
+    crane: CraneId,
+    config: &ControllerConfig,
+) -> anyhow::Result<(RecorderInput, RecorderThread)> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(format!("crane-{crane}.rtgrun"));
+    let file =
+        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+    let header = RunHeader {
+        writer: format!("rtg-controller {}", env!("CARGO_PKG_VERSION")),
+        scenario: String::new(),
+        started_unix_ns: protocol::unix_now_ns(),
+        clock: RecordClock::UnixWall,
+        note: format!("crane {crane}, law {}", config.law.key()),
+    };
+    let mut writer = RecordWriter::new(std::io::BufWriter::new(file), &header)?;
+    let (tx, rx) = channel::<(u64, Vec<u8>)>();
+    let thread = std::thread::Builder::new()
+        .name(format!("record-{crane}"))
+        .spawn(move || {
+            for (time, bytes) in rx {
+                writer.append(time, &bytes)?;
+            }
+            writer.finish()?;
+            Ok(())
+        })
+        .context("spawning the recorder")?;
+    Ok((tx, thread))
+}
+
 fn control_loop(
     crane: CraneId,
     mut controller: CraneController,
-    slot: &LatestSlot<(Vec<u8>, u64)>,
-    command_pub: &net::zenoh::pubsub::Publisher<'_>,
-    telemetry_pub: &net::zenoh::pubsub::Publisher<'_>,
+    slot: &LatestSlot<(StateSample, u64)>,
+    out: &Outputs<'_>,
     counters: &Counters,
     stop: &AtomicBool,
-    telemetry_every: u64,
 ) -> anyhow::Result<CraneSummary> {
     let mut ready = false;
     while !stop.load(Ordering::SeqCst) {
-        let Some((bytes, received_unix_ns)) = slot.take_timeout(Duration::from_millis(100)) else {
+        let Some((sample, received_unix_ns)) = slot.take_timeout(Duration::from_millis(100)) else {
             continue;
         };
         let received = Instant::now();
-        let sample: StateSample = match decode(&bytes) {
-            Ok(s) => s,
-            Err(_) => {
-                counters.malformed.fetch_add(1, Ordering::Relaxed);
-                continue;
-            }
-        };
         if !ready {
             // The plant's command subscriber must be known before the first
             // command, or Zenoh drops it at the source.
-            net::wait_for_subscriber(command_pub, Duration::from_secs(5))
+            net::wait_for_subscriber(out.command, Duration::from_secs(5))
                 .with_context(|| format!("crane {crane}: no plant subscribes to commands"))?;
             ready = true;
         }
@@ -258,17 +330,27 @@ fn control_loop(
         let step_ns = started.elapsed().as_nanos() as u32;
         let mut command = step.command;
         command.publish_unix_ns = protocol::unix_now_ns();
-        command_pub
-            .put(encode(&command))
+        let command_bytes = encode(&command);
+        out.command
+            .put(command_bytes.clone())
             .wait()
             .map_err(|e| anyhow!("publishing the command: {e}"))?;
+        // Everything below happens after the command has left.
         let residence_ns = received.elapsed().as_nanos() as u32;
         let used = counters.used.fetch_add(1, Ordering::Relaxed) + 1;
         counters.sent.fetch_add(1, Ordering::Relaxed);
-        if used % telemetry_every == 1 || telemetry_every == 1 {
+        if let Some(r) = &out.recorder {
+            // A closed recorder (its thread failed) surfaces at join.
+            let _ = r.send((command.publish_unix_ns, command_bytes));
+        }
+        if (used - 1) % out.telemetry_every == 0 {
             let telemetry = controller.telemetry(protocol::unix_now_ns(), step_ns, residence_ns);
-            if let Err(e) = telemetry_pub.put(encode(&telemetry)).wait() {
+            let bytes = encode(&telemetry);
+            if let Err(e) = out.telemetry.put(bytes.clone()).wait() {
                 tracing::warn!(crane, error = %e, "telemetry not published");
+            }
+            if let Some(r) = &out.recorder {
+                let _ = r.send((telemetry.publish_unix_ns, bytes));
             }
         }
     }

@@ -14,6 +14,8 @@ mod latest;
 mod session;
 
 pub use latest::{LatestSlot, SlotStats};
-pub use session::{open, publisher, wait_for_subscriber, Flow, NetError, ZenohArgs};
+pub use session::{
+    open, publisher, wait_for_liveliness, wait_for_subscriber, Flow, NetError, ZenohArgs,
+};
 
 pub use zenoh;

@@ -16,6 +16,14 @@ pub enum NetError {
     /// Zenoh refused an operation (open, declare, put).
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// No liveliness token appeared within the timeout.
+    #[error("no liveliness token on {key} within {timeout:?}")]
+    NoPeer {
+        /// The token's key.
+        key: String,
+        /// How long we waited.
+        timeout: Duration,
+    },
     /// No subscriber matched within the timeout.
     #[error("no subscriber on {key} within {timeout:?}")]
     NoSubscriber {
@@ -195,6 +203,35 @@ pub fn wait_for_subscriber(publisher: &Publisher<'_>, timeout: Duration) -> Resu
             None => {
                 return Err(NetError::NoSubscriber {
                     key: publisher.key_expr().to_string(),
+                    timeout,
+                })
+            }
+        }
+    }
+}
+
+/// Blocks until a liveliness token on `key` is alive (a peer's explicit
+/// hello), or the timeout passes.
+pub fn wait_for_liveliness(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+) -> Result<(), NetError> {
+    let subscriber = session
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .wait()
+        .map_err(zerr)?;
+    let deadline = Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match subscriber.recv_timeout(left).map_err(zerr)? {
+            Some(sample) if sample.kind() == zenoh::sample::SampleKind::Put => return Ok(()),
+            Some(_) => {}
+            None => {
+                return Err(NetError::NoPeer {
+                    key: key.to_owned(),
                     timeout,
                 })
             }

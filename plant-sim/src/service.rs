@@ -15,8 +15,9 @@
 //! counts an overflow); the plant loop runs on the calling thread. Loop
 //! telemetry and health are published from the loop at a low rate.
 //!
-//! Start-up waits for an explicit readiness signal: a subscriber matching
-//! the state publisher (the controller), never a sleep.
+//! Start-up waits for an explicit readiness signal, never a sleep: the
+//! controller's liveliness token, then its subscriber matching the state
+//! publisher.
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -71,7 +72,7 @@ pub struct ServeArgs {
 }
 
 /// What a served run did, printed as one JSON line at the end.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct ServeSummary {
     /// The crane.
     pub crane_id: CraneId,
@@ -93,6 +94,8 @@ pub struct ServeSummary {
     pub deterministic: bool,
     /// State published -> answering command received, ns.
     pub round_trip: Percentiles,
+    /// Wall time from the first sample published to the last, s.
+    pub loop_wall_s: f64,
 }
 
 /// Percentiles of a histogram of nanoseconds.
@@ -184,8 +187,14 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
         .map_err(|e| anyhow::anyhow!("subscribing to commands: {e}"))?;
 
     health.publish(NodeState::Starting, None);
-    net::wait_for_subscriber(&state_pub, Duration::from_secs_f64(args.ready_timeout_s))
+    // Readiness: the controller's liveliness token (its hello: not a
+    // monitor's or a test's subscriber), then its state subscriber known
+    // here, so that sample 0 reaches it.
+    let ready = Duration::from_secs_f64(args.ready_timeout_s);
+    net::wait_for_liveliness(&session, &keys::alive(crane, "controller"), ready)
         .context("waiting for a controller")?;
+    net::wait_for_subscriber(&state_pub, ready)
+        .context("waiting for the controller's subscription")?;
     health.publish(NodeState::Running, None);
     tracing::info!(crane, scenario = %args.scenario.display(), "controller found, running in lockstep");
 
@@ -219,7 +228,9 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
         watchdog_trips: 0,
         deterministic: true,
         round_trip: Percentiles::default(),
+        loop_wall_s: 0.0,
     };
+    let loop_started = Instant::now();
     let mut rtt = histogram();
     let mut window = histogram();
     let mut window_counts = (0u32, 0u32, 0u32, 0u32); // samples, missed, rejected, malformed
@@ -357,6 +368,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     }
     summary.commands_overflowed = overflowed.load(Ordering::Relaxed);
     summary.round_trip = percentiles(&rtt);
+    summary.loop_wall_s = loop_started.elapsed().as_secs_f64();
     health.publish(NodeState::Stopping, None);
     Ok(summary)
 }

@@ -43,6 +43,10 @@ pub struct Run {
     pub points: Vec<Point>,
     /// Time of each controller step, ns.
     pub step_times_ns: Vec<u64>,
+    /// Every state sample as the plant published it (wall times zero).
+    pub samples: Vec<protocol::StateSample>,
+    /// Every command as the controller sent it.
+    pub commands: Vec<protocol::ActuatorCommand>,
     /// The metrics.
     pub metrics: Metrics,
 }
@@ -63,9 +67,12 @@ pub fn run<W: std::io::Write>(
     let samples = scenario.plant.sample_count();
     let mut points = Vec::with_capacity(samples as usize + 1);
     let mut step_times_ns = Vec::with_capacity(samples as usize);
+    let mut states = Vec::with_capacity(samples as usize + 1);
+    let mut commands = Vec::with_capacity(samples as usize);
     for k in 0..=samples {
         progress();
         let sample = edge.state_sample(0);
+        states.push(sample);
         let truth = *edge.plant_sample();
         let time_s = truth.sample_time_ns as f64 * 1e-9;
         let mut point = Point {
@@ -89,6 +96,7 @@ pub fn run<W: std::io::Write>(
             .map_err(|e| anyhow!("sample {k} refused by the controller: {e}"))?;
         step_times_ns.push(started.elapsed().as_nanos() as u64);
         point.command_m = step.command.skew_displacement_m;
+        commands.push(step.command);
         point.law = controller.law_state();
         points.push(point);
         if let Some(r) = record.as_deref_mut() {
@@ -115,6 +123,8 @@ pub fn run<W: std::io::Write>(
         law,
         points,
         step_times_ns,
+        samples: states,
+        commands,
         metrics,
     })
 }

@@ -9,7 +9,9 @@
 //!
 //! `rtg-experiment` runs them from the command line.
 
+pub mod distributed;
 pub mod experiment;
+pub mod floor;
 pub mod metrics;
 pub mod plot;
 pub mod scenario;

@@ -1,0 +1,100 @@
+//! Lockstep throughput of the distributed loop against the transport's
+//! floor, measured in the same run: the raw Zenoh round trip of a
+//! state-sized payload between two processes, and the control steps per
+//! second of plant-sim and the controller in lockstep on paper-digital,
+//! both over the same kind of link (a Unix socket) on this machine.
+//! Target: steps/s >= 0.8 / raw round trip (the loop adds at most 25 %).
+//!
+//! `cargo bench -p rtg-tests --bench lockstep`
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use bench::distributed::{self, Launcher, LoopSpec};
+use controller::LawName;
+
+fn main() -> anyhow::Result<()> {
+    // `cargo bench` passes --bench; nothing else to parse.
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    let dir = std::env::temp_dir().join(format!("rtg-bench-lockstep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let id = std::process::id();
+
+    // The floor: 72-byte round trips through an echo process.
+    let socket = dir.join("echo.sock");
+    let endpoint = format!("unixsock-stream/{}", socket.display());
+    let mut echo = Command::new(&demo)
+        .args(["echo", "--id", &id.to_string(), "--listen", &endpoint])
+        .stdin(Stdio::piped())
+        .spawn()?;
+    while !socket.exists() {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let h =
+        bench::floor::round_trips(id, &net::ZenohArgs::connecting(&endpoint), 72, 2000, 20_000)?;
+    drop(echo.stdin.take());
+    let _ = echo.wait();
+    let raw_p50_s = h.value_at_quantile(0.5) as f64 * 1e-9;
+
+    // For reference, the same floor over TCP on loopback (a port the OS
+    // assigns to a probe socket, released just before the echo binds it).
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let tcp = format!("tcp/127.0.0.1:{port}");
+    let mut echo = Command::new(&demo)
+        .args(["echo", "--id", &(id + 1).to_string(), "--listen", &tcp])
+        .stdin(Stdio::piped())
+        .spawn()?;
+    let h_tcp =
+        bench::floor::round_trips(id + 1, &net::ZenohArgs::connecting(&tcp), 72, 2000, 20_000)?;
+    drop(echo.stdin.take());
+    let _ = echo.wait();
+
+    // The loop, three runs of the 45 s scenario (4500 steps each).
+    let launcher = Launcher {
+        plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
+        controller: (demo.clone(), vec!["controller".into()]),
+    };
+    let scenario = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper-digital.toml"
+    ));
+    let mut rates = Vec::new();
+    let mut loop_p50 = Vec::new();
+    for (i, law) in [LawName::Lqr, LawName::Irl, LawName::Lqr]
+        .into_iter()
+        .enumerate()
+    {
+        let spec = LoopSpec {
+            scenario: scenario.clone(),
+            law,
+            cranes: vec![1],
+            deadline_ms: 5000,
+            work_dir: dir.join(format!("run-{i}")),
+        };
+        let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
+        let plant = &outcome.plants[0];
+        anyhow::ensure!(plant.deterministic, "run {i} missed deadlines: {plant:?}");
+        rates.push((plant.samples - 1) as f64 / plant.loop_wall_s);
+        loop_p50.push(plant.round_trip.p50_ns as f64 * 1e-3);
+    }
+    let rate = rates.iter().copied().fold(0.0, f64::max);
+    println!("raw zenoh round trip (72 B, unix socket, 2 processes): p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        raw_p50_s * 1e6, h.value_at_quantile(0.99) as f64 * 1e-3, h.max() as f64 * 1e-3);
+    println!(
+        "raw zenoh round trip (72 B, tcp loopback, 2 processes): p50 {:.1} us, p99 {:.1} us",
+        h_tcp.value_at_quantile(0.5) as f64 * 1e-3,
+        h_tcp.value_at_quantile(0.99) as f64 * 1e-3
+    );
+    println!("lockstep loop (paper-digital, 4500 steps): {:.0} steps/s best of {:?}; loop round trip p50 {:?} us",
+        rate, rates.iter().map(|r| r.round()).collect::<Vec<_>>(), loop_p50.iter().map(|r| (r * 10.0).round() / 10.0).collect::<Vec<_>>());
+    println!(
+        "ratio steps/s x raw round trip = {:.3} (target >= 0.8)",
+        rate * raw_p50_s
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}

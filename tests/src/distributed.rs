@@ -1,0 +1,405 @@
+//! The distributed loop as separate processes: plant-sim (`serve`) and the
+//! controller, talking only through Zenoh over Unix sockets in a private
+//! directory (loopback by construction, no ports to collide, no scouting),
+//! orchestrated from here for `rtg-demo` and the loop tests.
+//!
+//! Topology: each plant listens on its own socket (the plant is the stable,
+//! device-like side); the controller connects to every plant it serves, and
+//! listens on a socket of its own so that a test can reach it too. A
+//! controller can then be killed and restarted while the plants stay up.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context};
+use controller::service::CraneSummary;
+use controller::LawName;
+use plant_sim::service::ServeSummary;
+use protocol::record::RecordReader;
+use protocol::{ActuatorCommand, CraneId, Message, StateSample};
+
+/// Set by a Ctrl-C handler: every wait below gives up, and the [`Children`]
+/// guard kills the services.
+pub static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+fn interrupted() -> anyhow::Result<()> {
+    if INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst) {
+        bail!("interrupted");
+    }
+    Ok(())
+}
+
+/// How to start the two services.
+#[derive(Debug, Clone)]
+pub struct Launcher {
+    /// Program and leading arguments that run `rtg-plant-sim serve`.
+    pub plant: (PathBuf, Vec<String>),
+    /// Program and leading arguments that run `rtg-controller`.
+    pub controller: (PathBuf, Vec<String>),
+}
+
+impl Launcher {
+    /// The services as subcommands of the running executable (`rtg-demo
+    /// plant-sim serve ...`, `rtg-demo controller ...`), so that one `cargo
+    /// run --bin rtg-demo` builds all that the demo needs.
+    pub fn this_executable() -> anyhow::Result<Self> {
+        let me = std::env::current_exe().context("locating the running executable")?;
+        Ok(Launcher {
+            plant: (me.clone(), vec!["plant-sim".into(), "serve".into()]),
+            controller: (me, vec!["controller".into()]),
+        })
+    }
+
+    /// The workspace's real binaries, `rtg-plant-sim` and `rtg-controller`,
+    /// next to the given executable's directory (a test's `deps/` parent).
+    pub fn workspace_binaries(test_exe: &Path) -> anyhow::Result<Self> {
+        let dir = test_exe
+            .parent()
+            .and_then(Path::parent)
+            .ok_or_else(|| anyhow!("no target directory above {}", test_exe.display()))?;
+        let find = |name: &str| -> anyhow::Result<PathBuf> {
+            let path = dir.join(name);
+            if path.exists() {
+                Ok(path)
+            } else {
+                bail!(
+                    "{} is not built: run `cargo test --workspace`",
+                    path.display()
+                )
+            }
+        };
+        Ok(Launcher {
+            plant: (find("rtg-plant-sim")?, vec!["serve".into()]),
+            controller: (find("rtg-controller")?, vec![]),
+        })
+    }
+}
+
+/// Child processes that are killed when this guard goes (normal end, error,
+/// or a panic in a test), so nothing outlives its run.
+#[derive(Debug, Default)]
+pub struct Children {
+    children: Vec<(String, Child, bool)>,
+}
+
+impl Children {
+    /// Adds a started child.
+    pub fn push(&mut self, name: &str, child: Child) -> usize {
+        self.children.push((name.to_owned(), child, false));
+        self.children.len() - 1
+    }
+
+    /// Kills one child now (a test's "controller died"); its death is then
+    /// expected, not a failure.
+    pub fn kill(&mut self, index: usize) {
+        let (_, child, killed) = &mut self.children[index];
+        let _ = child.kill();
+        let _ = child.wait();
+        *killed = true;
+    }
+
+    /// Replaces a child (after a restart).
+    pub fn replace(&mut self, index: usize, child: Child) {
+        self.children[index].1 = child;
+        self.children[index].2 = false;
+    }
+
+    /// Waits for a child to exit, up to `timeout`, and returns its stdout;
+    /// an error (with its stderr) if it failed or overran.
+    pub fn wait_output(&mut self, index: usize, timeout: Duration) -> anyhow::Result<String> {
+        let deadline = Instant::now() + timeout;
+        let (name, child, _) = &mut self.children[index];
+        loop {
+            if let Some(status) = child.try_wait()? {
+                let mut out = String::new();
+                let mut err = String::new();
+                use std::io::Read;
+                if let Some(s) = child.stdout.as_mut() {
+                    s.read_to_string(&mut out)?;
+                }
+                if let Some(s) = child.stderr.as_mut() {
+                    s.read_to_string(&mut err)?;
+                }
+                if !status.success() {
+                    bail!("{name} failed ({status}):\n{err}");
+                }
+                return Ok(out);
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                bail!("{name} did not finish within {timeout:?}");
+            }
+            interrupted()?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Whether every child is still running; the first one that failed is
+    /// reported with its stderr.
+    pub fn check_running(&mut self) -> anyhow::Result<()> {
+        for (name, child, killed) in &mut self.children {
+            if *killed {
+                continue;
+            }
+            if let Some(status) = child.try_wait()? {
+                if !status.success() {
+                    let mut err = String::new();
+                    use std::io::Read;
+                    if let Some(s) = child.stderr.as_mut() {
+                        let _ = s.read_to_string(&mut err);
+                    }
+                    bail!("{name} failed ({status}):\n{err}");
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, child, _) in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// One distributed lockstep run.
+#[derive(Debug, Clone)]
+pub struct LoopSpec {
+    /// The scenario file (both services read it).
+    pub scenario: PathBuf,
+    /// The law the controller runs.
+    pub law: LawName,
+    /// The cranes; one plant process each, one controller for all.
+    pub cranes: Vec<CraneId>,
+    /// Lockstep deadline, ms.
+    pub deadline_ms: u64,
+    /// A private directory for sockets and records.
+    pub work_dir: PathBuf,
+}
+
+impl LoopSpec {
+    /// The socket a crane's plant listens on.
+    pub fn plant_endpoint(&self, crane: CraneId) -> String {
+        format!(
+            "unixsock-stream/{}",
+            self.work_dir.join(format!("plant-{crane}.sock")).display()
+        )
+    }
+
+    /// The socket the controller listens on.
+    pub fn controller_endpoint(&self) -> String {
+        format!(
+            "unixsock-stream/{}",
+            self.work_dir.join("controller.sock").display()
+        )
+    }
+
+    /// The plant's run record of a crane.
+    pub fn record(&self, crane: CraneId) -> PathBuf {
+        self.work_dir.join(format!("plant-{crane}.rtgrun"))
+    }
+
+    /// The controller's record directory.
+    pub fn controller_records(&self) -> PathBuf {
+        self.work_dir.join("controller")
+    }
+}
+
+/// Starts one plant per crane and waits until each one's socket exists (the
+/// listener is up: an explicit readiness signal).
+pub fn start_plants(
+    l: &Launcher,
+    spec: &LoopSpec,
+    children: &mut Children,
+) -> anyhow::Result<Vec<usize>> {
+    std::fs::create_dir_all(&spec.work_dir)?;
+    let mut indices = Vec::new();
+    for &crane in &spec.cranes {
+        let child = Command::new(&l.plant.0)
+            .args(&l.plant.1)
+            .arg("--scenario")
+            .arg(&spec.scenario)
+            .args(["--crane", &crane.to_string()])
+            .args(["--deadline-ms", &spec.deadline_ms.to_string()])
+            .arg("--record")
+            .arg(spec.record(crane))
+            .args(["--listen", &spec.plant_endpoint(crane)])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("starting {}", l.plant.0.display()))?;
+        indices.push(children.push(&format!("plant-sim (crane {crane})"), child));
+    }
+    for &crane in &spec.cranes {
+        let socket = spec.work_dir.join(format!("plant-{crane}.sock"));
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !socket.exists() {
+            children.check_running()?;
+            interrupted()?;
+            if Instant::now() > deadline {
+                bail!("plant of crane {crane} did not open {}", socket.display());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    Ok(indices)
+}
+
+/// Starts the controller, connected to every plant.
+pub fn start_controller(l: &Launcher, spec: &LoopSpec) -> anyhow::Result<Child> {
+    let mut cmd = Command::new(&l.controller.0);
+    cmd.args(&l.controller.1)
+        .arg("--config")
+        .arg(&spec.scenario)
+        .args(["--law", spec.law.key()])
+        .args(["--telemetry-every", "1", "--until-plants-leave"])
+        .arg("--record-dir")
+        .arg(spec.controller_records())
+        .args(["--listen", &spec.controller_endpoint()]);
+    for &crane in &spec.cranes {
+        cmd.args(["--crane", &crane.to_string()])
+            .args(["--connect", &spec.plant_endpoint(crane)]);
+    }
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {}", l.controller.0.display()))
+}
+
+/// What a distributed run produced.
+#[derive(Debug, Clone)]
+pub struct LoopOutcome {
+    /// Each plant's summary, in crane order.
+    pub plants: Vec<ServeSummary>,
+    /// The controller's summary per crane.
+    pub controller: Vec<CraneSummary>,
+}
+
+/// Runs plants and controller to the end of the scenario.
+pub fn run_lockstep(
+    l: &Launcher,
+    spec: &LoopSpec,
+    timeout: Duration,
+) -> anyhow::Result<LoopOutcome> {
+    let mut children = Children::default();
+    let plants = start_plants(l, spec, &mut children)?;
+    let controller = children.push("controller", start_controller(l, spec)?);
+    let mut summaries = Vec::new();
+    for index in plants {
+        let out = children.wait_output(index, timeout)?;
+        summaries.push(serde_json::from_str(out.trim()).context("reading the plant's summary")?);
+    }
+    let out = children.wait_output(controller, Duration::from_secs(20))?;
+    let controller = out
+        .lines()
+        .map(serde_json::from_str)
+        .collect::<Result<Vec<CraneSummary>, _>>()
+        .context("reading the controller's summary")?;
+    Ok(LoopOutcome {
+        plants: summaries,
+        controller,
+    })
+}
+
+/// The states and commands of a run record, in order.
+pub fn read_record(path: &Path) -> anyhow::Result<(Vec<StateSample>, Vec<ActuatorCommand>)> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let reader = RecordReader::new(std::io::BufReader::new(file))?;
+    let (mut states, mut commands) = (Vec::new(), Vec::new());
+    for entry in reader {
+        match entry?.message()? {
+            Message::State(s) => states.push(s),
+            Message::Command(c) => commands.push(c),
+            _ => {}
+        }
+    }
+    Ok((states, commands))
+}
+
+/// The controller telemetry of a crane's controller record.
+pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<protocol::ControllerTelemetry>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let reader = RecordReader::new(std::io::BufReader::new(file))?;
+    let mut out = Vec::new();
+    for entry in reader {
+        if let Message::ControllerTelemetry(t) = entry?.message()? {
+            out.push(t);
+        }
+    }
+    Ok(out)
+}
+
+/// A run rebuilt from a distributed run's records (the plant's states and
+/// commands, the controller's telemetry), so that the same metrics and
+/// figure code serve both. Angles are the published (measured) ones: equal
+/// to the truth on scenarios with an exact encoder and the true rate.
+pub fn run_from_records(
+    law: LawName,
+    plant_record: &Path,
+    controller_record: &Path,
+    settle_band_deg: f64,
+) -> anyhow::Result<crate::experiment::Run> {
+    let (states, commands) = read_record(plant_record)?;
+    let telemetry = read_telemetry(controller_record)?;
+    let mut command_of = std::collections::HashMap::new();
+    for c in &commands {
+        command_of.insert(c.answers_state_seq, c.skew_displacement_m);
+    }
+    let mut state_of = std::collections::HashMap::new();
+    for t in &telemetry {
+        state_of.insert(t.answers_state_seq, *t);
+    }
+    let mut last_law = controller::LawState {
+        law: protocol::LawKind::None,
+        feedback_gain_f: [0.0; 2],
+        feedforward_gain_g: 0.0,
+        lyapunov_p: [0.0; 3],
+        irl_updates_accepted: 0,
+        irl_updates_rejected: 0,
+        irl_last_outcome: protocol::IrlOutcome::NoAttempt,
+    };
+    let points: Vec<crate::experiment::Point> = states
+        .iter()
+        .map(|s| {
+            if let Some(t) = state_of.get(&s.seq) {
+                last_law = controller::LawState {
+                    law: t.law,
+                    feedback_gain_f: t.feedback_gain_f,
+                    feedforward_gain_g: t.feedforward_gain_g,
+                    lyapunov_p: t.lyapunov_p,
+                    irl_updates_accepted: t.irl_updates_accepted,
+                    irl_updates_rejected: t.irl_updates_rejected,
+                    irl_last_outcome: t.irl_last_outcome,
+                };
+            }
+            crate::experiment::Point {
+                time_s: s.sample_time_ns as f64 * 1e-9,
+                twist_angle_deg: s.twist_angle_rad.to_degrees(),
+                rope_length_m: s.rope_length_m,
+                command_m: command_of.get(&s.seq).copied().unwrap_or(0.0),
+                applied_m: 0.5 * (s.skew_position_1_m - s.skew_position_2_m),
+                law: last_law,
+            }
+        })
+        .collect();
+    let step_times_ns: Vec<u64> = telemetry
+        .iter()
+        .map(|t| u64::from(t.step_time_ns))
+        .collect();
+    let time: Vec<f64> = points.iter().map(|p| p.time_s).collect();
+    let phi: Vec<f64> = points.iter().map(|p| p.twist_angle_deg).collect();
+    let u: Vec<f64> = points.iter().map(|p| p.command_m).collect();
+    let metrics = crate::metrics::compute(&time, &phi, &u, &step_times_ns, settle_band_deg);
+    Ok(crate::experiment::Run {
+        law,
+        points,
+        step_times_ns,
+        samples: states,
+        commands,
+        metrics,
+    })
+}

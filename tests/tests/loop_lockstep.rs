@@ -1,0 +1,436 @@
+//! The distributed loop, with the real binaries (`rtg-plant-sim serve`,
+//! `rtg-controller`) as separate processes talking over Zenoh.
+//!
+//! These tests are CPU-bound and share 2 cores, so they run one at a time
+//! (the `LOOP` lock); each has its own crane ids and its own socket
+//! directory, and no Zenoh session scouts, so they cannot hear each other or
+//! anything else on the machine.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use bench::distributed::{self, Children, Launcher, LoopSpec};
+use bench::experiment;
+use bench::scenario::Scenario;
+use controller::LawName;
+use net::zenoh::Wait;
+use protocol::{encode, keys, ActuatorCommand, CommandMode, CraneId, StateSample, StatusBits};
+
+static LOOP: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    LOOP.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn launcher() -> Launcher {
+    let exe = std::env::current_exe().unwrap();
+    Launcher::workspace_binaries(&exe).unwrap_or_else(|_| {
+        // `cargo test -p rtg-tests` alone does not build the other packages'
+        // binaries; rtg-demo runs the very same service code.
+        let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+        Launcher {
+            plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
+            controller: (demo, vec!["controller".into()]),
+        }
+    })
+}
+
+/// Crane ids unique to this test process and test.
+fn crane(test: u32) -> CraneId {
+    (std::process::id() % 100_000) * 100 + test
+}
+
+fn scenario_path(name: &str) -> PathBuf {
+    PathBuf::from(format!(
+        "{}/../scenarios/{name}.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+}
+
+fn work_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rtg-loop-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn in_process(path: &Path, law: LawName) -> experiment::Run {
+    let scenario = Scenario::load(path, &[]).unwrap();
+    experiment::run::<std::io::Sink>(&scenario, law, || {}, None).unwrap()
+}
+
+/// The lockstep run's states equal the in-process run's, bit for bit, wall
+/// times and the LOCKSTEP flag aside; and the commands too.
+fn assert_same_run(
+    label: &str,
+    reference: &experiment::Run,
+    states: &[StateSample],
+    commands: &[ActuatorCommand],
+) {
+    assert_eq!(
+        states.len(),
+        reference.samples.len(),
+        "{label}: sample count"
+    );
+    for (a, b) in states.iter().zip(&reference.samples) {
+        let mut a = *a;
+        a.publish_unix_ns = 0;
+        a.crane_id = b.crane_id;
+        a.status.set(StatusBits::LOCKSTEP, false);
+        assert_eq!(&a, b, "{label}: sample {} differs", b.seq);
+    }
+    assert_eq!(
+        commands.len(),
+        reference.commands.len(),
+        "{label}: command count"
+    );
+    for (a, b) in commands.iter().zip(&reference.commands) {
+        assert_eq!(a.answers_state_seq, b.answers_state_seq, "{label}");
+        assert_eq!(
+            a.skew_displacement_m.to_bits(),
+            b.skew_displacement_m.to_bits(),
+            "{label}: command for sample {}",
+            b.answers_state_seq
+        );
+    }
+}
+
+#[test]
+fn lockstep_over_zenoh_reproduces_the_in_process_run_exactly() {
+    let _serial = serial();
+    let path = scenario_path("paper-digital");
+    for (i, law) in [
+        LawName::Lqr,
+        LawName::Adaptive,
+        LawName::Irl,
+        LawName::IrlPi,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let c = crane(10 + i as u32);
+        let spec = LoopSpec {
+            scenario: path.clone(),
+            law,
+            cranes: vec![c],
+            deadline_ms: 5000,
+            work_dir: work_dir(law.key()),
+        };
+        let outcome =
+            distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+        let plant = &outcome.plants[0];
+        assert!(plant.deterministic, "{}: {plant:?}", law.key());
+        assert_eq!(plant.samples, 4501);
+        assert_eq!(plant.commands_rejected + plant.commands_malformed, 0);
+        let reference = in_process(&path, law);
+        let (states, commands) = distributed::read_record(&spec.record(c)).unwrap();
+        assert_same_run(law.key(), &reference, &states, &commands);
+        // The same metrics, timing aside.
+        let rebuilt = distributed::run_from_records(
+            law,
+            &spec.record(c),
+            &spec.controller_records().join(format!("crane-{c}.rtgrun")),
+            1.0,
+        )
+        .unwrap();
+        let (mut a, mut b) = (rebuilt.metrics, reference.metrics);
+        a.step_time_ns_median = 0;
+        b.step_time_ns_median = 0;
+        assert_eq!(a, b, "{}", law.key());
+        let _ = std::fs::remove_dir_all(&spec.work_dir);
+    }
+}
+
+#[test]
+fn two_cranes_served_by_one_controller_do_not_cross_talk() {
+    let _serial = serial();
+    let path = scenario_path("ci-short");
+    let cranes = vec![crane(20), crane(21)];
+    let spec = LoopSpec {
+        scenario: path.clone(),
+        law: LawName::Irl,
+        cranes: cranes.clone(),
+        deadline_ms: 5000,
+        work_dir: work_dir("two-cranes"),
+    };
+    let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
+    let reference = in_process(&path, LawName::Irl);
+    for (plant, &c) in outcome.plants.iter().zip(&cranes) {
+        assert_eq!(plant.crane_id, c);
+        assert!(plant.deterministic, "{plant:?}");
+        // A command for the other crane would have been refused and counted.
+        assert_eq!(plant.commands_rejected, 0, "crane {c}");
+        let (states, commands) = distributed::read_record(&spec.record(c)).unwrap();
+        assert!(states.iter().all(|s| s.crane_id == c));
+        assert!(commands.iter().all(|x| x.crane_id == c));
+        assert_same_run(&format!("crane {c}"), &reference, &states, &commands);
+    }
+    assert_eq!(outcome.controller.len(), 2);
+    for s in &outcome.controller {
+        assert_eq!(s.samples_used, 601, "{s:?}");
+        assert_eq!(s.samples_rejected + s.samples_malformed, 0, "{s:?}");
+    }
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+/// A Zenoh session of the test's own, connected to the given sockets, that
+/// tracks the newest state seq of a crane.
+struct Observer {
+    session: net::zenoh::Session,
+    latest: Arc<AtomicU64>,
+    _sub: net::zenoh::pubsub::Subscriber<()>,
+}
+
+impl Observer {
+    fn new(endpoints: &[String], crane: CraneId) -> Self {
+        let args = net::ZenohArgs {
+            connect: endpoints.to_vec(),
+            ..Default::default()
+        };
+        let session = net::open(&args).unwrap();
+        let latest = Arc::new(AtomicU64::new(0));
+        let l = latest.clone();
+        let sub = session
+            .declare_subscriber(keys::state(crane))
+            .callback(move |s| {
+                if let Ok(state) = protocol::decode::<StateSample>(&s.payload().to_bytes()) {
+                    l.fetch_max(state.seq, Ordering::SeqCst);
+                }
+            })
+            .wait()
+            .unwrap();
+        Observer {
+            session,
+            latest,
+            _sub: sub,
+        }
+    }
+
+    fn wait_for_seq(&self, seq: u64, children: &mut Children) {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while self.latest.load(Ordering::SeqCst) < seq {
+            children.check_running().unwrap();
+            assert!(
+                Instant::now() < deadline,
+                "the plant never reached sample {seq}"
+            );
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+#[test]
+fn a_killed_controller_trips_the_watchdog_and_a_restart_resumes_bumplessly() {
+    let _serial = serial();
+    let path = scenario_path("ci-short");
+    let c = crane(30);
+    let spec = LoopSpec {
+        scenario: path.clone(),
+        law: LawName::Lqr,
+        cranes: vec![c],
+        deadline_ms: 30,
+        work_dir: work_dir("kill"),
+    };
+    let l = launcher();
+    let mut children = Children::default();
+    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    let controller = children.push(
+        "controller",
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    let observer = Observer::new(&[spec.plant_endpoint(c)], c);
+    observer.wait_for_seq(150, &mut children);
+    children.kill(controller);
+    observer.wait_for_seq(200, &mut children);
+    children.replace(
+        controller,
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    let out = children
+        .wait_output(plants[0], Duration::from_secs(120))
+        .unwrap();
+    let summary: plant_sim::service::ServeSummary = serde_json::from_str(out.trim()).unwrap();
+    drop(observer);
+    assert!(
+        !summary.deterministic,
+        "a run with misses is reported as not deterministic"
+    );
+    assert_eq!(summary.watchdog_trips, 1, "{summary:?}");
+
+    let (states, commands) = distributed::read_record(&spec.record(c)).unwrap();
+    let answered: std::collections::HashSet<u64> =
+        commands.iter().map(|c| c.answers_state_seq).collect();
+    let first_unanswered = states
+        .iter()
+        .map(|s| s.seq)
+        .find(|k| !answered.contains(k) && *k < 600)
+        .unwrap();
+    let first_safe_stop = states
+        .iter()
+        .find(|s| s.status.contains(StatusBits::SAFE_STOP))
+        .unwrap()
+        .seq;
+    let k = 3; // [simulation] watchdog_periods
+    assert!(
+        first_safe_stop - first_unanswered <= k,
+        "reaction after {} periods (unanswered from {first_unanswered}, safe stop at {first_safe_stop})",
+        first_safe_stop - first_unanswered
+    );
+
+    // Bumpless everywhere: the applied skew never moves faster than the rate
+    // limit (1 m/s at 10 ms), through the stop and the restart.
+    let applied: Vec<f64> = states
+        .iter()
+        .map(|s| 0.5 * (s.skew_position_1_m - s.skew_position_2_m))
+        .collect();
+    let max_step = applied
+        .windows(2)
+        .map(|w| (w[1] - w[0]).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        max_step <= 1.0 * 0.01 + 1e-12,
+        "a step of {max_step} m in one period"
+    );
+
+    // At rest within reaction + |u| / rate: the ramp from the applied value
+    // at the trip to zero, and it stays there until the controller returns.
+    let trip = first_safe_stop as usize;
+    let u_trip = applied[trip - 1].abs();
+    let ramp_periods = (u_trip / 0.01).ceil() as usize;
+    let resumed = states
+        .iter()
+        .skip(trip)
+        .position(|s| !s.status.contains(StatusBits::SAFE_STOP))
+        .map(|i| i + trip)
+        .expect("the restarted controller resumed the loop");
+    let at_rest = trip + ramp_periods;
+    assert!(
+        at_rest < resumed,
+        "the outage was too short to see the trolley at rest"
+    );
+    assert!(
+        applied[at_rest..resumed].iter().all(|u| *u == 0.0),
+        "not at rest after the ramp"
+    );
+    // After the restart, commands are accepted again, to the end of the run.
+    assert!(
+        answered.contains(&599),
+        "the loop did not run to the end after the restart"
+    );
+    let _ = children.wait_output(controller, Duration::from_secs(20));
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+#[test]
+fn malformed_and_foreign_payloads_are_counted_and_never_applied() {
+    let _serial = serial();
+    let path = scenario_path("ci-short");
+    let c = crane(40);
+    let spec = LoopSpec {
+        scenario: path.clone(),
+        law: LawName::Adaptive,
+        cranes: vec![c],
+        deadline_ms: 5000,
+        work_dir: work_dir("rogue"),
+    };
+    let l = launcher();
+    let mut children = Children::default();
+    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    let controller = children.push(
+        "controller",
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    let controller_socket = spec.work_dir.join("controller.sock");
+    while !controller_socket.exists() {
+        children.check_running().unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let rogue = Observer::new(&[spec.plant_endpoint(c), spec.controller_endpoint()], c);
+    rogue.wait_for_seq(50, &mut children);
+    let cmd_pub = rogue
+        .session
+        .declare_publisher(keys::command(c))
+        .wait()
+        .unwrap();
+    let state_pub = rogue
+        .session
+        .declare_publisher(keys::state(c))
+        .wait()
+        .unwrap();
+    let valid = ActuatorCommand {
+        crane_id: c,
+        seq: 1 << 40,
+        answers_state_seq: 0,
+        state_receive_unix_ns: 0,
+        publish_unix_ns: 0,
+        skew_displacement_m: 0.3,
+        mode: CommandMode::Track,
+    };
+    let garbage: Vec<Vec<u8>> = vec![
+        vec![],
+        vec![0xff; 3],
+        vec![protocol::wire::WIRE_VERSION + 1, 2, 0, 0],
+        encode(&valid)[..10].to_vec(),
+        {
+            let mut v = encode(&valid);
+            v.push(0);
+            v
+        },
+        encode(&StateSample {
+            crane_id: c,
+            ..in_process(&path, LawName::None).samples[0]
+        }),
+    ];
+    let foreign = [
+        ActuatorCommand {
+            crane_id: c + 1,
+            ..valid
+        },
+        ActuatorCommand {
+            skew_displacement_m: f64::NAN,
+            ..valid
+        },
+        ActuatorCommand {
+            answers_state_seq: 1 << 30,
+            ..valid
+        },
+    ];
+    for _ in 0..10 {
+        for g in &garbage {
+            cmd_pub.put(g.clone()).wait().unwrap();
+            state_pub.put(g.clone()).wait().unwrap();
+        }
+        for f in &foreign {
+            cmd_pub.put(encode(f)).wait().unwrap();
+        }
+    }
+    let out = children
+        .wait_output(plants[0], Duration::from_secs(120))
+        .unwrap();
+    let plant: plant_sim::service::ServeSummary = serde_json::from_str(out.trim()).unwrap();
+    let out = children
+        .wait_output(controller, Duration::from_secs(20))
+        .unwrap();
+    let ctrl: controller::service::CraneSummary = serde_json::from_str(out.trim()).unwrap();
+    drop(rogue);
+    // Five of the six garbage payloads do not decode as a command (the
+    // state sample decodes, as the wrong kind: also malformed); on the state
+    // key, everything but the real state sample is malformed.
+    assert_eq!(plant.commands_malformed, 60, "{plant:?}");
+    assert_eq!(plant.commands_rejected, 30, "{plant:?}");
+    assert_eq!(ctrl.samples_malformed, 50, "{ctrl:?}");
+    // The rogue's one well-formed state (sample 0 of this crane, replayed)
+    // is refused as out of order, before it can displace a real sample.
+    assert_eq!(ctrl.samples_rejected, 10, "{ctrl:?}");
+    assert!(plant.deterministic);
+    let (states, commands) = distributed::read_record(&spec.record(c)).unwrap();
+    assert_same_run(
+        "rogue",
+        &in_process(&path, LawName::Adaptive),
+        &states,
+        &commands,
+    );
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
