@@ -133,11 +133,13 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let mut workers = Vec::new();
     let mut subscriptions = Vec::new();
     let mut slots = Vec::new();
+    let mut all_counters: Vec<(CraneId, Arc<Counters>)> = Vec::new();
     let plants_seen = Arc::new(Mutex::new(vec![(false, false); args.cranes.len()]));
     for (index, &crane) in args.cranes.iter().enumerate() {
         let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
         let put = slot.clone();
         let counters = Arc::new(Counters::default());
+        all_counters.push((crane, counters.clone()));
         let filtered = counters.clone();
         // The newest seq taken, plus one (0: none yet).
         let newest = AtomicU64::new(0);
@@ -226,8 +228,28 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         slots.push(slot);
     }
     tracing::info!(cranes = ?args.cranes, law = config.law.key(), config_hash, "controller running");
+    // The main thread only watches: the stop flag, and once a second the
+    // refusal counters, which it turns into warnings (logging never runs on
+    // a control thread).
+    let mut reported = vec![(0u64, 0u64); all_counters.len()];
+    let mut last_report = Instant::now();
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(20));
+        if last_report.elapsed() >= Duration::from_secs(1) {
+            last_report = Instant::now();
+            for ((crane, c), seen) in all_counters.iter().zip(reported.iter_mut()) {
+                let now = (c.malformed.load(Ordering::Relaxed), c.rejected.load(Ordering::Relaxed));
+                if now != *seen {
+                    tracing::warn!(
+                        crane,
+                        malformed = now.0 - seen.0,
+                        refused = now.1 - seen.1,
+                        "state samples ignored in the last second"
+                    );
+                    *seen = now;
+                }
+            }
+        }
     }
     for s in &slots {
         s.close();
