@@ -238,7 +238,10 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         if last_report.elapsed() >= Duration::from_secs(1) {
             last_report = Instant::now();
             for ((crane, c), seen) in all_counters.iter().zip(reported.iter_mut()) {
-                let now = (c.malformed.load(Ordering::Relaxed), c.rejected.load(Ordering::Relaxed));
+                let now = (
+                    c.malformed.load(Ordering::Relaxed),
+                    c.rejected.load(Ordering::Relaxed),
+                );
                 if now != *seen {
                     tracing::warn!(
                         crane,

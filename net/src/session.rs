@@ -246,14 +246,26 @@ mod tests {
     #[test]
     fn the_sample_config_file_loads_and_flags_override_it() {
         let args = ZenohArgs {
-            config: Some(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/zenoh/local-peer.json5").into()),
+            config: Some(
+                concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../deploy/zenoh/local-peer.json5"
+                )
+                .into(),
+            ),
             listen: vec!["tcp/127.0.0.1:0".into()],
             ..Default::default()
         };
         let config = args.to_config().unwrap();
         assert_eq!(config.get_json("mode").unwrap(), "\"peer\"");
-        assert!(config.get_json("listen/endpoints").unwrap().contains("127.0.0.1"));
-        assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert!(config
+            .get_json("listen/endpoints")
+            .unwrap()
+            .contains("127.0.0.1"));
+        assert_eq!(
+            config.get_json("scouting/multicast/enabled").unwrap(),
+            "false"
+        );
     }
 
     #[test]
@@ -268,6 +280,10 @@ mod tests {
             config: Some("/nonexistent/z.json5".into()),
             ..Default::default()
         };
-        assert!(args.to_config().unwrap_err().to_string().contains("/nonexistent/z.json5"));
+        assert!(args
+            .to_config()
+            .unwrap_err()
+            .to_string()
+            .contains("/nonexistent/z.json5"));
     }
 }
