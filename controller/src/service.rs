@@ -30,7 +30,7 @@ use net::zenoh::sample::SampleKind;
 use net::zenoh::Wait;
 use net::{Flow, LatestSlot, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
-use protocol::{decode, encode, keys, CraneId, StateSample};
+use protocol::{decode, encode, keys, CraneId, Percentiles, StateSample};
 use serde::Serialize;
 use std::sync::mpsc::{channel, Sender};
 
@@ -57,6 +57,12 @@ pub struct ControllerArgs {
     /// (written by a recorder thread, off the control path).
     #[arg(long, value_name = "DIR")]
     pub record_dir: Option<PathBuf>,
+    /// Busy-poll for the next sample from this long before it is due until
+    /// this long after, µs (0: block). At low sample rates a blocked thread
+    /// is descheduled and pays a wake-up on every sample; spinning keeps it
+    /// hot at the cost of a core for 2 x spin per period.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
     /// Exit once every served crane's plant has appeared and gone again
     /// (its liveliness token), as at the end of a simulated run.
     #[arg(long)]
@@ -83,6 +89,22 @@ pub struct CraneSummary {
     pub samples_overwritten: u64,
     /// Samples whose dt was not the nominal period.
     pub period_mismatches: u64,
+    /// Sample taken from the slot -> command published, ns.
+    pub residence: Percentiles,
+}
+
+/// Percentiles of a histogram of nanoseconds.
+pub fn percentiles(h: &hdrhistogram::Histogram<u64>) -> Percentiles {
+    if h.is_empty() {
+        return Percentiles::default();
+    }
+    Percentiles {
+        min_ns: h.min(),
+        p50_ns: h.value_at_quantile(0.5),
+        p99_ns: h.value_at_quantile(0.99),
+        p999_ns: h.value_at_quantile(0.999),
+        max_ns: h.max(),
+    }
 }
 
 #[derive(Default)]
@@ -211,6 +233,8 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         let stop = stop.clone();
         let worker_slot = slot.clone();
         let every = args.telemetry_every.max(1);
+        let spin_us = args.spin_us;
+        let period_s = config.nominal_period_s;
         let worker = std::thread::Builder::new()
             .name(format!("crane-{crane}"))
             .spawn(move || {
@@ -220,6 +244,8 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                     telemetry: &telemetry_pub,
                     recorder,
                     telemetry_every: every,
+                    spin: Duration::from_micros(spin_us),
+                    period: Duration::from_secs_f64(period_s),
                 };
                 control_loop(crane, controller, &worker_slot, &outputs, &counters, &stop)
             })
@@ -283,6 +309,8 @@ struct Outputs<'a> {
     telemetry: &'a Publisher<'static>,
     recorder: Option<RecorderInput>,
     telemetry_every: u64,
+    spin: Duration,
+    period: Duration,
 }
 
 type RecorderThread = std::thread::JoinHandle<anyhow::Result<()>>;
@@ -332,10 +360,25 @@ fn control_loop(
     stop: &AtomicBool,
 ) -> anyhow::Result<CraneSummary> {
     let mut ready = false;
+    let mut last_received: Option<Instant> = None;
+    let mut residence = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)
+        .context("residence histogram")?;
     while !stop.load(Ordering::SeqCst) {
-        let Some((sample, received_unix_ns)) = slot.take_timeout(Duration::from_millis(100)) else {
+        let next = match (last_received, out.spin.is_zero()) {
+            // Block until shortly before the next sample is due, then spin
+            // through its expected arrival.
+            (Some(last), false) => {
+                let expected = last + out.period;
+                let early = expected.checked_sub(out.spin).unwrap_or(expected);
+                slot.take_timeout(early.saturating_duration_since(Instant::now()))
+                    .or_else(|| slot.take_spinning(expected + out.spin, Duration::from_millis(100)))
+            }
+            _ => slot.take_timeout(Duration::from_millis(100)),
+        };
+        let Some((sample, received_unix_ns)) = next else {
             continue;
         };
+        last_received = Some(Instant::now());
         let received = Instant::now();
         if !ready {
             // The plant's command subscriber must be known before the first
@@ -362,6 +405,7 @@ fn control_loop(
             .map_err(|e| anyhow!("publishing the command: {e}"))?;
         // Everything below happens after the command has left.
         let residence_ns = received.elapsed().as_nanos() as u32;
+        residence.saturating_record(u64::from(residence_ns));
         let used = counters.used.fetch_add(1, Ordering::Relaxed) + 1;
         counters.sent.fetch_add(1, Ordering::Relaxed);
         if let Some(r) = &out.recorder {
@@ -387,5 +431,6 @@ fn control_loop(
         samples_rejected: counters.rejected.load(Ordering::Relaxed),
         samples_overwritten: 0,
         period_mismatches: controller.period_mismatches(),
+        residence: percentiles(&residence),
     })
 }

@@ -72,6 +72,24 @@ impl<T> LatestSlot<T> {
         inner.value.take()
     }
 
+    /// Takes the newest value if there is one, without waiting.
+    pub fn try_take(&self) -> Option<T> {
+        self.lock().value.take()
+    }
+
+    /// Busy-polls for a value until `until` (keeping the thread on its core,
+    /// so that a sample due now is not met by a wake-up from sleep), then
+    /// waits for one up to `timeout` more.
+    pub fn take_spinning(&self, until: std::time::Instant, timeout: Duration) -> Option<T> {
+        while std::time::Instant::now() < until {
+            if let Some(v) = self.try_take() {
+                return Some(v);
+            }
+            std::hint::spin_loop();
+        }
+        self.take_timeout(timeout)
+    }
+
     /// Wakes every waiter for good (shutdown).
     pub fn close(&self) {
         self.lock().closed = true;

@@ -98,6 +98,39 @@ impl DirectEdge {
         Ok(tick)
     }
 
+    /// Real time: one period in which commands take effect at the physics
+    /// step they arrive in. Before each step, `at_step(i, gate, latest)` may
+    /// offer the commands that have arrived (through [`Self::offer_to`]);
+    /// the gate then ramps for one physics step. The watchdog runs at the
+    /// period's end.
+    pub fn advance_live(
+        &mut self,
+        mut at_step: impl FnMut(u32, &mut CommandGate, u64),
+    ) -> Result<Tick, SimError> {
+        let h = self.sim.period_s() / f64::from(self.sim.substeps());
+        let latest = self.sim.sample().seq;
+        let gate = &mut self.gate;
+        self.sim.advance_with(|i| {
+            at_step(i, gate, latest);
+            let u = gate.ramp(h);
+            [u, -u]
+        })?;
+        let watchdog_tripped = self.gate.end_period();
+        if watchdog_tripped {
+            self.watchdog_trips += 1;
+        }
+        Ok(Tick {
+            applied_m: self.gate.applied_m(),
+            watchdog_tripped,
+        })
+    }
+
+    /// The acceptance gate, to offer commands between periods in real time
+    /// (the caller counts refusals).
+    pub fn gate_mut(&mut self) -> &mut CommandGate {
+        &mut self.gate
+    }
+
     /// The acceptance gate (applied setpoint, watchdog state).
     pub fn gate(&self) -> &CommandGate {
         &self.gate

@@ -23,7 +23,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -66,6 +66,14 @@ pub struct ServeArgs {
     /// Write the run record here.
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Run on the wall clock instead of in lockstep: samples on the
+    /// scenario's period, commands applied when they arrive.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Real time: busy-poll this long before each sample is due, µs, so
+    /// that it leaves on time rather than a scheduler wake-up late.
+    #[arg(long, default_value_t = 200)]
+    pub spin_us: u64,
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -94,8 +102,12 @@ pub struct ServeSummary {
     pub deterministic: bool,
     /// State published -> answering command received, ns.
     pub round_trip: Percentiles,
+    /// The controller's residence per accepted command, ns.
+    pub controller_residence: Percentiles,
     /// Wall time from the first sample published to the last, s.
     pub loop_wall_s: f64,
+    /// Real time: samples published more than one physics step late.
+    pub overruns: u64,
 }
 
 /// Percentiles of a histogram of nanoseconds.
@@ -198,7 +210,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     health.publish(NodeState::Running, None);
     tracing::info!(crane, scenario = %args.scenario.display(), "controller found, running in lockstep");
 
-    let mut record = match &args.record {
+    let record = match &args.record {
         Some(path) => {
             let file =
                 File::create(path).with_context(|| format!("creating {}", path.display()))?;
@@ -214,186 +226,406 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
         None => None,
     };
 
-    let mut edge = DirectEdge::new(&scenario, crane).with_status(StatusBits::LOCKSTEP);
-    let deadline = Duration::from_millis(args.deadline_ms);
-    let samples = scenario.sample_count();
-    let mut summary = ServeSummary {
-        crane_id: crane,
-        samples: 0,
-        commands_accepted: 0,
-        commands_rejected: 0,
-        commands_malformed: 0,
-        commands_overflowed: 0,
-        missed_deadlines: 0,
-        watchdog_trips: 0,
-        deterministic: true,
-        round_trip: Percentiles::default(),
-        loop_wall_s: 0.0,
+    let mut edge = DirectEdge::new(&scenario, crane);
+    if !args.realtime {
+        edge = edge.with_status(StatusBits::LOCKSTEP);
+    }
+    let mut run = Accounting::new(crane, record);
+    let outcome = if args.realtime {
+        realtime_loop(
+            args,
+            &scenario,
+            &mut edge,
+            &rx,
+            &state_pub,
+            &loop_pub,
+            &mut health,
+            &mut run,
+        )
+    } else {
+        lockstep_loop(
+            args,
+            &scenario,
+            &mut edge,
+            &rx,
+            &state_pub,
+            &loop_pub,
+            &mut health,
+            &mut run,
+        )
     };
-    let loop_started = Instant::now();
-    let mut rtt = histogram();
-    let mut window = histogram();
-    let mut window_counts = (0u32, 0u32, 0u32, 0u32); // samples, missed, rejected, malformed
-    let mut window_first = 0u64;
-    let mut loop_seq = 0u64;
-    let mut last_report = Instant::now();
-    let mut last_accepted = Instant::now();
-    let mut missed_last = false;
+    if outcome.is_err() {
+        health.publish(NodeState::Stopping, None);
+    }
+    outcome?;
+    run.flush_window(&loop_pub);
+    if let Some(r) = run.record.take() {
+        r.finish()?;
+    }
+    let mut summary = run.summary;
+    summary.commands_overflowed = overflowed.load(Ordering::Relaxed);
+    summary.round_trip = percentiles(&run.rtt);
+    summary.controller_residence = percentiles(&run.residence);
+    health.publish(NodeState::Stopping, None);
+    Ok(summary)
+}
 
-    for k in 0..=samples {
+/// Everything a run counts and records, shared by both clocks.
+struct Accounting {
+    summary: ServeSummary,
+    record: Option<RecordWriter<BufWriter<File>>>,
+    rtt: Histogram<u64>,
+    residence: Histogram<u64>,
+    window_rtt: Histogram<u64>,
+    window_residence: Histogram<u64>,
+    window: (u32, u32, u32, u32), // samples, missed, rejected, malformed
+    window_first: u64,
+    loop_seq: u64,
+    last_report: Instant,
+    last_accepted: Instant,
+    published: [(u64, Option<Instant>); 8],
+}
+
+impl Accounting {
+    fn new(crane_id: CraneId, record: Option<RecordWriter<BufWriter<File>>>) -> Self {
+        Accounting {
+            summary: ServeSummary {
+                crane_id,
+                samples: 0,
+                commands_accepted: 0,
+                commands_rejected: 0,
+                commands_malformed: 0,
+                commands_overflowed: 0,
+                missed_deadlines: 0,
+                watchdog_trips: 0,
+                deterministic: true,
+                round_trip: Percentiles::default(),
+                controller_residence: Percentiles::default(),
+                loop_wall_s: 0.0,
+                overruns: 0,
+            },
+            record,
+            rtt: histogram(),
+            residence: histogram(),
+            window_rtt: histogram(),
+            window_residence: histogram(),
+            window: (0, 0, 0, 0),
+            window_first: 0,
+            loop_seq: 0,
+            last_report: Instant::now(),
+            last_accepted: Instant::now(),
+            published: [(u64::MAX, None); 8],
+        }
+    }
+
+    /// Publishes (and records) sample k.
+    fn publish(
+        &mut self,
+        edge: &DirectEdge,
+        missed_last: bool,
+        publisher: &Publisher<'_>,
+    ) -> anyhow::Result<()> {
         let mut sample = edge.state_sample(0);
         sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
         sample.publish_unix_ns = protocol::unix_now_ns();
-        let published = Instant::now();
         let bytes = encode(&sample);
-        if let Some(r) = record.as_mut() {
+        if let Some(r) = self.record.as_mut() {
             r.append(sample.publish_unix_ns, &bytes)?;
         }
-        state_pub
+        self.published[(sample.seq % 8) as usize] = (sample.seq, Some(Instant::now()));
+        publisher
             .put(bytes)
             .wait()
-            .map_err(|e| anyhow::anyhow!("publishing state {k}: {e}"))?;
-        summary.samples += 1;
-        window_counts.0 += 1;
+            .map_err(|e| anyhow::anyhow!("publishing state {}: {e}", sample.seq))?;
+        self.summary.samples += 1;
+        self.window.0 += 1;
+        Ok(())
+    }
+
+    /// Handles one payload from the command key through `offer`; returns the
+    /// state seq an accepted command answers.
+    fn command(
+        &mut self,
+        bytes: &[u8],
+        received_unix_ns: u64,
+        health: &mut Health<'_>,
+        offer: impl FnOnce(
+            &ActuatorCommand,
+        )
+            -> Result<protocol::acceptance::Accepted, protocol::acceptance::Rejection>,
+    ) -> anyhow::Result<Option<u64>> {
+        let cmd = match decode::<ActuatorCommand>(bytes) {
+            Ok(cmd) => cmd,
+            Err(e) => {
+                self.summary.commands_malformed += 1;
+                self.window.3 += 1;
+                tracing::debug!(error = %e, "malformed command ignored");
+                return Ok(None);
+            }
+        };
+        match offer(&cmd) {
+            Ok(accepted) => {
+                if let Some(r) = self.record.as_mut() {
+                    r.append(received_unix_ns, bytes)?;
+                }
+                self.summary.commands_accepted += 1;
+                self.last_accepted = Instant::now();
+                if let (seq, Some(at)) = self.published[(cmd.answers_state_seq % 8) as usize] {
+                    if seq == cmd.answers_state_seq {
+                        let ns = at.elapsed().as_nanos() as u64;
+                        self.rtt.saturating_record(ns);
+                        self.window_rtt.saturating_record(ns);
+                    }
+                }
+                let residence = cmd
+                    .publish_unix_ns
+                    .saturating_sub(cmd.state_receive_unix_ns);
+                self.residence.saturating_record(residence);
+                self.window_residence.saturating_record(residence);
+                if accepted.resumed {
+                    health.publish(
+                        NodeState::Running,
+                        Some(Fault {
+                            code: FaultCode::CommandTimeout,
+                            latched: false,
+                            active: false,
+                        }),
+                    );
+                }
+                Ok(Some(cmd.answers_state_seq))
+            }
+            Err(rejection) => {
+                self.summary.commands_rejected += 1;
+                self.window.2 += 1;
+                tracing::debug!(%rejection, "command refused");
+                Ok(None)
+            }
+        }
+    }
+
+    fn missed(
+        &mut self,
+        k: u64,
+        give_up_after_s: f64,
+        health: &mut Health<'_>,
+    ) -> anyhow::Result<()> {
+        self.summary.missed_deadlines += 1;
+        self.summary.deterministic = false;
+        self.window.1 += 1;
+        if self.last_accepted.elapsed().as_secs_f64() > give_up_after_s {
+            health.publish(NodeState::Stopping, None);
+            bail!(
+                "no accepted command for {:.1} s (sample {k}): giving up",
+                self.last_accepted.elapsed().as_secs_f64()
+            );
+        }
+        Ok(())
+    }
+
+    fn tripped(&mut self, crane: CraneId, k: u64, health: &mut Health<'_>) {
+        self.summary.watchdog_trips += 1;
+        tracing::warn!(
+            crane,
+            sample = k,
+            "no valid command for k periods: safe stop"
+        );
+        health.publish(
+            NodeState::SafeStop,
+            Some(Fault {
+                code: FaultCode::CommandTimeout,
+                latched: false,
+                active: true,
+            }),
+        );
+    }
+
+    /// Publishes loop telemetry once a second of wall time.
+    fn maybe_report(&mut self, next_seq: u64, publisher: &Publisher<'_>) {
+        if self.last_report.elapsed() >= Duration::from_secs(1) {
+            self.flush_window(publisher);
+            self.window_first = next_seq;
+        }
+    }
+
+    fn flush_window(&mut self, publisher: &Publisher<'_>) {
+        let (samples, missed, rejected, malformed) = self.window;
+        let msg = LoopTelemetry {
+            crane_id: self.summary.crane_id,
+            seq: self.loop_seq,
+            publish_unix_ns: protocol::unix_now_ns(),
+            first_state_seq: self.window_first,
+            samples,
+            round_trip: percentiles(&self.window_rtt),
+            controller_residence: percentiles(&self.window_residence),
+            missed_deadlines: missed,
+            commands_rejected: rejected,
+            commands_malformed: malformed,
+        };
+        self.loop_seq += 1;
+        if let Err(e) = publisher.put(encode(&msg)).wait() {
+            tracing::warn!(error = %e, "loop telemetry not published");
+        }
+        self.window_rtt.reset();
+        self.window_residence.reset();
+        self.window = (0, 0, 0, 0);
+        self.last_report = Instant::now();
+    }
+}
+
+/// Lockstep: publish sample k, wait for the command answering it (up to the
+/// deadline), then one period of physics.
+#[allow(clippy::too_many_arguments)]
+fn lockstep_loop(
+    args: &ServeArgs,
+    scenario: &PlantScenario,
+    edge: &mut DirectEdge,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    state_pub: &Publisher<'_>,
+    loop_pub: &Publisher<'_>,
+    health: &mut Health<'_>,
+    run: &mut Accounting,
+) -> anyhow::Result<()> {
+    let deadline = Duration::from_millis(args.deadline_ms);
+    let samples = scenario.sample_count();
+    let started = Instant::now();
+    let mut missed_last = false;
+    for k in 0..=samples {
+        run.publish(edge, missed_last, state_pub)?;
         if k == samples {
             break;
         }
-
-        // Wait for the command that answers sample k.
-        let until = published + deadline;
+        let until = Instant::now() + deadline;
         let mut answered = false;
         while !answered {
-            let left = until.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(left) {
-                Ok((bytes, received_unix_ns)) => match decode::<ActuatorCommand>(&bytes) {
-                    Err(e) => {
-                        summary.commands_malformed += 1;
-                        window_counts.3 += 1;
-                        tracing::debug!(error = %e, "malformed command ignored");
-                    }
-                    Ok(cmd) => match edge.offer(&cmd) {
-                        Ok(accepted) => {
-                            if let Some(r) = record.as_mut() {
-                                r.append(received_unix_ns, &bytes)?;
-                            }
-                            summary.commands_accepted += 1;
-                            last_accepted = Instant::now();
-                            if accepted.resumed {
-                                health.publish(
-                                    NodeState::Running,
-                                    Some(Fault {
-                                        code: FaultCode::CommandTimeout,
-                                        latched: false,
-                                        active: false,
-                                    }),
-                                );
-                            }
-                            if cmd.answers_state_seq == k {
-                                let ns = published.elapsed().as_nanos() as u64;
-                                rtt.saturating_record(ns);
-                                window.saturating_record(ns);
-                                answered = true;
-                            }
-                        }
-                        Err(rejection) => {
-                            summary.commands_rejected += 1;
-                            window_counts.2 += 1;
-                            tracing::debug!(%rejection, "command refused");
-                        }
-                    },
-                },
+            match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
+                Ok((bytes, received)) => {
+                    let answers = run.command(&bytes, received, health, |c| edge.offer(c))?;
+                    answered = answers == Some(k);
+                }
                 Err(RecvTimeoutError::Timeout) => break,
                 Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
             }
         }
         missed_last = !answered;
         if !answered {
-            summary.missed_deadlines += 1;
-            summary.deterministic = false;
-            window_counts.1 += 1;
-            if last_accepted.elapsed().as_secs_f64() > args.give_up_after_s {
-                health.publish(NodeState::Stopping, None);
-                bail!(
-                    "no accepted command for {:.1} s (sample {k}): giving up",
-                    last_accepted.elapsed().as_secs_f64()
-                );
-            }
+            run.missed(k, args.give_up_after_s, health)?;
         }
-
         let tick = edge
             .advance()
             .with_context(|| format!("simulating period {k}"))?;
         if tick.watchdog_tripped {
-            summary.watchdog_trips += 1;
-            tracing::warn!(
-                crane,
-                sample = k,
-                "no valid command for k periods: safe stop"
-            );
-            health.publish(
-                NodeState::SafeStop,
-                Some(Fault {
-                    code: FaultCode::CommandTimeout,
-                    latched: false,
-                    active: true,
-                }),
-            );
+            run.tripped(args.crane, k, health);
         }
-
-        if last_report.elapsed() >= Duration::from_secs(1) {
-            publish_loop_telemetry(
-                &loop_pub,
-                crane,
-                &mut loop_seq,
-                window_first,
-                window_counts,
-                &window,
-            );
-            window.reset();
-            window_counts = (0, 0, 0, 0);
-            window_first = k + 1;
-            last_report = Instant::now();
-        }
+        run.maybe_report(k + 1, loop_pub);
     }
-    publish_loop_telemetry(
-        &loop_pub,
-        crane,
-        &mut loop_seq,
-        window_first,
-        window_counts,
-        &window,
-    );
-    if let Some(r) = record {
-        r.finish()?;
-    }
-    summary.commands_overflowed = overflowed.load(Ordering::Relaxed);
-    summary.round_trip = percentiles(&rtt);
-    summary.loop_wall_s = loop_started.elapsed().as_secs_f64();
-    health.publish(NodeState::Stopping, None);
-    Ok(summary)
+    run.summary.loop_wall_s = started.elapsed().as_secs_f64();
+    Ok(())
 }
 
-fn publish_loop_telemetry(
-    publisher: &Publisher<'_>,
-    crane_id: CraneId,
-    seq: &mut u64,
-    first_state_seq: u64,
-    (samples, missed, rejected, malformed): (u32, u32, u32, u32),
-    window: &Histogram<u64>,
-) {
-    let msg = LoopTelemetry {
-        crane_id,
-        seq: *seq,
-        publish_unix_ns: protocol::unix_now_ns(),
-        first_state_seq,
-        samples,
-        round_trip: percentiles(window),
-        missed_deadlines: missed,
-        commands_rejected: rejected,
-        commands_malformed: malformed,
-    };
-    *seq += 1;
-    if let Err(e) = publisher.put(encode(&msg)).wait() {
-        tracing::warn!(error = %e, "loop telemetry not published");
+/// Waits until `until`: blocks on the command channel until `spin` before
+/// it, handling each command as it arrives, then busy-polls to `until` (a
+/// thread woken from sleep at the period boundary would start the period a
+/// scheduler tick late).
+fn wait_handling(
+    until: Instant,
+    spin: Duration,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    mut handle: impl FnMut(Vec<u8>, u64) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let block_until = until.checked_sub(spin).unwrap_or(until);
+    loop {
+        let now = Instant::now();
+        if now >= block_until {
+            break;
+        }
+        match rx.recv_timeout(block_until - now) {
+            Ok((bytes, received)) => handle(bytes, received)?,
+            Err(RecvTimeoutError::Timeout) => break,
+            Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
+        }
     }
+    while Instant::now() < until {
+        match rx.try_recv() {
+            Ok((bytes, received)) => handle(bytes, received)?,
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+            Err(TryRecvError::Disconnected) => bail!("the command subscription closed"),
+        }
+    }
+    Ok(())
+}
+
+/// Real time: samples published on the wall clock's period; physics stepped
+/// on the wall clock too, each command taking effect at the first physics
+/// step after it arrives; a command not arrived when the next sample is due
+/// is a missed deadline, and the plant holds the last accepted command.
+#[allow(clippy::too_many_arguments)]
+fn realtime_loop(
+    args: &ServeArgs,
+    scenario: &PlantScenario,
+    edge: &mut DirectEdge,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    state_pub: &Publisher<'_>,
+    loop_pub: &Publisher<'_>,
+    health: &mut Health<'_>,
+    run: &mut Accounting,
+) -> anyhow::Result<()> {
+    let samples = scenario.sample_count();
+    let period = Duration::from_nanos(edge.simulation().period_ns());
+    let substeps = edge.simulation().substeps();
+    let step = period / substeps;
+    let spin = Duration::from_micros(args.spin_us);
+    let start = Instant::now() + Duration::from_millis(10);
+    let mut answered_previous = true;
+    for k in 0..=samples {
+        let due = start + period * (k as u32);
+        let mut answered = false;
+        wait_handling(due, spin, rx, |bytes, received| {
+            // The newest published sample is k - 1 until k leaves.
+            let latest = k.saturating_sub(1);
+            let answers = run.command(&bytes, received, health, |c| {
+                edge.gate_mut().offer(c, latest)
+            })?;
+            answered |= answers == Some(k.wrapping_sub(1));
+            Ok(())
+        })?;
+        if k > 0 {
+            if !(answered_previous || answered) {
+                run.missed(k - 1, args.give_up_after_s, health)?;
+            }
+        }
+        if Instant::now() > due + step {
+            run.summary.overruns += 1;
+        }
+        run.publish(edge, k > 0 && !(answered_previous || answered), state_pub)?;
+        if k == samples {
+            break;
+        }
+        // Physics on the wall clock: before each step, take what arrived.
+        let mut answered_now = false;
+        let mut failure = None;
+        let tick = edge.advance_live(|i, gate, latest| {
+            if failure.is_some() || i == 0 {
+                return;
+            }
+            let at = due + step * i;
+            if let Err(e) = wait_handling(at, Duration::ZERO, rx, |bytes, received| {
+                let answers = run.command(&bytes, received, health, |c| gate.offer(c, latest))?;
+                answered_now |= answers == Some(k);
+                Ok(())
+            }) {
+                failure = Some(e);
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        let tick = tick.with_context(|| format!("simulating period {k}"))?;
+        if tick.watchdog_tripped {
+            run.tripped(args.crane, k, health);
+        }
+        answered_previous = answered_now;
+        run.maybe_report(k + 1, loop_pub);
+    }
+    run.summary.loop_wall_s = start.elapsed().as_secs_f64();
+    Ok(())
 }

@@ -165,15 +165,30 @@ impl Simulation {
     /// Advances one sample period with separate setpoints for the two
     /// trolleys (a drive that does not follow the couple).
     pub fn advance_trolleys(&mut self, setpoints_m: [f64; 2]) -> Result<&PlantSample, SimError> {
-        let setpoints = setpoints_m.map(|x| self.servo.limit_travel(x));
-        if self.servo.is_ideal() {
-            self.state[2] = setpoints[0];
-            self.state[3] = setpoints[1];
-        }
+        self.advance_with(|_| setpoints_m)
+    }
+
+    /// Physics steps per sample period.
+    pub fn substeps(&self) -> u32 {
+        self.substeps
+    }
+
+    /// Advances one sample period, asking `setpoints_at(i)` for the
+    /// trolleys' setpoints before physics step i: the real-time plant applies
+    /// each command at the first step after it arrives.
+    pub fn advance_with(
+        &mut self,
+        mut setpoints_at: impl FnMut(u32) -> [f64; 2],
+    ) -> Result<&PlantSample, SimError> {
         let t0 = self.time_s();
         let h = self.period_s() / f64::from(self.substeps);
         let mut y = self.state;
         for i in 0..self.substeps {
+            let setpoints = setpoints_at(i).map(|x| self.servo.limit_travel(x));
+            if self.servo.is_ideal() {
+                y[2] = setpoints[0];
+                y[3] = setpoints[1];
+            }
             let t = t0 + f64::from(i) * h;
             y = self.rk4_step(t, h, y, setpoints)?;
         }

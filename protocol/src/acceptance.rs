@@ -203,28 +203,43 @@ impl CommandGate {
 
     /// Ends one control period of `period_s` seconds: runs the watchdog
     /// (rule 7) and moves the applied setpoint toward the target by at most
-    /// the rate limit (rule 6).
+    /// the rate limit (rule 6). The lockstep plant calls this once per
+    /// period; a real-time plant calls [`Self::ramp`] at each physics step
+    /// and [`Self::end_period`] at each period's end.
     pub fn tick(&mut self, period_s: f64) -> Tick {
-        let mut watchdog_tripped = false;
+        let watchdog_tripped = self.end_period();
+        Tick {
+            applied_m: self.ramp(period_s),
+            watchdog_tripped,
+        }
+    }
+
+    /// The watchdog's part of a period (rule 7): returns whether it tripped
+    /// now; from then on the target is zero skew.
+    pub fn end_period(&mut self) -> bool {
+        let mut tripped = false;
         if self.accepted_this_period {
             self.accepted_this_period = false;
         } else {
             self.silent_periods = self.silent_periods.saturating_add(1);
             if !self.timed_out && self.silent_periods >= self.config.watchdog_periods {
                 self.timed_out = true;
-                watchdog_tripped = true;
+                tripped = true;
             }
         }
         if self.timed_out {
             self.target_m = 0.0;
         }
-        let max_step = self.config.rate_limit_m_s * period_s;
+        tripped
+    }
+
+    /// Moves the applied setpoint toward the target for `dt_s` seconds at
+    /// most at the rate limit (rule 6); returns the applied setpoint.
+    pub fn ramp(&mut self, dt_s: f64) -> f64 {
+        let max_step = self.config.rate_limit_m_s * dt_s;
         let step = (self.target_m - self.applied_m).clamp(-max_step, max_step);
         self.applied_m += step;
-        Tick {
-            applied_m: self.applied_m,
-            watchdog_tripped,
-        }
+        self.applied_m
     }
 
     /// The setpoint applied in the last period, metres.

@@ -18,7 +18,10 @@ use thiserror::Error;
 
 /// Version of the envelope and of every message layout. Bump on any change to
 /// a message's fields or their order (the golden vectors will tell you).
-pub const WIRE_VERSION: u8 = 1;
+///
+/// History: 1, the first layout; 2, `LoopTelemetry` gained
+/// `controller_residence`.
+pub const WIRE_VERSION: u8 = 2;
 
 /// Bytes taken by the envelope header (version and kind).
 pub const HEADER_LEN: usize = 2;

@@ -74,6 +74,8 @@ fn main() -> anyhow::Result<()> {
             cranes: vec![1],
             deadline_ms: 5000,
             work_dir: dir.join(format!("run-{i}")),
+            realtime: false,
+            spin_us: 0,
         };
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
         let plant = &outcome.plants[0];

@@ -179,6 +179,10 @@ pub struct LoopSpec {
     pub deadline_ms: u64,
     /// A private directory for sockets and records.
     pub work_dir: PathBuf,
+    /// Real time instead of lockstep.
+    pub realtime: bool,
+    /// Busy-poll window of both services, µs (real time).
+    pub spin_us: u64,
 }
 
 impl LoopSpec {
@@ -228,6 +232,15 @@ pub fn start_plants(
             .arg("--record")
             .arg(spec.record(crane))
             .args(["--listen", &spec.plant_endpoint(crane)])
+            .args(if spec.realtime {
+                vec![
+                    "--realtime".to_owned(),
+                    "--spin-us".to_owned(),
+                    spec.spin_us.to_string(),
+                ]
+            } else {
+                vec![]
+            })
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -260,6 +273,9 @@ pub fn start_controller(l: &Launcher, spec: &LoopSpec) -> anyhow::Result<Child> 
         .arg("--record-dir")
         .arg(spec.controller_records())
         .args(["--listen", &spec.controller_endpoint()]);
+    if spec.realtime {
+        cmd.args(["--spin-us", &spec.spin_us.to_string()]);
+    }
     for &crane in &spec.cranes {
         cmd.args(["--crane", &crane.to_string()])
             .args(["--connect", &spec.plant_endpoint(crane)]);

@@ -117,6 +117,8 @@ fn lockstep_over_zenoh_reproduces_the_in_process_run_exactly() {
             cranes: vec![c],
             deadline_ms: 5000,
             work_dir: work_dir(law.key()),
+            realtime: false,
+            spin_us: 0,
         };
         let outcome =
             distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(300)).unwrap();
@@ -154,6 +156,8 @@ fn two_cranes_served_by_one_controller_do_not_cross_talk() {
         cranes: cranes.clone(),
         deadline_ms: 5000,
         work_dir: work_dir("two-cranes"),
+        realtime: false,
+        spin_us: 0,
     };
     let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
     let reference = in_process(&path, LawName::Irl);
@@ -232,6 +236,8 @@ fn a_killed_controller_trips_the_watchdog_and_a_restart_resumes_bumplessly() {
         cranes: vec![c],
         deadline_ms: 30,
         work_dir: work_dir("kill"),
+        realtime: false,
+        spin_us: 0,
     };
     let l = launcher();
     let mut children = Children::default();
@@ -334,6 +340,8 @@ fn malformed_and_foreign_payloads_are_counted_and_never_applied() {
         cranes: vec![c],
         deadline_ms: 5000,
         work_dir: work_dir("rogue"),
+        realtime: false,
+        spin_us: 0,
     };
     let l = launcher();
     let mut children = Children::default();
@@ -432,5 +440,53 @@ fn malformed_and_foreign_payloads_are_counted_and_never_applied() {
         &states,
         &commands,
     );
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+/// Real time at 100 Hz on ci-short: the loop settles into the band as the
+/// in-process run does. Misses and latency are reported, not asserted (the
+/// machine is shared and noisy; BENCHMARKS.md has the measured rates).
+#[test]
+fn real_time_at_100_hz_settles_like_the_in_process_run() {
+    let _serial = serial();
+    let path = scenario_path("ci-short");
+    let c = crane(50);
+    let spec = LoopSpec {
+        scenario: path.clone(),
+        law: LawName::Irl,
+        cranes: vec![c],
+        deadline_ms: 1000,
+        work_dir: work_dir("realtime"),
+        realtime: true,
+        spin_us: 200,
+    };
+    let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
+    let plant = &outcome.plants[0];
+    eprintln!(
+        "real time, 100 Hz: {} of {} deadlines missed, {} overruns, round trip p50 {} us p99 {} us",
+        plant.missed_deadlines,
+        plant.samples - 1,
+        plant.overruns,
+        plant.round_trip.p50_ns / 1000,
+        plant.round_trip.p99_ns / 1000
+    );
+    let reference = in_process(&path, LawName::Irl).metrics;
+    let live = distributed::run_from_records(
+        LawName::Irl,
+        &spec.record(c),
+        &spec.controller_records().join(format!("crane-{c}.rtgrun")),
+        1.0,
+    )
+    .unwrap()
+    .metrics;
+    let settled = live
+        .settling_time_s
+        .expect("the real-time loop did not settle into +-1 deg");
+    let expected = reference.settling_time_s.unwrap();
+    assert!(
+        settled <= expected + 0.5,
+        "settled at {settled} s, in-process at {expected} s"
+    );
+    assert!(live.max_abs_u_m <= 0.4 + 1e-12);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }

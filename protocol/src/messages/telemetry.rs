@@ -107,6 +107,9 @@ pub struct LoopTelemetry {
     pub samples: u32,
     /// State published -> answering command received, over the window.
     pub round_trip: Percentiles,
+    /// The controller's residence (its sample received -> command
+    /// published, from the command's own two timestamps), over the window.
+    pub controller_residence: Percentiles,
     /// Samples whose command had not arrived when the next sample was due.
     pub missed_deadlines: u32,
     /// Commands refused by the acceptance rules in the window.

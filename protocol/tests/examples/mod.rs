@@ -64,6 +64,13 @@ pub fn loop_telemetry() -> LoopTelemetry {
             p999_ns: 400_000,
             max_ns: 1_300_000,
         },
+        controller_residence: Percentiles {
+            min_ns: 9_000,
+            p50_ns: 12_000,
+            p99_ns: 30_000,
+            p999_ns: 80_000,
+            max_ns: 150_000,
+        },
         missed_deadlines: 1,
         commands_rejected: 0,
         commands_malformed: 2,

@@ -46,6 +46,14 @@ struct DemoArgs {
     /// temporary one, removed at the end).
     #[arg(long)]
     keep: Option<PathBuf>,
+    /// Run one controller (default irl) live on the wall clock, with a
+    /// progress bar and a live line of angle, command and latency.
+    #[arg(long)]
+    realtime: bool,
+    /// Real time: the services' busy-poll window around each expected
+    /// message, µs (0 blocks; see BENCHMARKS.md for its effect).
+    #[arg(long, default_value_t = 200)]
+    spin_us: u64,
 }
 
 #[derive(Subcommand)]
@@ -125,6 +133,26 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     };
     let launcher = Launcher::this_executable()?;
     let scenario_path = std::fs::canonicalize(&args.scenario)?;
+    if args.realtime {
+        let law = match args.controller {
+            Some(_) => laws[0],
+            None => LawName::Irl,
+        };
+        let spec = LoopSpec {
+            scenario: scenario_path,
+            law,
+            cranes: vec![1],
+            deadline_ms: args.deadline_ms,
+            work_dir: work_dir.join("realtime"),
+            realtime: true,
+            spin_us: args.spin_us,
+        };
+        let result = realtime(&launcher, &spec, &scenario);
+        if temporary {
+            let _ = std::fs::remove_dir_all(&work_dir);
+        }
+        return result;
+    }
     let mut runs = Vec::new();
     let mut rows = Vec::new();
     println!(
@@ -139,6 +167,8 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             cranes: vec![1],
             deadline_ms: args.deadline_ms,
             work_dir: work_dir.join(law.key()),
+            realtime: false,
+            spin_us: 0,
         };
         let started = std::time::Instant::now();
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600))
@@ -201,5 +231,133 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     if temporary {
         let _ = std::fs::remove_dir_all(&work_dir);
     }
+    Ok(())
+}
+
+/// One controller live: the services on the wall clock, watched through a
+/// Zenoh session of our own on the plant's socket.
+fn realtime(launcher: &Launcher, spec: &LoopSpec, scenario: &Scenario) -> anyhow::Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    use net::zenoh::Wait;
+    use std::sync::{Arc, Mutex};
+
+    let mut children = distributed::Children::default();
+    let plants = distributed::start_plants(launcher, spec, &mut children)?;
+    let controller = children.push("controller", distributed::start_controller(launcher, spec)?);
+    let session = net::open(&net::ZenohArgs::connecting(&spec.plant_endpoint(1)))?;
+    #[derive(Default)]
+    struct Live {
+        seq: u64,
+        angle_deg: f64,
+        command_m: f64,
+        rtt_p50_us: f64,
+        rtt_p99_us: f64,
+        missed: u64,
+    }
+    let live = Arc::new(Mutex::new(Live::default()));
+    let (l1, l2, l3) = (live.clone(), live.clone(), live.clone());
+    let _s = session
+        .declare_subscriber(protocol::keys::state(1))
+        .callback(move |s| {
+            if let Ok(x) = protocol::decode::<protocol::StateSample>(&s.payload().to_bytes()) {
+                let mut l = l1.lock().unwrap_or_else(|e| e.into_inner());
+                l.seq = x.seq;
+                l.angle_deg = x.twist_angle_rad.to_degrees();
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _c = session
+        .declare_subscriber(protocol::keys::command(1))
+        .callback(move |s| {
+            if let Ok(x) = protocol::decode::<protocol::ActuatorCommand>(&s.payload().to_bytes()) {
+                l2.lock().unwrap_or_else(|e| e.into_inner()).command_m = x.skew_displacement_m;
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _t = session
+        .declare_subscriber(protocol::keys::loop_telemetry(1))
+        .callback(move |s| {
+            if let Ok(x) = protocol::decode::<protocol::LoopTelemetry>(&s.payload().to_bytes()) {
+                let mut l = l3.lock().unwrap_or_else(|e| e.into_inner());
+                l.rtt_p50_us = x.round_trip.p50_ns as f64 / 1e3;
+                l.rtt_p99_us = x.round_trip.p99_ns as f64 / 1e3;
+                l.missed += u64::from(x.missed_deadlines);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let samples = scenario.plant.sample_count();
+    let period = scenario.plant.simulation.sample_period_s;
+    println!(
+        "{}: {} live on the wall clock at {:.0} Hz for {} s",
+        scenario.name,
+        spec.law.key(),
+        1.0 / period,
+        scenario.plant.simulation.duration_s
+    );
+    let bar = ProgressBar::new(samples);
+    bar.set_style(
+        ProgressStyle::with_template("[{bar:30}] {elapsed} {msg}").expect("static template"),
+    );
+    let finished = loop {
+        children.check_running()?;
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            bail!("interrupted");
+        }
+        {
+            let l = live.lock().unwrap_or_else(|e| e.into_inner());
+            bar.set_position(l.seq);
+            bar.set_message(format!(
+                "t {:5.1} s  phi {:+7.3} deg  u {:+6.3} m  rtt p50 {:6.1} us p99 {:6.1} us  misses {}",
+                l.seq as f64 * period,
+                l.angle_deg,
+                l.command_m,
+                l.rtt_p50_us,
+                l.rtt_p99_us,
+                l.missed
+            ));
+            if l.seq >= samples {
+                break true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    bar.finish();
+    drop((_s, _c, _t));
+    let out = children.wait_output(plants[0], Duration::from_secs(30))?;
+    let plant: plant_sim::service::ServeSummary = serde_json::from_str(out.trim())?;
+    let _ = children.wait_output(controller, Duration::from_secs(20));
+    let run = distributed::run_from_records(
+        spec.law,
+        &spec.record(1),
+        &spec.controller_records().join("crane-1.rtgrun"),
+        scenario.evaluation.settle_band_deg,
+    )?;
+    let m = run.metrics;
+    println!(
+        "{}: settling {} s, max |u| {:.3} m, overshoot {:.3} deg; {} of {} deadlines missed, {} overruns",
+        spec.law.key(),
+        m.settling_time_s.map_or("never".to_owned(), |t| format!("{t:.2}")),
+        m.max_abs_u_m,
+        m.overshoot_deg,
+        plant.missed_deadlines,
+        plant.samples.saturating_sub(1),
+        plant.overruns
+    );
+    let p = |x: &protocol::Percentiles| {
+        format!(
+            "min {:.1} p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1} us",
+            x.min_ns as f64 / 1e3,
+            x.p50_ns as f64 / 1e3,
+            x.p99_ns as f64 / 1e3,
+            x.p999_ns as f64 / 1e3,
+            x.max_ns as f64 / 1e3
+        )
+    };
+    println!("loop round trip:      {}", p(&plant.round_trip));
+    println!("controller residence: {}", p(&plant.controller_residence));
+    let _ = finished;
     Ok(())
 }
