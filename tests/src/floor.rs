@@ -45,8 +45,26 @@ pub fn echo(id: u32, zenoh: &ZenohArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Round trips and how many replies came later than the send period.
+#[derive(Debug, Clone)]
+pub struct Trips {
+    /// Round trip times, ns.
+    pub histogram: Histogram<u64>,
+    /// Replies that arrived after the next send was due (paced runs only).
+    pub late: u64,
+}
+
+/// Sleeps until `until` (paced senders sleep between messages, as a
+/// sampled loop does).
+fn pace(until: Instant) {
+    let now = Instant::now();
+    if until > now {
+        std::thread::sleep(until - now);
+    }
+}
+
 /// Round trips of `payload_len` bytes against an echo reachable through
-/// `zenoh`, after `warmup` unrecorded ones.
+/// `zenoh`, after `warmup` unrecorded ones, back to back.
 pub fn round_trips(
     id: u32,
     zenoh: &ZenohArgs,
@@ -54,6 +72,19 @@ pub fn round_trips(
     warmup: usize,
     count: usize,
 ) -> anyhow::Result<Histogram<u64>> {
+    Ok(paced_round_trips(id, zenoh, payload_len, warmup, count, None)?.histogram)
+}
+
+/// As [`round_trips`], one ping per `period` when given (sleeping between),
+/// counting the replies later than the period.
+pub fn paced_round_trips(
+    id: u32,
+    zenoh: &ZenohArgs,
+    payload_len: usize,
+    warmup: usize,
+    count: usize,
+    period: Option<Duration>,
+) -> anyhow::Result<Trips> {
     let session = net::open(zenoh)?;
     net::wait_for_liveliness(
         &session,
@@ -68,7 +99,12 @@ pub fn round_trips(
     net::wait_for_subscriber(&ping, Duration::from_secs(20))?;
     let payload = vec![0x5a; payload_len];
     let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).context("histogram")?;
+    let mut late = 0;
+    let start = Instant::now();
     for i in 0..warmup + count {
+        if let Some(p) = period {
+            pace(start + p * (i as u32));
+        }
         let t = Instant::now();
         ping.put(payload.clone())
             .wait()
@@ -76,9 +112,67 @@ pub fn round_trips(
         pong.recv_timeout(Duration::from_secs(5))
             .map_err(|e| anyhow!("{e}"))?
             .ok_or_else(|| anyhow!("no pong within 5 s"))?;
+        let rtt = t.elapsed();
         if i >= warmup {
-            h.saturating_record(t.elapsed().as_nanos() as u64);
+            h.saturating_record(rtt.as_nanos() as u64);
+            if period.is_some_and(|p| rtt > p) {
+                late += 1;
+            }
         }
     }
-    Ok(h)
+    Ok(Trips { histogram: h, late })
+}
+
+/// A UDP echo on loopback (the OS floor): prints its port, then echoes
+/// until its parent closes stdin.
+pub fn udp_echo() -> anyhow::Result<()> {
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    println!("{}", socket.local_addr()?.port());
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    let echo = socket.try_clone()?;
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        while let Ok((n, from)) = echo.recv_from(&mut buf) {
+            let _ = echo.send_to(&buf[..n], from);
+        }
+    });
+    let mut line = String::new();
+    let _ = std::io::stdin().read_line(&mut line);
+    Ok(())
+}
+
+/// Round trips against a UDP echo on `port`, paced like
+/// [`paced_round_trips`].
+pub fn udp_round_trips(
+    port: u16,
+    payload_len: usize,
+    warmup: usize,
+    count: usize,
+    period: Option<Duration>,
+) -> anyhow::Result<Trips> {
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    socket.connect(("127.0.0.1", port))?;
+    socket.set_read_timeout(Some(Duration::from_secs(5)))?;
+    let payload = vec![0x5a; payload_len];
+    let mut buf = [0u8; 2048];
+    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).context("histogram")?;
+    let mut late = 0;
+    let start = Instant::now();
+    for i in 0..warmup + count {
+        if let Some(p) = period {
+            pace(start + p * (i as u32));
+        }
+        let t = Instant::now();
+        socket.send(&payload)?;
+        socket.recv(&mut buf)?;
+        let rtt = t.elapsed();
+        if i >= warmup {
+            h.saturating_record(rtt.as_nanos() as u64);
+            if period.is_some_and(|p| rtt > p) {
+                late += 1;
+            }
+        }
+    }
+    Ok(Trips { histogram: h, late })
 }

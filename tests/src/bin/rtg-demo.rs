@@ -77,6 +77,9 @@ enum Service {
         #[command(flatten)]
         zenoh: net::ZenohArgs,
     },
+    /// A UDP echo on loopback for the benchmarks' OS floor; prints its port.
+    #[command(hide = true)]
+    UdpEcho,
 }
 
 #[derive(Subcommand)]
@@ -105,6 +108,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Some(Service::Echo { id, zenoh }) => bench::floor::echo(id, &zenoh),
+        Some(Service::UdpEcho) => bench::floor::udp_echo(),
         None => demo(&cli.demo),
     }
 }
