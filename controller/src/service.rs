@@ -58,9 +58,10 @@ pub struct ControllerArgs {
     #[arg(long, value_name = "DIR")]
     pub record_dir: Option<PathBuf>,
     /// Busy-poll for the next sample from this long before it is due until
-    /// this long after, µs (0: block). At low sample rates a blocked thread
-    /// is descheduled and pays a wake-up on every sample; spinning keeps it
-    /// hot at the cost of a core for 2 x spin per period.
+    /// this long after, µs (0, the default: block). At low sample rates a
+    /// blocked thread is descheduled and pays a wake-up on every sample;
+    /// spinning keeps it hot at the cost of a core for 2 x spin per period,
+    /// which on a 2-core machine doubled the loop's p99 (BENCHMARKS.md).
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
     /// Exit once every served crane's plant has appeared and gone again

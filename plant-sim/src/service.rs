@@ -71,8 +71,10 @@ pub struct ServeArgs {
     #[arg(long)]
     pub realtime: bool,
     /// Real time: busy-poll this long before each sample is due, µs, so
-    /// that it leaves on time rather than a scheduler wake-up late.
-    #[arg(long, default_value_t = 200)]
+    /// that it leaves on time rather than a scheduler wake-up late. Off by
+    /// default: on a 2-core machine the spinning core is one that Zenoh's
+    /// own threads need, and it doubled the loop's p99 (BENCHMARKS.md).
+    #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
     /// Zenoh flags.
     #[command(flatten)]

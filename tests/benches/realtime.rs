@@ -4,9 +4,11 @@
 //! and paced at 100 Hz and 1 kHz, beside our loop's round trip (state
 //! published -> its command received at the plant) at the same rates, and
 //! the missed-deadline rates of 60 s real-time runs beside raw Zenoh's rate
-//! of replies later than the period. The loop runs with the services'
-//! busy-poll window (200 us) and without it (blocking), to show what that
-//! window does about a process descheduled between messages.
+//! of replies later than the period. The loop runs blocking (the default)
+//! and, for comparison, with a 200 us busy-poll window in both services,
+//! to show what spinning does about a process descheduled between messages
+//! on this machine (it makes the tail worse: the spinning core is one
+//! Zenoh's threads need).
 //!
 //! `cargo bench -p rtg-tests --bench realtime` (about 5 minutes)
 
@@ -127,10 +129,10 @@ fn main() -> anyhow::Result<()> {
     let mut ratios = Vec::new();
     let runs: [(&str, f64, f64, bool, u64, usize); 5] = [
         ("back to back (lockstep)", 0.01, 45.0, false, 0, 0),
-        ("100 Hz, 60 s, spin 200 us", 0.01, 60.0, true, 200, 1),
-        ("1 kHz, 60 s, spin 200 us", 0.001, 60.0, true, 200, 2),
-        ("100 Hz, 20 s, blocking", 0.01, 20.0, true, 0, 1),
-        ("1 kHz, 20 s, blocking", 0.001, 20.0, true, 0, 2),
+        ("100 Hz, 60 s, blocking", 0.01, 60.0, true, 0, 1),
+        ("1 kHz, 60 s, blocking", 0.001, 60.0, true, 0, 2),
+        ("100 Hz, 20 s, spin 200 us", 0.01, 20.0, true, 200, 1),
+        ("1 kHz, 20 s, spin 200 us", 0.001, 20.0, true, 200, 2),
     ];
     for (i, (name, period, duration, realtime, spin_us, floor_index)) in
         runs.into_iter().enumerate()

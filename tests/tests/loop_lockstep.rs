@@ -458,7 +458,7 @@ fn real_time_at_100_hz_settles_like_the_in_process_run() {
         deadline_ms: 1000,
         work_dir: work_dir("realtime"),
         realtime: true,
-        spin_us: 200,
+        spin_us: 0,
     };
     let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
     let plant = &outcome.plants[0];

@@ -51,8 +51,8 @@ struct DemoArgs {
     #[arg(long)]
     realtime: bool,
     /// Real time: the services' busy-poll window around each expected
-    /// message, µs (0 blocks; see BENCHMARKS.md for its effect).
-    #[arg(long, default_value_t = 200)]
+    /// message, µs (0, the default, blocks; see BENCHMARKS.md for why).
+    #[arg(long, default_value_t = 0)]
     spin_us: u64,
 }
 
