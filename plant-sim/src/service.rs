@@ -590,10 +590,8 @@ fn realtime_loop(
             answered |= answers == Some(k.wrapping_sub(1));
             Ok(())
         })?;
-        if k > 0 {
-            if !(answered_previous || answered) {
-                run.missed(k - 1, args.give_up_after_s, health)?;
-            }
+        if k > 0 && !(answered_previous || answered) {
+            run.missed(k - 1, args.give_up_after_s, health)?;
         }
         if Instant::now() > due + step {
             run.summary.overruns += 1;
