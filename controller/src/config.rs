@@ -65,6 +65,20 @@ impl LawName {
     pub fn from_key(key: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|l| l.key() == key)
     }
+
+    /// The laws a `--controller KEY` flag selects: the one named, or all of
+    /// them without the flag; an unknown key is an error naming the choices.
+    pub fn selection(key: Option<&str>) -> Result<Vec<LawName>, String> {
+        match key {
+            None => Ok(Self::ALL.to_vec()),
+            Some(key) => Self::from_key(key).map(|l| vec![l]).ok_or_else(|| {
+                format!(
+                    "--controller {key}: unknown; choose one of {}",
+                    Self::ALL.map(|l| l.key()).join(", ")
+                )
+            }),
+        }
+    }
 }
 
 /// Where the reference model starts (r = 0 throughout).

@@ -94,20 +94,6 @@ pub struct CraneSummary {
     pub residence: Percentiles,
 }
 
-/// Percentiles of a histogram of nanoseconds.
-pub fn percentiles(h: &hdrhistogram::Histogram<u64>) -> Percentiles {
-    if h.is_empty() {
-        return Percentiles::default();
-    }
-    Percentiles {
-        min_ns: h.min(),
-        p50_ns: h.value_at_quantile(0.5),
-        p99_ns: h.value_at_quantile(0.99),
-        p999_ns: h.value_at_quantile(0.999),
-        max_ns: h.max(),
-    }
-}
-
 #[derive(Default)]
 struct Counters {
     used: AtomicU64,
@@ -362,8 +348,7 @@ fn control_loop(
 ) -> anyhow::Result<CraneSummary> {
     let mut ready = false;
     let mut last_received: Option<Instant> = None;
-    let mut residence = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)
-        .context("residence histogram")?;
+    let mut residence = net::latency_histogram();
     while !stop.load(Ordering::SeqCst) {
         let next = match (last_received, out.spin.is_zero()) {
             // Block until shortly before the next sample is due, then spin
@@ -432,6 +417,6 @@ fn control_loop(
         samples_rejected: counters.rejected.load(Ordering::Relaxed),
         samples_overwritten: 0,
         period_mismatches: controller.period_mismatches(),
-        residence: percentiles(&residence),
+        residence: net::percentiles(&residence),
     })
 }

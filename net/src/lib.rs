@@ -12,10 +12,12 @@
 
 mod latest;
 mod session;
+mod timing;
 
 pub use latest::{LatestSlot, SlotStats};
 pub use session::{
     open, publisher, wait_for_liveliness, wait_for_subscriber, Flow, NetError, ZenohArgs,
 };
+pub use timing::{latency_histogram, percentiles};
 
 pub use zenoh;

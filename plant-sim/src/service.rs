@@ -31,7 +31,7 @@ use anyhow::{bail, Context};
 use hdrhistogram::Histogram;
 use net::zenoh::pubsub::Publisher;
 use net::zenoh::Wait;
-use net::{Flow, ZenohArgs};
+use net::{latency_histogram as histogram, percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{
     decode, encode, keys, ActuatorCommand, CraneId, Fault, FaultCode, HealthEvent, LoopTelemetry,
@@ -110,25 +110,6 @@ pub struct ServeSummary {
     pub loop_wall_s: f64,
     /// Real time: samples published more than one physics step late.
     pub overruns: u64,
-}
-
-/// Percentiles of a histogram of nanoseconds.
-pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
-    if h.is_empty() {
-        return Percentiles::default();
-    }
-    Percentiles {
-        min_ns: h.min(),
-        p50_ns: h.value_at_quantile(0.5),
-        p99_ns: h.value_at_quantile(0.99),
-        p999_ns: h.value_at_quantile(0.999),
-        max_ns: h.max(),
-    }
-}
-
-fn histogram() -> Histogram<u64> {
-    // 1 ns .. 100 s at 3 significant digits; the bounds are valid constants.
-    Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds")
 }
 
 struct Health<'a> {

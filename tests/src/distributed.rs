@@ -406,16 +406,12 @@ pub fn run_from_records(
         .iter()
         .map(|t| u64::from(t.step_time_ns))
         .collect();
-    let time: Vec<f64> = points.iter().map(|p| p.time_s).collect();
-    let phi: Vec<f64> = points.iter().map(|p| p.twist_angle_deg).collect();
-    let u: Vec<f64> = points.iter().map(|p| p.command_m).collect();
-    let metrics = crate::metrics::compute(&time, &phi, &u, &step_times_ns, settle_band_deg);
-    Ok(crate::experiment::Run {
+    Ok(crate::experiment::Run::new(
         law,
         points,
         step_times_ns,
-        samples: states,
+        states,
         commands,
-        metrics,
-    })
+        settle_band_deg,
+    ))
 }

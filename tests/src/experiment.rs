@@ -109,24 +109,39 @@ pub fn run<W: std::io::Write>(
         edge.advance()
             .with_context(|| format!("{} run", law.key()))?;
     }
-    let time: Vec<f64> = points.iter().map(|p| p.time_s).collect();
-    let phi: Vec<f64> = points.iter().map(|p| p.twist_angle_deg).collect();
-    let u: Vec<f64> = points.iter().map(|p| p.command_m).collect();
-    let metrics = metrics::compute(
-        &time,
-        &phi,
-        &u,
-        &step_times_ns,
-        scenario.evaluation.settle_band_deg,
-    );
-    Ok(Run {
+    Ok(Run::new(
         law,
         points,
         step_times_ns,
-        samples: states,
+        states,
         commands,
-        metrics,
-    })
+        scenario.evaluation.settle_band_deg,
+    ))
+}
+
+impl Run {
+    /// A run from its points, with its metrics computed.
+    pub fn new(
+        law: LawName,
+        points: Vec<Point>,
+        step_times_ns: Vec<u64>,
+        samples: Vec<protocol::StateSample>,
+        commands: Vec<protocol::ActuatorCommand>,
+        settle_band_deg: f64,
+    ) -> Self {
+        let time: Vec<f64> = points.iter().map(|p| p.time_s).collect();
+        let phi: Vec<f64> = points.iter().map(|p| p.twist_angle_deg).collect();
+        let u: Vec<f64> = points.iter().map(|p| p.command_m).collect();
+        let metrics = metrics::compute(&time, &phi, &u, &step_times_ns, settle_band_deg);
+        Run {
+            law,
+            points,
+            step_times_ns,
+            samples,
+            commands,
+            metrics,
+        }
+    }
 }
 
 /// The time-optimal bound of the scenario (module [`metrics`]), for the

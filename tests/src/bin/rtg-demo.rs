@@ -118,16 +118,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         .context("installing the Ctrl-C handler")?;
     let scenario = Scenario::load(&args.scenario, &[])
         .with_context(|| format!("in scenario {}", args.scenario.display()))?;
-    let laws: Vec<LawName> = match &args.controller {
-        None => LawName::ALL.to_vec(),
-        Some(key) => match LawName::from_key(key) {
-            Some(l) => vec![l],
-            None => bail!(
-                "--controller {key}: unknown; choose one of {}",
-                LawName::ALL.map(|l| l.key()).join(", ")
-            ),
-        },
-    };
+    let laws = LawName::selection(args.controller.as_deref()).map_err(anyhow::Error::msg)?;
     let (work_dir, temporary) = match &args.keep {
         Some(dir) => (dir.clone(), false),
         None => (

@@ -6,7 +6,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use bench::experiment::{self, Run};
 use bench::scenario::Scenario;
 use clap::Parser;
@@ -48,16 +48,7 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let scenario = Scenario::load(&args.scenario, &args.overrides)
         .with_context(|| format!("in scenario {}", args.scenario.display()))?;
-    let laws: Vec<LawName> = match &args.controller {
-        None => LawName::ALL.to_vec(),
-        Some(key) => match LawName::from_key(key) {
-            Some(l) => vec![l],
-            None => bail!(
-                "--controller {key}: unknown; choose one of {}",
-                LawName::ALL.map(|l| l.key()).join(", ")
-            ),
-        },
-    };
+    let laws = LawName::selection(args.controller.as_deref()).map_err(anyhow::Error::msg)?;
     if let Some(dir) = &args.record {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
