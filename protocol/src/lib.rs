@@ -28,6 +28,7 @@
 //! async runtime, no Zenoh, so that any process (or firmware) can use it.
 
 pub mod acceptance;
+pub mod can;
 pub mod keys;
 pub mod messages;
 pub mod rate_estimator;
