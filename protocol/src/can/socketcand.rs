@@ -200,13 +200,19 @@ impl Decoder {
     /// The next complete element, an error for skipped bytes, or `None`
     /// until more bytes arrive.
     pub fn next_element(&mut self) -> Option<Result<Element, SocketcandError>> {
+        // Bytes before the next '<' are garbage, reported once per run:
+        // when the '<' that ends the run has arrived, or when the run grows
+        // past an element's length.
         let start = self.buffer.iter().position(|b| *b == b'<');
+        if start.is_none() && self.buffer.len() <= MAX_ELEMENT {
+            return None;
+        }
         let garbage = start.unwrap_or(self.buffer.len());
-        let stray = self.buffer[..garbage]
-            .iter()
-            .filter(|b| !b.is_ascii_whitespace())
-            .count();
         if garbage > 0 {
+            let stray = self.buffer[..garbage]
+                .iter()
+                .filter(|b| !b.is_ascii_whitespace())
+                .count();
             self.buffer.drain(..garbage);
             if stray > 0 {
                 return Some(Err(SocketcandError::Garbage(stray)));

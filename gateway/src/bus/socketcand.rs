@@ -1,0 +1,221 @@
+//! A socketcand client: a CAN interface reached over TCP through a
+//! socketcand server (linux-can/socketcand), in raw mode. TCP_NODELAY is
+//! set: with Nagle's algorithm and delayed ACKs, back-to-back frames would
+//! otherwise wait about 40 ms.
+
+use std::io::{Read, Write};
+use std::net::{TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use protocol::can::socketcand::{Decoder, Element};
+use protocol::can::CanFrame;
+
+use super::{BusError, CanBus, Received};
+
+/// A bus behind a socketcand server.
+pub struct SocketcandBus {
+    stream: TcpStream,
+    decoder: Decoder,
+    malformed: u64,
+}
+
+impl SocketcandBus {
+    /// Connects to `addr`, opens `bus` and enters raw mode, each step
+    /// within `timeout`.
+    pub fn connect(
+        addr: impl ToSocketAddrs,
+        bus: &str,
+        timeout: Duration,
+    ) -> Result<Self, BusError> {
+        let stream = TcpStream::connect(addr)?;
+        stream.set_nodelay(true)?;
+        let mut me = SocketcandBus {
+            stream,
+            decoder: Decoder::new(),
+            malformed: 0,
+        };
+        me.expect(Element::Hi, timeout)?;
+        me.write(&Element::Open(bus.to_owned()))?;
+        me.expect(Element::Ok, timeout)?;
+        me.write(&Element::RawMode)?;
+        me.expect(Element::Ok, timeout)?;
+        Ok(me)
+    }
+
+    /// Elements from the server that did not parse, so far.
+    pub fn malformed(&self) -> u64 {
+        self.malformed
+    }
+
+    fn write(&mut self, element: &Element) -> Result<(), BusError> {
+        self.stream.write_all(element.encode().as_bytes())?;
+        Ok(())
+    }
+
+    fn expect(&mut self, wanted: Element, timeout: Duration) -> Result<(), BusError> {
+        match self.next(timeout)? {
+            Some(e) if e == wanted => Ok(()),
+            Some(Element::Error(text)) => Err(BusError::Remote(text)),
+            Some(other) => Err(BusError::Protocol(format!(
+                "expected {}, got {}",
+                wanted.encode(),
+                other.encode()
+            ))),
+            None => Err(BusError::Protocol(format!(
+                "no {} within {timeout:?}",
+                wanted.encode()
+            ))),
+        }
+    }
+
+    /// The next well-formed element, reading as needed, up to `timeout`.
+    fn next(&mut self, timeout: Duration) -> Result<Option<Element>, BusError> {
+        let deadline = Instant::now() + timeout;
+        let mut buf = [0u8; 4096];
+        loop {
+            while let Some(result) = self.decoder.next_element() {
+                match result {
+                    Ok(element) => return Ok(Some(element)),
+                    Err(e) => {
+                        self.malformed += 1;
+                        tracing::debug!(error = %e, "malformed socketcand element skipped");
+                    }
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.stream.set_read_timeout(Some(left))?;
+            match self.stream.read(&mut buf) {
+                Ok(0) => return Err(BusError::Closed),
+                Ok(n) => self.decoder.feed(&buf[..n]),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    return Ok(None)
+                }
+                Err(e) => return Err(BusError::Io(e)),
+            }
+        }
+    }
+}
+
+impl CanBus for SocketcandBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        self.write(&Element::Send(*frame))
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.next(left)? {
+                Some(Element::Frame { frame, secs, usecs }) => {
+                    let time = UNIX_EPOCH + Duration::new(secs, usecs.saturating_mul(1000));
+                    let time = if secs == 0 { SystemTime::now() } else { time };
+                    return Ok(Some(Received { frame, time }));
+                }
+                Some(Element::Error(text)) => return Err(BusError::Remote(text)),
+                Some(_) => continue,
+                None => return Ok(None),
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::net::TcpListener;
+
+    /// A scripted socketcand server: greets, accepts `open` and `rawmode`,
+    /// then sends two frames in awkward TCP pieces and echoes what it gets.
+    fn server() -> (std::net::SocketAddr, std::thread::JoinHandle<Vec<String>>) {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let handle = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().unwrap();
+            s.set_nodelay(true).unwrap();
+            let mut d = Decoder::new();
+            let mut got = Vec::new();
+            let mut buf = [0u8; 1024];
+            s.write_all(b"< hi >").unwrap();
+            let mut answered = 0;
+            while got.len() < 3 {
+                let n = s.read(&mut buf).unwrap();
+                if n == 0 {
+                    break;
+                }
+                d.feed(&buf[..n]);
+                while let Some(Ok(e)) = d.next_element() {
+                    got.push(e.encode());
+                    if answered < 2 {
+                        s.write_all(b"< ok >").unwrap();
+                        answered += 1;
+                        if answered == 2 {
+                            let wire = b"< frame 181 1436509052.249713 2702A0860100 >garbage< frame 702 1.000001 05 >";
+                            for chunk in wire.chunks(7) {
+                                s.write_all(chunk).unwrap();
+                                std::thread::sleep(Duration::from_millis(1));
+                            }
+                        }
+                    }
+                }
+            }
+            got
+        });
+        (addr, handle)
+    }
+
+    #[test]
+    fn handshake_frames_in_pieces_and_send() {
+        let (addr, server) = server();
+        let mut bus = SocketcandBus::connect(addr, "can0", Duration::from_secs(5)).unwrap();
+        assert!(bus.stream.nodelay().unwrap(), "TCP_NODELAY must be set");
+        let a = bus.recv(Duration::from_secs(5)).unwrap().unwrap();
+        assert_eq!(
+            a.frame,
+            CanFrame::new(0x181, &[0x27, 0x02, 0xa0, 0x86, 0x01, 0x00]).unwrap()
+        );
+        assert_eq!(a.time, UNIX_EPOCH + Duration::new(1436509052, 249_713_000));
+        let b = bus.recv(Duration::from_secs(5)).unwrap().unwrap();
+        assert_eq!(b.frame, CanFrame::new(0x702, &[0x05]).unwrap());
+        assert_eq!(bus.malformed(), 1, "the garbage between frames was counted");
+        bus.send(&CanFrame::new(0x000, &[0x01, 0x05]).unwrap())
+            .unwrap();
+        let got = server.join().unwrap();
+        assert_eq!(
+            got,
+            vec!["< open can0 >", "< rawmode >", "< send 000 2 01 05 >"]
+        );
+        assert!(
+            bus.recv(Duration::from_millis(20)).is_err()
+                || bus.recv(Duration::from_millis(20)).unwrap().is_none()
+        );
+    }
+
+    #[test]
+    fn a_refusing_server_is_a_clear_error() {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let t = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().unwrap();
+            s.write_all(b"< hi >").unwrap();
+            let mut buf = [0u8; 64];
+            let _ = s.read(&mut buf);
+            s.write_all(b"< error could not open bus >").unwrap();
+        });
+        let e = SocketcandBus::connect(addr, "can9", Duration::from_secs(5))
+            .err()
+            .unwrap();
+        assert!(
+            matches!(e, BusError::Remote(ref t) if t.contains("could not open")),
+            "{e}"
+        );
+        t.join().unwrap();
+    }
+}
