@@ -31,6 +31,7 @@ pub mod service;
 pub mod sim;
 pub mod simulate;
 pub mod suspension;
+pub mod vbus;
 
 pub use config::{PlantScenario, ScenarioError};
 pub use edge::DirectEdge;

@@ -22,6 +22,19 @@ struct Cli {
 enum Command {
     /// Run a scenario as a Zenoh service in lockstep with a controller.
     Serve(plant_sim::service::ServeArgs),
+    /// Serve a virtual CAN bus (socketcand protocol) with a real bus's
+    /// timing, for the emulated devices and for your own tools.
+    Vbus {
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1:29536")]
+        listen: String,
+        /// The bus's name in `< open NAME >`.
+        #[arg(long, default_value = "can0")]
+        bus: String,
+        /// Bitrate, bit/s.
+        #[arg(long, default_value_t = 500_000)]
+        bitrate: u32,
+    },
     /// Run a scenario on the plant alone and write its trajectory.
     Simulate {
         /// Scenario file (TOML).
@@ -43,6 +56,30 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Vbus {
+            listen,
+            bus,
+            bitrate,
+        } => {
+            let vbus = plant_sim::vbus::VirtualBus::start(&listen, &bus, bitrate)
+                .with_context(|| format!("listening on {listen}"))?;
+            tracing::info!(addr = %vbus.addr(), bus, bitrate, "virtual CAN bus up");
+            eprintln!(
+                "virtual CAN bus {bus} at {bitrate} bit/s on socketcand://{}",
+                vbus.addr()
+            );
+            loop {
+                std::thread::sleep(std::time::Duration::from_secs(1));
+                let s = vbus.stats();
+                tracing::info!(
+                    frames = s.frames,
+                    load = s.load,
+                    clients = s.clients,
+                    max_queued_ns = s.max_queued_ns,
+                    "bus"
+                );
+            }
+        }
         Command::Serve(args) => {
             let summary = plant_sim::service::serve(&args)?;
             println!("{}", serde_json::to_string(&summary)?);
