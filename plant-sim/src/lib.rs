@@ -22,6 +22,7 @@
 
 pub mod actuator;
 pub mod config;
+pub mod devices;
 pub mod disturbance;
 pub mod edge;
 pub mod encoder;
