@@ -34,6 +34,9 @@ enum Command {
         /// Bitrate, bit/s.
         #[arg(long, default_value_t = 500_000)]
         bitrate: u32,
+        /// Attach an emulated CiA 402 drive at this node id (repeatable).
+        #[arg(long = "drive", value_name = "NODE")]
+        drives: Vec<u8>,
     },
     /// Run a scenario on the plant alone and write its trajectory.
     Simulate {
@@ -60,9 +63,18 @@ fn main() -> anyhow::Result<()> {
             listen,
             bus,
             bitrate,
+            drives,
         } => {
             let vbus = plant_sim::vbus::VirtualBus::start(&listen, &bus, bitrate)
                 .with_context(|| format!("listening on {listen}"))?;
+            for node in drives {
+                let id = protocol::can::canopen::NodeId::new(node)
+                    .with_context(|| format!("--drive {node}: a node id is 1..=127"))?;
+                // +-0.4 m of travel at 100 000 counts/m, 1 m/s.
+                vbus.attach(Box::new(
+                    plant_sim::devices::cia402_drive::Cia402Drive::new(id, 40_000, 100_000.0),
+                ));
+            }
             tracing::info!(addr = %vbus.addr(), bus, bitrate, "virtual CAN bus up");
             eprintln!(
                 "virtual CAN bus {bus} at {bitrate} bit/s on socketcand://{}",

@@ -106,3 +106,63 @@ bus.shutdown()
     );
     assert!(stdout.contains("got 181 2702a0860100"), "{stdout}");
 }
+
+/// The issue's acceptance check: a python-can client joins plant-sim's
+/// virtual bus, brings an emulated CiA 402 drive to Operation enabled by
+/// following the standard (SDO mode 8, NMT start, shutdown, switch on,
+/// enable operation, each taken on a SYNC) and moves it.
+#[test]
+fn python_can_brings_a_drive_to_operation_enabled_and_moves_it() {
+    use plant_sim::devices::cia402_drive::Cia402Drive;
+    use protocol::can::canopen::NodeId;
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    bus.attach(Box::new(Cia402Drive::new(
+        NodeId::new(2).unwrap(),
+        40_000,
+        1_000_000.0,
+    )));
+    let script = r#"
+import sys, time, can
+bus = can.Bus(interface="socketcand", host="127.0.0.1", port=int(sys.argv[1]), channel="can0")
+def send(cob, data):
+    bus.send(can.Message(arbitration_id=cob, data=bytes(data), is_extended_id=False))
+def wait_for(cob, timeout=5.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        m = bus.recv(max(0.0, end - time.time()))
+        if m is not None and m.arbitration_id == cob:
+            return m
+    raise SystemExit("no frame 0x%03X within %.0f s" % (cob, timeout))
+send(0x602, [0x2F, 0x60, 0x60, 0x00, 0x08, 0, 0, 0])   # SDO: 0x6060 = 8 (CSP)
+assert wait_for(0x582).data[0] == 0x60, "SDO download refused"
+send(0x000, [0x01, 0x02])                               # NMT start node 2
+states = []
+for cw in [0x06, 0x07, 0x0F] + [0x0F] * 10:
+    send(0x202, list(cw.to_bytes(2, "little")) + list((20000).to_bytes(4, "little", signed=True)))
+    send(0x080, [])                                      # SYNC
+    t = wait_for(0x182)                                   # TPDO1: statusword + position
+    sw = int.from_bytes(t.data[0:2], "little")
+    pos = int.from_bytes(t.data[2:6], "little", signed=True)
+    states.append(sw)
+print("statuswords", " ".join("%04X" % s for s in states[:4]), "position", pos, flush=True)
+assert sw & 0x6F == 0x27, "not Operation enabled: %04X" % sw
+assert pos == 20000, "did not move to the target: %d" % pos
+bus.shutdown()
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, &bus.addr().port().to_string()])
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python-can bring-up failed (is python-can installed? .ci/run installs it):\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Switch on disabled -> Ready to switch on -> Switched on -> Operation
+    // enabled, with bit 9 (remote) set.
+    assert!(
+        stdout.contains("statuswords 0221 0233 0237 0237"),
+        "{stdout}"
+    );
+}

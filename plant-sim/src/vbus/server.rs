@@ -19,6 +19,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use protocol::can::socketcand::{Decoder, Element};
 
 use super::core::{BusCore, Delivered};
+use crate::devices::BusDevice;
 
 /// Counters of the bus.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -46,6 +47,7 @@ struct Client {
 struct State {
     core: BusCore,
     clients: Vec<Client>,
+    devices: Vec<(usize, Box<dyn BusDevice>)>,
     next_client: usize,
     max_queued_ns: u64,
     malformed: u64,
@@ -69,9 +71,26 @@ impl Shared {
         self.epoch.elapsed().as_nanos() as u64
     }
 
-    /// Writes finished frames to every raw-mode client but the sender.
+    /// Writes finished frames to every raw-mode client but the sender, and
+    /// hands them to the attached devices, whose answers go on the bus.
     fn deliver(&self, state: &mut State, delivered: Vec<Delivered>) {
-        for d in delivered {
+        let mut work: std::collections::VecDeque<Delivered> = delivered.into();
+        while let Some(d) = work.pop_front() {
+            let mut answers = Vec::new();
+            for (id, device) in &mut state.devices {
+                if *id != d.from {
+                    answers.extend(
+                        device
+                            .on_frame(&d.frame, d.end_ns)
+                            .into_iter()
+                            .map(|f| (*id, f)),
+                    );
+                }
+            }
+            let now = self.now_ns();
+            for (id, frame) in answers {
+                work.extend(state.core.submit(now, id, frame));
+            }
             state.max_queued_ns = state.max_queued_ns.max(d.queued_ns);
             let at = self.epoch_wall + Duration::from_nanos(d.end_ns);
             let since = at.duration_since(UNIX_EPOCH).unwrap_or_default();
@@ -108,6 +127,7 @@ impl VirtualBus {
             state: Mutex::new(State {
                 core: BusCore::new(bitrate),
                 clients: Vec::new(),
+                devices: Vec::new(),
                 next_client: 0,
                 max_queued_ns: 0,
                 malformed: 0,
@@ -139,6 +159,17 @@ impl VirtualBus {
                 }
             })?;
         Ok(VirtualBus { shared, addr })
+    }
+
+    /// Attaches an emulated device: it sees every frame on the bus and its
+    /// answers are sent like any client's.
+    pub fn attach(&self, device: Box<dyn BusDevice>) {
+        let mut state = self.shared.lock();
+        let id = state.next_client;
+        state.next_client += 1;
+        state.devices.push((id, device));
+        drop(state);
+        self.shared.wake.notify_one();
     }
 
     /// Where it listens.
@@ -177,10 +208,28 @@ impl Drop for VirtualBus {
 fn bus_thread(shared: &Shared) {
     let mut state = shared.lock();
     while !shared.stop.load(Ordering::SeqCst) {
-        let delivered = state.core.advance(shared.now_ns());
+        let now = shared.now_ns();
+        let delivered = state.core.advance(now);
         shared.deliver(&mut state, delivered);
-        let wait = match state.core.next_event_ns() {
-            Some(end) => Duration::from_nanos(end.saturating_sub(shared.now_ns())),
+        // Device timers (boot-up, heartbeats, watchdogs).
+        let mut timed = Vec::new();
+        for (id, device) in &mut state.devices {
+            if device.next_poll_ns().is_some_and(|t| t <= now) {
+                timed.extend(device.poll(now).into_iter().map(|f| (*id, f)));
+            }
+        }
+        for (id, frame) in timed {
+            let delivered = state.core.submit(now, id, frame);
+            shared.deliver(&mut state, delivered);
+        }
+        let next = state
+            .devices
+            .iter()
+            .filter_map(|(_, d)| d.next_poll_ns())
+            .chain(state.core.next_event_ns())
+            .min();
+        let wait = match next {
+            Some(t) => Duration::from_nanos(t.saturating_sub(shared.now_ns()).max(1)),
             None => Duration::from_millis(100),
         };
         state = shared
