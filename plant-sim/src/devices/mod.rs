@@ -1,8 +1,9 @@
 //! Emulated CANopen devices on the virtual bus, strict like real hardware:
-//! a CiA 402 servo drive (more to come: the CiA 406 twist encoder, the
-//! hoist's rope-length node).
+//! the CiA 402 skew trolley drives and the CiA 406 position nodes (the twist
+//! encoder, the hoist's rope length).
 
 pub mod cia402_drive;
+pub mod cia406_encoder;
 
 use protocol::can::CanFrame;
 
