@@ -166,3 +166,54 @@ bus.shutdown()
         "{stdout}"
     );
 }
+
+/// An independent CANopen implementation, python canopen (PyPI), as the
+/// master of the emulated drive through python-can's socketcand interface:
+/// its SDO client and NMT against our SDO server and NMT handling, so that
+/// our codecs cannot simply agree with their own mistakes.
+#[test]
+fn python_canopen_configures_the_emulated_drive() {
+    use plant_sim::devices::cia402_drive::Cia402Drive;
+    use protocol::can::canopen::NodeId;
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    bus.attach(Box::new(Cia402Drive::new(
+        NodeId::new(2).unwrap(),
+        40_000,
+        1_000_000.0,
+    )));
+    let script = r#"
+import sys, canopen
+network = canopen.Network()
+network.connect(interface="socketcand", host="127.0.0.1", port=int(sys.argv[1]), channel="can0")
+node = canopen.RemoteNode(2, canopen.ObjectDictionary())
+network.add_node(node)
+sw = int.from_bytes(node.sdo.upload(0x6041, 0), "little")
+node.sdo.download(0x6060, 0, bytes([8]))
+mode = node.sdo.upload(0x6061, 0)[0]
+node.sdo.download(0x1017, 0, (100).to_bytes(2, "little"))
+hb = int.from_bytes(node.sdo.upload(0x1017, 0), "little")
+try:
+    node.sdo.upload(0x2000, 0)
+    aborted = None
+except canopen.SdoAbortedError as e:
+    aborted = e.code
+node.nmt.state = "OPERATIONAL"
+node.nmt.wait_for_heartbeat(2.0)
+print("sw %04X mode %d hb %d abort %08X nmt %s" % (sw, mode, hb, aborted, node.nmt.state), flush=True)
+network.disconnect()
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, &bus.addr().port().to_string()])
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python canopen failed (is canopen installed? .ci/run installs it):\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("sw 0240 mode 8 hb 100 abort 06020000 nmt OPERATIONAL"),
+        "{stdout}"
+    );
+}
