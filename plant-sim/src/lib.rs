@@ -21,6 +21,7 @@
 //! and output.
 
 pub mod actuator;
+pub mod can_service;
 pub mod config;
 pub mod devices;
 pub mod disturbance;

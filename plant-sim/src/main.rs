@@ -22,6 +22,9 @@ struct Cli {
 enum Command {
     /// Run a scenario as a Zenoh service in lockstep with a controller.
     Serve(plant_sim::service::ServeArgs),
+    /// Serve the scenario's crane as CAN devices (two CiA 402 drives, the
+    /// CiA 406 encoder, the hoist node) on a virtual bus, one period per SYNC.
+    ServeCan(plant_sim::can_service::ServeCanArgs),
     /// Serve a virtual CAN bus (socketcand protocol) with a real bus's
     /// timing, for the emulated devices and for your own tools.
     Vbus {
@@ -59,6 +62,10 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::ServeCan(args) => {
+            let summary = plant_sim::can_service::serve_can(&args)?;
+            println!("{}", serde_json::to_string(&summary)?);
+        }
         Command::Vbus {
             listen,
             bus,

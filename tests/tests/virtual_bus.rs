@@ -9,6 +9,19 @@ use plant_sim::vbus::timing::wire_bits;
 use plant_sim::vbus::VirtualBus;
 use protocol::can::CanFrame;
 
+/// Readiness: `n` boot-up messages have been on the bus (a node ignores
+/// SDO before it boots, as a real one does).
+fn wait_for_boot(bus: &VirtualBus, n: u64) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while bus.stats().frames < n {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the nodes never booted"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 fn client(bus: &VirtualBus) -> SocketcandBus {
     SocketcandBus::connect(bus.addr(), "can0", Duration::from_secs(5)).unwrap()
 }
@@ -121,6 +134,7 @@ fn python_can_brings_a_drive_to_operation_enabled_and_moves_it() {
         40_000,
         1_000_000.0,
     )));
+    wait_for_boot(&bus, 1);
     let script = r#"
 import sys, time, can
 bus = can.Bus(interface="socketcand", host="127.0.0.1", port=int(sys.argv[1]), channel="can0")
@@ -181,6 +195,7 @@ fn python_canopen_configures_the_emulated_drive() {
         40_000,
         1_000_000.0,
     )));
+    wait_for_boot(&bus, 1);
     let script = r#"
 import sys, canopen
 network = canopen.Network()
@@ -215,5 +230,105 @@ network.disconnect()
     assert!(
         stdout.contains("sw 0240 mode 8 hb 100 abort 06020000 nmt OPERATIONAL"),
         "{stdout}"
+    );
+}
+
+/// The emulated crane on the virtual bus, driven by a CANopen master of our
+/// own (the gateway's socketcand client and protocol's codecs): after the
+/// bring-up, every SYNC advances the physics one period, and the encoder's
+/// TPDO reports exactly the twist angle of the in-process simulation.
+#[test]
+fn the_emulated_crane_steps_its_physics_per_sync() {
+    use plant_sim::devices::crane::{CraneBusConfig, EmulatedCrane};
+    use plant_sim::simulate::simulate;
+    use plant_sim::{PlantScenario, Simulation};
+    use protocol::can::canopen::{nmt, sync, NmtCommand};
+    use protocol::can::cia406::EncoderScaling;
+
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let scenario = PlantScenario::from_toml_str(
+        &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
+    )
+    .unwrap();
+    let config = CraneBusConfig::from_toml_str(
+        &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
+    )
+    .unwrap();
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    bus.attach(Box::new(EmulatedCrane::new(
+        Simulation::new(&scenario),
+        config.clone(),
+    )));
+    wait_for_boot(&bus, 4);
+    let mut master = client(&bus);
+    // Readiness: the four nodes' boot-up messages have been on the bus (a
+    // real master waits for them too: a node ignores SDO before it boots).
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while bus.stats().frames < 4 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the nodes never booted"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let wait_for = |m: &mut SocketcandBus, cob: u32| -> CanFrame {
+        loop {
+            let r = m
+                .recv(Duration::from_secs(5))
+                .unwrap()
+                .expect("a frame within 5 s");
+            if r.frame.id() == cob {
+                return r.frame;
+            }
+        }
+    };
+    for node in [2u32, 3] {
+        master
+            .send(&CanFrame::new(0x600 + node, &[0x2f, 0x60, 0x60, 0, 8, 0, 0, 0]).unwrap())
+            .unwrap();
+        assert_eq!(wait_for(&mut master, 0x580 + node).data()[0], 0x60);
+    }
+    master.send(&nmt(NmtCommand::Start, None)).unwrap();
+    let rpdo = |node: u32, cw: u16| {
+        let mut d = cw.to_le_bytes().to_vec();
+        d.extend_from_slice(&0i32.to_le_bytes());
+        CanFrame::new(0x200 + node, &d).unwrap()
+    };
+    let mut angles = Vec::new();
+    let cycles = 300;
+    for k in 0..cycles {
+        let cw = [0x06, 0x07, 0x0f].get(k).copied().unwrap_or(0x0f);
+        master.send(&rpdo(2, cw)).unwrap();
+        master.send(&rpdo(3, cw)).unwrap();
+        master.send(&sync(None)).unwrap();
+        let enc = wait_for(&mut master, 0x185);
+        angles.push(u32::from_le_bytes(enc.data().try_into().unwrap()));
+    }
+    let scaling = EncoderScaling {
+        counts_per_revolution: config.encoder_counts_per_revolution,
+        zero_count: config.encoder_zero_count,
+        inverted: config.encoder_inverted,
+    };
+    let mut reference = Vec::new();
+    simulate(&scenario, 0.0, |r| {
+        reference.push(scaling.position(r.twist_angle_deg.to_radians()))
+    })
+    .unwrap();
+    // The same physics, period by period, to the encoder's count.
+    for (k, (got, want)) in angles.iter().zip(&reference).enumerate() {
+        assert!(
+            got.abs_diff(*want) <= 1,
+            "period {k}: encoder {got}, simulation {want}"
+        );
+    }
+    // And it twists: the uncontrolled rig oscillates through zero.
+    let first = scaling.angle_rad(angles[0]).to_degrees();
+    let min = angles
+        .iter()
+        .map(|a| scaling.angle_rad(*a).to_degrees())
+        .fold(f64::MAX, f64::min);
+    assert!(
+        (first - 6.0).abs() < 0.05 && min < -3.0,
+        "first {first}, min {min}"
     );
 }

@@ -91,6 +91,11 @@ impl Cia402Drive {
         self.state
     }
 
+    /// The mode of operation (0x6060).
+    pub fn mode(&self) -> i8 {
+        self.mode
+    }
+
     /// The NMT state.
     pub fn nmt(&self) -> NmtState {
         self.nmt

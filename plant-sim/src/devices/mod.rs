@@ -4,6 +4,7 @@
 
 pub mod cia402_drive;
 pub mod cia406_encoder;
+pub mod crane;
 
 use protocol::can::CanFrame;
 

@@ -1,0 +1,113 @@
+//! `rtg-plant-sim serve-can`: the scenario's crane as CAN devices on a
+//! virtual bus (socketcand), driven by the physics one control period per
+//! SYNC: the hardware a gateway (or your own CANopen master) talks to where
+//! there is no crane.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use protocol::can::CanFrame;
+use serde::Serialize;
+
+use crate::config::PlantScenario;
+use crate::devices::crane::{CraneBusConfig, EmulatedCrane};
+use crate::devices::BusDevice;
+use crate::sim::Simulation;
+use crate::vbus::VirtualBus;
+
+/// `serve-can` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeCanArgs {
+    /// Scenario file (TOML): the physics.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// The crane's CAN side (node ids, scaling, polarity), e.g.
+    /// deploy/can/lab-rig.toml.
+    #[arg(long)]
+    pub can_config: PathBuf,
+    /// Where the virtual bus listens (socketcand).
+    #[arg(long, default_value = "127.0.0.1:29536")]
+    pub listen: String,
+    /// The bus's name.
+    #[arg(long, default_value = "can0")]
+    pub bus: String,
+    /// Bitrate, bit/s.
+    #[arg(long, default_value_t = 500_000)]
+    pub bitrate: u32,
+}
+
+/// What a run did, printed as JSON at the end.
+#[derive(Debug, Clone, Serialize)]
+pub struct ServeCanSummary {
+    /// SYNCs handled (periods simulated).
+    pub syncs: u64,
+    /// Frames carried by the bus.
+    pub frames: u64,
+    /// Bus load over the run.
+    pub bus_load: f64,
+    /// Final true twist angle, degrees.
+    pub twist_angle_deg: f64,
+}
+
+/// Lets the bus own a device that the service still reads.
+struct Shared(Arc<Mutex<EmulatedCrane>>);
+
+impl BusDevice for Shared {
+    fn on_frame(&mut self, frame: &CanFrame, now_ns: u64) -> Vec<CanFrame> {
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .on_frame(frame, now_ns)
+    }
+    fn poll(&mut self, now_ns: u64) -> Vec<CanFrame> {
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .poll(now_ns)
+    }
+    fn next_poll_ns(&self) -> Option<u64> {
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .next_poll_ns()
+    }
+}
+
+/// Serves the crane until the scenario's last period has been simulated.
+pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
+    let text = std::fs::read_to_string(&args.scenario)
+        .with_context(|| format!("reading {}", args.scenario.display()))?;
+    let scenario = PlantScenario::from_toml_str(&text)
+        .with_context(|| format!("in scenario {}", args.scenario.display()))?;
+    let can_text = std::fs::read_to_string(&args.can_config)
+        .with_context(|| format!("reading {}", args.can_config.display()))?;
+    let config = CraneBusConfig::from_toml_str(&can_text)
+        .with_context(|| format!("in {}", args.can_config.display()))?;
+    let crane = Arc::new(Mutex::new(EmulatedCrane::new(
+        Simulation::new(&scenario),
+        config,
+    )));
+    let bus = VirtualBus::start(&args.listen, &args.bus, args.bitrate)
+        .with_context(|| format!("listening on {}", args.listen))?;
+    bus.attach(Box::new(Shared(crane.clone())));
+    eprintln!("emulated crane on socketcand://{}/{}", bus.addr(), args.bus);
+    let periods = scenario.sample_count();
+    loop {
+        std::thread::sleep(Duration::from_millis(5));
+        let c = crane.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = c.error() {
+            bail!("the simulation failed: {e}");
+        }
+        if c.syncs() >= periods {
+            let stats = bus.stats();
+            return Ok(ServeCanSummary {
+                syncs: c.syncs(),
+                frames: stats.frames,
+                bus_load: stats.load,
+                twist_angle_deg: c.simulation().sample().true_twist_angle_rad.to_degrees(),
+            });
+        }
+    }
+}

@@ -1,0 +1,271 @@
+//! The crane as its CAN devices see it: two CiA 402 skew drives, the CiA 406
+//! twist encoder and the hoist's position node, all driven by plant-sim's
+//! physics (the same model as the direct mode). The physics advances one
+//! control period per SYNC, so a hardware-in-the-loop run is as
+//! deterministic as a lockstep one: the SYNC producer (the gateway) is the
+//! loop's clock.
+//!
+//! On each SYNC: the nodes' measured values are set from the plant state
+//! (trolley positions, twist angle, rope length, in counts through the
+//! configured scaling and polarity); the SYNC is handed to every node (the
+//! drives take their RPDO targets, every node sends its TPDO1); then the
+//! plant advances one period with the drives' setpoints. A drive that is
+//! not in Operation enabled (or not in CSP) holds its trolley where it is.
+
+use protocol::can::canopen::NodeId;
+use protocol::can::cia402;
+use protocol::can::cia406::EncoderScaling;
+use protocol::can::CanFrame;
+use serde::Deserialize;
+
+use super::cia402_drive::Cia402Drive;
+use super::cia406_encoder::PositionNode;
+use super::BusDevice;
+use crate::sim::{SimError, Simulation};
+
+/// The crane's CAN side: node ids, scaling and polarity (a TOML file; see
+/// deploy/can/ for the lab rig's and a full-size crane's).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CraneBusConfig {
+    /// Skew drive of trolley 1 (the +a end) and 2.
+    pub drive_node_ids: [u8; 2],
+    /// Drive scaling, counts per metre of trolley travel.
+    pub drive_counts_per_m: f64,
+    /// +1 where the drive's counts grow with x_s, -1 where they shrink.
+    pub drive_polarity: [i8; 2],
+    /// Software position limit of each drive, metres (0x607D).
+    pub drive_limit_m: f64,
+    /// The twist encoder's node id.
+    pub encoder_node_id: u8,
+    /// Encoder counts per revolution.
+    pub encoder_counts_per_revolution: u32,
+    /// The encoder count at zero twist.
+    pub encoder_zero_count: u32,
+    /// Counts grow as the twist angle decreases.
+    pub encoder_inverted: bool,
+    /// The hoist's position node id.
+    pub hoist_node_id: u8,
+    /// Hoist scaling, counts per metre of rope.
+    pub hoist_counts_per_m: f64,
+}
+
+/// Why a crane bus configuration is unusable.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct CraneBusError(pub String);
+
+impl CraneBusConfig {
+    /// Parses and checks a configuration.
+    pub fn from_toml_str(text: &str) -> Result<Self, CraneBusError> {
+        let c: CraneBusConfig = toml::from_str(text).map_err(|e| CraneBusError(e.to_string()))?;
+        let ids = [
+            c.drive_node_ids[0],
+            c.drive_node_ids[1],
+            c.encoder_node_id,
+            c.hoist_node_id,
+        ];
+        for id in ids {
+            if NodeId::new(id).is_none() {
+                return Err(CraneBusError(format!("node id {id} is outside 1..=127")));
+            }
+        }
+        let mut sorted = ids;
+        sorted.sort_unstable();
+        if sorted.windows(2).any(|w| w[0] == w[1]) {
+            return Err(CraneBusError(format!("node ids {ids:?} are not distinct")));
+        }
+        if c.drive_polarity.iter().any(|p| p.abs() != 1) {
+            return Err(CraneBusError(
+                "drive_polarity entries must be 1 or -1".into(),
+            ));
+        }
+        for (key, v) in [
+            ("drive_counts_per_m", c.drive_counts_per_m),
+            ("drive_limit_m", c.drive_limit_m),
+            ("hoist_counts_per_m", c.hoist_counts_per_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(CraneBusError(format!("{key} must be positive, got {v}")));
+            }
+        }
+        if c.encoder_counts_per_revolution < 2 {
+            return Err(CraneBusError(
+                "encoder_counts_per_revolution must be at least 2".into(),
+            ));
+        }
+        Ok(c)
+    }
+}
+
+/// The emulated crane on the bus.
+pub struct EmulatedCrane {
+    config: CraneBusConfig,
+    sim: Simulation,
+    drives: [Cia402Drive; 2],
+    encoder: PositionNode,
+    hoist: PositionNode,
+    scaling: EncoderScaling,
+    syncs: u64,
+    error: Option<SimError>,
+}
+
+impl EmulatedCrane {
+    /// The crane of a simulation with its CAN side.
+    pub fn new(sim: Simulation, config: CraneBusConfig) -> Self {
+        let id = |n: u8| NodeId::new(n).expect("validated node id");
+        let limit = (config.drive_limit_m * config.drive_counts_per_m).round() as i32;
+        // The drives' own speed model is not used: the plant's servo model
+        // moves the trolleys, and each SYNC sets the drives' positions.
+        let drive = |n| Cia402Drive::new(id(n), limit, f64::MAX);
+        let scaling = EncoderScaling {
+            counts_per_revolution: config.encoder_counts_per_revolution,
+            zero_count: config.encoder_zero_count,
+            inverted: config.encoder_inverted,
+        };
+        let mut crane = EmulatedCrane {
+            drives: [
+                drive(config.drive_node_ids[0]),
+                drive(config.drive_node_ids[1]),
+            ],
+            encoder: PositionNode::new(id(config.encoder_node_id), 0),
+            hoist: PositionNode::new(id(config.hoist_node_id), 0),
+            scaling,
+            config,
+            sim,
+            syncs: 0,
+            error: None,
+        };
+        crane.measure();
+        crane
+    }
+
+    fn counts(&self, i: usize, x_m: f64) -> i32 {
+        (f64::from(self.config.drive_polarity[i]) * x_m * self.config.drive_counts_per_m).round()
+            as i32
+    }
+
+    fn metres(&self, i: usize, counts: i32) -> f64 {
+        f64::from(self.config.drive_polarity[i]) * f64::from(counts)
+            / self.config.drive_counts_per_m
+    }
+
+    /// Sets every node's measured value from the plant state.
+    fn measure(&mut self) {
+        let s = *self.sim.sample();
+        for i in 0..2 {
+            let c = self.counts(i, s.skew_positions_m[i]);
+            self.drives[i].set_position(c);
+        }
+        self.encoder
+            .set_position(self.scaling.position(s.true_twist_angle_rad));
+        self.hoist.set_position(
+            (s.rope_length_m * self.config.hoist_counts_per_m)
+                .round()
+                .max(0.0) as u32,
+        );
+    }
+
+    /// SYNCs handled (control periods simulated).
+    pub fn syncs(&self) -> u64 {
+        self.syncs
+    }
+
+    /// The simulation (its current sample, the truth).
+    pub fn simulation(&self) -> &Simulation {
+        &self.sim
+    }
+
+    /// The physics' failure, if the state left the model's domain.
+    pub fn error(&self) -> Option<&SimError> {
+        self.error.as_ref()
+    }
+
+    /// The drives (their CiA 402 states).
+    pub fn drives(&self) -> &[Cia402Drive; 2] {
+        &self.drives
+    }
+
+    /// Fault injection on the encoder.
+    pub fn encoder_mut(&mut self) -> &mut PositionNode {
+        &mut self.encoder
+    }
+}
+
+impl BusDevice for EmulatedCrane {
+    fn on_frame(&mut self, frame: &CanFrame, now_ns: u64) -> Vec<CanFrame> {
+        let is_sync = frame.id() == protocol::can::canopen::SYNC_COB && !frame.is_extended();
+        if is_sync {
+            self.measure();
+        }
+        let mut out = Vec::new();
+        for d in &mut self.drives {
+            out.extend(d.on_frame(frame, now_ns));
+        }
+        out.extend(self.encoder.on_frame(frame, now_ns));
+        out.extend(self.hoist.on_frame(frame, now_ns));
+        if is_sync && self.error.is_none() {
+            let s = *self.sim.sample();
+            let setpoints: [f64; 2] = std::array::from_fn(|i| {
+                let d = &self.drives[i];
+                if d.state().is_enabled() && d.mode() == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
+                    self.metres(i, d.setpoint())
+                } else {
+                    s.skew_positions_m[i]
+                }
+            });
+            match self.sim.advance_trolleys(setpoints) {
+                Ok(_) => self.syncs += 1,
+                Err(e) => self.error = Some(e),
+            }
+        }
+        out
+    }
+
+    fn poll(&mut self, now_ns: u64) -> Vec<CanFrame> {
+        let mut out = Vec::new();
+        for d in &mut self.drives {
+            out.extend(d.poll(now_ns));
+        }
+        out.extend(self.encoder.poll(now_ns));
+        out.extend(self.hoist.poll(now_ns));
+        out
+    }
+
+    fn next_poll_ns(&self) -> Option<u64> {
+        [
+            self.drives[0].next_poll_ns(),
+            self.drives[1].next_poll_ns(),
+            self.encoder.next_poll_ns(),
+            self.hoist.next_poll_ns(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::can::candump::parse_frame;
+
+    #[test]
+    fn answers_sdo_after_boot() {
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+        let scenario = crate::PlantScenario::from_toml_str(
+            &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
+        )
+        .unwrap();
+        let config = CraneBusConfig::from_toml_str(
+            &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
+        )
+        .unwrap();
+        let mut crane = EmulatedCrane::new(Simulation::new(&scenario), config);
+        assert_eq!(crane.next_poll_ns(), Some(0));
+        let boot = crane.poll(0);
+        assert_eq!(boot.len(), 4, "{boot:?}");
+        let r = crane.on_frame(&parse_frame("602#2F60600008000000").unwrap(), 0);
+        assert_eq!(r, vec![parse_frame("582#6060600000000000").unwrap()]);
+    }
+}
