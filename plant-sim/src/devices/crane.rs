@@ -251,6 +251,28 @@ mod tests {
     use protocol::can::candump::parse_frame;
 
     #[test]
+    fn the_deploy_configs_load_and_bad_ones_are_refused() {
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/can");
+        for name in ["lab-rig", "full-size"] {
+            let text = std::fs::read_to_string(format!("{root}/{name}.toml")).unwrap();
+            CraneBusConfig::from_toml_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        let text = std::fs::read_to_string(format!("{root}/lab-rig.toml")).unwrap();
+        let dup = text.replace("encoder_node_id = 5", "encoder_node_id = 2");
+        assert!(CraneBusConfig::from_toml_str(&dup)
+            .unwrap_err()
+            .0
+            .contains("not distinct"));
+        let bad = text.replace("drive_polarity = [1, -1]", "drive_polarity = [1, 2]");
+        assert!(CraneBusConfig::from_toml_str(&bad).is_err());
+        let typo = text.replace("hoist_node_id", "hoist_nod_id");
+        assert!(CraneBusConfig::from_toml_str(&typo)
+            .unwrap_err()
+            .0
+            .contains("unknown field"));
+    }
+
+    #[test]
     fn answers_sdo_after_boot() {
         let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
         let scenario = crate::PlantScenario::from_toml_str(
