@@ -76,6 +76,7 @@ fn main() -> anyhow::Result<()> {
             work_dir: dir.join(format!("run-{i}")),
             realtime: false,
             spin_us: 0,
+            controller_connect: vec![],
         };
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
         let plant = &outcome.plants[0];

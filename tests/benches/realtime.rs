@@ -145,6 +145,7 @@ fn main() -> anyhow::Result<()> {
             work_dir: dir.join(format!("run-{i}")),
             realtime,
             spin_us,
+            controller_connect: vec![],
         };
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600))?;
         let p = &outcome.plants[0];

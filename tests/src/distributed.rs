@@ -183,6 +183,9 @@ pub struct LoopSpec {
     pub realtime: bool,
     /// Busy-poll window of both services, µs (real time).
     pub spin_us: u64,
+    /// More endpoints for the controller to connect to (a test's own
+    /// session, so that it is linked to the controller before the run).
+    pub controller_connect: Vec<String>,
 }
 
 impl LoopSpec {
@@ -279,6 +282,9 @@ pub fn start_controller(l: &Launcher, spec: &LoopSpec) -> anyhow::Result<Child> 
     for &crane in &spec.cranes {
         cmd.args(["--crane", &crane.to_string()])
             .args(["--connect", &spec.plant_endpoint(crane)]);
+    }
+    for endpoint in &spec.controller_connect {
+        cmd.args(["--connect", endpoint]);
     }
     cmd.stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -119,6 +119,7 @@ fn lockstep_over_zenoh_reproduces_the_in_process_run_exactly() {
             work_dir: work_dir(law.key()),
             realtime: false,
             spin_us: 0,
+            controller_connect: vec![],
         };
         let outcome =
             distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(300)).unwrap();
@@ -158,6 +159,7 @@ fn two_cranes_served_by_one_controller_do_not_cross_talk() {
         work_dir: work_dir("two-cranes"),
         realtime: false,
         spin_us: 0,
+        controller_connect: vec![],
     };
     let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
     let reference = in_process(&path, LawName::Irl);
@@ -188,9 +190,10 @@ struct Observer {
 }
 
 impl Observer {
-    fn new(endpoints: &[String], crane: CraneId) -> Self {
+    fn new(connect: &[String], listen: &[String], crane: CraneId) -> Self {
         let args = net::ZenohArgs {
-            connect: endpoints.to_vec(),
+            connect: connect.to_vec(),
+            listen: listen.to_vec(),
             ..Default::default()
         };
         let session = net::open(&args).unwrap();
@@ -238,15 +241,18 @@ fn a_killed_controller_trips_the_watchdog_and_a_restart_resumes_bumplessly() {
         work_dir: work_dir("kill"),
         realtime: false,
         spin_us: 0,
+        controller_connect: vec![],
     };
     let l = launcher();
     let mut children = Children::default();
     let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    // The observer is linked to the plant before the controller exists, so
+    // that the run cannot be over before it is watched.
+    let observer = Observer::new(&[spec.plant_endpoint(c)], &[], c);
     let controller = children.push(
         "controller",
         distributed::start_controller(&l, &spec).unwrap(),
     );
-    let observer = Observer::new(&[spec.plant_endpoint(c)], c);
     observer.wait_for_seq(150, &mut children);
     children.kill(controller);
     observer.wait_for_seq(200, &mut children);
@@ -334,28 +340,30 @@ fn malformed_and_foreign_payloads_are_counted_and_never_applied() {
     let _serial = serial();
     let path = scenario_path("ci-short");
     let c = crane(40);
+    let dir = work_dir("rogue");
+    let rogue_endpoint = format!("unixsock-stream/{}", dir.join("rogue.sock").display());
     let spec = LoopSpec {
         scenario: path.clone(),
         law: LawName::Adaptive,
         cranes: vec![c],
         deadline_ms: 5000,
-        work_dir: work_dir("rogue"),
+        work_dir: dir,
         realtime: false,
         spin_us: 0,
+        // The controller connects to the rogue too (peers do not route for
+        // each other, so the rogue needs its own link to reach it).
+        controller_connect: vec![rogue_endpoint.clone()],
     };
     let l = launcher();
     let mut children = Children::default();
     let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    // The rogue is up before the controller, so the run cannot be over
+    // before it acts.
+    let rogue = Observer::new(&[spec.plant_endpoint(c)], &[rogue_endpoint], c);
     let controller = children.push(
         "controller",
         distributed::start_controller(&l, &spec).unwrap(),
     );
-    let controller_socket = spec.work_dir.join("controller.sock");
-    while !controller_socket.exists() {
-        children.check_running().unwrap();
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let rogue = Observer::new(&[spec.plant_endpoint(c), spec.controller_endpoint()], c);
     rogue.wait_for_seq(50, &mut children);
     let cmd_pub = rogue
         .session
@@ -459,6 +467,7 @@ fn real_time_at_100_hz_settles_like_the_in_process_run() {
         work_dir: work_dir("realtime"),
         realtime: true,
         spin_us: 0,
+        controller_connect: vec![],
     };
     let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
     let plant = &outcome.plants[0];

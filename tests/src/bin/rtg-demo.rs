@@ -141,6 +141,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             work_dir: work_dir.join("realtime"),
             realtime: true,
             spin_us: args.spin_us,
+            controller_connect: vec![],
         };
         let result = realtime(&launcher, &spec, &scenario);
         if temporary {
@@ -164,6 +165,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             work_dir: work_dir.join(law.key()),
             realtime: false,
             spin_us: 0,
+            controller_connect: vec![],
         };
         let started = std::time::Instant::now();
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600))
