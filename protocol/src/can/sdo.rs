@@ -187,6 +187,43 @@ fn segment(command: u8, data: &[u8]) -> [u8; 8] {
     out
 }
 
+/// An initiate frame (`base` 0x20 for a download request, 0x40 for an
+/// upload response): expedited data inline, or a segmented transfer's size.
+fn initiate(
+    base: u8,
+    index: u16,
+    sub_index: u8,
+    expedited: &Option<Vec<u8>>,
+    size: Option<u32>,
+) -> Result<[u8; 8], SdoError> {
+    Ok(match (expedited, size) {
+        (Some(data), _) => {
+            if data.is_empty() || data.len() > 4 {
+                return Err(SdoError::Size(data.len()));
+            }
+            let mut tail = [0u8; 4];
+            tail[..data.len()].copy_from_slice(data);
+            frame(
+                base | 0x03 | ((4 - data.len() as u8) << 2),
+                index,
+                sub_index,
+                tail,
+            )
+        }
+        (None, Some(n)) => frame(base | 0x01, index, sub_index, n.to_le_bytes()),
+        (None, None) => frame(base, index, sub_index, [0; 4]),
+    })
+}
+
+/// A segment frame (`000t nnnc` for both directions) with up to 7 bytes.
+fn data_segment(toggle: bool, data: &[u8], last: bool) -> Result<[u8; 8], SdoError> {
+    if data.len() > 7 {
+        return Err(SdoError::Size(data.len()));
+    }
+    let command = (u8::from(toggle) << 4) | ((7 - data.len() as u8) << 1) | u8::from(last);
+    Ok(segment(command, data))
+}
+
 fn expedited_or_size(b: &[u8]) -> (Option<Vec<u8>>, Option<u32>) {
     let (e, s, n) = (
         b[0] & 0x02 != 0,
@@ -215,50 +252,24 @@ fn segment_data(b: &[u8]) -> (bool, Vec<u8>, bool) {
 impl Request {
     /// The 8 bytes of the frame.
     pub fn encode(&self) -> Result<[u8; 8], SdoError> {
-        Ok(match self {
+        match self {
             Request::InitiateDownload {
                 index,
                 sub_index,
-                expedited: Some(data),
-                ..
-            } => {
-                if data.is_empty() || data.len() > 4 {
-                    return Err(SdoError::Size(data.len()));
-                }
-                let mut tail = [0u8; 4];
-                tail[..data.len()].copy_from_slice(data);
-                frame(
-                    0x23 | ((4 - data.len() as u8) << 2),
-                    *index,
-                    *sub_index,
-                    tail,
-                )
-            }
-            Request::InitiateDownload {
-                index,
-                sub_index,
-                expedited: None,
+                expedited,
                 size,
-            } => match size {
-                Some(n) => frame(0x21, *index, *sub_index, n.to_le_bytes()),
-                None => frame(0x20, *index, *sub_index, [0; 4]),
-            },
-            Request::DownloadSegment { toggle, data, last } => {
-                if data.len() > 7 {
-                    return Err(SdoError::Size(data.len()));
-                }
-                let command =
-                    (u8::from(*toggle) << 4) | ((7 - data.len() as u8) << 1) | u8::from(*last);
-                segment(command, data)
+            } => initiate(0x20, *index, *sub_index, expedited, *size),
+            Request::DownloadSegment { toggle, data, last } => data_segment(*toggle, data, *last),
+            Request::InitiateUpload { index, sub_index } => {
+                Ok(frame(0x40, *index, *sub_index, [0; 4]))
             }
-            Request::InitiateUpload { index, sub_index } => frame(0x40, *index, *sub_index, [0; 4]),
-            Request::UploadSegment { toggle } => segment(0x60 | (u8::from(*toggle) << 4), &[]),
+            Request::UploadSegment { toggle } => Ok(segment(0x60 | (u8::from(*toggle) << 4), &[])),
             Request::Abort {
                 index,
                 sub_index,
                 code,
-            } => frame(0x80, *index, *sub_index, code.to_le_bytes()),
-        })
+            } => Ok(frame(0x80, *index, *sub_index, code.to_le_bytes())),
+        }
     }
 
     /// Decodes a request (the emulated drives' SDO server).
@@ -365,53 +376,26 @@ impl Response {
 
     /// The 8 bytes of the frame (the emulated drives' SDO server).
     pub fn encode(&self) -> Result<[u8; 8], SdoError> {
-        Ok(match self {
+        match self {
             Response::InitiateDownload { index, sub_index } => {
-                frame(0x60, *index, *sub_index, [0; 4])
+                Ok(frame(0x60, *index, *sub_index, [0; 4]))
             }
-            Response::DownloadSegment { toggle } => segment(0x20 | (u8::from(*toggle) << 4), &[]),
-            Response::InitiateUpload {
-                index,
-                sub_index,
-                expedited: Some(data),
-                ..
-            } => {
-                if data.is_empty() || data.len() > 4 {
-                    return Err(SdoError::Size(data.len()));
-                }
-                let mut tail = [0u8; 4];
-                tail[..data.len()].copy_from_slice(data);
-                frame(
-                    0x43 | ((4 - data.len() as u8) << 2),
-                    *index,
-                    *sub_index,
-                    tail,
-                )
+            Response::DownloadSegment { toggle } => {
+                Ok(segment(0x20 | (u8::from(*toggle) << 4), &[]))
             }
             Response::InitiateUpload {
                 index,
                 sub_index,
-                expedited: None,
+                expedited,
                 size,
-            } => match size {
-                Some(n) => frame(0x41, *index, *sub_index, n.to_le_bytes()),
-                None => frame(0x40, *index, *sub_index, [0; 4]),
-            },
-            Response::UploadSegment { toggle, data, last } => {
-                if data.len() > 7 {
-                    return Err(SdoError::Size(data.len()));
-                }
-                segment(
-                    (u8::from(*toggle) << 4) | ((7 - data.len() as u8) << 1) | u8::from(*last),
-                    data,
-                )
-            }
+            } => initiate(0x40, *index, *sub_index, expedited, *size),
+            Response::UploadSegment { toggle, data, last } => data_segment(*toggle, data, *last),
             Response::Abort {
                 index,
                 sub_index,
                 code,
-            } => frame(0x80, *index, *sub_index, code.to_le_bytes()),
-        })
+            } => Ok(frame(0x80, *index, *sub_index, code.to_le_bytes())),
+        }
     }
 }
 
