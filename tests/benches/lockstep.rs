@@ -23,15 +23,7 @@ fn main() -> anyhow::Result<()> {
     let id = std::process::id();
 
     // The floor: 72-byte round trips through an echo process.
-    let socket = dir.join("echo.sock");
-    let endpoint = format!("unixsock-stream/{}", socket.display());
-    let mut echo = Command::new(&demo)
-        .args(["echo", "--id", &id.to_string(), "--listen", &endpoint])
-        .stdin(Stdio::piped())
-        .spawn()?;
-    while !socket.exists() {
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    let (mut echo, endpoint) = bench::floor::spawn_echo(&demo, id, &dir)?;
     let h =
         bench::floor::round_trips(id, &net::ZenohArgs::connecting(&endpoint), 72, 2000, 20_000)?;
     drop(echo.stdin.take());

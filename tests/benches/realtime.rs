@@ -94,15 +94,7 @@ fn main() -> anyhow::Result<()> {
     let _ = udp.wait();
 
     // Zenoh floor.
-    let socket = dir.join("echo.sock");
-    let endpoint = format!("unixsock-stream/{}", socket.display());
-    let mut echo = Command::new(&demo)
-        .args(["echo", "--id", &id.to_string(), "--listen", &endpoint])
-        .stdin(Stdio::piped())
-        .spawn()?;
-    while !socket.exists() {
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    let (mut echo, endpoint) = bench::floor::spawn_echo(&demo, id, &dir)?;
     let mut zenoh_rows = Vec::new();
     let mut zenoh_floor = Vec::new();
     for (name, period, count) in rates {

@@ -63,6 +63,63 @@ fn pace(until: Instant) {
     }
 }
 
+/// Times `count` round trips after `warmup` unrecorded ones, one per
+/// `period` when given, counting the replies later than the period. The
+/// one loop both floors (Zenoh, UDP) are measured with.
+fn measure(
+    warmup: usize,
+    count: usize,
+    period: Option<Duration>,
+    mut round_trip: impl FnMut() -> anyhow::Result<()>,
+) -> anyhow::Result<Trips> {
+    let mut histogram =
+        Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).context("histogram")?;
+    let mut late = 0;
+    let start = Instant::now();
+    for i in 0..warmup + count {
+        if let Some(p) = period {
+            pace(start + p * (i as u32));
+        }
+        let t = Instant::now();
+        round_trip()?;
+        let rtt = t.elapsed();
+        if i >= warmup {
+            histogram.saturating_record(rtt.as_nanos() as u64);
+            if period.is_some_and(|p| rtt > p) {
+                late += 1;
+            }
+        }
+    }
+    Ok(Trips { histogram, late })
+}
+
+/// An echo process of this benchmark suite (`rtg-demo echo`) listening on
+/// a Unix socket in `dir`, started and ready; returns it and its endpoint.
+/// Closing its stdin ends it.
+pub fn spawn_echo(
+    demo: &std::path::Path,
+    id: u32,
+    dir: &std::path::Path,
+) -> anyhow::Result<(std::process::Child, String)> {
+    let socket = dir.join(format!("echo-{id}.sock"));
+    let endpoint = format!("unixsock-stream/{}", socket.display());
+    let mut child = std::process::Command::new(demo)
+        .args(["echo", "--id", &id.to_string(), "--listen", &endpoint])
+        .stdin(std::process::Stdio::piped())
+        .spawn()
+        .context("starting the echo")?;
+    // Readiness: its listener exists.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !socket.exists() {
+        if let Some(status) = child.try_wait()? {
+            anyhow::bail!("the echo exited: {status}");
+        }
+        anyhow::ensure!(Instant::now() < deadline, "the echo never listened");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok((child, endpoint))
+}
+
 /// Round trips of `payload_len` bytes against an echo reachable through
 /// `zenoh`, after `warmup` unrecorded ones, back to back.
 pub fn round_trips(
@@ -98,29 +155,15 @@ pub fn paced_round_trips(
         .map_err(|e| anyhow!("{e}"))?;
     net::wait_for_subscriber(&ping, Duration::from_secs(20))?;
     let payload = vec![0x5a; payload_len];
-    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).context("histogram")?;
-    let mut late = 0;
-    let start = Instant::now();
-    for i in 0..warmup + count {
-        if let Some(p) = period {
-            pace(start + p * (i as u32));
-        }
-        let t = Instant::now();
+    measure(warmup, count, period, || {
         ping.put(payload.clone())
             .wait()
             .map_err(|e| anyhow!("{e}"))?;
         pong.recv_timeout(Duration::from_secs(5))
             .map_err(|e| anyhow!("{e}"))?
             .ok_or_else(|| anyhow!("no pong within 5 s"))?;
-        let rtt = t.elapsed();
-        if i >= warmup {
-            h.saturating_record(rtt.as_nanos() as u64);
-            if period.is_some_and(|p| rtt > p) {
-                late += 1;
-            }
-        }
-    }
-    Ok(Trips { histogram: h, late })
+        Ok(())
+    })
 }
 
 /// A UDP echo on loopback (the OS floor): prints its port, then echoes
@@ -156,23 +199,9 @@ pub fn udp_round_trips(
     socket.set_read_timeout(Some(Duration::from_secs(5)))?;
     let payload = vec![0x5a; payload_len];
     let mut buf = [0u8; 2048];
-    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).context("histogram")?;
-    let mut late = 0;
-    let start = Instant::now();
-    for i in 0..warmup + count {
-        if let Some(p) = period {
-            pace(start + p * (i as u32));
-        }
-        let t = Instant::now();
+    measure(warmup, count, period, || {
         socket.send(&payload)?;
         socket.recv(&mut buf)?;
-        let rtt = t.elapsed();
-        if i >= warmup {
-            h.saturating_record(rtt.as_nanos() as u64);
-            if period.is_some_and(|p| rtt > p) {
-                late += 1;
-            }
-        }
-    }
-    Ok(Trips { histogram: h, late })
+        Ok(())
+    })
 }

@@ -169,8 +169,28 @@ pub fn abort_text(code: u32) -> &'static str {
     }
 }
 
-fn multiplexer(b: &[u8]) -> (u16, u8) {
-    (u16::from_le_bytes([b[1], b[2]]), b[3])
+/// The command byte of a frame that has one.
+fn command(b: &[u8]) -> Result<u8, SdoError> {
+    b.first().copied().ok_or(SdoError::TooShort(0))
+}
+
+/// Index and sub-index (bytes 1-3), if the frame carries them.
+fn multiplexer(b: &[u8]) -> Result<(u16, u8), SdoError> {
+    match b {
+        [_, lo, hi, sub, ..] => Ok((u16::from_le_bytes([*lo, *hi]), *sub)),
+        _ => Err(SdoError::TooShort(b.len())),
+    }
+}
+
+/// Index, sub-index and abort code of an abort frame (8 bytes).
+fn abort_fields(b: &[u8]) -> Result<(u16, u8, u32), SdoError> {
+    match b {
+        [_, _, _, _, c0, c1, c2, c3] => {
+            let (index, sub_index) = multiplexer(b)?;
+            Ok((index, sub_index, u32::from_le_bytes([*c0, *c1, *c2, *c3])))
+        }
+        _ => Err(SdoError::TooShort(b.len())),
+    }
 }
 
 fn frame(command: u8, index: u16, sub_index: u8, tail: [u8; 4]) -> [u8; 8] {
@@ -274,20 +294,9 @@ impl Request {
 
     /// Decodes a request (the emulated drives' SDO server).
     pub fn decode(b: &[u8]) -> Result<Request, SdoError> {
-        if b.is_empty() {
-            return Err(SdoError::TooShort(0));
-        }
-        let need = |n: usize| {
-            if b.len() < n {
-                Err(SdoError::TooShort(b.len()))
-            } else {
-                Ok(())
-            }
-        };
-        Ok(match b[0] >> 5 {
+        Ok(match command(b)? >> 5 {
             1 => {
-                need(4)?;
-                let (index, sub_index) = multiplexer(b);
+                let (index, sub_index) = multiplexer(b)?;
                 let (expedited, size) = expedited_or_size(b);
                 Request::InitiateDownload {
                     index,
@@ -297,25 +306,22 @@ impl Request {
                 }
             }
             0 => {
-                need(1)?;
                 let (toggle, data, last) = segment_data(b);
                 Request::DownloadSegment { toggle, data, last }
             }
             2 => {
-                need(4)?;
-                let (index, sub_index) = multiplexer(b);
+                let (index, sub_index) = multiplexer(b)?;
                 Request::InitiateUpload { index, sub_index }
             }
             3 => Request::UploadSegment {
                 toggle: b[0] & 0x10 != 0,
             },
             4 => {
-                need(8)?;
-                let (index, sub_index) = multiplexer(b);
+                let (index, sub_index, code) = abort_fields(b)?;
                 Request::Abort {
                     index,
                     sub_index,
-                    code: u32::from_le_bytes([b[4], b[5], b[6], b[7]]),
+                    code,
                 }
             }
             _ => return Err(SdoError::Unsupported(b[0])),
@@ -327,28 +333,16 @@ impl Response {
     /// Decodes a response; unpadded frames (fewer than 8 bytes, as some
     /// devices send, see python canopen issue #5) are accepted.
     pub fn decode(b: &[u8]) -> Result<Response, SdoError> {
-        if b.is_empty() {
-            return Err(SdoError::TooShort(0));
-        }
-        let need = |n: usize| {
-            if b.len() < n {
-                Err(SdoError::TooShort(b.len()))
-            } else {
-                Ok(())
-            }
-        };
-        Ok(match b[0] >> 5 {
+        Ok(match command(b)? >> 5 {
             3 => {
-                need(4)?;
-                let (index, sub_index) = multiplexer(b);
+                let (index, sub_index) = multiplexer(b)?;
                 Response::InitiateDownload { index, sub_index }
             }
             1 => Response::DownloadSegment {
                 toggle: b[0] & 0x10 != 0,
             },
             2 => {
-                need(4)?;
-                let (index, sub_index) = multiplexer(b);
+                let (index, sub_index) = multiplexer(b)?;
                 let (expedited, size) = expedited_or_size(b);
                 Response::InitiateUpload {
                     index,
@@ -362,12 +356,11 @@ impl Response {
                 Response::UploadSegment { toggle, data, last }
             }
             4 => {
-                need(8)?;
-                let (index, sub_index) = multiplexer(b);
+                let (index, sub_index, code) = abort_fields(b)?;
                 Response::Abort {
                     index,
                     sub_index,
-                    code: u32::from_le_bytes([b[4], b[5], b[6], b[7]]),
+                    code,
                 }
             }
             _ => return Err(SdoError::Unsupported(b[0])),
