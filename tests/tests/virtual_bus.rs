@@ -212,9 +212,29 @@ try:
     aborted = None
 except canopen.SdoAbortedError as e:
     aborted = e.code
+# TPDO1 remapped to position actual alone, by CiA 301's procedure; a
+# mapping change on a valid PDO is refused first.
+try:
+    node.sdo.download(0x1A00, 0, bytes([0]))
+    refused = None
+except canopen.SdoAbortedError as e:
+    refused = e.code
+node.sdo.download(0x1800, 1, (0x80000182).to_bytes(4, "little"))
+node.sdo.download(0x1A00, 0, bytes([0]))
+node.sdo.download(0x1A00, 1, (0x60640020).to_bytes(4, "little"))
+node.sdo.download(0x1A00, 0, bytes([1]))
+node.sdo.download(0x1800, 1, (0x182).to_bytes(4, "little"))
+tpdos = []
+network.subscribe(0x182, lambda cob, data, ts: tpdos.append(bytes(data)))
 node.nmt.state = "OPERATIONAL"
 node.nmt.wait_for_heartbeat(2.0)
+network.sync.transmit()
+import time
+deadline = time.time() + 2.0
+while not tpdos and time.time() < deadline:
+    time.sleep(0.01)
 print("sw %04X mode %d hb %d abort %08X nmt %s" % (sw, mode, hb, aborted, node.nmt.state), flush=True)
+print("refused %08X tpdo %s" % (refused, tpdos[0].hex() if tpdos else None), flush=True)
 network.disconnect()
 "#;
     let out = std::process::Command::new("python3")
@@ -230,6 +250,10 @@ network.disconnect()
     assert!(
         stdout.contains("sw 0240 mode 8 hb 100 abort 06020000 nmt OPERATIONAL"),
         "{stdout}"
+    );
+    assert!(
+        stdout.contains("refused 06010000 tpdo 00000000"),
+        "TPDO1 remapped to the 4-byte position: {stdout}"
     );
 }
 

@@ -5,13 +5,15 @@
 //!   no SDO in Stopped; reset node / communication reboots it;
 //! - heartbeat producer at the period of 0x1017;
 //! - SDO server (expedited) for the objects a master configures: 0x1016:1
-//!   consumer heartbeat, 0x1017, 0x1400:5 RPDO event timer (the RPDO
-//!   timeout), 0x6040/0x6041, 0x6060/0x6061 modes, 0x6064 position actual,
+//!   consumer heartbeat, 0x1017, 0x1400:1/2/5 (COB-ID, transmission type,
+//!   event timer = the RPDO timeout), 0x1600, 0x1800:1/2, 0x1A00, 0x6040/0x6041, 0x6060/0x6061 modes, 0x6064 position actual,
 //!   0x607A target, 0x607D:1/2 software limits; anything else is refused
 //!   with abort 0x06020000 (object does not exist);
 //! - RPDO1 = controlword 0x6040 + target position 0x607A, taken on the next
 //!   SYNC; TPDO1 = statusword 0x6041 + position actual 0x6064, sent on every
-//!   SYNC;
+//!   SYNC; both remappable by SDO (0x1400/0x1600, 0x1800/0x1A00) through
+//!   CiA 301's procedure ([`super::pdo`]); an RPDO of the wrong length is
+//!   not processed (EMCY 0x8210);
 //! - the CiA 402 state machine of protocol's table: a master that skips a
 //!   step (0x0F straight from Switch on disabled) gets no transition and no
 //!   motion; a fault needs a rising edge of controlword bit 7;
@@ -21,11 +23,12 @@
 //! - consumer heartbeat (0x1016) and RPDO timeout (0x1400:5) fault the
 //!   drive with EMCY 0x8130 / 0x8250.
 
-use protocol::can::canopen::{self, Message, NmtCommand, NmtState, NodeId};
+use protocol::can::canopen::{self, MappedObject, Message, NmtCommand, NmtState, NodeId};
 use protocol::can::cia402::{self, Command, State};
 use protocol::can::sdo::{Request, Response};
 use protocol::can::CanFrame;
 
+use super::pdo::PdoObjects;
 use super::BusDevice;
 
 /// Object does not exist in the object dictionary.
@@ -34,6 +37,34 @@ const ABORT_NO_OBJECT: u32 = 0x0602_0000;
 const ABORT_READ_ONLY: u32 = 0x0601_0002;
 /// Data cannot be transferred in the present device state.
 const ABORT_STATE: u32 = 0x0800_0022;
+
+/// PDO length error: an RPDO of the wrong length was not processed.
+pub const EMCY_PDO_LENGTH: u16 = 0x8210;
+/// The error code of an injected drive fault: "device hardware" (CiA 301
+/// table 21, 0x5000 generic hardware).
+pub const EMCY_INJECTED: u16 = 0x5000;
+
+const fn object(index: u16, bits: u8) -> MappedObject {
+    MappedObject {
+        index,
+        sub_index: 0,
+        bits,
+    }
+}
+/// 0x6040 controlword.
+pub const CONTROLWORD: MappedObject = object(0x6040, 16);
+/// 0x6041 statusword.
+pub const STATUSWORD: MappedObject = object(0x6041, 16);
+/// 0x607A target position.
+pub const TARGET_POSITION: MappedObject = object(0x607A, 32);
+/// 0x6064 position actual value.
+pub const POSITION_ACTUAL: MappedObject = object(0x6064, 32);
+/// 0x6060 modes of operation.
+pub const MODES_OF_OPERATION: MappedObject = object(0x6060, 8);
+/// 0x6061 modes of operation display.
+pub const MODES_DISPLAY: MappedObject = object(0x6061, 8);
+const RPDO_MAPPABLE: &[MappedObject] = &[CONTROLWORD, TARGET_POSITION, MODES_OF_OPERATION];
+const TPDO_MAPPABLE: &[MappedObject] = &[STATUSWORD, POSITION_ACTUAL, MODES_DISPLAY];
 
 /// The emulated drive.
 #[derive(Debug, Clone)]
@@ -44,7 +75,12 @@ pub struct Cia402Drive {
     state: State,
     mode: i8,
     controlword: u16,
-    pending: Option<(u16, i32)>,
+    /// Controlword, target and mode from the last RPDO, for the next SYNC.
+    pending: Option<(u16, i32, i8)>,
+    rpdo1: PdoObjects,
+    tpdo1: PdoObjects,
+    syncs: u64,
+    silent: bool,
     target: i32,
     actual: i32,
     limits: (i32, i32),
@@ -71,6 +107,18 @@ impl Cia402Drive {
             mode: 0,
             controlword: 0,
             pending: None,
+            rpdo1: PdoObjects::new(
+                canopen::rpdo_cob(1, node).expect("RPDO1 exists"),
+                &[CONTROLWORD, TARGET_POSITION],
+                RPDO_MAPPABLE,
+            ),
+            tpdo1: PdoObjects::new(
+                canopen::tpdo_cob(1, node).expect("TPDO1 exists"),
+                &[STATUSWORD, POSITION_ACTUAL],
+                TPDO_MAPPABLE,
+            ),
+            syncs: 0,
+            silent: false,
             target: 0,
             actual: 0,
             limits: (-limit_counts, limit_counts),
@@ -122,6 +170,45 @@ impl Cia402Drive {
         self.state.statusword() | 0x0200
     }
 
+    /// Fault injection: the drive faults as on a hardware error (EMCY
+    /// 0x5000); a fault reset from the master clears it.
+    pub fn inject_fault(&mut self) {
+        self.fault(EMCY_INJECTED);
+    }
+
+    /// Fault injection: the node stops sending anything (a cut wire, a dead
+    /// node); it still moves as it was last told.
+    pub fn silence(&mut self, silent: bool) {
+        self.silent = silent;
+    }
+
+    /// The TPDO1 of this SYNC, as mapped.
+    fn tpdo(&self) -> Vec<CanFrame> {
+        let Some(cob) = self.tpdo1.cob() else {
+            return Vec::new();
+        };
+        if !self.tpdo1.on_sync(self.syncs) {
+            return Vec::new();
+        }
+        let values: Vec<u32> = self
+            .tpdo1
+            .mapping()
+            .objects()
+            .iter()
+            .map(|o| match o.index {
+                0x6041 => u32::from(self.statusword()),
+                0x6064 => self.actual as u32,
+                _ => self.mode as u8 as u32,
+            })
+            .collect();
+        let data = self
+            .tpdo1
+            .mapping()
+            .pack(&values)
+            .expect("values match the mapping");
+        vec![CanFrame::new(cob, &data).expect("a mapping fits 8 bytes")]
+    }
+
     fn fault(&mut self, code: u16) {
         if self.state != State::Fault {
             self.state = State::Fault;
@@ -130,9 +217,20 @@ impl Cia402Drive {
     }
 
     fn reboot(&mut self, now_ns: u64) -> Vec<CanFrame> {
-        let keep = (self.node, self.limits, self.speed_counts_per_s, self.actual);
+        // What survives a reset: the hardware (position, limits, speed) and
+        // an injected silence; the communication objects return to their
+        // defaults, as CiA 301 says of a reset.
+        let keep = (
+            self.node,
+            self.limits,
+            self.speed_counts_per_s,
+            self.actual,
+            self.silent,
+        );
         *self = Cia402Drive::new(keep.0, keep.1 .1, keep.2);
+        self.limits = keep.1;
         self.actual = keep.3;
+        self.silent = keep.4;
         self.boot(now_ns)
     }
 
@@ -143,6 +241,62 @@ impl Cia402Drive {
         vec![canopen::heartbeat(self.node, NmtState::BootUp)]
     }
 
+    /// An object's value, little-endian in its own size.
+    fn read_object(&self, index: u16, sub_index: u8) -> Result<Vec<u8>, u32> {
+        let u32_bytes = |v: u32| v.to_le_bytes().to_vec();
+        Ok(match (index, sub_index) {
+            (0x1017, 0) => self.heartbeat_ms.to_le_bytes().to_vec(),
+            (0x1016, 0) => vec![1],
+            (0x1016, 1) => u32_bytes(
+                self.consumer
+                    .map_or(0u32, |(n, ms)| (u32::from(n) << 16) | u32::from(ms)),
+            ),
+            (0x1400, 5) => self.rpdo_timeout_ms.to_le_bytes().to_vec(),
+            (0x1400, sub) => u32_bytes(self.rpdo1.read_communication(sub)?),
+            (0x1800, sub) => u32_bytes(self.tpdo1.read_communication(sub)?),
+            (0x1600, 0) => vec![self.rpdo1.read_mapping(0)? as u8],
+            (0x1A00, 0) => vec![self.tpdo1.read_mapping(0)? as u8],
+            (0x1600, sub) => u32_bytes(self.rpdo1.read_mapping(sub)?),
+            (0x1A00, sub) => u32_bytes(self.tpdo1.read_mapping(sub)?),
+            (0x6040, 0) => self.controlword.to_le_bytes().to_vec(),
+            (0x6041, 0) => self.statusword().to_le_bytes().to_vec(),
+            (0x6060 | 0x6061, 0) => vec![self.mode as u8],
+            (0x6064, 0) => self.actual.to_le_bytes().to_vec(),
+            (0x607a, 0) => self.target.to_le_bytes().to_vec(),
+            (0x607d, 0) => vec![2],
+            (0x607d, 1) => self.limits.0.to_le_bytes().to_vec(),
+            (0x607d, 2) => self.limits.1.to_le_bytes().to_vec(),
+            _ => return Err(ABORT_NO_OBJECT),
+        })
+    }
+
+    /// Writes an object (the low bytes of `value`).
+    fn write_object(&mut self, index: u16, sub_index: u8, value: u32) -> Result<(), u32> {
+        match (index, sub_index) {
+            (0x1017, 0) => {
+                self.heartbeat_ms = value as u16;
+                self.next_heartbeat_ns = None;
+            }
+            (0x1016, 1) => {
+                let (node, ms) = ((value >> 16) as u8, value as u16);
+                self.consumer = (ms > 0).then_some((node, ms));
+                self.consumer_last_ns = None;
+            }
+            (0x1400, 5) => self.rpdo_timeout_ms = value as u16,
+            (0x1400, sub) => self.rpdo1.write_communication(sub, value)?,
+            (0x1800, sub) => self.tpdo1.write_communication(sub, value)?,
+            (0x1600, sub) => self.rpdo1.write_mapping(sub, value)?,
+            (0x1A00, sub) => self.tpdo1.write_mapping(sub, value)?,
+            (0x6060, 0) => self.mode = value as u8 as i8,
+            (0x607a, 0) => self.target = value as i32,
+            (0x607d, 1) => self.limits.0 = value as i32,
+            (0x607d, 2) => self.limits.1 = value as i32,
+            (0x1016 | 0x607d, 0) | (0x6041 | 0x6061 | 0x6064, 0) => return Err(ABORT_READ_ONLY),
+            _ => return Err(ABORT_NO_OBJECT),
+        }
+        Ok(())
+    }
+
     fn sdo(&mut self, request: Request) -> Response {
         let abort = |index, sub_index, code| Response::Abort {
             index,
@@ -151,32 +305,14 @@ impl Cia402Drive {
         };
         match request {
             Request::InitiateUpload { index, sub_index } => {
-                let value: Option<Vec<u8>> = match (index, sub_index) {
-                    (0x1017, 0) => Some(self.heartbeat_ms.to_le_bytes().to_vec()),
-                    (0x1016, 1) => Some(
-                        self.consumer
-                            .map_or(0u32, |(n, ms)| (u32::from(n) << 16) | u32::from(ms))
-                            .to_le_bytes()
-                            .to_vec(),
-                    ),
-                    (0x1400, 5) => Some(self.rpdo_timeout_ms.to_le_bytes().to_vec()),
-                    (0x6040, 0) => Some(self.controlword.to_le_bytes().to_vec()),
-                    (0x6041, 0) => Some(self.statusword().to_le_bytes().to_vec()),
-                    (0x6060 | 0x6061, 0) => Some(vec![self.mode as u8]),
-                    (0x6064, 0) => Some(self.actual.to_le_bytes().to_vec()),
-                    (0x607a, 0) => Some(self.target.to_le_bytes().to_vec()),
-                    (0x607d, 1) => Some(self.limits.0.to_le_bytes().to_vec()),
-                    (0x607d, 2) => Some(self.limits.1.to_le_bytes().to_vec()),
-                    _ => None,
-                };
-                match value {
-                    Some(v) => Response::InitiateUpload {
+                match self.read_object(index, sub_index) {
+                    Ok(v) => Response::InitiateUpload {
                         index,
                         sub_index,
                         size: Some(v.len() as u32),
                         expedited: Some(v),
                     },
-                    None => abort(index, sub_index, ABORT_NO_OBJECT),
+                    Err(code) => abort(index, sub_index, code),
                 }
             }
             Request::InitiateDownload {
@@ -187,48 +323,9 @@ impl Cia402Drive {
             } => {
                 let mut word = [0u8; 4];
                 word[..data.len().min(4)].copy_from_slice(&data[..data.len().min(4)]);
-                let u32v = u32::from_le_bytes(word);
-                let ok = match (index, sub_index) {
-                    (0x1017, 0) => {
-                        self.heartbeat_ms = u32v as u16;
-                        self.next_heartbeat_ns = None;
-                        true
-                    }
-                    (0x1016, 1) => {
-                        let (node, ms) = ((u32v >> 16) as u8, u32v as u16);
-                        self.consumer = (ms > 0).then_some((node, ms));
-                        self.consumer_last_ns = None;
-                        true
-                    }
-                    (0x1400, 5) => {
-                        self.rpdo_timeout_ms = u32v as u16;
-                        true
-                    }
-                    (0x6060, 0) => {
-                        self.mode = u32v as u8 as i8;
-                        true
-                    }
-                    (0x607a, 0) => {
-                        self.target = u32v as i32;
-                        true
-                    }
-                    (0x607d, 1) => {
-                        self.limits.0 = u32v as i32;
-                        true
-                    }
-                    (0x607d, 2) => {
-                        self.limits.1 = u32v as i32;
-                        true
-                    }
-                    (0x6041 | 0x6061 | 0x6064, 0) => {
-                        return abort(index, sub_index, ABORT_READ_ONLY)
-                    }
-                    _ => false,
-                };
-                if ok {
-                    Response::InitiateDownload { index, sub_index }
-                } else {
-                    abort(index, sub_index, ABORT_NO_OBJECT)
+                match self.write_object(index, sub_index, u32::from_le_bytes(word)) {
+                    Ok(()) => Response::InitiateDownload { index, sub_index },
+                    Err(code) => abort(index, sub_index, code),
                 }
             }
             Request::Abort {
@@ -241,12 +338,36 @@ impl Cia402Drive {
         }
     }
 
+    /// An RPDO1 as its mapping says: controlword, target and mode, each
+    /// where mapped, taken on the next SYNC. A PDO of the wrong length is
+    /// not processed (EMCY 0x8210, CiA 301 7.2.2.4).
+    fn on_rpdo(&mut self, data: &[u8], now_ns: u64) -> Vec<CanFrame> {
+        let Ok(values) = self.rpdo1.mapping().unpack(data) else {
+            return vec![canopen::emcy(self.node, EMCY_PDO_LENGTH, 0x11, [0; 5])];
+        };
+        let mut pending = self
+            .pending
+            .unwrap_or((self.controlword, self.target, self.mode));
+        for (o, v) in self.rpdo1.mapping().objects().iter().zip(values) {
+            match o.index {
+                0x6040 => pending.0 = v as u16,
+                0x607a => pending.1 = v as i32,
+                0x6060 => pending.2 = v as u8 as i8,
+                _ => {}
+            }
+        }
+        self.pending = Some(pending);
+        self.rpdo_last_ns = Some(now_ns);
+        Vec::new()
+    }
+
     fn on_sync(&mut self, now_ns: u64) -> Vec<CanFrame> {
         let dt = self
             .last_sync_ns
             .map_or(0.0, |t| (now_ns.saturating_sub(t)) as f64 * 1e-9);
         self.last_sync_ns = Some(now_ns);
-        if let Some((cw, target)) = self.pending.take() {
+        self.syncs += 1;
+        if let Some((cw, target, mode)) = self.pending.take() {
             let rising_reset = cw & 0x80 != 0 && self.controlword & 0x80 == 0;
             if let Some(command) = Command::from_controlword(cw) {
                 let command_ok = command != Command::FaultReset || rising_reset;
@@ -258,16 +379,14 @@ impl Cia402Drive {
             }
             self.controlword = cw;
             self.target = target;
+            self.mode = mode;
         }
         if self.state.is_enabled() && self.mode == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
             let step = (self.speed_counts_per_s * dt).round() as i64;
             let error = i64::from(self.setpoint()) - i64::from(self.actual);
             self.actual += error.clamp(-step, step) as i32;
         }
-        let mut data = self.statusword().to_le_bytes().to_vec();
-        data.extend_from_slice(&self.actual.to_le_bytes());
-        let cob = canopen::tpdo_cob(1, self.node).expect("TPDO1 exists");
-        vec![CanFrame::new(cob, &data).expect("a 6-byte TPDO")]
+        self.tpdo()
     }
 }
 
@@ -275,6 +394,49 @@ impl BusDevice for Cia402Drive {
     fn on_frame(&mut self, frame: &CanFrame, now_ns: u64) -> Vec<CanFrame> {
         if !self.booted {
             return Vec::new();
+        }
+        let out = self.on_frame_inner(frame, now_ns);
+        if self.silent {
+            return Vec::new();
+        }
+        out
+    }
+
+    fn poll(&mut self, now_ns: u64) -> Vec<CanFrame> {
+        let out = self.poll_inner(now_ns);
+        if self.silent {
+            return Vec::new();
+        }
+        out
+    }
+
+    fn next_poll_ns(&self) -> Option<u64> {
+        let mut next: Option<u64> = if self.booted { None } else { Some(0) };
+        let mut consider = |t: u64| next = Some(next.map_or(t, |n| n.min(t)));
+        if self.heartbeat_ms > 0 {
+            consider(self.next_heartbeat_ns.unwrap_or(0));
+        }
+        if let (Some((_, ms)), Some(last)) = (self.consumer, self.consumer_last_ns) {
+            consider(last + u64::from(ms) * 1_000_000 + 1);
+        }
+        if let (true, Some(last)) = (self.rpdo_timeout_ms > 0, self.rpdo_last_ns) {
+            consider(last + u64::from(self.rpdo_timeout_ms) * 1_000_000 + 1);
+        }
+        if !self.emcy_pending.is_empty() {
+            consider(0);
+        }
+        next
+    }
+}
+
+impl Cia402Drive {
+    fn on_frame_inner(&mut self, frame: &CanFrame, now_ns: u64) -> Vec<CanFrame> {
+        let is_rpdo = self.rpdo1.cob() == Some(frame.id()) && !frame.is_extended();
+        if is_rpdo && !frame.is_remote() && !frame.is_error() {
+            if self.nmt != NmtState::Operational {
+                return Vec::new();
+            }
+            return self.on_rpdo(frame.data(), now_ns);
         }
         let Ok(message) = Message::decode(frame) else {
             return Vec::new();
@@ -313,24 +475,12 @@ impl BusDevice for Cia402Drive {
                     Err(_) => Vec::new(),
                 }
             }
-            Message::Rpdo { number: 1, node }
-                if node == self.node && self.nmt == NmtState::Operational =>
-            {
-                if let [c0, c1, t0, t1, t2, t3] = *frame.data() {
-                    self.pending = Some((
-                        u16::from_le_bytes([c0, c1]),
-                        i32::from_le_bytes([t0, t1, t2, t3]),
-                    ));
-                    self.rpdo_last_ns = Some(now_ns);
-                }
-                Vec::new()
-            }
             Message::Sync { .. } if self.nmt == NmtState::Operational => self.on_sync(now_ns),
             _ => Vec::new(),
         }
     }
 
-    fn poll(&mut self, now_ns: u64) -> Vec<CanFrame> {
+    fn poll_inner(&mut self, now_ns: u64) -> Vec<CanFrame> {
         let mut out = Vec::new();
         if !self.booted {
             out.extend(self.boot(now_ns));
@@ -361,21 +511,6 @@ impl BusDevice for Cia402Drive {
             out.push(canopen::emcy(self.node, code, 0x01, [0; 5]));
         }
         out
-    }
-
-    fn next_poll_ns(&self) -> Option<u64> {
-        let mut next: Option<u64> = if self.booted { None } else { Some(0) };
-        let mut consider = |t: u64| next = Some(next.map_or(t, |n| n.min(t)));
-        if self.heartbeat_ms > 0 {
-            consider(self.next_heartbeat_ns.unwrap_or(0));
-        }
-        if let (Some((_, ms)), Some(last)) = (self.consumer, self.consumer_last_ns) {
-            consider(last + u64::from(ms) * 1_000_000 + 1);
-        }
-        if let (true, Some(last)) = (self.rpdo_timeout_ms > 0, self.rpdo_last_ns) {
-            consider(last + u64::from(self.rpdo_timeout_ms) * 1_000_000 + 1);
-        }
-        next
     }
 }
 
@@ -472,5 +607,46 @@ mod tests {
         // Unknown objects are refused with 0x06020000.
         let r = d.on_frame(&f("602#4000200000000000"), t);
         assert_eq!(r, vec![f("582#8000200000000206")]);
+    }
+
+    #[test]
+    fn a_remapped_rpdo_is_read_by_its_new_mapping_and_a_short_one_is_refused() {
+        let mut d = drive();
+        // RPDO1 = target position, then controlword, on COB-ID 0x302.
+        for sdo in [
+            "602#2300140102020080", // 0x1400:1 = 0x80000202 (invalid)
+            "602#2F00160000000000", // 0x1600:0 = 0
+            "602#230016012000 7A60",
+            "602#2300160210004060",
+            "602#2F00160002000000", // 0x1600:0 = 2
+            "602#2300140102030000", // 0x1400:1 = 0x302
+            "602#2F60600008000000",
+        ] {
+            let r = d.on_frame(&f(&sdo.replace(' ', "")), 0);
+            assert_eq!(r[0].data()[0], 0x60, "{sdo}: {r:?}");
+        }
+        d.on_frame(&f("000#0102"), 0);
+        let remapped = |cw: u16, target: i32| {
+            let mut data = target.to_le_bytes().to_vec();
+            data.extend_from_slice(&cw.to_le_bytes());
+            CanFrame::new(0x302, &data).unwrap()
+        };
+        let mut t = 10_000_000;
+        for cw in [0x06, 0x07, 0x0f] {
+            d.on_frame(&remapped(cw, 0), t);
+            d.on_frame(&f("080#"), t + 1);
+            t += 10_000_000;
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        // The old COB-ID means nothing now.
+        step(&mut d, 0x0f, 9_000, t);
+        assert_eq!(d.setpoint(), 0);
+        d.on_frame(&remapped(0x0f, 7_000), t);
+        d.on_frame(&f("080#"), t + 1);
+        assert_eq!(d.setpoint(), 7_000);
+        // Three bytes: not processed, EMCY 0x8210.
+        let r = d.on_frame(&CanFrame::new(0x302, &[1, 2, 3]).unwrap(), t);
+        assert_eq!(r, vec![f("082#1082110000000000")]);
+        assert_eq!(d.setpoint(), 7_000);
     }
 }
