@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use crate::config::PlantScenario;
 use crate::devices::crane::{CraneBusConfig, EmulatedCrane};
+use crate::devices::fault::{Fault, Injection};
 use crate::devices::BusDevice;
 use crate::sim::Simulation;
 use crate::vbus::VirtualBus;
@@ -36,6 +37,15 @@ pub struct ServeCanArgs {
     /// Bitrate, bit/s.
     #[arg(long, default_value_t = 500_000)]
     pub bitrate: u32,
+    /// A fault at a SYNC, `SYNC:FAULT` (repeatable), e.g. `300:silence
+    /// drive2`, `500:fault drive1`, `200:freeze encoder`, `100:flood 400`,
+    /// `50:malformed`, `60:bus-error`. Faults can also be typed on standard
+    /// input, one per line, applied at the next SYNC.
+    #[arg(long = "inject", value_name = "SYNC:FAULT")]
+    pub inject: Vec<Injection>,
+    /// Record every frame on the bus to this candump -l log.
+    #[arg(long)]
+    pub candump: Option<PathBuf>,
 }
 
 /// What a run did, printed as JSON at the end.
@@ -49,6 +59,10 @@ pub struct ServeCanSummary {
     pub bus_load: f64,
     /// Final true twist angle, degrees.
     pub twist_angle_deg: f64,
+    /// Faults applied: `SYNC:FAULT`.
+    pub faults: Vec<String>,
+    /// Lines written to the candump log.
+    pub candump_lines: u64,
 }
 
 /// Lets the bus own a device that the service still reads.
@@ -85,13 +99,20 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
         .with_context(|| format!("reading {}", args.can_config.display()))?;
     let config = CraneBusConfig::from_toml_str(&can_text)
         .with_context(|| format!("in {}", args.can_config.display()))?;
-    let crane = Arc::new(Mutex::new(EmulatedCrane::new(
-        Simulation::new(&scenario),
-        config,
-    )));
+    let mut emulated = EmulatedCrane::new(Simulation::new(&scenario), config);
+    emulated.schedule(&args.inject);
+    let crane = Arc::new(Mutex::new(emulated));
     let bus = VirtualBus::start(&args.listen, &args.bus, args.bitrate)
         .with_context(|| format!("listening on {}", args.listen))?;
+    if let Some(path) = &args.candump {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("creating candump log {}", path.display()))?;
+        // Unbuffered: one write per frame, so a killed process leaves a
+        // log complete up to its last frame.
+        bus.record(Box::new(file));
+    }
     bus.attach(Box::new(Shared(crane.clone())));
+    spawn_stdin_faults(crane.clone());
     eprintln!("emulated crane on socketcand://{}/{}", bus.addr(), args.bus);
     let periods = scenario.sample_count();
     loop {
@@ -102,12 +123,38 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
         }
         if c.syncs() >= periods {
             let stats = bus.stats();
+            let candump_lines = bus.finish_recording().context("writing the candump log")?;
             return Ok(ServeCanSummary {
                 syncs: c.syncs(),
                 frames: stats.frames,
                 bus_load: stats.load,
                 twist_angle_deg: c.simulation().sample().true_twist_angle_rad.to_degrees(),
+                faults: c
+                    .applied()
+                    .iter()
+                    .map(|(sync, f)| format!("{sync}:{f}"))
+                    .collect(),
+                candump_lines,
             });
         }
     }
+}
+
+/// Faults typed on standard input, one per line, applied at the next
+/// SYNC; a line that is not a fault is reported and ignored.
+fn spawn_stdin_faults(crane: Arc<Mutex<EmulatedCrane>>) {
+    let _ = std::thread::Builder::new()
+        .name("stdin-faults".into())
+        .spawn(move || {
+            for line in std::io::stdin().lines() {
+                let Ok(line) = line else { break };
+                if line.trim().is_empty() {
+                    continue;
+                }
+                match line.parse::<Fault>() {
+                    Ok(f) => crane.lock().unwrap_or_else(|e| e.into_inner()).inject(f),
+                    Err(e) => eprintln!("{e}"),
+                }
+            }
+        });
 }

@@ -40,6 +40,9 @@ enum Command {
         /// Attach an emulated CiA 402 drive at this node id (repeatable).
         #[arg(long = "drive", value_name = "NODE")]
         drives: Vec<u8>,
+        /// Record every frame on the bus to this candump -l log.
+        #[arg(long)]
+        candump: Option<PathBuf>,
     },
     /// Run a scenario on the plant alone and write its trajectory.
     Simulate {
@@ -71,9 +74,17 @@ fn main() -> anyhow::Result<()> {
             bus,
             bitrate,
             drives,
+            candump,
         } => {
             let vbus = plant_sim::vbus::VirtualBus::start(&listen, &bus, bitrate)
                 .with_context(|| format!("listening on {listen}"))?;
+            if let Some(path) = &candump {
+                let file = File::create(path)
+                    .with_context(|| format!("creating candump log {}", path.display()))?;
+                // Line-buffered by the OS only: flushed as written, so a
+                // killed bus leaves a complete log.
+                vbus.record(Box::new(file));
+            }
             for node in drives {
                 let id = protocol::can::canopen::NodeId::new(node)
                     .with_context(|| format!("--drive {node}: a node id is 1..=127"))?;

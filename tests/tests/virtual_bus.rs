@@ -356,3 +356,87 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
         "first {first}, min {min}"
     );
 }
+
+/// Injected bus faults reach a client as a real bus shows them (an error
+/// frame flagged as such, malformed frames as they are), and the bus's
+/// candump -l recording holds every frame it carried, readable by an
+/// independent tool (python-can's log reader).
+#[test]
+fn bus_faults_reach_clients_and_the_candump_log_holds_every_frame() {
+    use plant_sim::devices::crane::{CraneBusConfig, EmulatedCrane};
+    use plant_sim::{PlantScenario, Simulation};
+    use protocol::can::canopen::{nmt, sync, NmtCommand};
+
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let scenario = PlantScenario::from_toml_str(
+        &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
+    )
+    .unwrap();
+    let config = CraneBusConfig::from_toml_str(
+        &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("bus.log");
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    bus.record(Box::new(std::fs::File::create(&log).unwrap()));
+    let mut crane = EmulatedCrane::new(Simulation::new(&scenario), config);
+    crane.schedule(&[
+        "2:bus-error".parse().unwrap(),
+        "3:malformed".parse().unwrap(),
+    ]);
+    bus.attach(Box::new(crane));
+    wait_for_boot(&bus, 4);
+    let mut master = client(&bus);
+    master.send(&nmt(NmtCommand::Start, None)).unwrap();
+    let mut seen = Vec::new();
+    for _ in 0..4 {
+        master.send(&sync(None)).unwrap();
+        // Each SYNC answers with the two drives', the encoder's and the
+        // hoist's TPDOs, plus what the faults add.
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let before = seen.len();
+        while seen.len() < before + 4 && std::time::Instant::now() < deadline {
+            if let Some(r) = master.recv(Duration::from_millis(50)).unwrap() {
+                seen.push(r.frame);
+            }
+        }
+    }
+    while let Some(r) = master.recv(Duration::from_millis(100)).unwrap() {
+        seen.push(r.frame);
+    }
+    assert!(
+        seen.iter().any(|f| f.is_error()),
+        "an error frame: {seen:?}"
+    );
+    assert!(seen.iter().any(|f| f.is_extended() && !f.is_error()));
+    assert!(seen.iter().any(|f| f.id() == 0x185 && f.len() == 2));
+    let lines = bus.finish_recording().unwrap();
+    // The master's own frames are on the bus too: 1 NMT + 4 SYNC.
+    let expected = bus.stats().frames;
+    assert_eq!(lines, expected, "every frame carried is in the log");
+    let text = std::fs::read_to_string(&log).unwrap();
+    for line in text.lines() {
+        protocol::can::candump::LogLine::parse(line).unwrap_or_else(|e| panic!("{line}: {e}"));
+    }
+    let script = r#"
+import sys, can
+frames = list(can.CanutilsLogReader(sys.argv[1]))
+print("frames %d errors %d extended %d" % (len(frames), sum(f.is_error_frame for f in frames), sum(f.is_extended_id and not f.is_error_frame for f in frames)))
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, log.to_str().unwrap()])
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python-can failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        stdout.trim(),
+        format!("frames {expected} errors 1 extended 1"),
+        "python-can reads the log"
+    );
+}

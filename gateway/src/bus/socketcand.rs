@@ -119,6 +119,10 @@ impl CanBus for SocketcandBus {
                     let time = if secs == 0 { SystemTime::now() } else { time };
                     return Ok(Some(Received { frame, time }));
                 }
+                Some(Element::ErrorFrame { frame, secs, usecs }) => {
+                    let time = UNIX_EPOCH + Duration::new(secs, usecs.saturating_mul(1000));
+                    return Ok(Some(Received { frame, time }));
+                }
                 Some(Element::Error(text)) => return Err(BusError::Remote(text)),
                 Some(_) => continue,
                 None => return Ok(None),

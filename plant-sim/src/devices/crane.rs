@@ -20,6 +20,7 @@ use serde::Deserialize;
 
 use super::cia402_drive::Cia402Drive;
 use super::cia406_encoder::PositionNode;
+use super::fault::{self, Fault, Injection, Node};
 use super::BusDevice;
 use crate::sim::{SimError, Simulation};
 
@@ -108,6 +109,12 @@ pub struct EmulatedCrane {
     scaling: EncoderScaling,
     syncs: u64,
     error: Option<SimError>,
+    /// Faults due at a SYNC, soonest last.
+    schedule: Vec<Injection>,
+    /// Faults asked for now, applied at the next SYNC.
+    queued: Vec<Fault>,
+    /// Faults applied so far, with the SYNC they were applied at.
+    applied: Vec<(u64, Fault)>,
 }
 
 impl EmulatedCrane {
@@ -135,6 +142,9 @@ impl EmulatedCrane {
             sim,
             syncs: 0,
             error: None,
+            schedule: Vec::new(),
+            queued: Vec::new(),
+            applied: Vec::new(),
         };
         crane.measure();
         crane
@@ -190,15 +200,72 @@ impl EmulatedCrane {
     pub fn encoder_mut(&mut self) -> &mut PositionNode {
         &mut self.encoder
     }
+
+    /// Faults to apply at given SYNCs (a run with a schedule repeats
+    /// exactly).
+    pub fn schedule(&mut self, injections: &[Injection]) {
+        self.schedule.extend_from_slice(injections);
+        self.schedule.sort_by_key(|i| std::cmp::Reverse(i.at_sync));
+    }
+
+    /// A fault on command, applied at the next SYNC.
+    pub fn inject(&mut self, fault: Fault) {
+        self.queued.push(fault);
+    }
+
+    /// The faults applied so far and the SYNC each was applied at.
+    pub fn applied(&self) -> &[(u64, Fault)] {
+        &self.applied
+    }
+
+    /// Applies the faults due at this SYNC; returns the frames they put on
+    /// the bus.
+    fn apply_faults(&mut self) -> Vec<CanFrame> {
+        let sync = self.syncs + 1;
+        let mut due = std::mem::take(&mut self.queued);
+        while self.schedule.last().is_some_and(|i| i.at_sync <= sync) {
+            due.push(self.schedule.pop().expect("checked").fault);
+        }
+        let id = |n: u8| NodeId::new(n).expect("validated node id");
+        let encoder_tpdo =
+            protocol::can::canopen::tpdo_cob(1, id(self.config.encoder_node_id)).expect("TPDO1");
+        let drive_tpdo =
+            protocol::can::canopen::tpdo_cob(1, id(self.config.drive_node_ids[0])).expect("TPDO1");
+        let heartbeat =
+            protocol::can::canopen::HEARTBEAT_BASE + u32::from(self.config.hoist_node_id);
+        let mut out = Vec::new();
+        for f in due {
+            tracing::info!(sync, fault = %f, "fault injected");
+            match f {
+                Fault::Silence(n) | Fault::Restore(n) => {
+                    let silent = matches!(f, Fault::Silence(_));
+                    match n {
+                        Node::Drive(i) => self.drives[i.min(1)].silence(silent),
+                        Node::Encoder => self.encoder.silence(silent),
+                        Node::Hoist => self.hoist.silence(silent),
+                    }
+                }
+                Fault::DriveFault(i) => self.drives[i.min(1)].inject_fault(),
+                Fault::Freeze => self.encoder.freeze(true),
+                Fault::Thaw => self.encoder.freeze(false),
+                Fault::BusError | Fault::Malformed | Fault::Flood(_) => {
+                    out.extend(fault::bus_frames(f, encoder_tpdo, drive_tpdo, heartbeat))
+                }
+            }
+            self.applied.push((sync, f));
+        }
+        out
+    }
 }
 
 impl BusDevice for EmulatedCrane {
     fn on_frame(&mut self, frame: &CanFrame, now_ns: u64) -> Vec<CanFrame> {
         let is_sync = frame.id() == protocol::can::canopen::SYNC_COB && !frame.is_extended();
+        let mut out = Vec::new();
         if is_sync {
+            out.extend(self.apply_faults());
             self.measure();
         }
-        let mut out = Vec::new();
         for d in &mut self.drives {
             out.extend(d.on_frame(frame, now_ns));
         }
@@ -289,5 +356,73 @@ mod tests {
         assert_eq!(boot.len(), 4, "{boot:?}");
         let r = crane.on_frame(&parse_frame("602#2F60600008000000").unwrap(), 0);
         assert_eq!(r, vec![parse_frame("582#6060600000000000").unwrap()]);
+    }
+
+    fn lab_crane() -> EmulatedCrane {
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+        let scenario = crate::PlantScenario::from_toml_str(
+            &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
+        )
+        .unwrap();
+        let config = CraneBusConfig::from_toml_str(
+            &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
+        )
+        .unwrap();
+        let mut crane = EmulatedCrane::new(Simulation::new(&scenario), config);
+        crane.poll(0);
+        crane.on_frame(&parse_frame("000#0100").unwrap(), 0);
+        crane
+    }
+
+    #[test]
+    fn scheduled_faults_act_at_their_sync() {
+        let mut crane = lab_crane();
+        let ids = crane.config.clone();
+        crane.schedule(&[
+            "2:silence encoder".parse().unwrap(),
+            "3:fault drive2".parse().unwrap(),
+            "4:malformed".parse().unwrap(),
+            "5:flood 3".parse().unwrap(),
+            "6:bus-error".parse().unwrap(),
+            "7:restore encoder".parse().unwrap(),
+        ]);
+        let encoder_tpdo = 0x180 + u32::from(ids.encoder_node_id);
+        let sync = parse_frame("080#").unwrap();
+        let mut t = 0;
+        let mut step = |crane: &mut EmulatedCrane| {
+            t += 10_000_000;
+            let mut out = crane.on_frame(&sync, t);
+            out.extend(crane.poll(t));
+            out
+        };
+        let has = |out: &[CanFrame], id: u32| out.iter().any(|f| f.id() == id && !f.is_error());
+        assert!(has(&step(&mut crane), encoder_tpdo), "sync 1: all speak");
+        assert!(!has(&step(&mut crane), encoder_tpdo), "sync 2: silent");
+        let out = step(&mut crane);
+        let emcy = 0x80 + u32::from(ids.drive_node_ids[1]);
+        assert!(
+            out.iter()
+                .any(|f| f.id() == emcy && f.data()[..2] == [0x00, 0x50]),
+            "sync 3: EMCY 0x5000 from drive 2: {out:?}"
+        );
+        assert_eq!(crane.drives()[1].state(), cia402::State::Fault);
+        let out = step(&mut crane);
+        assert!(out.iter().any(|f| f.is_extended()), "sync 4: {out:?}");
+        assert!(out.iter().any(|f| f.id() == encoder_tpdo && f.len() == 2));
+        let out = step(&mut crane);
+        assert_eq!(out.iter().filter(|f| f.id() == 0x001).count(), 3);
+        assert!(step(&mut crane).iter().any(|f| f.is_error()), "sync 6");
+        assert!(has(&step(&mut crane), encoder_tpdo), "sync 7: restored");
+        let applied: Vec<String> = crane
+            .applied()
+            .iter()
+            .map(|(s, f)| format!("{s}:{f}"))
+            .collect();
+        assert_eq!(applied[0], "2:silence encoder");
+        assert_eq!(applied.len(), 6);
+        // On command: at the next SYNC.
+        crane.inject(Fault::Freeze);
+        step(&mut crane);
+        assert_eq!(crane.applied().last(), Some(&(8, Fault::Freeze)));
     }
 }

@@ -5,6 +5,7 @@
 pub mod cia402_drive;
 pub mod cia406_encoder;
 pub mod crane;
+pub mod fault;
 pub mod pdo;
 
 use protocol::can::CanFrame;

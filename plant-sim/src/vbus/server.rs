@@ -16,6 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use protocol::can::candump::LogLine;
 use protocol::can::socketcand::{Decoder, Element};
 
 use super::core::{BusCore, Delivered};
@@ -51,6 +52,14 @@ struct State {
     next_client: usize,
     max_queued_ns: u64,
     malformed: u64,
+    recorder: Option<Recorder>,
+}
+
+/// Every frame the bus carries, as a candump -l log.
+struct Recorder {
+    out: Box<dyn Write + Send>,
+    lines: u64,
+    failed: Option<std::io::Error>,
 }
 
 struct Shared {
@@ -94,10 +103,31 @@ impl Shared {
             state.max_queued_ns = state.max_queued_ns.max(d.queued_ns);
             let at = self.epoch_wall + Duration::from_nanos(d.end_ns);
             let since = at.duration_since(UNIX_EPOCH).unwrap_or_default();
-            let text = Element::Frame {
-                frame: d.frame,
-                secs: since.as_secs(),
-                usecs: since.subsec_micros(),
+            let (secs, usecs) = (since.as_secs(), since.subsec_micros());
+            if let Some(r) = state.recorder.as_mut().filter(|r| r.failed.is_none()) {
+                let line = LogLine {
+                    secs,
+                    nanos: since.subsec_nanos(),
+                    interface: self.bus_name.clone(),
+                    frame: d.frame,
+                };
+                match writeln!(r.out, "{}", line.format()) {
+                    Ok(()) => r.lines += 1,
+                    Err(e) => r.failed = Some(e),
+                }
+            }
+            let text = if d.frame.is_error() {
+                Element::ErrorFrame {
+                    frame: d.frame,
+                    secs,
+                    usecs,
+                }
+            } else {
+                Element::Frame {
+                    frame: d.frame,
+                    secs,
+                    usecs,
+                }
             }
             .encode();
             state.clients.retain_mut(|c| {
@@ -131,6 +161,7 @@ impl VirtualBus {
                 next_client: 0,
                 max_queued_ns: 0,
                 malformed: 0,
+                recorder: None,
             }),
             wake: Condvar::new(),
             epoch: Instant::now(),
@@ -170,6 +201,31 @@ impl VirtualBus {
         state.devices.push((id, device));
         drop(state);
         self.shared.wake.notify_one();
+    }
+
+    /// Records every frame the bus carries from now on to `out`, one
+    /// candump -l line each (its bus time as the timestamp), so can-utils,
+    /// python-can and our gateway's replay read it.
+    pub fn record(&self, out: Box<dyn Write + Send>) {
+        self.shared.lock().recorder = Some(Recorder {
+            out,
+            lines: 0,
+            failed: None,
+        });
+    }
+
+    /// Flushes the recording; returns the lines written, or the first
+    /// write error (after which nothing more was recorded).
+    pub fn finish_recording(&self) -> std::io::Result<u64> {
+        let mut state = self.shared.lock();
+        let Some(r) = state.recorder.as_mut() else {
+            return Ok(0);
+        };
+        if let Some(e) = r.failed.take() {
+            return Err(e);
+        }
+        r.out.flush()?;
+        Ok(r.lines)
     }
 
     /// Where it listens.

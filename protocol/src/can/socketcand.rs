@@ -41,10 +41,32 @@ pub enum Element {
     },
     /// `< send ID LEN B0 ... >`: a frame to put on the bus.
     Send(CanFrame),
-    /// `< error TEXT >`.
+    /// `< error CLASS SECS.USECS >`: an error frame in raw mode (socketcand's
+    /// state_raw.c reports a frame with CAN_ERR_FLAG this way, its error
+    /// class in hex).
+    ErrorFrame {
+        /// The error frame (its identifier is the error class).
+        frame: CanFrame,
+        /// Seconds of its timestamp.
+        secs: u64,
+        /// Microseconds of its timestamp.
+        usecs: u32,
+    },
+    /// `< error TEXT >`: the server refuses a command.
     Error(String),
     /// Any other well-formed element (e.g. `< echo >`), as its words.
     Other(Vec<String>),
+}
+
+fn parse_stamp(text: &str, stamp: &str) -> Result<(u64, u32), SocketcandError> {
+    let (secs, usecs) = stamp
+        .split_once('.')
+        .ok_or_else(|| malformed(text, "timestamp is not SECS.USECS"))?;
+    let secs = secs.parse().map_err(|_| malformed(text, "bad seconds"))?;
+    let usecs = usecs
+        .parse()
+        .map_err(|_| malformed(text, "bad microseconds"))?;
+    Ok((secs, usecs))
 }
 
 /// Why an element is not valid.
@@ -98,16 +120,21 @@ pub fn parse_element(inner: &str) -> Result<Element, SocketcandError> {
         ["ok"] => Element::Ok,
         ["rawmode"] => Element::RawMode,
         ["open", bus] => Element::Open((*bus).to_owned()),
+        ["error", class, stamp]
+            if stamp.contains('.') && u32::from_str_radix(class, 16).is_ok() =>
+        {
+            let class = u32::from_str_radix(class, 16).expect("checked");
+            let (secs, usecs) = parse_stamp(text, stamp)?;
+            Element::ErrorFrame {
+                frame: CanFrame::new_error(class & 0x1FFF_FFFF, &[])?,
+                secs,
+                usecs,
+            }
+        }
         ["error", rest @ ..] => Element::Error(rest.join(" ")),
         ["frame", id, stamp, data @ ..] => {
             let (id, extended) = parse_id(text, id)?;
-            let (secs, usecs) = stamp
-                .split_once('.')
-                .ok_or_else(|| malformed(text, "timestamp is not SECS.USECS"))?;
-            let secs = secs.parse().map_err(|_| malformed(text, "bad seconds"))?;
-            let usecs = usecs
-                .parse()
-                .map_err(|_| malformed(text, "bad microseconds"))?;
+            let (secs, usecs) = parse_stamp(text, stamp)?;
             let hex: String = data.concat();
             if hex.len() % 2 != 0 {
                 return Err(malformed(text, "odd number of hex digits"));
@@ -160,6 +187,9 @@ impl Element {
             Element::RawMode => "< rawmode >".into(),
             Element::Open(bus) => format!("< open {bus} >"),
             Element::Error(text) => format!("< error {text} >"),
+            Element::ErrorFrame { frame, secs, usecs } => {
+                format!("< error {:03X} {secs}.{usecs:06} >", frame.id())
+            }
             Element::Frame { frame, secs, usecs } => {
                 let mut data = String::new();
                 for b in frame.data() {
@@ -300,6 +330,23 @@ mod tests {
             assert_eq!(got.len(), 2, "split at {split}: {got:?}");
             assert!(got.iter().all(|r| r.is_ok()), "split at {split}: {got:?}");
         }
+    }
+
+    /// socketcand's state_raw.c writes a frame with CAN_ERR_FLAG as
+    /// `< error %03X %ld.%06ld >` (class, timestamp); a refusal is free text.
+    #[test]
+    fn error_frames_and_refusals_are_told_apart() {
+        let e = parse_element("error 008 1436509052.249713").unwrap();
+        let Element::ErrorFrame { frame, secs, usecs } = &e else {
+            panic!("{e:?}")
+        };
+        assert!(frame.is_error());
+        assert_eq!((frame.id(), *secs, *usecs), (0x008, 1436509052, 249713));
+        assert_eq!(e.encode(), "< error 008 1436509052.249713 >");
+        assert_eq!(
+            parse_element("error could not open bus").unwrap(),
+            Element::Error("could not open bus".into())
+        );
     }
 
     #[test]
