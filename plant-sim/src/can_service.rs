@@ -97,7 +97,7 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
         .with_context(|| format!("in scenario {}", args.scenario.display()))?;
     let can_text = std::fs::read_to_string(&args.can_config)
         .with_context(|| format!("reading {}", args.can_config.display()))?;
-    let config = CraneBusConfig::from_toml_str(&can_text)
+    let config = CraneBusConfig::from_crane_file(&can_text)
         .with_context(|| format!("in {}", args.can_config.display()))?;
     let mut emulated = EmulatedCrane::new(Simulation::new(&scenario), config);
     emulated.schedule(&args.inject);

@@ -23,21 +23,18 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use hdrhistogram::Histogram;
 use net::zenoh::pubsub::Publisher;
 use net::zenoh::Wait;
-use net::{latency_histogram as histogram, percentiles, Flow, ZenohArgs};
+use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
-use protocol::{
-    decode, encode, keys, ActuatorCommand, CraneId, Fault, FaultCode, HealthEvent, LoopTelemetry,
-    NodeRef, NodeState, Percentiles, Role, StatusBits,
-};
-use serde::Serialize;
+use protocol::{keys, CraneId, NodeState, Role, StatusBits};
+
+use net::edge::{wait_handling, Accounting, Health};
 
 use crate::config::PlantScenario;
 use crate::edge::DirectEdge;
@@ -81,65 +78,7 @@ pub struct ServeArgs {
     pub zenoh: ZenohArgs,
 }
 
-/// What a served run did, printed as one JSON line at the end.
-#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
-pub struct ServeSummary {
-    /// The crane.
-    pub crane_id: CraneId,
-    /// State samples published.
-    pub samples: u64,
-    /// Commands accepted by the gate.
-    pub commands_accepted: u64,
-    /// Commands refused by the gate (wrong crane, stale, out of order, ...).
-    pub commands_rejected: u64,
-    /// Payloads on the command key that did not decode.
-    pub commands_malformed: u64,
-    /// Payloads dropped because the command channel was full.
-    pub commands_overflowed: u64,
-    /// Samples whose command missed the deadline.
-    pub missed_deadlines: u64,
-    /// Watchdog trips.
-    pub watchdog_trips: u64,
-    /// No deadline was missed: the run equals the in-process one.
-    pub deterministic: bool,
-    /// State published -> answering command received, ns.
-    pub round_trip: Percentiles,
-    /// The controller's residence per accepted command, ns.
-    pub controller_residence: Percentiles,
-    /// Wall time from the first sample published to the last, s.
-    pub loop_wall_s: f64,
-    /// Real time: samples published more than one physics step late.
-    pub overruns: u64,
-}
-
-struct Health<'a> {
-    publisher: Publisher<'a>,
-    crane_id: CraneId,
-    seq: u64,
-    config_hash: u64,
-}
-
-impl Health<'_> {
-    fn publish(&mut self, state: NodeState, fault: Option<Fault>) {
-        let event = HealthEvent {
-            crane_id: self.crane_id,
-            seq: self.seq,
-            time_unix_ns: protocol::unix_now_ns(),
-            node: NodeRef {
-                role: Role::PlantSim,
-                canopen_node_id: None,
-            },
-            state,
-            fault,
-            version: env!("CARGO_PKG_VERSION").to_owned(),
-            config_hash: self.config_hash,
-        };
-        self.seq += 1;
-        if let Err(e) = self.publisher.put(encode(&event)).wait() {
-            tracing::warn!(error = %e, "health event not published");
-        }
-    }
-}
+pub use net::edge::EdgeSummary as ServeSummary;
 
 /// Runs the scenario as a Zenoh service until its last sample.
 pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
@@ -154,12 +93,12 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
     let state_pub = net::publisher(&session, keys::state(crane), Flow::Loop)?;
     let loop_pub = net::publisher(&session, keys::loop_telemetry(crane), Flow::Telemetry)?;
-    let mut health = Health {
-        publisher: net::publisher(&session, keys::health(crane), Flow::Event)?,
-        crane_id: crane,
-        seq: 0,
-        config_hash: protocol::config_hash(text.as_bytes()),
-    };
+    let mut health = Health::new(
+        net::publisher(&session, keys::health(crane), Flow::Event)?,
+        crane,
+        Role::PlantSim,
+        protocol::config_hash(text.as_bytes()),
+    );
     let _token = session
         .liveliness()
         .declare_token(keys::alive(crane, "plant-sim"))
@@ -253,206 +192,11 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     Ok(summary)
 }
 
-/// Everything a run counts and records, shared by both clocks.
-struct Accounting {
-    summary: ServeSummary,
-    record: Option<RecordWriter<BufWriter<File>>>,
-    rtt: Histogram<u64>,
-    residence: Histogram<u64>,
-    window_rtt: Histogram<u64>,
-    window_residence: Histogram<u64>,
-    window: (u32, u32, u32, u32), // samples, missed, rejected, malformed
-    window_first: u64,
-    loop_seq: u64,
-    last_report: Instant,
-    last_accepted: Instant,
-    published: [(u64, Option<Instant>); 8],
-}
-
-impl Accounting {
-    fn new(crane_id: CraneId, record: Option<RecordWriter<BufWriter<File>>>) -> Self {
-        Accounting {
-            summary: ServeSummary {
-                crane_id,
-                samples: 0,
-                commands_accepted: 0,
-                commands_rejected: 0,
-                commands_malformed: 0,
-                commands_overflowed: 0,
-                missed_deadlines: 0,
-                watchdog_trips: 0,
-                deterministic: true,
-                round_trip: Percentiles::default(),
-                controller_residence: Percentiles::default(),
-                loop_wall_s: 0.0,
-                overruns: 0,
-            },
-            record,
-            rtt: histogram(),
-            residence: histogram(),
-            window_rtt: histogram(),
-            window_residence: histogram(),
-            window: (0, 0, 0, 0),
-            window_first: 0,
-            loop_seq: 0,
-            last_report: Instant::now(),
-            last_accepted: Instant::now(),
-            published: [(u64::MAX, None); 8],
-        }
-    }
-
-    /// Publishes (and records) sample k.
-    fn publish(
-        &mut self,
-        edge: &DirectEdge,
-        missed_last: bool,
-        publisher: &Publisher<'_>,
-    ) -> anyhow::Result<()> {
-        let mut sample = edge.state_sample(0);
-        sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
-        sample.publish_unix_ns = protocol::unix_now_ns();
-        let bytes = encode(&sample);
-        if let Some(r) = self.record.as_mut() {
-            r.append(sample.publish_unix_ns, &bytes)?;
-        }
-        self.published[(sample.seq % 8) as usize] = (sample.seq, Some(Instant::now()));
-        publisher
-            .put(bytes)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("publishing state {}: {e}", sample.seq))?;
-        self.summary.samples += 1;
-        self.window.0 += 1;
-        Ok(())
-    }
-
-    /// Handles one payload from the command key through `offer`; returns the
-    /// state seq an accepted command answers.
-    fn command(
-        &mut self,
-        bytes: &[u8],
-        received_unix_ns: u64,
-        health: &mut Health<'_>,
-        offer: impl FnOnce(
-            &ActuatorCommand,
-        )
-            -> Result<protocol::acceptance::Accepted, protocol::acceptance::Rejection>,
-    ) -> anyhow::Result<Option<u64>> {
-        let cmd = match decode::<ActuatorCommand>(bytes) {
-            Ok(cmd) => cmd,
-            Err(e) => {
-                self.summary.commands_malformed += 1;
-                self.window.3 += 1;
-                tracing::debug!(error = %e, "malformed command ignored");
-                return Ok(None);
-            }
-        };
-        match offer(&cmd) {
-            Ok(accepted) => {
-                if let Some(r) = self.record.as_mut() {
-                    r.append(received_unix_ns, bytes)?;
-                }
-                self.summary.commands_accepted += 1;
-                self.last_accepted = Instant::now();
-                if let (seq, Some(at)) = self.published[(cmd.answers_state_seq % 8) as usize] {
-                    if seq == cmd.answers_state_seq {
-                        let ns = at.elapsed().as_nanos() as u64;
-                        self.rtt.saturating_record(ns);
-                        self.window_rtt.saturating_record(ns);
-                    }
-                }
-                let residence = cmd
-                    .publish_unix_ns
-                    .saturating_sub(cmd.state_receive_unix_ns);
-                self.residence.saturating_record(residence);
-                self.window_residence.saturating_record(residence);
-                if accepted.resumed {
-                    health.publish(
-                        NodeState::Running,
-                        Some(Fault {
-                            code: FaultCode::CommandTimeout,
-                            latched: false,
-                            active: false,
-                        }),
-                    );
-                }
-                Ok(Some(cmd.answers_state_seq))
-            }
-            Err(rejection) => {
-                self.summary.commands_rejected += 1;
-                self.window.2 += 1;
-                tracing::debug!(%rejection, "command refused");
-                Ok(None)
-            }
-        }
-    }
-
-    fn missed(
-        &mut self,
-        k: u64,
-        give_up_after_s: f64,
-        health: &mut Health<'_>,
-    ) -> anyhow::Result<()> {
-        self.summary.missed_deadlines += 1;
-        self.summary.deterministic = false;
-        self.window.1 += 1;
-        if self.last_accepted.elapsed().as_secs_f64() > give_up_after_s {
-            health.publish(NodeState::Stopping, None);
-            bail!(
-                "no accepted command for {:.1} s (sample {k}): giving up",
-                self.last_accepted.elapsed().as_secs_f64()
-            );
-        }
-        Ok(())
-    }
-
-    fn tripped(&mut self, crane: CraneId, k: u64, health: &mut Health<'_>) {
-        self.summary.watchdog_trips += 1;
-        tracing::warn!(
-            crane,
-            sample = k,
-            "no valid command for k periods: safe stop"
-        );
-        health.publish(
-            NodeState::SafeStop,
-            Some(Fault {
-                code: FaultCode::CommandTimeout,
-                latched: false,
-                active: true,
-            }),
-        );
-    }
-
-    /// Publishes loop telemetry once a second of wall time.
-    fn maybe_report(&mut self, next_seq: u64, publisher: &Publisher<'_>) {
-        if self.last_report.elapsed() >= Duration::from_secs(1) {
-            self.flush_window(publisher);
-            self.window_first = next_seq;
-        }
-    }
-
-    fn flush_window(&mut self, publisher: &Publisher<'_>) {
-        let (samples, missed, rejected, malformed) = self.window;
-        let msg = LoopTelemetry {
-            crane_id: self.summary.crane_id,
-            seq: self.loop_seq,
-            publish_unix_ns: protocol::unix_now_ns(),
-            first_state_seq: self.window_first,
-            samples,
-            round_trip: percentiles(&self.window_rtt),
-            controller_residence: percentiles(&self.window_residence),
-            missed_deadlines: missed,
-            commands_rejected: rejected,
-            commands_malformed: malformed,
-        };
-        self.loop_seq += 1;
-        if let Err(e) = publisher.put(encode(&msg)).wait() {
-            tracing::warn!(error = %e, "loop telemetry not published");
-        }
-        self.window_rtt.reset();
-        self.window_residence.reset();
-        self.window = (0, 0, 0, 0);
-        self.last_report = Instant::now();
-    }
+/// The edge's current sample, flagged when the last deadline was missed.
+fn sample_of(edge: &DirectEdge, missed_last: bool) -> protocol::StateSample {
+    let mut sample = edge.state_sample(0);
+    sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
+    sample
 }
 
 /// Lockstep: publish sample k, wait for the command answering it (up to the
@@ -473,7 +217,7 @@ fn lockstep_loop(
     let started = Instant::now();
     let mut missed_last = false;
     for k in 0..=samples {
-        run.publish(edge, missed_last, state_pub)?;
+        run.publish(sample_of(edge, missed_last), state_pub)?;
         if k == samples {
             break;
         }
@@ -502,38 +246,6 @@ fn lockstep_loop(
         run.maybe_report(k + 1, loop_pub);
     }
     run.summary.loop_wall_s = started.elapsed().as_secs_f64();
-    Ok(())
-}
-
-/// Waits until `until`: blocks on the command channel until `spin` before
-/// it, handling each command as it arrives, then busy-polls to `until` (a
-/// thread woken from sleep at the period boundary would start the period a
-/// scheduler tick late).
-fn wait_handling(
-    until: Instant,
-    spin: Duration,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    mut handle: impl FnMut(Vec<u8>, u64) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
-    let block_until = until.checked_sub(spin).unwrap_or(until);
-    loop {
-        let now = Instant::now();
-        if now >= block_until {
-            break;
-        }
-        match rx.recv_timeout(block_until - now) {
-            Ok((bytes, received)) => handle(bytes, received)?,
-            Err(RecvTimeoutError::Timeout) => break,
-            Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
-        }
-    }
-    while Instant::now() < until {
-        match rx.try_recv() {
-            Ok((bytes, received)) => handle(bytes, received)?,
-            Err(TryRecvError::Empty) => std::hint::spin_loop(),
-            Err(TryRecvError::Disconnected) => bail!("the command subscription closed"),
-        }
-    }
     Ok(())
 }
 
@@ -577,7 +289,8 @@ fn realtime_loop(
         if Instant::now() > due + step {
             run.summary.overruns += 1;
         }
-        run.publish(edge, k > 0 && !(answered_previous || answered), state_pub)?;
+        let missed = k > 0 && !(answered_previous || answered);
+        run.publish(sample_of(edge, missed), state_pub)?;
         if k == samples {
             break;
         }

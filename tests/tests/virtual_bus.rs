@@ -274,7 +274,7 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
         &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
     )
     .unwrap();
-    let config = CraneBusConfig::from_toml_str(
+    let config = CraneBusConfig::from_crane_file(
         &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
     )
     .unwrap();
@@ -372,7 +372,7 @@ fn bus_faults_reach_clients_and_the_candump_log_holds_every_frame() {
         &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
     )
     .unwrap();
-    let config = CraneBusConfig::from_toml_str(
+    let config = CraneBusConfig::from_crane_file(
         &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
     )
     .unwrap();

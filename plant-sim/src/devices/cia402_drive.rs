@@ -160,6 +160,11 @@ impl Cia402Drive {
         self.actual = counts;
     }
 
+    /// Sets the software position limits (0x607D:1, :2), counts.
+    pub fn set_limits(&mut self, (min, max): (i32, i32)) {
+        self.limits = (min, max);
+    }
+
     /// The setpoint the drive is moving to (after its limits).
     pub fn setpoint(&self) -> i32 {
         self.target.clamp(self.limits.0, self.limits.1)
@@ -241,6 +246,21 @@ impl Cia402Drive {
         vec![canopen::heartbeat(self.node, NmtState::BootUp)]
     }
 
+    /// One step of the state machine for a controlword (from an RPDO at
+    /// SYNC, or from an SDO write at once); a fault reset needs a rising
+    /// edge of bit 7.
+    fn apply_controlword(&mut self, cw: u16) {
+        let rising_reset = cw & 0x80 != 0 && self.controlword & 0x80 == 0;
+        if let Some(command) = Command::from_controlword(cw) {
+            if command != Command::FaultReset || rising_reset {
+                if let Some(next) = cia402::transition(self.state, command) {
+                    self.state = next;
+                }
+            }
+        }
+        self.controlword = cw;
+    }
+
     /// An object's value, little-endian in its own size.
     fn read_object(&self, index: u16, sub_index: u8) -> Result<Vec<u8>, u32> {
         let u32_bytes = |v: u32| v.to_le_bytes().to_vec();
@@ -287,6 +307,7 @@ impl Cia402Drive {
             (0x1800, sub) => self.tpdo1.write_communication(sub, value)?,
             (0x1600, sub) => self.rpdo1.write_mapping(sub, value)?,
             (0x1A00, sub) => self.tpdo1.write_mapping(sub, value)?,
+            (0x6040, 0) => self.apply_controlword(value as u16),
             (0x6060, 0) => self.mode = value as u8 as i8,
             (0x607a, 0) => self.target = value as i32,
             (0x607d, 1) => self.limits.0 = value as i32,
@@ -368,16 +389,7 @@ impl Cia402Drive {
         self.last_sync_ns = Some(now_ns);
         self.syncs += 1;
         if let Some((cw, target, mode)) = self.pending.take() {
-            let rising_reset = cw & 0x80 != 0 && self.controlword & 0x80 == 0;
-            if let Some(command) = Command::from_controlword(cw) {
-                let command_ok = command != Command::FaultReset || rising_reset;
-                if command_ok {
-                    if let Some(next) = cia402::transition(self.state, command) {
-                        self.state = next;
-                    }
-                }
-            }
-            self.controlword = cw;
+            self.apply_controlword(cw);
             self.target = target;
             self.mode = mode;
         }
@@ -447,8 +459,15 @@ impl Cia402Drive {
                     NmtCommand::Start => self.nmt = NmtState::Operational,
                     NmtCommand::Stop => self.nmt = NmtState::Stopped,
                     NmtCommand::PreOperational => self.nmt = NmtState::PreOperational,
-                    NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
-                        return self.reboot(now_ns)
+                    NmtCommand::ResetNode => return self.reboot(now_ns),
+                    NmtCommand::ResetCommunication => {
+                        // The communication objects return to their
+                        // defaults; the drive (its CiA 402 state, a fault
+                        // included, its mode and limits) is untouched.
+                        let drive = (self.state, self.mode, self.controlword, self.target);
+                        let frames = self.reboot(now_ns);
+                        (self.state, self.mode, self.controlword, self.target) = drive;
+                        return frames;
                     }
                 }
                 Vec::new()

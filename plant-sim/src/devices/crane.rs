@@ -12,11 +12,9 @@
 //! plant advances one period with the drives' setpoints. A drive that is
 //! not in Operation enabled (or not in CSP) holds its trolley where it is.
 
-use protocol::can::canopen::NodeId;
 use protocol::can::cia402;
 use protocol::can::cia406::EncoderScaling;
 use protocol::can::CanFrame;
-use serde::Deserialize;
 
 use super::cia402_drive::Cia402Drive;
 use super::cia406_encoder::PositionNode;
@@ -24,80 +22,9 @@ use super::fault::{self, Fault, Injection, Node};
 use super::BusDevice;
 use crate::sim::{SimError, Simulation};
 
-/// The crane's CAN side: node ids, scaling and polarity (a TOML file; see
-/// deploy/can/ for the lab rig's and a full-size crane's).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CraneBusConfig {
-    /// Skew drive of trolley 1 (the +a end) and 2.
-    pub drive_node_ids: [u8; 2],
-    /// Drive scaling, counts per metre of trolley travel.
-    pub drive_counts_per_m: f64,
-    /// +1 where the drive's counts grow with x_s, -1 where they shrink.
-    pub drive_polarity: [i8; 2],
-    /// Software position limit of each drive, metres (0x607D).
-    pub drive_limit_m: f64,
-    /// The twist encoder's node id.
-    pub encoder_node_id: u8,
-    /// Encoder counts per revolution.
-    pub encoder_counts_per_revolution: u32,
-    /// The encoder count at zero twist.
-    pub encoder_zero_count: u32,
-    /// Counts grow as the twist angle decreases.
-    pub encoder_inverted: bool,
-    /// The hoist's position node id.
-    pub hoist_node_id: u8,
-    /// Hoist scaling, counts per metre of rope.
-    pub hoist_counts_per_m: f64,
-}
-
-/// Why a crane bus configuration is unusable.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{0}")]
-pub struct CraneBusError(pub String);
-
-impl CraneBusConfig {
-    /// Parses and checks a configuration.
-    pub fn from_toml_str(text: &str) -> Result<Self, CraneBusError> {
-        let c: CraneBusConfig = toml::from_str(text).map_err(|e| CraneBusError(e.to_string()))?;
-        let ids = [
-            c.drive_node_ids[0],
-            c.drive_node_ids[1],
-            c.encoder_node_id,
-            c.hoist_node_id,
-        ];
-        for id in ids {
-            if NodeId::new(id).is_none() {
-                return Err(CraneBusError(format!("node id {id} is outside 1..=127")));
-            }
-        }
-        let mut sorted = ids;
-        sorted.sort_unstable();
-        if sorted.windows(2).any(|w| w[0] == w[1]) {
-            return Err(CraneBusError(format!("node ids {ids:?} are not distinct")));
-        }
-        if c.drive_polarity.iter().any(|p| p.abs() != 1) {
-            return Err(CraneBusError(
-                "drive_polarity entries must be 1 or -1".into(),
-            ));
-        }
-        for (key, v) in [
-            ("drive_counts_per_m", c.drive_counts_per_m),
-            ("drive_limit_m", c.drive_limit_m),
-            ("hoist_counts_per_m", c.hoist_counts_per_m),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(CraneBusError(format!("{key} must be positive, got {v}")));
-            }
-        }
-        if c.encoder_counts_per_revolution < 2 {
-            return Err(CraneBusError(
-                "encoder_counts_per_revolution must be at least 2".into(),
-            ));
-        }
-        Ok(c)
-    }
-}
+/// The crane's CAN side, as protocol describes it (the `[can]` section of
+/// a crane's file in deploy/can/).
+pub use protocol::can::crane::CraneBus as CraneBusConfig;
 
 /// The emulated crane on the bus.
 pub struct EmulatedCrane {
@@ -120,23 +47,20 @@ pub struct EmulatedCrane {
 impl EmulatedCrane {
     /// The crane of a simulation with its CAN side.
     pub fn new(sim: Simulation, config: CraneBusConfig) -> Self {
-        let id = |n: u8| NodeId::new(n).expect("validated node id");
-        let limit = (config.drive_limit_m * config.drive_counts_per_m).round() as i32;
         // The drives' own speed model is not used: the plant's servo model
-        // moves the trolleys, and each SYNC sets the drives' positions.
-        let drive = |n| Cia402Drive::new(id(n), limit, f64::MAX);
-        let scaling = EncoderScaling {
-            counts_per_revolution: config.encoder_counts_per_revolution,
-            zero_count: config.encoder_zero_count,
-            inverted: config.encoder_inverted,
+        // moves the trolleys, and each SYNC sets the drives' positions. Their
+        // software limits are the crane's travel, as commissioned (a master
+        // may write them again through 0x607D).
+        let drive = |i| {
+            let mut d = Cia402Drive::new(config.drive_node(i), 0, f64::MAX);
+            d.set_limits(config.drive_limits_counts(i));
+            d
         };
+        let scaling = config.encoder_scaling();
         let mut crane = EmulatedCrane {
-            drives: [
-                drive(config.drive_node_ids[0]),
-                drive(config.drive_node_ids[1]),
-            ],
-            encoder: PositionNode::new(id(config.encoder_node_id), 0),
-            hoist: PositionNode::new(id(config.hoist_node_id), 0),
+            drives: [drive(0), drive(1)],
+            encoder: PositionNode::new(config.encoder_node(), 0),
+            hoist: PositionNode::new(config.hoist_node(), 0),
             scaling,
             config,
             sim,
@@ -150,30 +74,17 @@ impl EmulatedCrane {
         crane
     }
 
-    fn counts(&self, i: usize, x_m: f64) -> i32 {
-        (f64::from(self.config.drive_polarity[i]) * x_m * self.config.drive_counts_per_m).round()
-            as i32
-    }
-
-    fn metres(&self, i: usize, counts: i32) -> f64 {
-        f64::from(self.config.drive_polarity[i]) * f64::from(counts)
-            / self.config.drive_counts_per_m
-    }
-
     /// Sets every node's measured value from the plant state.
     fn measure(&mut self) {
         let s = *self.sim.sample();
         for i in 0..2 {
-            let c = self.counts(i, s.skew_positions_m[i]);
+            let c = self.config.drive_counts(i, s.skew_positions_m[i]);
             self.drives[i].set_position(c);
         }
         self.encoder
             .set_position(self.scaling.position(s.true_twist_angle_rad));
-        self.hoist.set_position(
-            (s.rope_length_m * self.config.hoist_counts_per_m)
-                .round()
-                .max(0.0) as u32,
-        );
+        self.hoist
+            .set_position(self.config.hoist_counts(s.rope_length_m));
     }
 
     /// SYNCs handled (control periods simulated).
@@ -226,11 +137,9 @@ impl EmulatedCrane {
         while self.schedule.last().is_some_and(|i| i.at_sync <= sync) {
             due.push(self.schedule.pop().expect("checked").fault);
         }
-        let id = |n: u8| NodeId::new(n).expect("validated node id");
         let encoder_tpdo =
-            protocol::can::canopen::tpdo_cob(1, id(self.config.encoder_node_id)).expect("TPDO1");
-        let drive_tpdo =
-            protocol::can::canopen::tpdo_cob(1, id(self.config.drive_node_ids[0])).expect("TPDO1");
+            protocol::can::canopen::tpdo_cob(1, self.config.encoder_node()).expect("TPDO1");
+        let drive_tpdo = self.config.drive_tpdo_cob(0);
         let heartbeat =
             protocol::can::canopen::HEARTBEAT_BASE + u32::from(self.config.hoist_node_id);
         let mut out = Vec::new();
@@ -276,7 +185,7 @@ impl BusDevice for EmulatedCrane {
             let setpoints: [f64; 2] = std::array::from_fn(|i| {
                 let d = &self.drives[i];
                 if d.state().is_enabled() && d.mode() == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
-                    self.metres(i, d.setpoint())
+                    self.config.drive_metres(i, d.setpoint())
                 } else {
                     s.skew_positions_m[i]
                 }
@@ -322,20 +231,20 @@ mod tests {
         let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/can");
         for name in ["lab-rig", "full-size"] {
             let text = std::fs::read_to_string(format!("{root}/{name}.toml")).unwrap();
-            CraneBusConfig::from_toml_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+            CraneBusConfig::from_crane_file(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
         }
         let text = std::fs::read_to_string(format!("{root}/lab-rig.toml")).unwrap();
         let dup = text.replace("encoder_node_id = 5", "encoder_node_id = 2");
-        assert!(CraneBusConfig::from_toml_str(&dup)
+        assert!(CraneBusConfig::from_crane_file(&dup)
             .unwrap_err()
-            .0
+            .reason
             .contains("not distinct"));
         let bad = text.replace("drive_polarity = [1, -1]", "drive_polarity = [1, 2]");
-        assert!(CraneBusConfig::from_toml_str(&bad).is_err());
+        assert!(CraneBusConfig::from_crane_file(&bad).is_err());
         let typo = text.replace("hoist_node_id", "hoist_nod_id");
-        assert!(CraneBusConfig::from_toml_str(&typo)
+        assert!(CraneBusConfig::from_crane_file(&typo)
             .unwrap_err()
-            .0
+            .reason
             .contains("unknown field"));
     }
 
@@ -346,7 +255,7 @@ mod tests {
             &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
         )
         .unwrap();
-        let config = CraneBusConfig::from_toml_str(
+        let config = CraneBusConfig::from_crane_file(
             &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
         )
         .unwrap();
@@ -364,7 +273,7 @@ mod tests {
             &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
         )
         .unwrap();
-        let config = CraneBusConfig::from_toml_str(
+        let config = CraneBusConfig::from_crane_file(
             &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
         )
         .unwrap();

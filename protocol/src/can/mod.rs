@@ -12,6 +12,7 @@ pub mod candump;
 pub mod canopen;
 pub mod cia402;
 pub mod cia406;
+pub mod crane;
 pub mod frame;
 pub mod sdo;
 pub mod socketcand;

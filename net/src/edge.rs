@@ -1,0 +1,343 @@
+//! What every plant edge (plant-sim's direct mode, the gateway) does
+//! around its loop, shared so both count, record and report alike: the run
+//! summary, health events, the accounting of samples and commands (round
+//! trips, controller residence, misses, refusals, the run record, loop
+//! telemetry once a second), and waiting for commands until a deadline.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::time::{Duration, Instant};
+
+use anyhow::bail;
+use hdrhistogram::Histogram;
+use protocol::record::RecordWriter;
+use protocol::{
+    decode, encode, ActuatorCommand, CraneId, Fault, FaultCode, HealthEvent, LoopTelemetry,
+    NodeRef, NodeState, Percentiles, Role, StateSample,
+};
+use serde::Serialize;
+use zenoh::pubsub::Publisher;
+use zenoh::Wait;
+
+use crate::{latency_histogram as histogram, percentiles};
+
+/// What a served run did, printed as one JSON line at the end.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+pub struct EdgeSummary {
+    /// The crane.
+    pub crane_id: CraneId,
+    /// State samples published.
+    pub samples: u64,
+    /// Commands accepted by the gate.
+    pub commands_accepted: u64,
+    /// Commands refused by the gate (wrong crane, stale, out of order, ...).
+    pub commands_rejected: u64,
+    /// Payloads on the command key that did not decode.
+    pub commands_malformed: u64,
+    /// Payloads dropped because the command channel was full.
+    pub commands_overflowed: u64,
+    /// Samples whose command missed the deadline.
+    pub missed_deadlines: u64,
+    /// Watchdog trips.
+    pub watchdog_trips: u64,
+    /// No deadline was missed: the run equals the in-process one.
+    pub deterministic: bool,
+    /// State published -> answering command received, ns.
+    pub round_trip: Percentiles,
+    /// The controller's residence per accepted command, ns.
+    pub controller_residence: Percentiles,
+    /// Wall time from the first sample published to the last, s.
+    pub loop_wall_s: f64,
+    /// Real time: samples published more than one physics step late.
+    pub overruns: u64,
+}
+
+pub struct Health<'a> {
+    publisher: Publisher<'a>,
+    crane_id: CraneId,
+    role: Role,
+    seq: u64,
+    config_hash: u64,
+}
+
+impl<'a> Health<'a> {
+    /// A health reporter of a service in `role`, with its configuration's
+    /// hash.
+    pub fn new(publisher: Publisher<'a>, crane_id: CraneId, role: Role, config_hash: u64) -> Self {
+        Health {
+            publisher,
+            crane_id,
+            role,
+            seq: 0,
+            config_hash,
+        }
+    }
+
+    /// Publishes the service's state, with a fault about the service.
+    pub fn publish(&mut self, state: NodeState, fault: Option<Fault>) {
+        let node = NodeRef {
+            role: self.role,
+            canopen_node_id: None,
+        };
+        self.publish_about(node, state, fault);
+    }
+
+    /// Publishes an event about `node` (a bus device).
+    pub fn publish_about(&mut self, node: NodeRef, state: NodeState, fault: Option<Fault>) {
+        let event = HealthEvent {
+            crane_id: self.crane_id,
+            seq: self.seq,
+            time_unix_ns: protocol::unix_now_ns(),
+            node,
+            state,
+            fault,
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            config_hash: self.config_hash,
+        };
+        self.seq += 1;
+        if let Err(e) = self.publisher.put(encode(&event)).wait() {
+            tracing::warn!(error = %e, "health event not published");
+        }
+    }
+}
+
+/// Everything a run counts and records, shared by both clocks.
+pub struct Accounting {
+    /// The run's counts so far.
+    pub summary: EdgeSummary,
+    /// The run record, if one is written.
+    pub record: Option<RecordWriter<BufWriter<File>>>,
+    /// State published -> accepted command received, ns.
+    pub rtt: Histogram<u64>,
+    /// The controller's residence, ns.
+    pub residence: Histogram<u64>,
+    window_rtt: Histogram<u64>,
+    window_residence: Histogram<u64>,
+    window: (u32, u32, u32, u32), // samples, missed, rejected, malformed
+    window_first: u64,
+    loop_seq: u64,
+    last_report: Instant,
+    last_accepted: Instant,
+    published: [(u64, Option<Instant>); 8],
+}
+
+impl Accounting {
+    /// Nothing counted yet.
+    pub fn new(crane_id: CraneId, record: Option<RecordWriter<BufWriter<File>>>) -> Self {
+        Accounting {
+            summary: EdgeSummary {
+                crane_id,
+                samples: 0,
+                commands_accepted: 0,
+                commands_rejected: 0,
+                commands_malformed: 0,
+                commands_overflowed: 0,
+                missed_deadlines: 0,
+                watchdog_trips: 0,
+                deterministic: true,
+                round_trip: Percentiles::default(),
+                controller_residence: Percentiles::default(),
+                loop_wall_s: 0.0,
+                overruns: 0,
+            },
+            record,
+            rtt: histogram(),
+            residence: histogram(),
+            window_rtt: histogram(),
+            window_residence: histogram(),
+            window: (0, 0, 0, 0),
+            window_first: 0,
+            loop_seq: 0,
+            last_report: Instant::now(),
+            last_accepted: Instant::now(),
+            published: [(u64::MAX, None); 8],
+        }
+    }
+
+    /// Publishes (and records) a sample, stamping its publication time.
+    pub fn publish(
+        &mut self,
+        mut sample: StateSample,
+        publisher: &Publisher<'_>,
+    ) -> anyhow::Result<()> {
+        sample.publish_unix_ns = protocol::unix_now_ns();
+        let bytes = encode(&sample);
+        if let Some(r) = self.record.as_mut() {
+            r.append(sample.publish_unix_ns, &bytes)?;
+        }
+        self.published[(sample.seq % 8) as usize] = (sample.seq, Some(Instant::now()));
+        publisher
+            .put(bytes)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("publishing state {}: {e}", sample.seq))?;
+        self.summary.samples += 1;
+        self.window.0 += 1;
+        Ok(())
+    }
+
+    /// Handles one payload from the command key through `offer`; returns the
+    /// state seq an accepted command answers.
+    pub fn command(
+        &mut self,
+        bytes: &[u8],
+        received_unix_ns: u64,
+        health: &mut Health<'_>,
+        offer: impl FnOnce(
+            &ActuatorCommand,
+        )
+            -> Result<protocol::acceptance::Accepted, protocol::acceptance::Rejection>,
+    ) -> anyhow::Result<Option<u64>> {
+        let cmd = match decode::<ActuatorCommand>(bytes) {
+            Ok(cmd) => cmd,
+            Err(e) => {
+                self.summary.commands_malformed += 1;
+                self.window.3 += 1;
+                tracing::debug!(error = %e, "malformed command ignored");
+                return Ok(None);
+            }
+        };
+        match offer(&cmd) {
+            Ok(accepted) => {
+                if let Some(r) = self.record.as_mut() {
+                    r.append(received_unix_ns, bytes)?;
+                }
+                self.summary.commands_accepted += 1;
+                self.last_accepted = Instant::now();
+                if let (seq, Some(at)) = self.published[(cmd.answers_state_seq % 8) as usize] {
+                    if seq == cmd.answers_state_seq {
+                        let ns = at.elapsed().as_nanos() as u64;
+                        self.rtt.saturating_record(ns);
+                        self.window_rtt.saturating_record(ns);
+                    }
+                }
+                let residence = cmd
+                    .publish_unix_ns
+                    .saturating_sub(cmd.state_receive_unix_ns);
+                self.residence.saturating_record(residence);
+                self.window_residence.saturating_record(residence);
+                if accepted.resumed {
+                    health.publish(
+                        NodeState::Running,
+                        Some(Fault {
+                            code: FaultCode::CommandTimeout,
+                            latched: false,
+                            active: false,
+                        }),
+                    );
+                }
+                Ok(Some(cmd.answers_state_seq))
+            }
+            Err(rejection) => {
+                self.summary.commands_rejected += 1;
+                self.window.2 += 1;
+                tracing::debug!(%rejection, "command refused");
+                Ok(None)
+            }
+        }
+    }
+
+    /// Counts a missed deadline; fails once no command was accepted for
+    /// `give_up_after_s`.
+    pub fn missed(
+        &mut self,
+        k: u64,
+        give_up_after_s: f64,
+        health: &mut Health<'_>,
+    ) -> anyhow::Result<()> {
+        self.summary.missed_deadlines += 1;
+        self.summary.deterministic = false;
+        self.window.1 += 1;
+        if self.last_accepted.elapsed().as_secs_f64() > give_up_after_s {
+            health.publish(NodeState::Stopping, None);
+            bail!(
+                "no accepted command for {:.1} s (sample {k}): giving up",
+                self.last_accepted.elapsed().as_secs_f64()
+            );
+        }
+        Ok(())
+    }
+
+    /// Counts and reports a watchdog trip.
+    pub fn tripped(&mut self, crane: CraneId, k: u64, health: &mut Health<'_>) {
+        self.summary.watchdog_trips += 1;
+        tracing::warn!(
+            crane,
+            sample = k,
+            "no valid command for k periods: safe stop"
+        );
+        health.publish(
+            NodeState::SafeStop,
+            Some(Fault {
+                code: FaultCode::CommandTimeout,
+                latched: false,
+                active: true,
+            }),
+        );
+    }
+
+    /// Publishes loop telemetry once a second of wall time.
+    pub fn maybe_report(&mut self, next_seq: u64, publisher: &Publisher<'_>) {
+        if self.last_report.elapsed() >= Duration::from_secs(1) {
+            self.flush_window(publisher);
+            self.window_first = next_seq;
+        }
+    }
+
+    /// Publishes the current window's loop telemetry.
+    pub fn flush_window(&mut self, publisher: &Publisher<'_>) {
+        let (samples, missed, rejected, malformed) = self.window;
+        let msg = LoopTelemetry {
+            crane_id: self.summary.crane_id,
+            seq: self.loop_seq,
+            publish_unix_ns: protocol::unix_now_ns(),
+            first_state_seq: self.window_first,
+            samples,
+            round_trip: percentiles(&self.window_rtt),
+            controller_residence: percentiles(&self.window_residence),
+            missed_deadlines: missed,
+            commands_rejected: rejected,
+            commands_malformed: malformed,
+        };
+        self.loop_seq += 1;
+        if let Err(e) = publisher.put(encode(&msg)).wait() {
+            tracing::warn!(error = %e, "loop telemetry not published");
+        }
+        self.window_rtt.reset();
+        self.window_residence.reset();
+        self.window = (0, 0, 0, 0);
+        self.last_report = Instant::now();
+    }
+}
+
+/// Waits until `until`: blocks on the command channel until `spin` before
+/// it, handling each command as it arrives, then busy-polls to `until` (a
+/// thread woken from sleep at the period boundary would start the period a
+/// scheduler tick late).
+pub fn wait_handling(
+    until: Instant,
+    spin: Duration,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    mut handle: impl FnMut(Vec<u8>, u64) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let block_until = until.checked_sub(spin).unwrap_or(until);
+    loop {
+        let now = Instant::now();
+        if now >= block_until {
+            break;
+        }
+        match rx.recv_timeout(block_until - now) {
+            Ok((bytes, received)) => handle(bytes, received)?,
+            Err(RecvTimeoutError::Timeout) => break,
+            Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
+        }
+    }
+    while Instant::now() < until {
+        match rx.try_recv() {
+            Ok((bytes, received)) => handle(bytes, received)?,
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+            Err(TryRecvError::Disconnected) => bail!("the command subscription closed"),
+        }
+    }
+    Ok(())
+}
