@@ -4,6 +4,13 @@
 //!
 //! - [`bus`]: CAN transports behind one small trait: SocketCAN for the real
 //!   bus, a socketcand client for a remote interface (and for plant-sim's
-//!   virtual bus, where this kernel has no SocketCAN).
+//!   virtual bus, where this kernel has no SocketCAN);
+//! - [`config`]: the crane's CAN file (devices, loop, safety limits);
+//! - [`link`]: the one path to the bus, recording every frame (candump -l);
+//! - [`master`]: the CANopen master's start-up (NMT, SDO configuration, the
+//!   CiA 402 state machine to Operation enabled).
 
 pub mod bus;
+pub mod config;
+pub mod link;
+pub mod master;

@@ -1,0 +1,172 @@
+//! The gateway's configuration: a crane's CAN file (deploy/can/), its
+//! `[can]` section (the devices, as protocol describes them) and its
+//! `[gateway]` section (the loop, the timeouts, the safety limits).
+
+use protocol::can::crane::CraneBus;
+use protocol::sections::{parse_section, require_positive, ConfigError};
+use protocol::CraneId;
+use serde::Deserialize;
+
+/// The `[gateway]` section.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GatewaySettings {
+    /// The crane id of the keys it publishes and the commands it accepts.
+    pub crane: CraneId,
+    /// The gateway's own CANopen node id (its heartbeat's COB-ID is
+    /// 0x700 + id; the drives' consumer heartbeat watches it).
+    pub node_id: u8,
+    /// SYNC period = the control period, ms.
+    pub period_ms: f64,
+    /// The gateway's heartbeat period, ms.
+    pub heartbeat_ms: u16,
+    /// The heartbeat period written to every node's 0x1017, ms.
+    pub node_heartbeat_ms: u16,
+    /// A node with neither heartbeat nor TPDO for this long is lost, ms.
+    pub node_loss_ms: u32,
+    /// The drives' consumer heartbeat time for the gateway (0x1016), ms.
+    pub drive_consumer_heartbeat_ms: u16,
+    /// The drives' RPDO timeout (0x1400:5), ms.
+    pub drive_rpdo_timeout_ms: u16,
+    /// Budget per drive from configuration to Operation enabled, ms.
+    pub bring_up_budget_ms: u32,
+    /// How long to wait for an SDO answer, ms.
+    pub sdo_timeout_ms: u32,
+    /// k: periods without a valid fresh command before the safe stop.
+    pub watchdog_periods: u32,
+    /// A command may answer a sample at most this many samples old.
+    pub command_max_age_samples: u64,
+    /// The setpoint's rate limit, m/s (the ramp of a safe stop too).
+    pub skew_rate_limit_m_s: f64,
+    /// The angular-rate tracker's bandwidth, rad/s.
+    pub rate_bandwidth_rad_s: f64,
+    /// An unchanged encoder count for this many periods ...
+    pub encoder_freeze_periods: u32,
+    /// ... while |skew| is at least this is a frozen encoder, m: a twisting
+    /// container under a displaced trolley cannot hold its angle to the
+    /// count.
+    pub encoder_freeze_min_skew_m: f64,
+}
+
+/// A crane's CAN file as the gateway reads it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GatewayConfig {
+    /// The devices.
+    pub can: CraneBus,
+    /// The loop and its safety.
+    pub gateway: GatewaySettings,
+}
+
+impl GatewayConfig {
+    /// Parses and checks a crane's CAN file; errors name the key.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let can = CraneBus::from_crane_file(text)?;
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigError::new("(file)", e.message()))?;
+        let section = table
+            .get("gateway")
+            .cloned()
+            .ok_or_else(|| ConfigError::new("gateway", "missing section"))?;
+        let gateway: GatewaySettings = parse_section("gateway", section)?;
+        let g = &gateway;
+        require_positive("gateway.period_ms", g.period_ms)?;
+        require_positive("gateway.skew_rate_limit_m_s", g.skew_rate_limit_m_s)?;
+        require_positive("gateway.rate_bandwidth_rad_s", g.rate_bandwidth_rad_s)?;
+        require_positive(
+            "gateway.encoder_freeze_min_skew_m",
+            g.encoder_freeze_min_skew_m,
+        )?;
+        let own = g.node_id;
+        if protocol::can::canopen::NodeId::new(own).is_none()
+            || can.drive_node_ids.contains(&own)
+            || [can.encoder_node_id, can.hoist_node_id].contains(&own)
+        {
+            return Err(ConfigError::new(
+                "gateway.node_id",
+                format!("{own} must be in 1..=127 and differ from every device's"),
+            ));
+        }
+        for (key, v) in [
+            ("gateway.heartbeat_ms", u32::from(g.heartbeat_ms)),
+            ("gateway.node_heartbeat_ms", u32::from(g.node_heartbeat_ms)),
+            ("gateway.node_loss_ms", g.node_loss_ms),
+            (
+                "gateway.drive_consumer_heartbeat_ms",
+                u32::from(g.drive_consumer_heartbeat_ms),
+            ),
+            (
+                "gateway.drive_rpdo_timeout_ms",
+                u32::from(g.drive_rpdo_timeout_ms),
+            ),
+            ("gateway.bring_up_budget_ms", g.bring_up_budget_ms),
+            ("gateway.sdo_timeout_ms", g.sdo_timeout_ms),
+            ("gateway.watchdog_periods", g.watchdog_periods),
+            ("gateway.encoder_freeze_periods", g.encoder_freeze_periods),
+        ] {
+            if v == 0 {
+                return Err(ConfigError::new(key, "must be at least 1"));
+            }
+        }
+        // A heartbeat must come several times within each detection time, or
+        // one late frame is a lost node.
+        if u32::from(g.node_heartbeat_ms) * 2 > g.node_loss_ms {
+            return Err(ConfigError::new(
+                "gateway.node_heartbeat_ms",
+                format!(
+                    "{} ms is more than half of node_loss_ms ({} ms)",
+                    g.node_heartbeat_ms, g.node_loss_ms
+                ),
+            ));
+        }
+        if g.heartbeat_ms * 2 > g.drive_consumer_heartbeat_ms {
+            return Err(ConfigError::new(
+                "gateway.heartbeat_ms",
+                "must be at most half of drive_consumer_heartbeat_ms",
+            ));
+        }
+        if f64::from(g.drive_rpdo_timeout_ms) < 2.0 * g.period_ms {
+            return Err(ConfigError::new(
+                "gateway.drive_rpdo_timeout_ms",
+                "must be at least two periods",
+            ));
+        }
+        Ok(GatewayConfig { can, gateway })
+    }
+
+    /// The SYNC period, ns.
+    pub fn period_ns(&self) -> u64 {
+        (self.gateway.period_ms * 1e6).round() as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file(name: &str) -> String {
+        std::fs::read_to_string(format!(
+            "{}/../deploy/can/{name}.toml",
+            env!("CARGO_MANIFEST_DIR")
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn the_deploy_files_load_and_bad_values_are_named() {
+        for name in ["lab-rig", "full-size"] {
+            GatewayConfig::from_toml_str(&file(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        let text = file("lab-rig");
+        let e = GatewayConfig::from_toml_str(&text.replace("node_id = 1 ", "node_id = 5 "))
+            .unwrap_err();
+        assert_eq!(e.key, "gateway.node_id");
+        let e =
+            GatewayConfig::from_toml_str(&text.replace("node_loss_ms = 100", "node_loss_ms = 30"))
+                .unwrap_err();
+        assert_eq!(e.key, "gateway.node_heartbeat_ms");
+        let e = GatewayConfig::from_toml_str(&text.replace("period_ms", "periodms")).unwrap_err();
+        assert!(e.key.starts_with("gateway"), "{e}");
+        let e = GatewayConfig::from_toml_str(&text.replace("[gateway]", "[gateways]")).unwrap_err();
+        assert_eq!(e.key, "gateways");
+    }
+}

@@ -1,0 +1,83 @@
+//! The gateway's one path to the bus: every frame it sends and receives
+//! passes here, and is written to the candump -l log (sent frames marked
+//! ` T`, received ` R`, as `candump -x` marks them; can-utils and python-can
+//! read both), so a run's bus traffic is recorded whole and can be
+//! replayed.
+
+use std::io::Write;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use protocol::can::candump::LogLine;
+use protocol::can::CanFrame;
+
+use crate::bus::{BusError, CanBus, Received};
+
+/// A bus with its recording.
+pub struct Link {
+    bus: Box<dyn CanBus>,
+    log: Option<(Box<dyn Write + Send>, String)>,
+    /// Frames sent.
+    pub sent: u64,
+    /// Frames received (error frames included).
+    pub received: u64,
+    /// Lines written to the log.
+    pub logged: u64,
+}
+
+impl Link {
+    /// A link over `bus`, not recording.
+    pub fn new(bus: Box<dyn CanBus>) -> Self {
+        Link {
+            bus,
+            log: None,
+            sent: 0,
+            received: 0,
+            logged: 0,
+        }
+    }
+
+    /// Records every frame from now on to `out`, as interface `interface`.
+    pub fn record(&mut self, out: Box<dyn Write + Send>, interface: &str) {
+        self.log = Some((out, interface.to_owned()));
+    }
+
+    fn write(&mut self, frame: &CanFrame, time: SystemTime, mark: &str) -> Result<(), BusError> {
+        if let Some((out, interface)) = self.log.as_mut() {
+            let since = time.duration_since(UNIX_EPOCH).unwrap_or_default();
+            let line = LogLine {
+                secs: since.as_secs(),
+                nanos: since.subsec_nanos(),
+                interface: interface.clone(),
+                frame: *frame,
+            };
+            writeln!(out, "{} {mark}", line.format())?;
+            self.logged += 1;
+        }
+        Ok(())
+    }
+
+    /// Sends a frame (and records it).
+    pub fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        self.bus.send(frame)?;
+        self.sent += 1;
+        self.write(frame, SystemTime::now(), "T")
+    }
+
+    /// Waits up to `timeout` for a frame (and records it).
+    pub fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
+        let got = self.bus.recv(timeout)?;
+        if let Some(r) = &got {
+            self.received += 1;
+            self.write(&r.frame, r.time, "R")?;
+        }
+        Ok(got)
+    }
+
+    /// Flushes the log.
+    pub fn flush(&mut self) -> Result<(), BusError> {
+        if let Some((out, _)) = self.log.as_mut() {
+            out.flush()?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,445 @@
+//! The CANopen master's start-up: the devices reset, configured by SDO from
+//! the crane's file and brought to Operation enabled within a budget, in
+//! the order CiA 302 and CiA 402 prescribe:
+//!
+//! 1. NMT reset communication to all; every node's boot-up awaited;
+//! 2. each drive: heartbeat producer (0x1017), consumer heartbeat on the
+//!    gateway (0x1016:1), RPDO1 and TPDO1 remapped by CiA 301's procedure
+//!    (invalidate, clear, entries, count, validate) with SYNC transmission
+//!    and the RPDO timeout (0x1400:5), software limits (0x607D), CSP mode
+//!    (0x6060 = 8, checked on 0x6061);
+//! 3. the encoder and the hoist node: heartbeat producer;
+//! 4. NMT start all; the gateway's heartbeat from here on;
+//! 5. each drive: target = its actual position (no jump at enable), then
+//!    shutdown, switch on, enable operation by SDO on 0x6040, each step
+//!    confirmed on the statusword (0x6041).
+//!
+//! A drive found in Fault is not reset here: only an operator's
+//! acknowledge does that (nothing re-enables by itself).
+
+use std::time::{Duration, Instant};
+
+use protocol::can::canopen::{self, Message, NmtCommand, NmtState, NodeId};
+use protocol::can::cia402::{self, Command, State};
+use protocol::can::sdo::{Request, Response, Step, Transfer};
+use protocol::can::CanFrame;
+use thiserror::Error;
+
+use crate::bus::{BusError, Received};
+use crate::config::GatewayConfig;
+use crate::link::Link;
+
+/// Why the bring-up (or an SDO transfer) failed; each names the node.
+#[derive(Debug, Error)]
+pub enum MasterError {
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// A node did not answer in time.
+    #[error("node {node}: no answer to {what} within {timeout:?}")]
+    Timeout {
+        /// The node.
+        node: u8,
+        /// What was asked.
+        what: String,
+        /// How long we waited.
+        timeout: Duration,
+    },
+    /// The node refused an SDO transfer.
+    #[error("node {node}: SDO {index:04X}:{sub_index:02X} aborted with {code:08X} ({text})")]
+    Aborted {
+        /// The node.
+        node: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub_index: u8,
+        /// Abort code.
+        code: u32,
+        /// What the code means (CiA 301).
+        text: &'static str,
+    },
+    /// The SDO exchange went wrong otherwise.
+    #[error("node {node}: SDO {what}: {reason}")]
+    Sdo {
+        /// The node.
+        node: u8,
+        /// What was asked.
+        what: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A drive is in Fault: an operator must acknowledge it.
+    #[error("drive {node} is in Fault; acknowledge it (rtg-ctl ack) to reset and enable")]
+    DriveInFault {
+        /// The drive.
+        node: u8,
+    },
+    /// A drive did not reach a state.
+    #[error("drive {node}: expected {expected:?} after {command:?}, statusword says {got:?}")]
+    StateMachine {
+        /// The drive.
+        node: u8,
+        /// The command written.
+        command: Command,
+        /// The state it should be in.
+        expected: State,
+        /// The state it reports.
+        got: Option<State>,
+    },
+    /// A drive did not reach Operation enabled in its budget.
+    #[error("drive {node}: bring-up took {took:?}, over its budget of {budget:?}")]
+    OverBudget {
+        /// The drive.
+        node: u8,
+        /// How long it took.
+        took: Duration,
+        /// The budget.
+        budget: Duration,
+    },
+    /// A drive's mode of operation is not CSP.
+    #[error("drive {node}: mode of operation is {got}, not 8 (CSP)")]
+    WrongMode {
+        /// The drive.
+        node: u8,
+        /// The mode displayed.
+        got: i8,
+    },
+}
+
+/// The master: the link, the configuration, and the gateway's heartbeat,
+/// which it keeps producing while it waits.
+pub struct Master<'a> {
+    link: &'a mut Link,
+    config: &'a GatewayConfig,
+    next_heartbeat: Instant,
+    /// Frames that were not the answer waited for (heartbeats, EMCY):
+    /// the caller's safety sees them.
+    pub other: Vec<Received>,
+}
+
+/// How long each drive took to reach Operation enabled.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BringUpReport {
+    /// Per drive, from its configuration's first SDO to Operation enabled.
+    pub drive_times: [Duration; 2],
+    /// The drives' position actual values at enable, counts.
+    pub drive_positions: [i32; 2],
+}
+
+impl<'a> Master<'a> {
+    /// A master on `link`.
+    pub fn new(link: &'a mut Link, config: &'a GatewayConfig) -> Self {
+        Master {
+            link,
+            config,
+            next_heartbeat: Instant::now(),
+            other: Vec::new(),
+        }
+    }
+
+    fn own_node(&self) -> NodeId {
+        NodeId::new(self.config.gateway.node_id).expect("validated node id")
+    }
+
+    /// Sends the gateway's heartbeat when due.
+    pub fn service_heartbeat(&mut self) -> Result<(), MasterError> {
+        let now = Instant::now();
+        if now >= self.next_heartbeat {
+            self.link
+                .send(&canopen::heartbeat(self.own_node(), NmtState::Operational))?;
+            self.next_heartbeat =
+                now + Duration::from_millis(u64::from(self.config.gateway.heartbeat_ms));
+        }
+        Ok(())
+    }
+
+    fn sdo_timeout(&self) -> Duration {
+        Duration::from_millis(u64::from(self.config.gateway.sdo_timeout_ms))
+    }
+
+    /// Waits for a frame `wanted` accepts, up to `timeout`, keeping the
+    /// heartbeat going; everything else goes to [`Self::other`].
+    fn wait_for(
+        &mut self,
+        timeout: Duration,
+        mut wanted: impl FnMut(&CanFrame) -> bool,
+    ) -> Result<Option<CanFrame>, MasterError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.service_heartbeat()?;
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            let slice = (deadline - now).min(Duration::from_millis(5));
+            if let Some(r) = self.link.recv(slice)? {
+                if wanted(&r.frame) {
+                    return Ok(Some(r.frame));
+                }
+                self.other.push(r);
+            }
+        }
+    }
+
+    /// One SDO transfer (expedited or segmented) with `node`.
+    fn transfer(
+        &mut self,
+        node: NodeId,
+        mut transfer: Transfer,
+        first: Request,
+        what: &str,
+    ) -> Result<Vec<u8>, MasterError> {
+        let n = node.get();
+        let sdo_err = |reason: String| MasterError::Sdo {
+            node: n,
+            what: what.to_owned(),
+            reason,
+        };
+        let mut request = first;
+        loop {
+            let bytes = request.encode().map_err(|e| sdo_err(e.to_string()))?;
+            let frame = CanFrame::new(canopen::SDO_RX_BASE + u32::from(n), &bytes)
+                .expect("an 8-byte SDO request");
+            self.link.send(&frame)?;
+            let timeout = self.sdo_timeout();
+            let answer = self
+                .wait_for(timeout, |f| {
+                    f.id() == canopen::SDO_TX_BASE + u32::from(n) && !f.is_extended()
+                })?
+                .ok_or_else(|| MasterError::Timeout {
+                    node: n,
+                    what: what.to_owned(),
+                    timeout,
+                })?;
+            let response = Response::decode(answer.data()).map_err(|e| sdo_err(e.to_string()))?;
+            match transfer.on_response(response) {
+                Ok(Step::Send(next)) => request = next,
+                Ok(Step::Done(data)) => return Ok(data),
+                Err(protocol::can::sdo::SdoError::Aborted {
+                    index,
+                    sub_index,
+                    code,
+                }) => {
+                    return Err(MasterError::Aborted {
+                        node: n,
+                        index,
+                        sub_index,
+                        code,
+                        text: protocol::can::sdo::abort_text(code),
+                    })
+                }
+                Err(e) => return Err(sdo_err(e.to_string())),
+            }
+        }
+    }
+
+    /// Writes `data` to `node`'s `index:sub_index`.
+    pub fn sdo_write(
+        &mut self,
+        node: NodeId,
+        index: u16,
+        sub_index: u8,
+        data: &[u8],
+    ) -> Result<(), MasterError> {
+        let what = format!("write {index:04X}:{sub_index:02X}");
+        let (t, first) =
+            Transfer::download(index, sub_index, data).map_err(|e| MasterError::Sdo {
+                node: node.get(),
+                what: what.clone(),
+                reason: e.to_string(),
+            })?;
+        self.transfer(node, t, first, &what).map(|_| ())
+    }
+
+    /// Reads `node`'s `index:sub_index`.
+    pub fn sdo_read(
+        &mut self,
+        node: NodeId,
+        index: u16,
+        sub_index: u8,
+    ) -> Result<Vec<u8>, MasterError> {
+        let (t, first) = Transfer::upload(index, sub_index);
+        self.transfer(node, t, first, &format!("read {index:04X}:{sub_index:02X}"))
+    }
+
+    fn read_u32(&mut self, node: NodeId, index: u16, sub_index: u8) -> Result<u32, MasterError> {
+        let d = self.sdo_read(node, index, sub_index)?;
+        let mut b = [0u8; 4];
+        b[..d.len().min(4)].copy_from_slice(&d[..d.len().min(4)]);
+        Ok(u32::from_le_bytes(b))
+    }
+
+    fn drive_state(&mut self, node: NodeId) -> Result<Option<State>, MasterError> {
+        let sw = self.read_u32(node, 0x6041, 0)? as u16;
+        Ok(State::from_statusword(sw))
+    }
+
+    /// Resets every node's communication and waits for their boot-ups.
+    pub fn reset_and_await_boot(&mut self, nodes: &[NodeId]) -> Result<(), MasterError> {
+        self.link
+            .send(&canopen::nmt(NmtCommand::ResetCommunication, None))?;
+        let timeout = Duration::from_millis(u64::from(self.config.gateway.bring_up_budget_ms));
+        let mut pending: Vec<NodeId> = nodes.to_vec();
+        let deadline = Instant::now() + timeout;
+        while !pending.is_empty() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let got = self.wait_for(left, |f| {
+                matches!(
+                    Message::decode(f),
+                    Ok(Message::Heartbeat {
+                        state: NmtState::BootUp,
+                        ..
+                    })
+                )
+            })?;
+            match got.map(|f| Message::decode(&f)) {
+                Some(Ok(Message::Heartbeat { node, .. })) => pending.retain(|n| *n != node),
+                _ => {
+                    return Err(MasterError::Timeout {
+                        node: pending[0].get(),
+                        what: "NMT reset communication (no boot-up)".into(),
+                        timeout,
+                    })
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Remaps a PDO by CiA 301's procedure.
+    fn map_pdo(
+        &mut self,
+        node: NodeId,
+        communication: u16,
+        cob: u32,
+        entries: &[u32],
+        timeout_ms: Option<u16>,
+    ) -> Result<(), MasterError> {
+        let mapping = communication + 0x200;
+        self.sdo_write(node, communication, 1, &(cob | 0x8000_0000).to_le_bytes())?;
+        self.sdo_write(node, mapping, 0, &[0])?;
+        for (i, e) in entries.iter().enumerate() {
+            self.sdo_write(node, mapping, i as u8 + 1, &e.to_le_bytes())?;
+        }
+        self.sdo_write(node, mapping, 0, &[entries.len() as u8])?;
+        self.sdo_write(node, communication, 2, &[1])?;
+        if let Some(ms) = timeout_ms {
+            self.sdo_write(node, communication, 5, &ms.to_le_bytes())?;
+        }
+        self.sdo_write(node, communication, 1, &cob.to_le_bytes())
+    }
+
+    /// Configures drive `i` (steps 2 of the module's list).
+    fn configure_drive(&mut self, i: usize) -> Result<(), MasterError> {
+        let can = &self.config.can;
+        let g = &self.config.gateway;
+        let node = can.drive_node(i);
+        let (rpdo_cob, tpdo_cob) = (can.drive_rpdo_cob(i), can.drive_tpdo_cob(i));
+        let (rpdo, tpdo) = (
+            can.drive_rpdo_mapping.clone(),
+            can.drive_tpdo_mapping.clone(),
+        );
+        let (min, max) = can.drive_limits_counts(i);
+        let consumer = (u32::from(g.node_id) << 16) | u32::from(g.drive_consumer_heartbeat_ms);
+        let (hb, rpdo_timeout) = (g.node_heartbeat_ms, g.drive_rpdo_timeout_ms);
+        self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes())?;
+        self.sdo_write(node, 0x1016, 1, &consumer.to_le_bytes())?;
+        self.map_pdo(node, 0x1400, rpdo_cob, &rpdo, Some(rpdo_timeout))?;
+        self.map_pdo(node, 0x1800, tpdo_cob, &tpdo, None)?;
+        self.sdo_write(node, 0x607D, 1, &min.to_le_bytes())?;
+        self.sdo_write(node, 0x607D, 2, &max.to_le_bytes())?;
+        self.sdo_write(
+            node,
+            0x6060,
+            0,
+            &[cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION as u8],
+        )?;
+        let mode = self
+            .sdo_read(node, 0x6061, 0)?
+            .first()
+            .copied()
+            .unwrap_or(0) as i8;
+        if mode != cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
+            return Err(MasterError::WrongMode {
+                node: node.get(),
+                got: mode,
+            });
+        }
+        Ok(())
+    }
+
+    /// Brings drive `i` from its present state to Operation enabled (step
+    /// 5); a drive in Fault is refused unless `reset_fault` (the operator's
+    /// acknowledge).
+    pub fn enable_drive(&mut self, i: usize, reset_fault: bool) -> Result<i32, MasterError> {
+        let node = self.config.can.drive_node(i);
+        let state = self.drive_state(node)?;
+        if state == Some(State::Fault) && !reset_fault {
+            return Err(MasterError::DriveInFault { node: node.get() });
+        }
+        let actual = self.read_u32(node, 0x6064, 0)? as i32;
+        self.sdo_write(node, 0x607A, 0, &actual.to_le_bytes())?;
+        let mut at = state.unwrap_or(State::SwitchOnDisabled);
+        for command in cia402::path_to_operation_enabled(at) {
+            if command == Command::FaultReset {
+                // A rising edge of bit 7 from a controlword without it.
+                self.sdo_write(node, 0x6040, 0, &0u16.to_le_bytes())?;
+            }
+            self.sdo_write(node, 0x6040, 0, &command.controlword().to_le_bytes())?;
+            let expected = cia402::transition(at, command).unwrap_or(at);
+            let got = self.drive_state(node)?;
+            if got != Some(expected) {
+                return Err(MasterError::StateMachine {
+                    node: node.get(),
+                    command,
+                    expected,
+                    got,
+                });
+            }
+            at = expected;
+        }
+        Ok(actual)
+    }
+
+    /// The whole start-up (the module's steps 1-5).
+    pub fn bring_up(&mut self) -> Result<BringUpReport, MasterError> {
+        let can = self.config.can.clone();
+        let nodes = [
+            can.drive_node(0),
+            can.drive_node(1),
+            can.encoder_node(),
+            can.hoist_node(),
+        ];
+        self.reset_and_await_boot(&nodes)?;
+        let budget = Duration::from_millis(u64::from(self.config.gateway.bring_up_budget_ms));
+        let mut drive_times = [Duration::ZERO; 2];
+        for (i, time) in drive_times.iter_mut().enumerate() {
+            let started = Instant::now();
+            self.configure_drive(i)?;
+            *time = started.elapsed();
+        }
+        let hb = self.config.gateway.node_heartbeat_ms;
+        for node in [can.encoder_node(), can.hoist_node()] {
+            self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes())?;
+        }
+        self.link.send(&canopen::nmt(NmtCommand::Start, None))?;
+        let mut drive_positions = [0; 2];
+        for i in 0..2 {
+            let started = Instant::now();
+            drive_positions[i] = self.enable_drive(i, false)?;
+            drive_times[i] += started.elapsed();
+            if drive_times[i] > budget {
+                return Err(MasterError::OverBudget {
+                    node: can.drive_node_ids[i],
+                    took: drive_times[i],
+                    budget,
+                });
+            }
+        }
+        Ok(BringUpReport {
+            drive_times,
+            drive_positions,
+        })
+    }
+}
