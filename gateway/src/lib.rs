@@ -12,5 +12,7 @@
 
 pub mod bus;
 pub mod config;
+pub mod cycle;
 pub mod link;
 pub mod master;
+pub mod service;

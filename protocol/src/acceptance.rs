@@ -88,6 +88,10 @@ pub enum Rejection {
     /// The setpoint is NaN or infinite.
     #[error("setpoint {0} is not a finite number")]
     NotFinite(f64),
+    /// A fault is latched at the edge: nothing moves until an operator
+    /// acknowledges it.
+    #[error("a fault is latched; commands are refused until it is acknowledged")]
+    FaultLatched,
 }
 
 /// What an accepted command did.
@@ -240,6 +244,23 @@ impl CommandGate {
         let step = (self.target_m - self.applied_m).clamp(-max_step, max_step);
         self.applied_m += step;
         self.applied_m
+    }
+
+    /// Starts (or restarts) from a measured position: the applied setpoint
+    /// is `applied_m`, in the safe stop (ramping to zero skew) until a fresh
+    /// valid command stream takes over: bumpless after an enable.
+    pub fn hold_at(&mut self, applied_m: f64) {
+        self.applied_m = applied_m;
+        self.target_m = 0.0;
+        self.timed_out = true;
+    }
+
+    /// Forces the safe stop (a fault latched at the edge): zero skew is the
+    /// target until a command is accepted; the caller offers none while
+    /// its fault is latched.
+    pub fn safe_stop(&mut self) {
+        self.target_m = 0.0;
+        self.timed_out = true;
     }
 
     /// The setpoint applied in the last period, metres.

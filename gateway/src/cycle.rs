@@ -1,0 +1,528 @@
+//! One SYNC cycle of the gateway, pure: frames in (with their bus times),
+//! state samples, safety events and frames out. No clock and no I/O, so
+//! the live loop and the replay of a candump log run the same code and give
+//! the same samples bit for bit.
+//!
+//! Per period k:
+//! 1. [`Cycle::next_sync`]: the period's end for the gate (watchdog, ramp),
+//!    then the RPDOs carrying the applied couple x_s1 = u, x_s2 = -u, then
+//!    the SYNC;
+//! 2. [`Cycle::on_frame`]: the SYNC's TPDOs (drive positions and
+//!    statuswords, twist angle, rope length), heartbeats and EMCYs;
+//! 3. [`Cycle::sample`]: the safety checks, then state sample k if the
+//!    SYNC's TPDOs are complete (an incomplete SYNC publishes nothing: a
+//!    gap in `seq` is a lost sample, never a made-up one);
+//! 4. [`Cycle::offer`]: commands through protocol's acceptance gate.
+//!
+//! Safety (ARCHITECTURE.md, "Safety"): a drive not in Operation enabled,
+//! an EMCY, a node lost (no heartbeat and no TPDO for `node_loss_ms`, or a
+//! restarted node), a silent or frozen encoder latch a fault naming the
+//! node; the setpoint ramps to zero skew at the rate limit and no command
+//! is accepted until an operator acknowledges ([`Cycle::acknowledge`]),
+//! which resets the drives' faults and re-enables them over the next SYNCs.
+//! The command watchdog (k periods without a valid fresh command) is not
+//! latched: a fresh valid stream resumes, bumpless.
+
+use protocol::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection};
+use protocol::can::canopen::{self, Message, NmtState, PdoMapping};
+use protocol::can::cia402::State;
+use protocol::can::cia406::{position_from_payload, EncoderScaling};
+use protocol::can::crane::{CONTROLWORD, POSITION_ACTUAL, STATUSWORD, TARGET_POSITION};
+use protocol::can::CanFrame;
+use protocol::rate_estimator::RateEstimator;
+use protocol::{ActuatorCommand, FaultCode, NodeRef, Role, StateSample, StatusBits};
+
+use crate::config::GatewayConfig;
+
+/// The four nodes, in this order everywhere: drive 1, drive 2, encoder,
+/// hoist.
+const NODES: usize = 4;
+const ENCODER: usize = 2;
+const HOIST: usize = 3;
+
+/// A safety event for the health channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SafetyEvent {
+    /// The node it is about.
+    pub node: NodeRef,
+    /// What happened.
+    pub code: FaultCode,
+    /// Latched (needs an acknowledge) or not (the command watchdog).
+    pub latched: bool,
+    /// Raised (`true`) or cleared.
+    pub active: bool,
+}
+
+/// Counters of everything the cycle saw, so a run accounts for every
+/// frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct FrameCounts {
+    /// Frames handed to [`Cycle::on_frame`].
+    pub frames: u64,
+    /// TPDOs used in a sample.
+    pub tpdos: u64,
+    /// Heartbeats.
+    pub heartbeats: u64,
+    /// EMCY frames.
+    pub emergencies: u64,
+    /// Error frames (bus errors).
+    pub bus_errors: u64,
+    /// Frames for a known COB-ID with the wrong length or shape.
+    pub invalid: u64,
+    /// Frames no node of this crane sends (other masters, SDO answers
+    /// outside a transfer, other identifiers).
+    pub unknown: u64,
+    /// SYNCs whose TPDOs were incomplete (no sample published).
+    pub incomplete_syncs: u64,
+    /// Commands refused because a fault is latched.
+    pub refused_while_faulted: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Collected {
+    drives: [Option<(u16, i32)>; 2],
+    encoder: Option<u32>,
+    hoist: Option<u32>,
+}
+
+/// The controlwords of a re-enable after an acknowledge, one per SYNC: a
+/// rising edge of bit 7 (fault reset), shutdown, switch on, enable.
+const REENABLE: [u16; 5] = [0x0000, 0x0080, 0x0006, 0x0007, 0x000F];
+
+/// The gateway's loop state.
+#[derive(Debug, Clone)]
+pub struct Cycle {
+    config: GatewayConfig,
+    rpdo: PdoMapping,
+    tpdo: PdoMapping,
+    scaling: EncoderScaling,
+    gate: CommandGate,
+    estimator: RateEstimator,
+    period_ns: u64,
+    syncs: u64,
+    sync_ns: u64,
+    collected: Collected,
+    last_heard_ns: [u64; NODES],
+    missed_tpdos: [u32; NODES],
+    lost: [bool; NODES],
+    last_states: [Option<State>; 2],
+    frozen: (Option<u32>, u32),
+    latched: Vec<SafetyEvent>,
+    reenable_step: Option<usize>,
+    last_sample: Option<StateSample>,
+    counts: FrameCounts,
+}
+
+impl Cycle {
+    /// The loop after a bring-up that left the drives at `positions`
+    /// (counts), at bus time `now_ns`.
+    pub fn new(config: GatewayConfig, positions: [i32; 2], now_ns: u64) -> Self {
+        let g = &config.gateway;
+        let period_ns = config.period_ns();
+        let mut gate = CommandGate::new(AcceptanceConfig {
+            crane_id: g.crane,
+            travel_limit_m: config.can.drive_limit_m,
+            rate_limit_m_s: g.skew_rate_limit_m_s,
+            max_age_samples: g.command_max_age_samples,
+            watchdog_periods: g.watchdog_periods,
+        });
+        gate.hold_at(config.can.drive_metres(0, positions[0]));
+        Cycle {
+            rpdo: config.can.rpdo_mapping().expect("validated mapping"),
+            tpdo: config.can.tpdo_mapping().expect("validated mapping"),
+            scaling: config.can.encoder_scaling(),
+            estimator: RateEstimator::new(g.rate_bandwidth_rad_s, period_ns as f64 * 1e-9),
+            gate,
+            period_ns,
+            syncs: 0,
+            sync_ns: now_ns,
+            collected: Collected::default(),
+            last_heard_ns: [now_ns; NODES],
+            missed_tpdos: [0; NODES],
+            lost: [false; NODES],
+            last_states: [Some(State::OperationEnabled); 2],
+            frozen: (None, 0),
+            latched: Vec::new(),
+            reenable_step: None,
+            last_sample: None,
+            counts: FrameCounts::default(),
+            config,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &GatewayConfig {
+        &self.config
+    }
+
+    /// What the cycle has counted.
+    pub fn counts(&self) -> FrameCounts {
+        self.counts
+    }
+
+    /// The latched faults.
+    pub fn latched(&self) -> &[SafetyEvent] {
+        &self.latched
+    }
+
+    /// SYNCs produced so far.
+    pub fn syncs(&self) -> u64 {
+        self.syncs
+    }
+
+    /// The acceptance gate (applied setpoint, watchdog).
+    pub fn gate(&self) -> &CommandGate {
+        &self.gate
+    }
+
+    fn node_ref(&self, n: usize) -> NodeRef {
+        let can = &self.config.can;
+        let (role, id) = match n {
+            0 | 1 => (Role::Drive, can.drive_node_ids[n]),
+            ENCODER => (Role::Encoder, can.encoder_node_id),
+            _ => (Role::Hoist, can.hoist_node_id),
+        };
+        NodeRef {
+            role,
+            canopen_node_id: Some(id),
+        }
+    }
+
+    fn node_index(&self, id: u8) -> Option<usize> {
+        let can = &self.config.can;
+        [
+            can.drive_node_ids[0],
+            can.drive_node_ids[1],
+            can.encoder_node_id,
+            can.hoist_node_id,
+        ]
+        .iter()
+        .position(|n| *n == id)
+    }
+
+    fn latch(&mut self, n: usize, code: FaultCode, events: &mut Vec<SafetyEvent>) {
+        let node = self.node_ref(n);
+        if self
+            .latched
+            .iter()
+            .any(|e| e.node == node && e.code == code)
+        {
+            return;
+        }
+        let event = SafetyEvent {
+            node,
+            code,
+            latched: true,
+            active: true,
+        };
+        self.latched.push(event);
+        self.gate.safe_stop();
+        self.reenable_step = None;
+        events.push(event);
+    }
+
+    /// The couple's RPDO for drive `i`.
+    fn rpdo_frame(&self, i: usize, controlword: u16, target: i32) -> CanFrame {
+        let values: Vec<u32> = self
+            .rpdo
+            .objects()
+            .iter()
+            .map(|o| {
+                if *o == CONTROLWORD {
+                    u32::from(controlword)
+                } else if *o == TARGET_POSITION {
+                    target as u32
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let data = self.rpdo.pack(&values).expect("values match the mapping");
+        CanFrame::new(self.config.can.drive_rpdo_cob(i), &data).expect("a PDO fits 8 bytes")
+    }
+
+    /// Ends the period for the gate and returns the frames of the next one:
+    /// each drive's RPDO, then the SYNC. `now_ns` is the SYNC's bus time.
+    pub fn next_sync(&mut self, now_ns: u64) -> (Vec<CanFrame>, Vec<SafetyEvent>) {
+        let mut events = Vec::new();
+        if self.syncs > 0 {
+            let period_s = self.period_ns as f64 * 1e-9;
+            if self.gate.tick(period_s).watchdog_tripped {
+                events.push(SafetyEvent {
+                    node: NodeRef {
+                        role: Role::Gateway,
+                        canopen_node_id: Some(self.config.gateway.node_id),
+                    },
+                    code: FaultCode::CommandTimeout,
+                    latched: false,
+                    active: true,
+                });
+            }
+        }
+        let controlword = match self.reenable_step {
+            Some(step) => {
+                let cw = REENABLE[step];
+                self.reenable_step = (step + 1 < REENABLE.len()).then_some(step + 1);
+                cw
+            }
+            None => 0x000F,
+        };
+        let u = self.gate.applied_m();
+        let mut frames = Vec::with_capacity(3);
+        for (i, x) in [u, -u].into_iter().enumerate() {
+            // A drive not enabled is told to stay where it is, so that its
+            // enable is bumpless.
+            let enabled = self
+                .last_sample
+                .is_some()
+                .then(|| self.drive_enabled(i))
+                .unwrap_or(true);
+            let target = if enabled {
+                self.config.can.drive_counts(i, x)
+            } else {
+                self.last_positions()[i]
+            };
+            frames.push(self.rpdo_frame(i, controlword, target));
+        }
+        frames.push(canopen::sync(None));
+        self.syncs += 1;
+        self.sync_ns = now_ns;
+        self.collected = Collected::default();
+        (frames, events)
+    }
+
+    fn last_positions(&self) -> [i32; 2] {
+        let s = self.last_sample.as_ref();
+        [
+            s.map_or(0, |s| self.config.can.drive_counts(0, s.skew_position_1_m)),
+            s.map_or(0, |s| self.config.can.drive_counts(1, s.skew_position_2_m)),
+        ]
+    }
+
+    fn drive_enabled(&self, i: usize) -> bool {
+        self.last_states[i] == Some(State::OperationEnabled)
+    }
+
+    /// A frame seen on the bus at `t_ns`; returns the safety events it
+    /// raised (an EMCY, a restarted node).
+    pub fn on_frame(&mut self, frame: &CanFrame, t_ns: u64) -> Vec<SafetyEvent> {
+        let mut events = Vec::new();
+        self.counts.frames += 1;
+        if frame.is_error() {
+            self.counts.bus_errors += 1;
+            return events;
+        }
+        let can = self.config.can.clone();
+        if !frame.is_extended() && !frame.is_remote() {
+            for i in 0..2 {
+                if frame.id() == can.drive_tpdo_cob(i) {
+                    match self.tpdo.unpack(frame.data()) {
+                        Ok(values) => {
+                            let mut sw = None;
+                            let mut pos = None;
+                            for (o, v) in self.tpdo.objects().iter().zip(values) {
+                                if *o == STATUSWORD {
+                                    sw = Some(v as u16);
+                                } else if *o == POSITION_ACTUAL {
+                                    pos = Some(v as i32);
+                                }
+                            }
+                            if let (Some(sw), Some(pos)) = (sw, pos) {
+                                self.collected.drives[i] = Some((sw, pos));
+                                self.last_heard_ns[i] = t_ns;
+                            }
+                        }
+                        Err(_) => self.counts.invalid += 1,
+                    }
+                    return events;
+                }
+            }
+            let encoder_cob = canopen::tpdo_cob(1, can.encoder_node()).expect("TPDO1");
+            let hoist_cob = canopen::tpdo_cob(1, can.hoist_node()).expect("TPDO1");
+            if frame.id() == encoder_cob || frame.id() == hoist_cob {
+                match position_from_payload(frame.data()).filter(|_| frame.len() == 4) {
+                    Some(p) if frame.id() == encoder_cob => {
+                        self.collected.encoder = Some(p);
+                        self.last_heard_ns[ENCODER] = t_ns;
+                    }
+                    Some(p) => {
+                        self.collected.hoist = Some(p);
+                        self.last_heard_ns[HOIST] = t_ns;
+                    }
+                    None => self.counts.invalid += 1,
+                }
+                return events;
+            }
+        }
+        match Message::decode(frame) {
+            Ok(Message::Heartbeat { node, state }) => match self.node_index(node.get()) {
+                Some(n) => {
+                    self.counts.heartbeats += 1;
+                    self.last_heard_ns[n] = t_ns;
+                    if state != NmtState::Operational {
+                        // A node that rebooted or left Operational mid-run.
+                        self.latch(n, FaultCode::NodeLost, &mut events);
+                    }
+                }
+                None => self.counts.unknown += 1,
+            },
+            Ok(Message::Emcy {
+                node,
+                error_code,
+                error_register,
+                ..
+            }) => match self.node_index(node.get()) {
+                Some(n) => {
+                    self.counts.emergencies += 1;
+                    // Error code 0x0000 is "error reset / no error".
+                    if error_code != 0 {
+                        self.latch(
+                            n,
+                            FaultCode::Emergency {
+                                error_code,
+                                error_register,
+                            },
+                            &mut events,
+                        );
+                    }
+                }
+                None => self.counts.unknown += 1,
+            },
+            Ok(_) => self.counts.unknown += 1,
+            Err(_) => {
+                // A known service's identifier with a bad shape (an empty
+                // heartbeat, a short EMCY) is invalid; anything else is
+                // simply not ours.
+                let id = frame.id();
+                if !frame.is_extended()
+                    && (canopen::HEARTBEAT_BASE..canopen::HEARTBEAT_BASE + 0x80).contains(&id)
+                    || (canopen::EMCY_BASE + 1..canopen::EMCY_BASE + 0x80).contains(&id)
+                {
+                    self.counts.invalid += 1;
+                } else {
+                    self.counts.unknown += 1;
+                }
+            }
+        }
+        events
+    }
+
+    /// Whether this SYNC's four TPDOs have all arrived.
+    pub fn complete(&self) -> bool {
+        let c = &self.collected;
+        c.drives.iter().all(Option::is_some) && c.encoder.is_some() && c.hoist.is_some()
+    }
+
+    /// The SYNC's sample, after the safety checks at bus time `now_ns`
+    /// (the collection's end); `None` when its TPDOs are incomplete.
+    pub fn sample(&mut self, now_ns: u64) -> (Option<StateSample>, Vec<SafetyEvent>) {
+        let mut events = Vec::new();
+        let c = self.collected;
+        let present = [
+            c.drives[0].is_some(),
+            c.drives[1].is_some(),
+            c.encoder.is_some(),
+            c.hoist.is_some(),
+        ];
+        let loss_ns = u64::from(self.config.gateway.node_loss_ms) * 1_000_000;
+        let loss_syncs = loss_ns.div_ceil(self.period_ns.max(1)).max(1);
+        for n in 0..NODES {
+            self.missed_tpdos[n] = if present[n] {
+                0
+            } else {
+                self.missed_tpdos[n] + 1
+            };
+            let silent = now_ns.saturating_sub(self.last_heard_ns[n]) > loss_ns;
+            if (silent || u64::from(self.missed_tpdos[n]) >= loss_syncs) && !self.lost[n] {
+                self.lost[n] = true;
+                let code = if n == ENCODER {
+                    FaultCode::EncoderSilent
+                } else {
+                    FaultCode::NodeLost
+                };
+                self.latch(n, code, &mut events);
+            }
+        }
+        for i in 0..2 {
+            if let Some((sw, _)) = c.drives[i] {
+                self.last_states[i] = State::from_statusword(sw);
+                let enabling = self.reenable_step.is_some();
+                if self.last_states[i] != Some(State::OperationEnabled) && !enabling {
+                    self.latch(i, FaultCode::DriveFault, &mut events);
+                }
+            }
+        }
+        if let Some(count) = c.encoder {
+            let still = self.frozen.0 == Some(count);
+            let skewed =
+                self.gate.applied_m().abs() >= self.config.gateway.encoder_freeze_min_skew_m;
+            self.frozen = (
+                Some(count),
+                if still && skewed {
+                    self.frozen.1 + 1
+                } else {
+                    0
+                },
+            );
+            if self.frozen.1 >= self.config.gateway.encoder_freeze_periods {
+                self.latch(ENCODER, FaultCode::EncoderSilent, &mut events);
+            }
+        }
+        let seq = self.syncs.saturating_sub(1);
+        let (Some((_, p1)), Some((_, p2)), Some(enc), Some(hoist)) =
+            (c.drives[0], c.drives[1], c.encoder, c.hoist)
+        else {
+            self.counts.incomplete_syncs += 1;
+            return (None, events);
+        };
+        self.counts.tpdos += 4;
+        let measured = self.scaling.angle_rad(enc);
+        let (twist_angle_rad, twist_rate_rad_s) = self.estimator.update(measured);
+        let mut status = self.gate.status();
+        if !self.latched.is_empty() {
+            status = status | StatusBits::FAULT_LATCHED | StatusBits::SAFE_STOP;
+        }
+        let sample = StateSample {
+            crane_id: self.config.gateway.crane,
+            seq,
+            sample_time_ns: (self.syncs - 1) * self.period_ns,
+            publish_unix_ns: 0,
+            twist_angle_rad,
+            twist_rate_rad_s,
+            rope_length_m: self.config.can.hoist_metres(hoist),
+            skew_position_1_m: self.config.can.drive_metres(0, p1),
+            skew_position_2_m: self.config.can.drive_metres(1, p2),
+            status,
+        };
+        self.last_sample = Some(sample);
+        (Some(sample), events)
+    }
+
+    /// Offers a command received while sample `latest_seq` is the newest
+    /// published; refused while a fault is latched.
+    pub fn offer(&mut self, cmd: &ActuatorCommand, latest_seq: u64) -> Result<Accepted, Rejection> {
+        if !self.latched.is_empty() {
+            self.counts.refused_while_faulted += 1;
+            return Err(Rejection::FaultLatched);
+        }
+        self.gate.offer(cmd, latest_seq)
+    }
+
+    /// The operator's acknowledge: clears the latched faults and re-enables
+    /// the drives over the next SYNCs (fault reset, shutdown, switch on,
+    /// enable), from where they stand. Returns the cleared faults.
+    pub fn acknowledge(&mut self) -> Vec<SafetyEvent> {
+        let cleared: Vec<SafetyEvent> = self
+            .latched
+            .drain(..)
+            .map(|e| SafetyEvent { active: false, ..e })
+            .collect();
+        self.lost = [false; NODES];
+        self.missed_tpdos = [0; NODES];
+        self.frozen = (None, 0);
+        let at = self.last_sample.map_or(0.0, |s| s.skew_position_1_m);
+        self.gate.hold_at(at);
+        self.reenable_step = Some(0);
+        cleared
+    }
+}

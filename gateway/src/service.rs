@@ -1,0 +1,433 @@
+//! `rtg-gateway run`: the crane's drives and encoder on Zenoh. After the
+//! master's bring-up, every period: the cycle's RPDOs and SYNC on the bus,
+//! the SYNC's TPDOs collected into state sample k on `rtg/<crane>/state`
+//! (the same message and key as plant-sim's direct mode), commands from
+//! `rtg/<crane>/cmd` through the cycle's gate, safety events on
+//! `rtg/<crane>/health`, operator acknowledges from `rtg/<crane>/operator`,
+//! the gateway's heartbeat on the bus. Every frame goes to the candump log
+//! when one is asked for.
+//!
+//! Two clocks, as plant-sim's direct mode has: real time (SYNC on the
+//! period, the crane's mode; the gateway runs whether a controller is there
+//! or not, its watchdog holding the trolleys) and lockstep (the next SYNC
+//! when the command answering the last sample has arrived: with
+//! plant-sim's emulated crane stepping its physics per SYNC, a HIL run is
+//! deterministic and as fast as the chain allows).
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context};
+use net::edge::{Accounting, EdgeSummary, Health};
+use net::zenoh::Wait;
+use net::{percentiles, Flow, ZenohArgs};
+use protocol::record::{RecordClock, RecordWriter, RunHeader};
+use protocol::{decode, keys, Fault, NodeState, OperatorAction, OperatorCommand, Role, StatusBits};
+use serde::Serialize;
+
+use crate::bus::{socketcan::SocketCanBus, socketcand::SocketcandBus, CanBus};
+use crate::config::GatewayConfig;
+use crate::cycle::{Cycle, FrameCounts, SafetyEvent};
+use crate::link::Link;
+use crate::master::Master;
+
+/// `rtg-gateway run` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// The crane's CAN file (deploy/can/*.toml).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The bus: `socketcan://can0` on a crane, `socketcand://HOST:PORT/can0`
+    /// for a remote interface or plant-sim's emulated crane.
+    #[arg(long)]
+    pub bus: String,
+    /// Lockstep: the next SYNC when the last sample's command has arrived
+    /// (HIL runs against plant-sim); otherwise SYNC on the period.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Stop after this many periods (default: run until stopped).
+    #[arg(long)]
+    pub periods: Option<u64>,
+    /// Lockstep: how long to wait for a sample's command, ms.
+    #[arg(long, default_value_t = 1000)]
+    pub deadline_ms: u64,
+    /// Lockstep: how long to wait for a controller at start-up, s.
+    #[arg(long, default_value_t = 30.0)]
+    pub ready_timeout_s: f64,
+    /// Record every CAN frame to this candump -l log.
+    #[arg(long)]
+    pub candump: Option<PathBuf>,
+    /// Write the run record (every sample published, every command
+    /// accepted) here.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Zenoh flags.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// What a run did, printed as one JSON line at the end.
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct GatewaySummary {
+    /// The loop's counts, as every plant edge reports them.
+    pub edge: EdgeSummary,
+    /// Everything the cycle saw on the bus.
+    pub frames: FrameCounts,
+    /// Frames sent and received on the bus, and lines in the candump log.
+    pub bus_sent: u64,
+    /// Frames received.
+    pub bus_received: u64,
+    /// Lines written to the candump log.
+    pub candump_lines: u64,
+    /// Each drive's bring-up time, ms.
+    pub bring_up_ms: [f64; 2],
+    /// Faults raised during the run.
+    pub faults: Vec<String>,
+    /// Operator acknowledges handled.
+    pub acknowledges: u64,
+}
+
+/// Opens the bus a URL names.
+pub fn open_bus(url: &str) -> anyhow::Result<Box<dyn CanBus>> {
+    if let Some(iface) = url.strip_prefix("socketcan://") {
+        return Ok(Box::new(
+            SocketCanBus::open(iface).with_context(|| format!("opening {url}"))?,
+        ));
+    }
+    if let Some(rest) = url.strip_prefix("socketcand://") {
+        let (addr, bus) = rest
+            .split_once('/')
+            .with_context(|| format!("{url}: expected socketcand://HOST:PORT/BUS"))?;
+        return Ok(Box::new(
+            SocketcandBus::connect(addr, bus, Duration::from_secs(5))
+                .with_context(|| format!("connecting to {url}"))?,
+        ));
+    }
+    bail!("bus {url:?}: expected socketcan://IFACE or socketcand://HOST:PORT/BUS")
+}
+
+fn unix_ns(t: SystemTime) -> u64 {
+    t.duration_since(UNIX_EPOCH).unwrap_or_default().as_nanos() as u64
+}
+
+fn event_fault(e: &SafetyEvent) -> Fault {
+    Fault {
+        code: e.code,
+        latched: e.latched,
+        active: e.active,
+    }
+}
+
+/// Brings the crane up and runs the loop.
+pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
+    let text = std::fs::read_to_string(&args.config)
+        .with_context(|| format!("reading {}", args.config.display()))?;
+    let config = GatewayConfig::from_toml_str(&text)
+        .with_context(|| format!("in {}", args.config.display()))?;
+    let crane = config.gateway.crane;
+    let mut link = Link::new(open_bus(&args.bus)?);
+    if let Some(path) = &args.candump {
+        let file = File::create(path)
+            .with_context(|| format!("creating candump log {}", path.display()))?;
+        let interface = args.bus.rsplit('/').next().unwrap_or("can0").to_owned();
+        // Unbuffered: a killed gateway leaves a log complete to its last frame.
+        link.record(Box::new(file), &interface);
+    }
+
+    let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
+    let state_pub = net::publisher(&session, keys::state(crane), Flow::Loop)?;
+    let loop_pub = net::publisher(&session, keys::loop_telemetry(crane), Flow::Telemetry)?;
+    let mut health = Health::new(
+        net::publisher(&session, keys::health(crane), Flow::Event)?,
+        crane,
+        Role::Gateway,
+        protocol::config_hash(text.as_bytes()),
+    );
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive(crane, "gateway"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+    let (tx, rx) = sync_channel::<(Vec<u8>, u64)>(4096);
+    let overflowed = Arc::new(AtomicU64::new(0));
+    let overflow_count = overflowed.clone();
+    let _commands = session
+        .declare_subscriber(keys::command(crane))
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes().into_owned();
+            if tx.try_send((bytes, protocol::unix_now_ns())).is_err() {
+                overflow_count.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to commands: {e}"))?;
+    let (op_tx, op_rx) = sync_channel::<Vec<u8>>(64);
+    let _operator = session
+        .declare_subscriber(keys::operator(crane))
+        .callback(move |sample| {
+            let _ = op_tx.try_send(sample.payload().to_bytes().into_owned());
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to operator commands: {e}"))?;
+
+    health.publish(NodeState::Starting, None);
+    let report = {
+        let mut master = Master::new(&mut link, &config);
+        master.bring_up()
+    };
+    let report = match report {
+        Ok(r) => r,
+        Err(e) => {
+            health.publish(
+                NodeState::SafeStop,
+                Some(Fault {
+                    code: protocol::FaultCode::BringUpFailed,
+                    latched: true,
+                    active: true,
+                }),
+            );
+            link.flush()?;
+            return Err(e).context("bringing up the drives");
+        }
+    };
+    tracing::info!(crane, times = ?report.drive_times, "drives in Operation enabled");
+
+    if args.lockstep {
+        let ready = Duration::from_secs_f64(args.ready_timeout_s);
+        net::wait_for_liveliness(&session, &keys::alive(crane, "controller"), ready)
+            .context("waiting for a controller")?;
+        net::wait_for_subscriber(&state_pub, ready)
+            .context("waiting for the controller's subscription")?;
+    }
+    health.publish(NodeState::Running, None);
+
+    let record = match &args.record {
+        Some(path) => {
+            let file =
+                File::create(path).with_context(|| format!("creating {}", path.display()))?;
+            let header = RunHeader {
+                writer: format!("rtg-gateway {}", env!("CARGO_PKG_VERSION")),
+                scenario: args.config.display().to_string(),
+                started_unix_ns: protocol::unix_now_ns(),
+                clock: RecordClock::UnixWall,
+                note: format!(
+                    "gateway, {}, crane {crane}, bus {}",
+                    if args.lockstep {
+                        "lockstep"
+                    } else {
+                        "real time"
+                    },
+                    args.bus
+                ),
+            };
+            Some(RecordWriter::new(BufWriter::new(file), &header)?)
+        }
+        None => None,
+    };
+    let mut run = Accounting::new(crane, record);
+    let mut cycle = Cycle::new(
+        config.clone(),
+        report.drive_positions,
+        protocol::unix_now_ns(),
+    );
+    let mut faults = Vec::new();
+    let mut acknowledges = 0;
+    let outcome = run_loop(
+        args,
+        &mut link,
+        &mut cycle,
+        &rx,
+        &op_rx,
+        &state_pub,
+        &loop_pub,
+        &mut health,
+        &mut run,
+        &mut faults,
+        &mut acknowledges,
+    );
+    link.flush()?;
+    if outcome.is_err() {
+        health.publish(NodeState::Stopping, None);
+    }
+    outcome?;
+    run.flush_window(&loop_pub);
+    if let Some(r) = run.record.take() {
+        r.finish()?;
+    }
+    let mut edge = run.summary.clone();
+    edge.commands_overflowed = overflowed.load(Ordering::Relaxed);
+    edge.round_trip = percentiles(&run.rtt);
+    edge.controller_residence = percentiles(&run.residence);
+    health.publish(NodeState::Stopping, None);
+    Ok(GatewaySummary {
+        edge,
+        frames: cycle.counts(),
+        bus_sent: link.sent,
+        bus_received: link.received,
+        candump_lines: link.logged,
+        bring_up_ms: report.drive_times.map(|d| d.as_secs_f64() * 1e3),
+        faults,
+        acknowledges,
+    })
+}
+
+/// Publishes safety events on the health key and lists the faults raised.
+fn report(health: &mut Health<'_>, events: Vec<SafetyEvent>, faults: &mut Vec<String>) {
+    for e in events {
+        if e.active {
+            tracing::warn!(node = ?e.node, code = ?e.code, "fault");
+            faults.push(format!("{:?} {:?}", e.node, e.code));
+        }
+        let state = if e.active {
+            NodeState::SafeStop
+        } else {
+            NodeState::Running
+        };
+        health.publish_about(e.node, state, Some(event_fault(&e)));
+    }
+}
+
+/// The loop: one SYNC per period (on the clock, or on the answer in
+/// lockstep).
+#[allow(clippy::too_many_arguments)]
+fn run_loop(
+    args: &RunArgs,
+    link: &mut Link,
+    cycle: &mut Cycle,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    op_rx: &Receiver<Vec<u8>>,
+    state_pub: &net::zenoh::pubsub::Publisher<'_>,
+    loop_pub: &net::zenoh::pubsub::Publisher<'_>,
+    health: &mut Health<'_>,
+    run: &mut Accounting,
+    faults: &mut Vec<String>,
+    acknowledges: &mut u64,
+) -> anyhow::Result<()> {
+    let config = cycle.config().clone();
+    let crane = config.gateway.crane;
+    let period = Duration::from_nanos(config.period_ns());
+    let heartbeat = Duration::from_millis(u64::from(config.gateway.heartbeat_ms));
+    let own = protocol::can::canopen::NodeId::new(config.gateway.node_id).expect("validated");
+    let mut next_heartbeat = Instant::now();
+    let started = Instant::now();
+    let mut k: u64 = 0;
+    let mut missed_last = false;
+    loop {
+        if args.periods.is_some_and(|n| k > n) {
+            break;
+        }
+        let sync_at = started + period * (k as u32);
+        if !args.lockstep {
+            let now = Instant::now();
+            if sync_at > now {
+                std::thread::sleep(sync_at - now);
+            }
+        }
+        // Operator commands are taken between periods.
+        while let Ok(bytes) = op_rx.try_recv() {
+            match decode::<OperatorCommand>(&bytes) {
+                Ok(op) if op.crane_id == crane && op.action == OperatorAction::AcknowledgeFault => {
+                    tracing::info!(operator = op.operator, "fault acknowledged");
+                    *acknowledges += 1;
+                    let cleared = cycle.acknowledge();
+                    report(health, cleared, faults);
+                }
+                Ok(op) => {
+                    tracing::info!(action = ?op.action, crane = op.crane_id, "operator command ignored")
+                }
+                Err(e) => tracing::warn!(error = %e, "malformed operator command"),
+            }
+        }
+        let (frames, events) = cycle.next_sync(protocol::unix_now_ns());
+        let tripped = events
+            .iter()
+            .any(|e| e.code == protocol::FaultCode::CommandTimeout);
+        if tripped {
+            run.tripped(crane, k, health);
+        }
+        for f in &frames {
+            link.send(f)?;
+        }
+        // Collect this SYNC's TPDOs until all are in or the period's end.
+        let collect_until = Instant::now() + period.min(Duration::from_millis(50)).max(period / 2);
+        loop {
+            if Instant::now() >= next_heartbeat {
+                link.send(&protocol::can::canopen::heartbeat(
+                    own,
+                    protocol::can::canopen::NmtState::Operational,
+                ))?;
+                next_heartbeat = Instant::now() + heartbeat;
+            }
+            if cycle.complete() {
+                break;
+            }
+            let left = collect_until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            if let Some(r) = link.recv(left.min(heartbeat))? {
+                let events = cycle.on_frame(&r.frame, unix_ns(r.time));
+                report(health, events, faults);
+            }
+        }
+        let (sample, events) = cycle.sample(protocol::unix_now_ns());
+        report(health, events, faults);
+        if let Some(mut sample) = sample {
+            sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
+            if args.lockstep {
+                sample.status = sample.status | StatusBits::LOCKSTEP;
+            }
+            run.publish(sample, state_pub)?;
+        }
+        // Commands: in lockstep until the one answering this sample, else
+        // until the next SYNC is due.
+        let latest = k;
+        let wait_until = if args.lockstep {
+            Instant::now() + Duration::from_millis(args.deadline_ms)
+        } else {
+            started + period * (k as u32 + 1)
+        };
+        let mut answered = false;
+        while !(args.lockstep && answered) {
+            // Keep the bus drained and the heartbeat going while waiting.
+            if Instant::now() >= next_heartbeat {
+                link.send(&protocol::can::canopen::heartbeat(
+                    own,
+                    protocol::can::canopen::NmtState::Operational,
+                ))?;
+                next_heartbeat = Instant::now() + heartbeat;
+            }
+            let left = wait_until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            match rx.recv_timeout(left.min(Duration::from_millis(2))) {
+                Ok((bytes, received)) => {
+                    let answers =
+                        run.command(&bytes, received, health, |c| cycle.offer(c, latest))?;
+                    answered |= answers == Some(k);
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
+            }
+            while let Some(r) = link.recv(Duration::from_micros(50))? {
+                let events = cycle.on_frame(&r.frame, unix_ns(r.time));
+                report(health, events, faults);
+            }
+        }
+        missed_last = !answered;
+        if !answered {
+            run.summary.missed_deadlines += 1;
+            run.summary.deterministic = false;
+        }
+        run.maybe_report(k + 1, loop_pub);
+        k += 1;
+    }
+    run.summary.loop_wall_s = started.elapsed().as_secs_f64();
+    Ok(())
+}
