@@ -186,7 +186,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         subscriptions.push(
             session
                 .liveliness()
-                .declare_subscriber(keys::alive(crane, "plant-sim"))
+                .declare_subscriber(keys::alive(crane, keys::PLANT_EDGE))
                 .history(true)
                 .callback(move |sample| {
                     let mut seen = seen.lock().unwrap_or_else(|e| e.into_inner());

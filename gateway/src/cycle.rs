@@ -272,11 +272,7 @@ impl Cycle {
         for (i, x) in [u, -u].into_iter().enumerate() {
             // A drive not enabled is told to stay where it is, so that its
             // enable is bumpless.
-            let enabled = self
-                .last_sample
-                .is_some()
-                .then(|| self.drive_enabled(i))
-                .unwrap_or(true);
+            let enabled = self.last_sample.is_none() || self.drive_enabled(i);
             let target = if enabled {
                 self.config.can.drive_counts(i, x)
             } else {
@@ -426,12 +422,8 @@ impl Cycle {
         ];
         let loss_ns = u64::from(self.config.gateway.node_loss_ms) * 1_000_000;
         let loss_syncs = loss_ns.div_ceil(self.period_ns.max(1)).max(1);
-        for n in 0..NODES {
-            self.missed_tpdos[n] = if present[n] {
-                0
-            } else {
-                self.missed_tpdos[n] + 1
-            };
+        for (n, present) in present.into_iter().enumerate() {
+            self.missed_tpdos[n] = if present { 0 } else { self.missed_tpdos[n] + 1 };
             let silent = now_ns.saturating_sub(self.last_heard_ns[n]) > loss_ns;
             if (silent || u64::from(self.missed_tpdos[n]) >= loss_syncs) && !self.lost[n] {
                 self.lost[n] = true;

@@ -148,11 +148,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         Role::Gateway,
         protocol::config_hash(text.as_bytes()),
     );
-    let _token = session
-        .liveliness()
-        .declare_token(keys::alive(crane, "gateway"))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+    // Its own role, and the plant edge's that the controller watches.
+    let _tokens = [
+        keys::alive(crane, "gateway"),
+        keys::alive(crane, keys::PLANT_EDGE),
+    ]
+    .into_iter()
+    .map(|key| session.liveliness().declare_token(key).wait())
+    .collect::<Result<Vec<_>, _>>()
+    .map_err(|e| anyhow::anyhow!("declaring the liveliness tokens: {e}"))?;
     let (tx, rx) = sync_channel::<(Vec<u8>, u64)>(4096);
     let overflowed = Arc::new(AtomicU64::new(0));
     let overflow_count = overflowed.clone();
@@ -176,6 +180,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         .map_err(|e| anyhow::anyhow!("subscribing to operator commands: {e}"))?;
 
     health.publish(NodeState::Starting, None);
+    // Lockstep waits for its controller before the bring-up: from the
+    // drives' enable on, the gateway's heartbeat and RPDOs must keep
+    // coming, or the drives fault by themselves (as they should).
+    if args.lockstep {
+        let ready = Duration::from_secs_f64(args.ready_timeout_s);
+        net::wait_for_liveliness(&session, &keys::alive(crane, "controller"), ready)
+            .context("waiting for a controller")?;
+        net::wait_for_subscriber(&state_pub, ready)
+            .context("waiting for the controller's subscription")?;
+    }
     let report = {
         let mut master = Master::new(&mut link, &config);
         master.bring_up()
@@ -197,13 +211,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     };
     tracing::info!(crane, times = ?report.drive_times, "drives in Operation enabled");
 
-    if args.lockstep {
-        let ready = Duration::from_secs_f64(args.ready_timeout_s);
-        net::wait_for_liveliness(&session, &keys::alive(crane, "controller"), ready)
-            .context("waiting for a controller")?;
-        net::wait_for_subscriber(&state_pub, ready)
-            .context("waiting for the controller's subscription")?;
-    }
     health.publish(NodeState::Running, None);
 
     let record = match &args.record {
@@ -415,7 +422,7 @@ fn run_loop(
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
             }
-            while let Some(r) = link.recv(Duration::from_micros(50))? {
+            while let Some(r) = link.recv(Duration::ZERO)? {
                 let events = cycle.on_frame(&r.frame, unix_ns(r.time));
                 report(health, events, faults);
             }

@@ -121,7 +121,15 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
         if let Some(e) = c.error() {
             bail!("the simulation failed: {e}");
         }
-        if c.syncs() >= periods {
+        // Samples 0..=periods: one SYNC each; then the master may finish
+        // its last period before the bus goes away (5 s at most).
+        if c.syncs() > periods {
+            drop(c);
+            let linger = std::time::Instant::now() + Duration::from_secs(5);
+            while bus.stats().raw_clients > 0 && std::time::Instant::now() < linger {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let c = crane.lock().unwrap_or_else(|e| e.into_inner());
             let stats = bus.stats();
             let candump_lines = bus.finish_recording().context("writing the candump log")?;
             return Ok(ServeCanSummary {

@@ -101,7 +101,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     );
     let _token = session
         .liveliness()
-        .declare_token(keys::alive(crane, "plant-sim"))
+        .declare_token(keys::alive(crane, keys::PLANT_EDGE))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
 

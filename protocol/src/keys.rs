@@ -23,6 +23,10 @@ pub const HEALTH: &str = "health";
 pub const OPERATOR: &str = "operator";
 /// Liveliness tokens: `rtg/<crane>/alive/<role>`.
 pub const ALIVE: &str = "alive";
+/// The liveliness role of a crane's plant edge, whichever it is (plant-sim's
+/// direct mode, or the gateway in front of the real or emulated CAN bus):
+/// the controller cannot tell them apart, and does not need to.
+pub const PLANT_EDGE: &str = "plant";
 
 fn key(crane: CraneId, topic: &str) -> String {
     format!("{ROOT}/{crane}/{topic}")

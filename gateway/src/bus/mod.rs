@@ -59,6 +59,7 @@ pub enum BusError {
 pub trait CanBus: Send {
     /// Queues a frame for transmission.
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
-    /// Waits up to `timeout` for a frame; `None` on timeout.
+    /// Waits up to `timeout` for a frame; `None` on timeout. A zero
+    /// timeout polls: a frame already received, without waiting.
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError>;
 }

@@ -83,11 +83,26 @@ impl SocketcandBus {
                 }
             }
             let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
+            let polled = if timeout.is_zero() {
+                // A poll: what the socket holds now, without waiting (a
+                // socket timeout is rounded up to a scheduler tick, 4 ms).
+                self.stream.set_nonblocking(true)?;
+                let r = self.stream.read(&mut buf);
+                self.stream.set_nonblocking(false)?;
+                Some(r)
+            } else if left.is_zero() {
                 return Ok(None);
-            }
-            self.stream.set_read_timeout(Some(left))?;
-            match self.stream.read(&mut buf) {
+            } else {
+                None
+            };
+            let result = match polled {
+                Some(r) => r,
+                None => {
+                    self.stream.set_read_timeout(Some(left))?;
+                    self.stream.read(&mut buf)
+                }
+            };
+            match result {
                 Ok(0) => return Err(BusError::Closed),
                 Ok(n) => self.decoder.feed(&buf[..n]),
                 Err(e)

@@ -1,6 +1,6 @@
 //! The virtual bus itself, pure and clocked from outside: frames are
-//! queued, the lowest arbitration key among those waiting when the bus
-//! goes idle is sent next, and each occupies the bus for its exact wire
+//! queued per sender in order, the lowest arbitration key among the
+//! senders' first frames when the bus goes idle is sent next, and each occupies the bus for its exact wire
 //! length at the bitrate. The server drives it from the wall clock.
 
 use protocol::can::CanFrame;
@@ -76,17 +76,26 @@ impl BusCore {
 
     fn start_next(&mut self) {
         let at = self.idle_from_ns;
+        // Arbitration is between nodes: each sender's controller offers its
+        // oldest frame (a SocketCAN interface sends in queue order), and the
+        // lowest identifier among those wins.
+        let head_of_queue = |p: &Pending| {
+            !self
+                .pending
+                .iter()
+                .any(|q| q.from == p.from && q.order < p.order)
+        };
         let Some(i) = self
             .pending
             .iter()
             .enumerate()
-            .filter(|(_, p)| p.submitted_ns <= at)
+            .filter(|(_, p)| p.submitted_ns <= at && head_of_queue(p))
             .min_by_key(|(_, p)| (p.key, p.order))
             .map(|(i, _)| i)
         else {
             return;
         };
-        let p = self.pending.swap_remove(i);
+        let p = self.pending.remove(i);
         let duration = (f64::from(wire_bits(&p.frame)) * self.ns_per_bit).round() as u64;
         self.current = Some((p, at, at + duration));
     }
