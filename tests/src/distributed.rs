@@ -23,7 +23,8 @@ use protocol::{ActuatorCommand, CraneId, Message, StateSample};
 /// guard kills the services.
 pub static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-fn interrupted() -> anyhow::Result<()> {
+/// Fails once Ctrl-C was pressed (the demo stops its children).
+pub fn interrupted() -> anyhow::Result<()> {
     if INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst) {
         bail!("interrupted");
     }

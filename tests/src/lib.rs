@@ -12,6 +12,7 @@
 pub mod distributed;
 pub mod experiment;
 pub mod floor;
+pub mod hil;
 pub mod metrics;
 pub mod plot;
 pub mod scenario;

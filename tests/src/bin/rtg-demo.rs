@@ -54,6 +54,11 @@ struct DemoArgs {
     /// message, µs (0, the default, blocks; see BENCHMARKS.md for why).
     #[arg(long, default_value_t = 0)]
     spin_us: u64,
+    /// Hardware in the loop: each controller through the gateway and the
+    /// emulated CAN bus (three processes: plant-sim serve-can, the gateway,
+    /// the controller), in lockstep, with this crane CAN file.
+    #[arg(long, value_name = "CAN_FILE", num_args = 0..=1, default_missing_value = "deploy/can/full-size.toml")]
+    hil: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -67,6 +72,12 @@ enum Service {
     /// The controller service (as `rtg-controller`).
     #[command(hide = true)]
     Controller(controller::service::ControllerArgs),
+    /// The gateway (as `rtg-gateway`).
+    #[command(hide = true)]
+    Gateway {
+        #[command(subcommand)]
+        command: GatewayCommand,
+    },
     /// Echo every payload on rtg/bench/<id>/ping back on .../pong from
     /// Zenoh's receive thread: the transport's floor, for the benchmarks.
     #[command(hide = true)]
@@ -85,6 +96,12 @@ enum Service {
 #[derive(Subcommand)]
 enum PlantCommand {
     Serve(plant_sim::service::ServeArgs),
+    ServeCan(plant_sim::can_service::ServeCanArgs),
+}
+
+#[derive(Subcommand)]
+enum GatewayCommand {
+    Run(gateway::service::RunArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -98,6 +115,20 @@ fn main() -> anyhow::Result<()> {
             command: PlantCommand::Serve(args),
         }) => {
             let summary = plant_sim::service::serve(&args)?;
+            println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+        Some(Service::PlantSim {
+            command: PlantCommand::ServeCan(args),
+        }) => {
+            let summary = plant_sim::can_service::serve_can(&args)?;
+            println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+        Some(Service::Gateway {
+            command: GatewayCommand::Run(args),
+        }) => {
+            let summary = gateway::service::run(&args)?;
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())
         }
@@ -144,6 +175,13 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             controller_connect: vec![],
         };
         let result = realtime(&launcher, &spec, &scenario);
+        if temporary {
+            let _ = std::fs::remove_dir_all(&work_dir);
+        }
+        return result;
+    }
+    if let Some(can_file) = &args.hil {
+        let result = hil(&scenario, &scenario_path, can_file, &laws, &work_dir);
         if temporary {
             let _ = std::fs::remove_dir_all(&work_dir);
         }
@@ -356,5 +394,68 @@ fn realtime(launcher: &Launcher, spec: &LoopSpec, scenario: &Scenario) -> anyhow
     println!("loop round trip:      {}", p(&plant.round_trip));
     println!("controller residence: {}", p(&plant.controller_residence));
     let _ = finished;
+    Ok(())
+}
+
+/// `--hil`: each law through controller, gateway and the emulated CAN bus.
+fn hil(
+    scenario: &Scenario,
+    scenario_path: &std::path::Path,
+    can_file: &std::path::Path,
+    laws: &[LawName],
+    work_dir: &std::path::Path,
+) -> anyhow::Result<()> {
+    let launcher = bench::hil::HilLauncher::this_executable()?;
+    let can_file = std::fs::canonicalize(can_file)
+        .with_context(|| format!("the CAN file {}", can_file.display()))?;
+    println!(
+        "{}: {} controllers, each through the gateway and the emulated CAN bus ({}), in lockstep",
+        scenario.name,
+        laws.len(),
+        can_file.display()
+    );
+    println!(
+        "{:<10} {:>12} {:>11} {:>10} {:>8} {:>10} {:>11} {:>13}",
+        "controller",
+        "max|phi|/deg",
+        "settling/s",
+        "max|u|/m",
+        "misses",
+        "CAN frames",
+        "bring-up/ms",
+        "rtt p50/us"
+    );
+    for law in laws {
+        let spec = bench::hil::HilSpec {
+            scenario: scenario_path.to_owned(),
+            can_config: can_file.clone(),
+            law: *law,
+            periods: scenario.plant.sample_count(),
+            work_dir: work_dir.join(format!("hil-{}", law.key())),
+            inject: vec![],
+            deadline_ms: 1000,
+        };
+        let outcome = bench::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
+            .with_context(|| format!("the {} HIL loop", law.key()))?;
+        let run = distributed::run_from_records(
+            *law,
+            &spec.gateway_record(),
+            &spec.controller_record(1),
+            scenario.evaluation.settle_band_deg,
+        )?;
+        let g = &outcome.gateway;
+        let m = &run.metrics;
+        println!(
+            "{:<10} {:>12.3} {:>11} {:>10.4} {:>8} {:>10} {:>11.1} {:>13.0}",
+            law.key(),
+            m.max_abs_phi_deg,
+            m.settling_time_s.map_or("-".into(), |t| format!("{t:.2}")),
+            m.max_abs_u_m,
+            g.edge.missed_deadlines,
+            g.bus_sent + g.bus_received,
+            g.bring_up_ms[0].max(g.bring_up_ms[1]),
+            g.edge.round_trip.p50_ns as f64 * 1e-3,
+        );
+    }
     Ok(())
 }

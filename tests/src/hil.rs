@@ -1,0 +1,228 @@
+//! The hardware-in-the-loop chain as three processes: plant-sim's emulated
+//! crane on a virtual CAN bus (`serve-can`), the gateway (CANopen master,
+//! Zenoh bridge, safety) and the controller, in lockstep: the gateway's
+//! SYNC steps the physics, so a run is deterministic and fast.
+//!
+//! Readiness is explicit: the virtual bus prints its address (it listens
+//! on a port the OS picks, so parallel runs never race for one), the
+//! gateway's Unix socket exists before the controller starts.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc::channel;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context};
+use controller::service::CraneSummary;
+use controller::LawName;
+use gateway::service::GatewaySummary;
+
+use crate::distributed::{interrupted, Children};
+
+/// How to start the three services.
+#[derive(Debug, Clone)]
+pub struct HilLauncher {
+    /// Program and leading arguments of `rtg-plant-sim serve-can`.
+    pub emulated_crane: (PathBuf, Vec<String>),
+    /// Program and leading arguments of `rtg-gateway run`.
+    pub gateway: (PathBuf, Vec<String>),
+    /// Program and leading arguments of `rtg-controller`.
+    pub controller: (PathBuf, Vec<String>),
+}
+
+impl HilLauncher {
+    /// The services as subcommands of the running executable (`rtg-demo`).
+    pub fn this_executable() -> anyhow::Result<Self> {
+        let me = std::env::current_exe().context("locating the running executable")?;
+        Ok(HilLauncher {
+            emulated_crane: (me.clone(), vec!["plant-sim".into(), "serve-can".into()]),
+            gateway: (me.clone(), vec!["gateway".into(), "run".into()]),
+            controller: (me, vec!["controller".into()]),
+        })
+    }
+
+    /// The workspace's binaries next to a test executable's `deps/`.
+    pub fn workspace_binaries(test_exe: &Path) -> anyhow::Result<Self> {
+        let dir = test_exe
+            .parent()
+            .and_then(Path::parent)
+            .ok_or_else(|| anyhow!("no target directory above {}", test_exe.display()))?;
+        let find = |name: &str| -> anyhow::Result<PathBuf> {
+            let path = dir.join(name);
+            if path.exists() {
+                Ok(path)
+            } else {
+                bail!(
+                    "{} is not built: run `cargo test --workspace`",
+                    path.display()
+                )
+            }
+        };
+        Ok(HilLauncher {
+            emulated_crane: (find("rtg-plant-sim")?, vec!["serve-can".into()]),
+            gateway: (find("rtg-gateway")?, vec!["run".into()]),
+            controller: (find("rtg-controller")?, vec![]),
+        })
+    }
+}
+
+/// One HIL run.
+#[derive(Debug, Clone)]
+pub struct HilSpec {
+    /// The scenario (the physics and the controller's section).
+    pub scenario: PathBuf,
+    /// The crane's CAN file (deploy/can/*.toml): the emulated devices and
+    /// the gateway read the same one.
+    pub can_config: PathBuf,
+    /// The law.
+    pub law: LawName,
+    /// The periods of the scenario (its sample count).
+    pub periods: u64,
+    /// A private directory for the socket, the records and the CAN log.
+    pub work_dir: PathBuf,
+    /// Faults injected on the emulated crane, `SYNC:FAULT`.
+    pub inject: Vec<String>,
+    /// The gateway's lockstep deadline, ms.
+    pub deadline_ms: u64,
+}
+
+impl HilSpec {
+    /// The gateway's run record.
+    pub fn gateway_record(&self) -> PathBuf {
+        self.work_dir.join("gateway.rtgrun")
+    }
+
+    /// The gateway's candump log.
+    pub fn candump(&self) -> PathBuf {
+        self.work_dir.join("bus.log")
+    }
+
+    /// The controller's record of crane `crane`.
+    pub fn controller_record(&self, crane: u32) -> PathBuf {
+        self.work_dir
+            .join("controller")
+            .join(format!("crane-{crane}.rtgrun"))
+    }
+}
+
+/// What a HIL run produced.
+#[derive(Debug, Clone)]
+pub struct HilOutcome {
+    /// The emulated crane's summary (JSON).
+    pub emulated_crane: serde_json::Value,
+    /// The gateway's summary.
+    pub gateway: GatewaySummary,
+    /// The controller's summary.
+    pub controller: Vec<CraneSummary>,
+}
+
+/// Runs the chain to the end of the scenario.
+pub fn run_hil(l: &HilLauncher, spec: &HilSpec, timeout: Duration) -> anyhow::Result<HilOutcome> {
+    std::fs::create_dir_all(&spec.work_dir)?;
+    let mut children = Children::default();
+    let mut crane_cmd = Command::new(&l.emulated_crane.0);
+    crane_cmd
+        .args(&l.emulated_crane.1)
+        .arg("--scenario")
+        .arg(&spec.scenario)
+        .arg("--can-config")
+        .arg(&spec.can_config)
+        .args(["--listen", "127.0.0.1:0"]);
+    for i in &spec.inject {
+        crane_cmd.args(["--inject", i]);
+    }
+    let mut crane = crane_cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {}", l.emulated_crane.0.display()))?;
+    // Readiness: its first line names the bus.
+    let stderr = crane.stderr.take().expect("piped");
+    let (tx, rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let crane_index = children.push("plant-sim serve-can", crane);
+    let url = loop {
+        match rx.recv_timeout(Duration::from_secs(20)) {
+            Ok(line) => {
+                if let Some(url) = line.strip_prefix("emulated crane on ") {
+                    break url.trim().to_owned();
+                }
+            }
+            Err(_) => {
+                children.check_running()?;
+                bail!("the emulated crane did not announce its bus");
+            }
+        }
+    };
+    let socket = spec.work_dir.join("gateway.sock");
+    let endpoint = format!("unixsock-stream/{}", socket.display());
+    let gateway = Command::new(&l.gateway.0)
+        .args(&l.gateway.1)
+        .arg("--config")
+        .arg(&spec.can_config)
+        .args(["--bus", &url, "--lockstep"])
+        .args(["--periods", &spec.periods.to_string()])
+        .args(["--deadline-ms", &spec.deadline_ms.to_string()])
+        .arg("--record")
+        .arg(spec.gateway_record())
+        .arg("--candump")
+        .arg(spec.candump())
+        .args(["--listen", &endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {}", l.gateway.0.display()))?;
+    let gateway_index = children.push("gateway", gateway);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !socket.exists() {
+        children.check_running()?;
+        interrupted()?;
+        if Instant::now() > deadline {
+            bail!("the gateway did not open {}", socket.display());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let crane_id =
+        gateway::config::GatewayConfig::from_toml_str(&std::fs::read_to_string(&spec.can_config)?)?
+            .gateway
+            .crane;
+    let controller = Command::new(&l.controller.0)
+        .args(&l.controller.1)
+        .arg("--config")
+        .arg(&spec.scenario)
+        .args(["--law", spec.law.key()])
+        .args(["--telemetry-every", "1", "--until-plants-leave"])
+        .arg("--record-dir")
+        .arg(spec.work_dir.join("controller"))
+        .args(["--crane", &crane_id.to_string(), "--connect", &endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {}", l.controller.0.display()))?;
+    let controller_index = children.push("controller", controller);
+    let out = children.wait_output(gateway_index, timeout)?;
+    let gateway: GatewaySummary =
+        serde_json::from_str(out.trim()).context("reading the gateway's summary")?;
+    let out = children.wait_output(crane_index, Duration::from_secs(20))?;
+    let emulated_crane =
+        serde_json::from_str(out.trim()).context("reading the emulated crane's summary")?;
+    let out = children.wait_output(controller_index, Duration::from_secs(20))?;
+    let controller = out
+        .lines()
+        .map(serde_json::from_str)
+        .collect::<Result<Vec<CraneSummary>, _>>()
+        .context("reading the controller's summary")?;
+    Ok(HilOutcome {
+        emulated_crane,
+        gateway,
+        controller,
+    })
+}
