@@ -384,6 +384,7 @@ fn run_loop(
         }
         let (sample, events) = cycle.sample(protocol::unix_now_ns());
         report(health, events, faults);
+        let published = sample.is_some();
         if let Some(mut sample) = sample {
             sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
             if args.lockstep {
@@ -399,7 +400,9 @@ fn run_loop(
         } else {
             started + period * (k as u32 + 1)
         };
-        let mut answered = false;
+        // Lockstep: a SYNC without a sample (its TPDOs incomplete) has no
+        // answer to wait for.
+        let mut answered = args.lockstep && !published;
         while !(args.lockstep && answered) {
             // Keep the bus drained and the heartbeat going while waiting.
             if Instant::now() >= next_heartbeat {
@@ -427,8 +430,8 @@ fn run_loop(
                 report(health, events, faults);
             }
         }
-        missed_last = !answered;
-        if !answered {
+        missed_last = published && !answered;
+        if missed_last {
             run.summary.missed_deadlines += 1;
             run.summary.deterministic = false;
         }

@@ -118,3 +118,62 @@ fn hil_paper_digital_matches_the_direct_chain() {
 fn hil_lab_rig_settles_close_to_the_direct_chain() {
     matches_the_direct_chain("rig", "lab-rig", "lab-rig", LawName::Lqr, 0.4);
 }
+
+/// The last RPDO targets the gateway wrote to drive 1, from the CAN log.
+fn last_drive1_target(spec: &HilSpec) -> i32 {
+    let config = gateway::config::GatewayConfig::from_toml_str(
+        &std::fs::read_to_string(&spec.can_config).unwrap(),
+    )
+    .unwrap();
+    let cob = config.can.drive_rpdo_cob(0);
+    let mapping = config.can.rpdo_mapping().unwrap();
+    let log = std::fs::read_to_string(spec.candump()).unwrap();
+    let line = log
+        .lines()
+        .filter(|l| l.ends_with(" T"))
+        .map(|l| protocol::can::candump::LogLine::parse(l).unwrap())
+        .filter(|l| l.frame.id() == cob)
+        .last()
+        .expect("RPDOs in the log");
+    let values = mapping.unpack(line.frame.data()).unwrap();
+    let at = mapping
+        .objects()
+        .iter()
+        .position(|o| *o == protocol::can::crane::TARGET_POSITION)
+        .unwrap();
+    values[at] as i32
+}
+
+/// The encoder goes silent mid-run: the gateway latches a fault naming it,
+/// publishes no state without it, refuses commands and ramps the couple to
+/// zero skew (the last setpoints on the bus are the drives' zero).
+#[test]
+fn hil_encoder_silence_latches_a_fault_and_ramps_to_zero() {
+    let spec = spec(
+        "silence",
+        "ci-short",
+        "full-size",
+        LawName::Lqr,
+        &["100:silence encoder"],
+    );
+    let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+    let g = &outcome.gateway;
+    assert!(
+        g.faults
+            .iter()
+            .any(|f| f.contains("Encoder") && f.contains("EncoderSilent")),
+        "{:?}",
+        g.faults
+    );
+    assert!(
+        g.edge.samples <= 100,
+        "no sample without the encoder: {g:?}"
+    );
+    assert!(g.frames.incomplete_syncs >= spec.periods - 100, "{g:?}");
+    let config = gateway::config::GatewayConfig::from_toml_str(
+        &std::fs::read_to_string(&spec.can_config).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(last_drive1_target(&spec), config.can.drive_counts(0, 0.0));
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
