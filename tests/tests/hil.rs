@@ -130,10 +130,10 @@ fn last_drive1_target(spec: &HilSpec) -> i32 {
     let log = std::fs::read_to_string(spec.candump()).unwrap();
     let line = log
         .lines()
+        .rev()
         .filter(|l| l.ends_with(" T"))
         .map(|l| protocol::can::candump::LogLine::parse(l).unwrap())
-        .filter(|l| l.frame.id() == cob)
-        .last()
+        .find(|l| l.frame.id() == cob)
         .expect("RPDOs in the log");
     let values = mapping.unpack(line.frame.data()).unwrap();
     let at = mapping
