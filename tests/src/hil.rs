@@ -35,11 +35,18 @@ impl HilLauncher {
     /// The services as subcommands of the running executable (`rtg-demo`).
     pub fn this_executable() -> anyhow::Result<Self> {
         let me = std::env::current_exe().context("locating the running executable")?;
-        Ok(HilLauncher {
+        Ok(Self::demo(&me))
+    }
+
+    /// The services as subcommands of an `rtg-demo` executable (a test's
+    /// `CARGO_BIN_EXE_rtg-demo`, which cargo builds before the test).
+    pub fn demo(me: &Path) -> Self {
+        let me = me.to_path_buf();
+        HilLauncher {
             emulated_crane: (me.clone(), vec!["plant-sim".into(), "serve-can".into()]),
             gateway: (me.clone(), vec!["gateway".into(), "run".into()]),
             controller: (me, vec!["controller".into()]),
-        })
+        }
     }
 
     /// The workspace's binaries next to a test executable's `deps/`.

@@ -30,7 +30,9 @@ fn spec(name: &str, scenario: &str, can: &str, law: LawName, inject: &[&str]) ->
 }
 
 fn launcher() -> HilLauncher {
-    HilLauncher::workspace_binaries(&std::env::current_exe().unwrap()).unwrap()
+    // rtg-demo runs all three services as subcommands, and cargo builds it
+    // for this package's tests (a binary of another package it may not).
+    HilLauncher::demo(std::path::Path::new(env!("CARGO_BIN_EXE_rtg-demo")))
 }
 
 /// The HIL chain against the direct (in-process) chain: the same control
