@@ -403,10 +403,19 @@ impl Cycle {
         events
     }
 
-    /// Whether this SYNC's four TPDOs have all arrived.
+    /// Whether this SYNC's TPDOs have all arrived, a lost node's aside
+    /// (nothing is waited for from a node already declared lost).
     pub fn complete(&self) -> bool {
         let c = &self.collected;
-        c.drives.iter().all(Option::is_some) && c.encoder.is_some() && c.hoist.is_some()
+        [
+            c.drives[0].is_some(),
+            c.drives[1].is_some(),
+            c.encoder.is_some(),
+            c.hoist.is_some(),
+        ]
+        .iter()
+        .zip(self.lost)
+        .all(|(present, lost)| *present || lost)
     }
 
     /// The SYNC's sample, after the safety checks at bus time `now_ns`

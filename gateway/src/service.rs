@@ -361,7 +361,15 @@ fn run_loop(
             link.send(f)?;
         }
         // Collect this SYNC's TPDOs until all are in or the period's end.
-        let collect_until = Instant::now() + period.min(Duration::from_millis(50)).max(period / 2);
+        // Real time: until the period's end. Lockstep: long enough that a
+        // loaded machine never turns a late TPDO into a lost sample (the
+        // run must repeat exactly); a lost node is not waited for.
+        let collect_until = Instant::now()
+            + if args.lockstep {
+                Duration::from_millis(200)
+            } else {
+                period
+            };
         loop {
             if Instant::now() >= next_heartbeat {
                 link.send(&protocol::can::canopen::heartbeat(
