@@ -362,11 +362,14 @@ fn run_loop(
         }
         // Collect this SYNC's TPDOs until all are in or the period's end.
         // Real time: until the period's end. Lockstep: long enough that a
-        // loaded machine never turns a late TPDO into a lost sample (the
-        // run must repeat exactly); a lost node is not waited for.
+        // loaded machine does not turn a late TPDO into a lost sample (the
+        // run must repeat exactly), and no longer than half the drives'
+        // RPDO timeout, or waiting for a silent node would fault the
+        // drives; a node already lost is not waited for.
+        let rpdo_timeout = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms));
         let collect_until = Instant::now()
             + if args.lockstep {
-                Duration::from_millis(200)
+                (rpdo_timeout / 2).max(period)
             } else {
                 period
             };
