@@ -96,6 +96,8 @@ pub struct Cycle {
     rpdo: PdoMapping,
     tpdo: PdoMapping,
     scaling: EncoderScaling,
+    /// TPDO1 COB-IDs of drive 1, drive 2, the encoder and the hoist.
+    tpdo_cobs: [u32; NODES],
     gate: CommandGate,
     estimator: RateEstimator,
     period_ns: u64,
@@ -131,6 +133,12 @@ impl Cycle {
             rpdo: config.can.rpdo_mapping().expect("validated mapping"),
             tpdo: config.can.tpdo_mapping().expect("validated mapping"),
             scaling: config.can.encoder_scaling(),
+            tpdo_cobs: [
+                config.can.drive_tpdo_cob(0),
+                config.can.drive_tpdo_cob(1),
+                canopen::tpdo_cob(1, config.can.encoder_node()).expect("TPDO1 exists"),
+                canopen::tpdo_cob(1, config.can.hoist_node()).expect("TPDO1 exists"),
+            ],
             estimator: RateEstimator::new(g.rate_bandwidth_rad_s, period_ns as f64 * 1e-9),
             gate,
             period_ns,
@@ -308,10 +316,9 @@ impl Cycle {
             self.counts.bus_errors += 1;
             return events;
         }
-        let can = self.config.can.clone();
         if !frame.is_extended() && !frame.is_remote() {
             for i in 0..2 {
-                if frame.id() == can.drive_tpdo_cob(i) {
+                if frame.id() == self.tpdo_cobs[i] {
                     match self.tpdo.unpack(frame.data()) {
                         Ok(values) => {
                             let mut sw = None;
@@ -333,8 +340,7 @@ impl Cycle {
                     return events;
                 }
             }
-            let encoder_cob = canopen::tpdo_cob(1, can.encoder_node()).expect("TPDO1");
-            let hoist_cob = canopen::tpdo_cob(1, can.hoist_node()).expect("TPDO1");
+            let [_, _, encoder_cob, hoist_cob] = self.tpdo_cobs;
             if frame.id() == encoder_cob || frame.id() == hoist_cob {
                 match position_from_payload(frame.data()).filter(|_| frame.len() == 4) {
                     Some(p) if frame.id() == encoder_cob => {

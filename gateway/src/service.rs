@@ -17,13 +17,12 @@
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
-use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context};
-use net::edge::{Accounting, EdgeSummary, Health};
+use net::edge::{Accounting, CommandInbox, EdgeSummary, Health};
 use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
@@ -157,19 +156,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     .map(|key| session.liveliness().declare_token(key).wait())
     .collect::<Result<Vec<_>, _>>()
     .map_err(|e| anyhow::anyhow!("declaring the liveliness tokens: {e}"))?;
-    let (tx, rx) = sync_channel::<(Vec<u8>, u64)>(4096);
-    let overflowed = Arc::new(AtomicU64::new(0));
-    let overflow_count = overflowed.clone();
-    let _commands = session
-        .declare_subscriber(keys::command(crane))
-        .callback(move |sample| {
-            let bytes = sample.payload().to_bytes().into_owned();
-            if tx.try_send((bytes, protocol::unix_now_ns())).is_err() {
-                overflow_count.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to commands: {e}"))?;
+    let CommandInbox {
+        subscriber: _commands,
+        rx,
+        overflowed,
+    } = net::edge::command_inbox(&session, crane)?;
     let (op_tx, op_rx) = sync_channel::<Vec<u8>>(64);
     let _operator = session
         .declare_subscriber(keys::operator(crane))

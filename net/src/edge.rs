@@ -6,7 +6,9 @@
 
 use std::fs::File;
 use std::io::BufWriter;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::bail;
@@ -17,8 +19,8 @@ use protocol::{
     NodeRef, NodeState, Percentiles, Role, StateSample,
 };
 use serde::Serialize;
-use zenoh::pubsub::Publisher;
-use zenoh::Wait;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::{Session, Wait};
 
 use crate::{latency_histogram as histogram, percentiles};
 
@@ -340,4 +342,39 @@ pub fn wait_handling(
         }
     }
     Ok(())
+}
+
+/// The commands of `crane` as a plant edge takes them: Zenoh's receive
+/// thread copies each payload, with its receive time, into a bounded
+/// channel and never blocks (a full channel counts an overflow). Keep the
+/// subscriber alive as long as the channel is read.
+pub struct CommandInbox {
+    /// The subscription.
+    pub subscriber: Subscriber<()>,
+    /// Payloads and their receive times (Unix ns), in arrival order.
+    pub rx: Receiver<(Vec<u8>, u64)>,
+    /// Payloads dropped because the channel was full.
+    pub overflowed: Arc<AtomicU64>,
+}
+
+/// Subscribes to `rtg/<crane>/cmd` into a [`CommandInbox`].
+pub fn command_inbox(session: &Session, crane: CraneId) -> anyhow::Result<CommandInbox> {
+    let (tx, rx) = sync_channel::<(Vec<u8>, u64)>(4096);
+    let overflowed = Arc::new(AtomicU64::new(0));
+    let overflow_count = overflowed.clone();
+    let subscriber = session
+        .declare_subscriber(protocol::keys::command(crane))
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes().into_owned();
+            if tx.try_send((bytes, protocol::unix_now_ns())).is_err() {
+                overflow_count.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to commands: {e}"))?;
+    Ok(CommandInbox {
+        subscriber,
+        rx,
+        overflowed,
+    })
 }

@@ -22,9 +22,8 @@
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -34,7 +33,7 @@ use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{keys, CraneId, NodeState, Role, StatusBits};
 
-use net::edge::{wait_handling, Accounting, Health};
+use net::edge::{wait_handling, Accounting, CommandInbox, Health};
 
 use crate::config::PlantScenario;
 use crate::edge::DirectEdge;
@@ -106,19 +105,11 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
         .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
 
     // Zenoh's receive thread -> the plant loop. The callback never blocks.
-    let (tx, rx) = sync_channel::<(Vec<u8>, u64)>(4096);
-    let overflowed = Arc::new(AtomicU64::new(0));
-    let overflow_count = overflowed.clone();
-    let _commands = session
-        .declare_subscriber(keys::command(crane))
-        .callback(move |sample| {
-            let bytes = sample.payload().to_bytes().into_owned();
-            if tx.try_send((bytes, protocol::unix_now_ns())).is_err() {
-                overflow_count.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to commands: {e}"))?;
+    let CommandInbox {
+        subscriber: _commands,
+        rx,
+        overflowed,
+    } = net::edge::command_inbox(&session, crane)?;
 
     health.publish(NodeState::Starting, None);
     // Readiness: the controller's liveliness token (its hello: not a

@@ -13,7 +13,7 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc::channel;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{bail, Context};
 use controller::service::CraneSummary;
 use controller::LawName;
 use gateway::service::GatewaySummary;
@@ -47,30 +47,6 @@ impl HilLauncher {
             gateway: (me.clone(), vec!["gateway".into(), "run".into()]),
             controller: (me, vec!["controller".into()]),
         }
-    }
-
-    /// The workspace's binaries next to a test executable's `deps/`.
-    pub fn workspace_binaries(test_exe: &Path) -> anyhow::Result<Self> {
-        let dir = test_exe
-            .parent()
-            .and_then(Path::parent)
-            .ok_or_else(|| anyhow!("no target directory above {}", test_exe.display()))?;
-        let find = |name: &str| -> anyhow::Result<PathBuf> {
-            let path = dir.join(name);
-            if path.exists() {
-                Ok(path)
-            } else {
-                bail!(
-                    "{} is not built: run `cargo test --workspace`",
-                    path.display()
-                )
-            }
-        };
-        Ok(HilLauncher {
-            emulated_crane: (find("rtg-plant-sim")?, vec!["serve-can".into()]),
-            gateway: (find("rtg-gateway")?, vec!["run".into()]),
-            controller: (find("rtg-controller")?, vec![]),
-        })
     }
 }
 

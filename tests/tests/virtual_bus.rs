@@ -22,6 +22,23 @@ fn wait_for_boot(bus: &VirtualBus, n: u64) {
     }
 }
 
+/// The lab rig's scenario and its crane CAN file.
+fn lab_rig() -> (
+    plant_sim::PlantScenario,
+    plant_sim::devices::crane::CraneBusConfig,
+) {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let scenario = plant_sim::PlantScenario::from_toml_str(
+        &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
+    )
+    .unwrap();
+    let config = plant_sim::devices::crane::CraneBusConfig::from_crane_file(
+        &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
+    )
+    .unwrap();
+    (scenario, config)
+}
+
 fn client(bus: &VirtualBus) -> SocketcandBus {
     SocketcandBus::connect(bus.addr(), "can0", Duration::from_secs(5)).unwrap()
 }
@@ -263,21 +280,13 @@ network.disconnect()
 /// TPDO reports exactly the twist angle of the in-process simulation.
 #[test]
 fn the_emulated_crane_steps_its_physics_per_sync() {
-    use plant_sim::devices::crane::{CraneBusConfig, EmulatedCrane};
+    use plant_sim::devices::crane::EmulatedCrane;
     use plant_sim::simulate::simulate;
-    use plant_sim::{PlantScenario, Simulation};
+    use plant_sim::Simulation;
     use protocol::can::canopen::{nmt, sync, NmtCommand};
     use protocol::can::cia406::EncoderScaling;
 
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    let scenario = PlantScenario::from_toml_str(
-        &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
-    )
-    .unwrap();
-    let config = CraneBusConfig::from_crane_file(
-        &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
-    )
-    .unwrap();
+    let (scenario, config) = lab_rig();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     bus.attach(Box::new(EmulatedCrane::new(
         Simulation::new(&scenario),
@@ -285,16 +294,6 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
     )));
     wait_for_boot(&bus, 4);
     let mut master = client(&bus);
-    // Readiness: the four nodes' boot-up messages have been on the bus (a
-    // real master waits for them too: a node ignores SDO before it boots).
-    let deadline = std::time::Instant::now() + Duration::from_secs(10);
-    while bus.stats().frames < 4 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the nodes never booted"
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    }
     let wait_for = |m: &mut SocketcandBus, cob: u32| -> CanFrame {
         loop {
             let r = m
@@ -363,19 +362,11 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
 /// independent tool (python-can's log reader).
 #[test]
 fn bus_faults_reach_clients_and_the_candump_log_holds_every_frame() {
-    use plant_sim::devices::crane::{CraneBusConfig, EmulatedCrane};
-    use plant_sim::{PlantScenario, Simulation};
+    use plant_sim::devices::crane::EmulatedCrane;
+    use plant_sim::Simulation;
     use protocol::can::canopen::{nmt, sync, NmtCommand};
 
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    let scenario = PlantScenario::from_toml_str(
-        &std::fs::read_to_string(format!("{root}/scenarios/lab-rig.toml")).unwrap(),
-    )
-    .unwrap();
-    let config = CraneBusConfig::from_crane_file(
-        &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
-    )
-    .unwrap();
+    let (scenario, config) = lab_rig();
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("bus.log");
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
