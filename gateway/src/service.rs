@@ -55,6 +55,11 @@ pub struct RunArgs {
     /// Lockstep: how long to wait for a sample's command, ms.
     #[arg(long, default_value_t = 1000)]
     pub deadline_ms: u64,
+    /// Lockstep: stop with an error once no command was accepted for this
+    /// long, s (a controller that died does not leave the run waiting one
+    /// deadline per period to its end).
+    #[arg(long, default_value_t = 10.0)]
+    pub give_up_after_s: f64,
     /// Lockstep: how long to wait for a controller at start-up, s.
     #[arg(long, default_value_t = 30.0)]
     pub ready_timeout_s: f64,
@@ -89,6 +94,11 @@ pub struct GatewaySummary {
     pub faults: Vec<String>,
     /// Operator acknowledges handled.
     pub acknowledges: u64,
+    /// Lockstep: RPDOs sent again while waiting for a slow controller,
+    /// so that the drives' RPDO timeout measures the gateway's liveness,
+    /// not the controller's speed (the drives latch targets only at SYNC,
+    /// so a repeat changes nothing else).
+    pub rpdo_repeats: u64,
 }
 
 /// Opens the bus a URL names.
@@ -233,8 +243,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         report.drive_positions,
         protocol::unix_now_ns(),
     );
-    let mut faults = Vec::new();
-    let mut acknowledges = 0;
+    let mut tally = Tally::default();
     let outcome = run_loop(
         args,
         &mut link,
@@ -245,8 +254,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         &loop_pub,
         &mut health,
         &mut run,
-        &mut faults,
-        &mut acknowledges,
+        &mut tally,
     );
     link.flush()?;
     if outcome.is_err() {
@@ -269,9 +277,18 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         bus_received: link.received,
         candump_lines: link.logged,
         bring_up_ms: report.drive_times.map(|d| d.as_secs_f64() * 1e3),
-        faults,
-        acknowledges,
+        faults: tally.faults,
+        acknowledges: tally.acknowledges,
+        rpdo_repeats: tally.rpdo_repeats,
     })
+}
+
+/// What the loop counts besides the edge's accounting.
+#[derive(Debug, Default)]
+struct Tally {
+    faults: Vec<String>,
+    acknowledges: u64,
+    rpdo_repeats: u64,
 }
 
 /// Publishes safety events on the health key and lists the faults raised.
@@ -303,9 +320,9 @@ fn run_loop(
     loop_pub: &net::zenoh::pubsub::Publisher<'_>,
     health: &mut Health<'_>,
     run: &mut Accounting,
-    faults: &mut Vec<String>,
-    acknowledges: &mut u64,
+    tally: &mut Tally,
 ) -> anyhow::Result<()> {
+    let faults = &mut tally.faults;
     let config = cycle.config().clone();
     let crane = config.gateway.crane;
     let period = Duration::from_nanos(config.period_ns());
@@ -331,7 +348,7 @@ fn run_loop(
             match decode::<OperatorCommand>(&bytes) {
                 Ok(op) if op.crane_id == crane && op.action == OperatorAction::AcknowledgeFault => {
                     tracing::info!(operator = op.operator, "fault acknowledged");
-                    *acknowledges += 1;
+                    tally.acknowledges += 1;
                     let cleared = cycle.acknowledge();
                     report(health, cleared, faults);
                 }
@@ -405,7 +422,18 @@ fn run_loop(
         // Lockstep: a SYNC without a sample (its TPDOs incomplete) has no
         // answer to wait for.
         let mut answered = args.lockstep && !published;
+        let mut repeat_at = Instant::now() + rpdo_timeout / 2;
         while !(args.lockstep && answered) {
+            if args.lockstep && Instant::now() >= repeat_at {
+                for f in frames
+                    .iter()
+                    .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
+                {
+                    link.send(f)?;
+                    tally.rpdo_repeats += 1;
+                }
+                repeat_at = Instant::now() + rpdo_timeout / 2;
+            }
             // Keep the bus drained and the heartbeat going while waiting.
             if Instant::now() >= next_heartbeat {
                 link.send(&protocol::can::canopen::heartbeat(
@@ -422,7 +450,7 @@ fn run_loop(
                 Ok((bytes, received)) => {
                     let answers =
                         run.command(&bytes, received, health, |c| cycle.offer(c, latest))?;
-                    answered |= answers == Some(k);
+                    answered |= answers.answers() == Some(k);
                 }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
@@ -433,7 +461,9 @@ fn run_loop(
             }
         }
         missed_last = published && !answered;
-        if missed_last {
+        if missed_last && args.lockstep {
+            run.missed(k, args.give_up_after_s, health)?;
+        } else if missed_last {
             run.summary.missed_deadlines += 1;
             run.summary.deterministic = false;
         }

@@ -124,6 +124,44 @@ pub struct Accounting {
     published: [(u64, Option<Instant>); 8],
 }
 
+/// What became of one payload on the command key.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Handled {
+    /// Not a command (bad encoding): counted, no answer.
+    Malformed,
+    /// Accepted: it answers state `answers`.
+    Accepted {
+        /// The state sample it answers.
+        answers: u64,
+    },
+    /// A well-formed command the gate refused (stale, another crane, a
+    /// latched fault): counted.
+    Refused {
+        /// The state sample it claims to answer.
+        answers: u64,
+        /// Why.
+        rejection: protocol::acceptance::Rejection,
+    },
+}
+
+impl Handled {
+    /// The sample this payload answers, for a lockstep edge waiting for
+    /// the controller's answer: an accepted command, or one refused only
+    /// because a fault is latched (the controller did answer; waiting the
+    /// deadline out every period of a faulted run would stall it). Any
+    /// other refusal (stale, another crane's id) is not an answer.
+    pub fn answers(&self) -> Option<u64> {
+        match *self {
+            Handled::Accepted { answers } => Some(answers),
+            Handled::Refused {
+                answers,
+                rejection: protocol::acceptance::Rejection::FaultLatched,
+            } => Some(answers),
+            _ => None,
+        }
+    }
+}
+
 impl Accounting {
     /// Nothing counted yet.
     pub fn new(crane_id: CraneId, record: Option<RecordWriter<BufWriter<File>>>) -> Self {
@@ -178,8 +216,7 @@ impl Accounting {
         Ok(())
     }
 
-    /// Handles one payload from the command key through `offer`; returns the
-    /// state seq an accepted command answers.
+    /// Handles one payload from the command key through `offer`.
     pub fn command(
         &mut self,
         bytes: &[u8],
@@ -189,14 +226,14 @@ impl Accounting {
             &ActuatorCommand,
         )
             -> Result<protocol::acceptance::Accepted, protocol::acceptance::Rejection>,
-    ) -> anyhow::Result<Option<u64>> {
+    ) -> anyhow::Result<Handled> {
         let cmd = match decode::<ActuatorCommand>(bytes) {
             Ok(cmd) => cmd,
             Err(e) => {
                 self.summary.commands_malformed += 1;
                 self.window.3 += 1;
                 tracing::debug!(error = %e, "malformed command ignored");
-                return Ok(None);
+                return Ok(Handled::Malformed);
             }
         };
         match offer(&cmd) {
@@ -228,13 +265,18 @@ impl Accounting {
                         }),
                     );
                 }
-                Ok(Some(cmd.answers_state_seq))
+                Ok(Handled::Accepted {
+                    answers: cmd.answers_state_seq,
+                })
             }
             Err(rejection) => {
                 self.summary.commands_rejected += 1;
                 self.window.2 += 1;
                 tracing::debug!(%rejection, "command refused");
-                Ok(None)
+                Ok(Handled::Refused {
+                    answers: cmd.answers_state_seq,
+                    rejection,
+                })
             }
         }
     }

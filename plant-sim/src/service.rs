@@ -218,7 +218,7 @@ fn lockstep_loop(
             match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
                 Ok((bytes, received)) => {
                     let answers = run.command(&bytes, received, health, |c| edge.offer(c))?;
-                    answered = answers == Some(k);
+                    answered = answers.answers() == Some(k);
                 }
                 Err(RecvTimeoutError::Timeout) => break,
                 Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
@@ -271,7 +271,7 @@ fn realtime_loop(
             let answers = run.command(&bytes, received, health, |c| {
                 edge.gate_mut().offer(c, latest)
             })?;
-            answered |= answers == Some(k.wrapping_sub(1));
+            answered |= answers.answers() == Some(k.wrapping_sub(1));
             Ok(())
         })?;
         if k > 0 && !(answered_previous || answered) {
@@ -295,7 +295,7 @@ fn realtime_loop(
             let at = due + step * i;
             if let Err(e) = wait_handling(at, Duration::ZERO, rx, |bytes, received| {
                 let answers = run.command(&bytes, received, health, |c| gate.offer(c, latest))?;
-                answered_now |= answers == Some(k);
+                answered_now |= answers.answers() == Some(k);
                 Ok(())
             }) {
                 failure = Some(e);

@@ -77,80 +77,192 @@ impl Launcher {
     }
 }
 
+/// A child's output, drained by its own threads from the start: a child
+/// that logs more than a pipe holds (64 KiB) would otherwise block in its
+/// logger and hang the run it is part of.
+#[derive(Debug, Default, Clone)]
+struct Captured {
+    stdout: std::sync::Arc<std::sync::Mutex<String>>,
+    stderr: std::sync::Arc<std::sync::Mutex<String>>,
+    threads: std::sync::Arc<std::sync::Mutex<Vec<std::thread::JoinHandle<()>>>>,
+}
+
+impl Captured {
+    fn drain(child: &mut Child) -> Self {
+        let captured = Captured::default();
+        let mut threads = Vec::new();
+        if let Some(out) = child.stdout.take() {
+            threads.push(Self::spawn_reader(out, captured.stdout.clone()));
+        }
+        if let Some(err) = child.stderr.take() {
+            threads.push(Self::spawn_reader(err, captured.stderr.clone()));
+        }
+        *captured.threads.lock().unwrap_or_else(|e| e.into_inner()) = threads;
+        captured
+    }
+
+    fn spawn_reader(
+        pipe: impl std::io::Read + Send + 'static,
+        into: std::sync::Arc<std::sync::Mutex<String>>,
+    ) -> std::thread::JoinHandle<()> {
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(pipe).lines().map_while(Result::ok) {
+                let mut s = into.lock().unwrap_or_else(|e| e.into_inner());
+                s.push_str(&line);
+                s.push('\n');
+            }
+        })
+    }
+
+    /// Waits for the readers (the child has exited: its pipes are closed).
+    fn finish(&self) -> (String, String) {
+        let threads = std::mem::take(&mut *self.threads.lock().unwrap_or_else(|e| e.into_inner()));
+        for t in threads {
+            let _ = t.join();
+        }
+        (self.stdout_now(), self.stderr_now())
+    }
+
+    fn stdout_now(&self) -> String {
+        self.stdout
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    fn stderr_now(&self) -> String {
+        self.stderr
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+}
+
+/// The last `n` lines of a log, for an error message.
+fn tail(text: &str, n: usize) -> String {
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
 /// Child processes that are killed when this guard goes (normal end, error,
-/// or a panic in a test), so nothing outlives its run.
+/// or a panic in a test), so nothing outlives its run. Their stdout and
+/// stderr are read as they come (see [`Captured`]); a failure or an overrun
+/// reports the tail of every child's stderr, since the child that hung a
+/// run is often not the one that was waited for.
 #[derive(Debug, Default)]
 pub struct Children {
-    children: Vec<(String, Child, bool)>,
+    children: Vec<(String, Child, bool, Captured)>,
 }
 
 impl Children {
     /// Adds a started child.
-    pub fn push(&mut self, name: &str, child: Child) -> usize {
-        self.children.push((name.to_owned(), child, false));
+    pub fn push(&mut self, name: &str, mut child: Child) -> usize {
+        let captured = Captured::drain(&mut child);
+        self.children
+            .push((name.to_owned(), child, false, captured));
         self.children.len() - 1
     }
 
     /// Kills one child now (a test's "controller died"); its death is then
     /// expected, not a failure.
     pub fn kill(&mut self, index: usize) {
-        let (_, child, killed) = &mut self.children[index];
+        let (_, child, killed, _) = &mut self.children[index];
         let _ = child.kill();
         let _ = child.wait();
         *killed = true;
     }
 
     /// Replaces a child (after a restart).
-    pub fn replace(&mut self, index: usize, child: Child) {
-        self.children[index].1 = child;
-        self.children[index].2 = false;
+    pub fn replace(&mut self, index: usize, mut child: Child) {
+        let captured = Captured::drain(&mut child);
+        let slot = &mut self.children[index];
+        slot.1 = child;
+        slot.2 = false;
+        slot.3 = captured;
+    }
+
+    /// Waits until a line of a child's stderr starts with `prefix`, and
+    /// returns the rest of that line (a service announcing its address).
+    pub fn wait_for_stderr_line(
+        &mut self,
+        index: usize,
+        prefix: &str,
+        timeout: Duration,
+    ) -> anyhow::Result<String> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let err = self.children[index].3.stderr_now();
+            if let Some(rest) = err.lines().find_map(|l| l.strip_prefix(prefix)) {
+                return Ok(rest.trim().to_owned());
+            }
+            self.check_running()?;
+            interrupted()?;
+            if Instant::now() > deadline {
+                bail!(
+                    "{} printed no line starting {prefix:?} within {timeout:?}:\n{}",
+                    self.children[index].0,
+                    tail(&err, 20)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
     }
 
     /// Waits for a child to exit, up to `timeout`, and returns its stdout;
     /// an error (with its stderr) if it failed or overran.
     pub fn wait_output(&mut self, index: usize, timeout: Duration) -> anyhow::Result<String> {
         let deadline = Instant::now() + timeout;
-        let (name, child, _) = &mut self.children[index];
         loop {
+            let (name, child, _, captured) = &mut self.children[index];
             if let Some(status) = child.try_wait()? {
-                let mut out = String::new();
-                let mut err = String::new();
-                use std::io::Read;
-                if let Some(s) = child.stdout.as_mut() {
-                    s.read_to_string(&mut out)?;
-                }
-                if let Some(s) = child.stderr.as_mut() {
-                    s.read_to_string(&mut err)?;
-                }
+                let (out, err) = captured.finish();
                 if !status.success() {
-                    bail!("{name} failed ({status}):\n{err}");
+                    bail!("{name} failed ({status}):\n{}", tail(&err, 40));
                 }
                 return Ok(out);
             }
             if Instant::now() > deadline {
+                let name = name.clone();
                 let _ = child.kill();
-                bail!("{name} did not finish within {timeout:?}");
+                bail!(
+                    "{name} did not finish within {timeout:?}\n{}",
+                    self.stderr_tails()
+                );
             }
             interrupted()?;
             std::thread::sleep(Duration::from_millis(5));
         }
     }
 
+    /// Every child's state and the tail of its stderr.
+    fn stderr_tails(&mut self) -> String {
+        let mut report = String::new();
+        for (name, child, _, captured) in &mut self.children {
+            let state = match child.try_wait() {
+                Ok(Some(status)) => format!("exited ({status})"),
+                Ok(None) => "running".to_owned(),
+                Err(e) => format!("unknown ({e})"),
+            };
+            report.push_str(&format!(
+                "--- {name}: {state}; stderr ends:\n{}\n",
+                tail(&captured.stderr_now(), 20)
+            ));
+        }
+        report
+    }
+
     /// Whether every child is still running; the first one that failed is
     /// reported with its stderr.
     pub fn check_running(&mut self) -> anyhow::Result<()> {
-        for (name, child, killed) in &mut self.children {
+        for (name, child, killed, captured) in &mut self.children {
             if *killed {
                 continue;
             }
             if let Some(status) = child.try_wait()? {
                 if !status.success() {
-                    let mut err = String::new();
-                    use std::io::Read;
-                    if let Some(s) = child.stderr.as_mut() {
-                        let _ = s.read_to_string(&mut err);
-                    }
-                    bail!("{name} failed ({status}):\n{err}");
+                    let (_, err) = captured.finish();
+                    bail!("{name} failed ({status}):\n{}", tail(&err, 40));
                 }
             }
         }
@@ -160,7 +272,7 @@ impl Children {
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for (_, child, _) in &mut self.children {
+        for (_, child, _, _) in &mut self.children {
             let _ = child.kill();
             let _ = child.wait();
         }

@@ -7,10 +7,8 @@
 //! on a port the OS picks, so parallel runs never race for one), the
 //! gateway's Unix socket exists before the controller starts.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::mpsc::channel;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -115,36 +113,19 @@ pub fn run_hil(l: &HilLauncher, spec: &HilSpec, timeout: Duration) -> anyhow::Re
     for i in &spec.inject {
         crane_cmd.args(["--inject", i]);
     }
-    let mut crane = crane_cmd
+    let crane = crane_cmd
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("starting {}", l.emulated_crane.0.display()))?;
-    // Readiness: its first line names the bus.
-    let stderr = crane.stderr.take().expect("piped");
-    let (tx, rx) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
     let crane_index = children.push("plant-sim serve-can", crane);
-    let url = loop {
-        match rx.recv_timeout(Duration::from_secs(20)) {
-            Ok(line) => {
-                if let Some(url) = line.strip_prefix("emulated crane on ") {
-                    break url.trim().to_owned();
-                }
-            }
-            Err(_) => {
-                children.check_running()?;
-                bail!("the emulated crane did not announce its bus");
-            }
-        }
-    };
+    // Readiness: a line names the bus.
+    let url = children.wait_for_stderr_line(
+        crane_index,
+        "emulated crane on ",
+        Duration::from_secs(20),
+    )?;
     let socket = spec.work_dir.join("gateway.sock");
     let endpoint = format!("unixsock-stream/{}", socket.display());
     let gateway = Command::new(&l.gateway.0)
