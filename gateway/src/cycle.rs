@@ -103,6 +103,8 @@ pub struct Cycle {
     period_ns: u64,
     syncs: u64,
     sync_ns: u64,
+    /// When the SYNC's last awaited TPDO arrived.
+    completed_ns: Option<u64>,
     collected: Collected,
     last_heard_ns: [u64; NODES],
     missed_tpdos: [u32; NODES],
@@ -117,8 +119,8 @@ pub struct Cycle {
 
 impl Cycle {
     /// The loop after a bring-up that left the drives at `positions`
-    /// (counts), at bus time `now_ns`.
-    pub fn new(config: GatewayConfig, positions: [i32; 2], now_ns: u64) -> Self {
+    /// (counts). The nodes' silence is timed from the first SYNC.
+    pub fn new(config: GatewayConfig, positions: [i32; 2]) -> Self {
         let g = &config.gateway;
         let period_ns = config.period_ns();
         let mut gate = CommandGate::new(AcceptanceConfig {
@@ -143,9 +145,10 @@ impl Cycle {
             gate,
             period_ns,
             syncs: 0,
-            sync_ns: now_ns,
+            sync_ns: 0,
+            completed_ns: None,
             collected: Collected::default(),
-            last_heard_ns: [now_ns; NODES],
+            last_heard_ns: [0; NODES],
             missed_tpdos: [0; NODES],
             lost: [false; NODES],
             last_states: [Some(State::OperationEnabled); 2],
@@ -289,10 +292,27 @@ impl Cycle {
             frames.push(self.rpdo_frame(i, controlword, target));
         }
         frames.push(canopen::sync(None));
+        if self.syncs == 0 {
+            self.last_heard_ns = [now_ns; NODES];
+        }
         self.syncs += 1;
         self.sync_ns = now_ns;
+        self.completed_ns = None;
         self.collected = Collected::default();
         (frames, events)
+    }
+
+    /// The bus time at which this SYNC's collection ends, for
+    /// [`Cycle::sample`]: when its last awaited TPDO arrived, or, for an
+    /// incomplete SYNC, `window_ns` after it. Taken from frame times, never
+    /// from a clock read, so a replay of the CAN log ends each collection
+    /// at the same instant as the run that wrote it.
+    pub fn collection_end_ns(&self, window_ns: u64) -> u64 {
+        match self.completed_ns {
+            Some(t) => t,
+            None if self.complete() => self.sync_ns,
+            None => self.sync_ns + window_ns,
+        }
     }
 
     fn last_positions(&self) -> [i32; 2] {
@@ -310,6 +330,14 @@ impl Cycle {
     /// A frame seen on the bus at `t_ns`; returns the safety events it
     /// raised (an EMCY, a restarted node).
     pub fn on_frame(&mut self, frame: &CanFrame, t_ns: u64) -> Vec<SafetyEvent> {
+        let events = self.take_frame(frame, t_ns);
+        if self.completed_ns.is_none() && self.syncs > 0 && self.complete() {
+            self.completed_ns = Some(t_ns);
+        }
+        events
+    }
+
+    fn take_frame(&mut self, frame: &CanFrame, t_ns: u64) -> Vec<SafetyEvent> {
         let mut events = Vec::new();
         self.counts.frames += 1;
         if frame.is_error() {

@@ -15,4 +15,5 @@ pub mod config;
 pub mod cycle;
 pub mod link;
 pub mod master;
+pub mod replay;
 pub mod service;

@@ -12,6 +12,17 @@ use protocol::can::CanFrame;
 
 use crate::bus::{BusError, CanBus, Received};
 
+/// A frame time as the log keeps it (microseconds since the Unix epoch),
+/// in nanoseconds: the cycle is only ever given times in this form, so that
+/// a replay of the log gives it the same times.
+pub fn log_time_ns(time: SystemTime) -> u64 {
+    let micros = time
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_micros() as u64;
+    micros * 1000
+}
+
 /// A bus with its recording.
 pub struct Link {
     bus: Box<dyn CanBus>,
@@ -58,9 +69,15 @@ impl Link {
 
     /// Sends a frame (and records it).
     pub fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        self.send_at(frame, SystemTime::now())
+    }
+
+    /// Sends a frame and records it with time `time` (a cycle's frames
+    /// carry the time the cycle was told).
+    pub fn send_at(&mut self, frame: &CanFrame, time: SystemTime) -> Result<(), BusError> {
         self.bus.send(frame)?;
         self.sent += 1;
-        self.write(frame, SystemTime::now(), "T")
+        self.write(frame, time, "T")
     }
 
     /// Waits up to `timeout` for a frame (and records it).

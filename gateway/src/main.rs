@@ -17,6 +17,9 @@ struct Cli {
 enum Command {
     /// Bring the drives up and run the loop.
     Run(gateway::service::RunArgs),
+    /// Play a run's CAN log back through the cycle (no bus, no controller)
+    /// and check that it reproduces the run's samples bit for bit.
+    Replay(gateway::replay::ReplayArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -27,6 +30,10 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Run(args) => {
             let summary = gateway::service::run(&args)?;
+            println!("{}", serde_json::to_string(&summary)?);
+        }
+        Command::Replay(args) => {
+            let summary = gateway::replay::replay_files(&args)?;
             println!("{}", serde_json::to_string(&summary)?);
         }
     }

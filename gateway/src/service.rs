@@ -19,10 +19,10 @@ use std::io::BufWriter;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{bail, Context};
-use net::edge::{Accounting, CommandInbox, EdgeSummary, Health};
+use net::edge::{Accounting, CommandInbox, EdgeSummary, Handled, Health};
 use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
@@ -32,7 +32,7 @@ use serde::Serialize;
 use crate::bus::{socketcan::SocketCanBus, socketcand::SocketcandBus, CanBus};
 use crate::config::GatewayConfig;
 use crate::cycle::{Cycle, FrameCounts, SafetyEvent};
-use crate::link::Link;
+use crate::link::{log_time_ns, Link};
 use crate::master::Master;
 
 /// `rtg-gateway run` flags.
@@ -118,10 +118,6 @@ pub fn open_bus(url: &str) -> anyhow::Result<Box<dyn CanBus>> {
         ));
     }
     bail!("bus {url:?}: expected socketcan://IFACE or socketcand://HOST:PORT/BUS")
-}
-
-fn unix_ns(t: SystemTime) -> u64 {
-    t.duration_since(UNIX_EPOCH).unwrap_or_default().as_nanos() as u64
 }
 
 fn event_fault(e: &SafetyEvent) -> Fault {
@@ -223,26 +219,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
                 scenario: args.config.display().to_string(),
                 started_unix_ns: protocol::unix_now_ns(),
                 clock: RecordClock::UnixWall,
-                note: format!(
-                    "gateway, {}, crane {crane}, bus {}",
-                    if args.lockstep {
-                        "lockstep"
-                    } else {
-                        "real time"
-                    },
-                    args.bus
-                ),
+                note: crate::replay::record_note(args.lockstep, crane, &args.bus),
             };
             Some(RecordWriter::new(BufWriter::new(file), &header)?)
         }
         None => None,
     };
     let mut run = Accounting::new(crane, record);
-    let mut cycle = Cycle::new(
-        config.clone(),
-        report.drive_positions,
-        protocol::unix_now_ns(),
-    );
+    let mut cycle = Cycle::new(config.clone(), report.drive_positions);
     let mut tally = Tally::default();
     let outcome = run_loop(
         args,
@@ -289,6 +273,21 @@ struct Tally {
     faults: Vec<String>,
     acknowledges: u64,
     rpdo_repeats: u64,
+}
+
+/// How long the loop collects a SYNC's TPDOs. Real time: the period.
+/// Lockstep: long enough that a loaded machine does not turn a late TPDO
+/// into a lost sample (the run must repeat exactly), and no longer than
+/// half the drives' RPDO timeout, or waiting for a silent node would fault
+/// the drives; a node already lost is not waited for.
+pub fn collection_window(lockstep: bool, config: &GatewayConfig) -> Duration {
+    let period = Duration::from_nanos(config.period_ns());
+    if lockstep {
+        let rpdo_timeout = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms));
+        (rpdo_timeout / 2).max(period)
+    } else {
+        period
+    }
 }
 
 /// Publishes safety events on the health key and lists the faults raised.
@@ -348,6 +347,11 @@ fn run_loop(
             match decode::<OperatorCommand>(&bytes) {
                 Ok(op) if op.crane_id == crane && op.action == OperatorAction::AcknowledgeFault => {
                     tracing::info!(operator = op.operator, "fault acknowledged");
+                    // Recorded with the time it took effect, between two
+                    // SYNCs, for the replay.
+                    if let Some(r) = run.record.as_mut() {
+                        r.append(protocol::unix_now_ns(), &bytes)?;
+                    }
                     tally.acknowledges += 1;
                     let cleared = cycle.acknowledge();
                     report(health, cleared, faults);
@@ -358,7 +362,8 @@ fn run_loop(
                 Err(e) => tracing::warn!(error = %e, "malformed operator command"),
             }
         }
-        let (frames, events) = cycle.next_sync(protocol::unix_now_ns());
+        let now = SystemTime::now();
+        let (frames, events) = cycle.next_sync(log_time_ns(now));
         let tripped = events
             .iter()
             .any(|e| e.code == protocol::FaultCode::CommandTimeout);
@@ -366,21 +371,12 @@ fn run_loop(
             run.tripped(crane, k, health);
         }
         for f in &frames {
-            link.send(f)?;
+            link.send_at(f, now)?;
         }
-        // Collect this SYNC's TPDOs until all are in or the period's end.
-        // Real time: until the period's end. Lockstep: long enough that a
-        // loaded machine does not turn a late TPDO into a lost sample (the
-        // run must repeat exactly), and no longer than half the drives'
-        // RPDO timeout, or waiting for a silent node would fault the
-        // drives; a node already lost is not waited for.
+        // Collect this SYNC's TPDOs until all are in or the window ends.
         let rpdo_timeout = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms));
-        let collect_until = Instant::now()
-            + if args.lockstep {
-                (rpdo_timeout / 2).max(period)
-            } else {
-                period
-            };
+        let window = collection_window(args.lockstep, &config);
+        let collect_until = Instant::now() + window;
         loop {
             if Instant::now() >= next_heartbeat {
                 link.send(&protocol::can::canopen::heartbeat(
@@ -397,13 +393,15 @@ fn run_loop(
                 break;
             }
             if let Some(r) = link.recv(left.min(heartbeat))? {
-                let events = cycle.on_frame(&r.frame, unix_ns(r.time));
+                let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
                 report(health, events, faults);
             }
         }
-        let (sample, events) = cycle.sample(protocol::unix_now_ns());
+        let end = cycle.collection_end_ns(window.as_nanos() as u64);
+        let (sample, events) = cycle.sample(end);
         report(health, events, faults);
         let published = sample.is_some();
+        let latched_at_sample = !cycle.latched().is_empty();
         if let Some(mut sample) = sample {
             sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
             if args.lockstep {
@@ -422,6 +420,7 @@ fn run_loop(
         // Lockstep: a SYNC without a sample (its TPDOs incomplete) has no
         // answer to wait for.
         let mut answered = args.lockstep && !published;
+        let mut accepted_answer = false;
         let mut repeat_at = Instant::now() + rpdo_timeout / 2;
         while !(args.lockstep && answered) {
             if args.lockstep && Instant::now() >= repeat_at {
@@ -451,19 +450,25 @@ fn run_loop(
                     let answers =
                         run.command(&bytes, received, health, |c| cycle.offer(c, latest))?;
                     answered |= answers.answers() == Some(k);
+                    accepted_answer |= answers == Handled::Accepted { answers: k };
                 }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
             }
             while let Some(r) = link.recv(Duration::ZERO)? {
-                let events = cycle.on_frame(&r.frame, unix_ns(r.time));
+                let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
                 report(health, events, faults);
             }
         }
-        missed_last = published && !answered;
-        if missed_last && args.lockstep {
+        // The status bit of the next sample: this one's answer was not
+        // accepted in time. Not judged while a fault is latched (commands
+        // are refused then), and decided from what the run record keeps,
+        // so that a replay sets it alike.
+        missed_last = published && !accepted_answer && !latched_at_sample;
+        let missed = published && !answered;
+        if missed && args.lockstep {
             run.missed(k, args.give_up_after_s, health)?;
-        } else if missed_last {
+        } else if missed {
             run.summary.missed_deadlines += 1;
             run.summary.deterministic = false;
         }

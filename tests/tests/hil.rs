@@ -92,7 +92,40 @@ fn matches_the_direct_chain(name: &str, scenario: &str, can: &str, law: LawName,
             assert!(x.abs() <= limit + 1e-6, "trolley at {x} m past {limit} m");
         }
     }
+    assert_replay_exact(&spec, g);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+/// The run's CAN log played back through the cycle, with the run record's
+/// commands: every line consumed and counted, every RPDO as sent, every
+/// published sample reproduced bit for bit.
+fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) {
+    let config = gateway::config::GatewayConfig::from_toml_str(
+        &std::fs::read_to_string(&spec.can_config).unwrap(),
+    )
+    .unwrap();
+    let open = |p: PathBuf| std::io::BufReader::new(std::fs::File::open(p).unwrap());
+    let r = gateway::replay::replay(&config, open(spec.candump()), open(spec.gateway_record()))
+        .unwrap()
+        .summary;
+    assert!(r.exact(), "{r:?}");
+    assert_eq!(r.identical, g.edge.samples, "{r:?}");
+    assert_eq!(r.lines, g.candump_lines, "{r:?}");
+    assert_eq!(
+        r.bring_up_frames
+            + r.received_frames
+            + r.period_frames
+            + r.repeated_rpdos
+            + r.own_heartbeats
+            + r.other_sent,
+        r.lines,
+        "every line of the log is accounted for: {r:?}"
+    );
+    assert_eq!(r.other_sent, 0, "{r:?}");
+    assert_eq!(
+        r.cycle, g.frames,
+        "the replayed cycle saw what the live one did"
+    );
 }
 
 fn spec_limit(spec: &HilSpec) -> f64 {
@@ -177,5 +210,6 @@ fn hil_encoder_silence_latches_a_fault_and_ramps_to_zero() {
     )
     .unwrap();
     assert_eq!(last_drive1_target(&spec), config.can.drive_counts(0, 0.0));
+    assert_replay_exact(&spec, g);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }

@@ -140,10 +140,24 @@ pub fn format_frame(frame: &CanFrame) -> String {
     out
 }
 
+/// Which way a logged frame went, as `candump -x` marks it (` R`, ` T`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    /// Received from the bus.
+    Received,
+    /// Sent by the logging node.
+    Transmitted,
+}
+
 impl LogLine {
     /// Parses one log line (a trailing ` R` / ` T` direction mark of
     /// `candump -x` is accepted and ignored).
     pub fn parse(line: &str) -> Result<Self, CandumpError> {
+        Self::parse_with_direction(line).map(|(l, _)| l)
+    }
+
+    /// Parses one log line and its direction mark, if it has one.
+    pub fn parse_with_direction(line: &str) -> Result<(Self, Option<Direction>), CandumpError> {
         let line = line.trim_end();
         let rest = line
             .strip_prefix('(')
@@ -167,19 +181,27 @@ impl LogLine {
         let (Some(interface), Some(frame)) = (fields.next(), fields.next()) else {
             return Err(CandumpError::Shape(line.to_owned()));
         };
-        match (fields.next(), fields.next()) {
-            (None, None) | (Some("R" | "T"), None) => {}
+        let direction = match (fields.next(), fields.next()) {
+            (None, None) => None,
+            (Some("R"), None) => Some(Direction::Received),
+            (Some("T"), None) => Some(Direction::Transmitted),
             _ => return Err(CandumpError::Shape(line.to_owned())),
-        }
+        };
         if interface.is_empty() {
             return Err(CandumpError::Shape(line.to_owned()));
         }
-        Ok(LogLine {
+        let parsed = LogLine {
             secs,
             nanos,
             interface: interface.to_owned(),
             frame: parse_frame(frame)?,
-        })
+        };
+        Ok((parsed, direction))
+    }
+
+    /// The timestamp in nanoseconds since the Unix epoch.
+    pub fn time_ns(&self) -> u64 {
+        self.secs * 1_000_000_000 + u64::from(self.nanos)
     }
 
     /// Formats the line with microseconds, as `candump -l` writes it.
@@ -233,9 +255,16 @@ mod tests {
         assert_eq!(e.id(), 0x80);
         assert_eq!(format_frame(&e), "20000080#0000000000000000");
         // Nanosecond stamps (candump -N) and the -x direction mark.
-        let l = LogLine::parse("(1436509052.249713123) can0 000#0105 R").unwrap();
+        let (l, d) =
+            LogLine::parse_with_direction("(1436509052.249713123) can0 000#0105 R").unwrap();
         assert_eq!(l.nanos, 249_713_123);
+        assert_eq!(l.time_ns(), 1_436_509_052_249_713_123);
         assert_eq!(l.frame.data(), &[0x01, 0x05]);
+        assert_eq!(d, Some(Direction::Received));
+        let (_, d) = LogLine::parse_with_direction("(1436509052.249713) can0 080# T").unwrap();
+        assert_eq!(d, Some(Direction::Transmitted));
+        let (_, d) = LogLine::parse_with_direction("(1436509052.249713) can0 080#").unwrap();
+        assert_eq!(d, None);
     }
 
     #[test]

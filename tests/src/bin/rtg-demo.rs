@@ -102,6 +102,7 @@ enum PlantCommand {
 #[derive(Subcommand)]
 enum GatewayCommand {
     Run(gateway::service::RunArgs),
+    Replay(gateway::replay::ReplayArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -129,6 +130,13 @@ fn main() -> anyhow::Result<()> {
             command: GatewayCommand::Run(args),
         }) => {
             let summary = gateway::service::run(&args)?;
+            println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+        Some(Service::Gateway {
+            command: GatewayCommand::Replay(args),
+        }) => {
+            let summary = gateway::replay::replay_files(&args)?;
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())
         }
