@@ -452,6 +452,11 @@ impl Cycle {
         .all(|(present, lost)| *present || lost)
     }
 
+    /// Whether any node is still awaited (not declared lost).
+    pub fn awaits_a_node(&self) -> bool {
+        self.lost.iter().any(|l| !l)
+    }
+
     /// The SYNC's sample, after the safety checks at bus time `now_ns`
     /// (the collection's end); `None` when its TPDOs are incomplete.
     pub fn sample(&mut self, now_ns: u64) -> (Option<StateSample>, Vec<SafetyEvent>) {

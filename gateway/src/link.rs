@@ -61,7 +61,8 @@ impl Link {
                 interface: interface.clone(),
                 frame: *frame,
             };
-            writeln!(out, "{} {mark}", line.format())?;
+            // One write per line: a killed gateway leaves whole lines.
+            out.write_all(format!("{} {mark}\n", line.format()).as_bytes())?;
             self.logged += 1;
         }
         Ok(())

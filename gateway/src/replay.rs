@@ -42,7 +42,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::config::GatewayConfig;
-use crate::cycle::{Cycle, FrameCounts};
+use crate::cycle::{Cycle, FrameCounts, SafetyEvent};
 
 const LOCKSTEP: &str = "lockstep";
 
@@ -150,6 +150,9 @@ pub struct ReplaySummary {
     pub acknowledges: u64,
     /// Sent RPDOs that differ from what the cycle computes.
     pub rpdo_mismatches: u64,
+    /// Whether the run record ended in a cut-off entry (a killed gateway):
+    /// the replay used what came before it.
+    pub record_cut_off: bool,
     /// What the cycle counted.
     pub cycle: FrameCounts,
 }
@@ -175,6 +178,10 @@ pub struct Replayed {
     /// The samples, in order, with `publish_unix_ns` set to the bus time
     /// their collection ended.
     pub samples: Vec<StateSample>,
+    /// The safety events, with the period (SYNC index) that raised them.
+    pub events: Vec<(u64, SafetyEvent)>,
+    /// The couple's setpoint each period's RPDOs carried (drive 1, m).
+    pub setpoints_m: Vec<f64>,
 }
 
 /// One logged frame.
@@ -215,13 +222,19 @@ fn read_log(log: impl BufRead) -> Result<Vec<Line>, ReplayError> {
     Ok(lines)
 }
 
-fn read_record(record: impl Read) -> Result<(bool, Vec<Recorded>), ReplayError> {
+/// The record's entries, whether it lockstepped, and whether it ends in a
+/// cut-off entry.
+fn read_record(record: impl Read) -> Result<(bool, Vec<Recorded>, bool), ReplayError> {
     let reader = RecordReader::new(record)?;
     let note = reader.header().note.clone();
     let lockstep = note_is_lockstep(&note).ok_or(ReplayError::NotAGatewayRecord(note))?;
     let mut out = Vec::new();
     for (index, entry) in reader.enumerate() {
-        let entry = entry?;
+        let entry = match entry {
+            Ok(e) => e,
+            Err(RecordError::Truncated { .. }) => return Ok((lockstep, out, true)),
+            Err(e) => return Err(e.into()),
+        };
         let message = entry
             .message()
             .map_err(|source| ReplayError::Entry { index, source })?;
@@ -234,7 +247,7 @@ fn read_record(record: impl Read) -> Result<(bool, Vec<Recorded>), ReplayError> 
             _ => {}
         }
     }
-    Ok((lockstep, out))
+    Ok((lockstep, out, false))
 }
 
 fn is_sync(frame: &CanFrame) -> bool {
@@ -280,7 +293,7 @@ pub fn replay(
     record: impl Read,
 ) -> Result<Replayed, ReplayError> {
     let lines = read_log(log)?;
-    let (lockstep, recorded) = read_record(record)?;
+    let (lockstep, recorded, record_cut_off) = read_record(record)?;
     let rpdo_cobs = [config.can.drive_rpdo_cob(0), config.can.drive_rpdo_cob(1)];
     let own_heartbeat = canopen::HEARTBEAT_BASE + u32::from(config.gateway.node_id);
     let is_rpdo = |f: &CanFrame| !f.is_extended() && rpdo_cobs.contains(&f.id());
@@ -350,18 +363,24 @@ pub fn replay(
     let mut summary = ReplaySummary {
         lines: lines.len() as u64,
         bring_up_frames: first as u64,
+        record_cut_off,
         ..ReplaySummary::default()
     };
+    let mut events = Vec::new();
+    let mut setpoints_m = Vec::with_capacity(periods);
     let window_ns = crate::service::collection_window(lockstep, config).as_nanos() as u64;
     let mut cycle = Cycle::new(config.clone(), positions);
     let mut samples = Vec::new();
     let mut missed_last = false;
     for p in 0..periods {
         for _ in 0..acks[p] {
-            cycle.acknowledge();
+            let cleared = cycle.acknowledge();
+            events.extend(cleared.into_iter().map(|e| (p as u64, e)));
             summary.acknowledges += 1;
         }
-        let (frames, _) = cycle.next_sync(sync_times[p]);
+        let (frames, raised) = cycle.next_sync(sync_times[p]);
+        events.extend(raised.into_iter().map(|e| (p as u64, e)));
+        setpoints_m.push(cycle.gate().applied_m());
         summary.periods += 1;
         let rpdos: Vec<CanFrame> = frames.iter().filter(|f| is_rpdo(f)).copied().collect();
         let end = starts.get(p + 1).copied().unwrap_or(lines.len());
@@ -390,6 +409,7 @@ pub fn replay(
                         missed_last,
                         &commands[p],
                         &mut samples,
+                        &mut events,
                         &mut summary,
                     );
                     sampled = true;
@@ -397,7 +417,8 @@ pub fn replay(
             }
             if !line.sent {
                 summary.received_frames += 1;
-                cycle.on_frame(&line.frame, line.time_ns);
+                let raised = cycle.on_frame(&line.frame, line.time_ns);
+                events.extend(raised.into_iter().map(|e| (p as u64, e)));
             } else if line.frame.id() == own_heartbeat && !line.frame.is_extended() {
                 summary.own_heartbeats += 1;
             } else if is_rpdo(&line.frame) {
@@ -418,13 +439,25 @@ pub fn replay(
                 missed_last,
                 &commands[p],
                 &mut samples,
+                &mut events,
                 &mut summary,
             );
         }
     }
     summary.cycle = cycle.counts();
+    if record_cut_off {
+        // The cut-off entry may have been the last period's sample.
+        let kept = expected.back().map_or(0, |s| s.seq);
+        samples.retain(|s| s.seq <= kept);
+        summary.samples = samples.len() as u64;
+    }
     compare(&samples, expected, &mut summary);
-    Ok(Replayed { summary, samples })
+    Ok(Replayed {
+        summary,
+        samples,
+        events,
+        setpoints_m,
+    })
 }
 
 /// Takes period `k`'s sample as the live loop does, then offers the
@@ -439,10 +472,12 @@ fn take_sample(
     missed_last: bool,
     commands: &[ActuatorCommand],
     samples: &mut Vec<StateSample>,
+    events: &mut Vec<(u64, SafetyEvent)>,
     summary: &mut ReplaySummary,
 ) -> bool {
     let end = cycle.collection_end_ns(window_ns);
-    let (sample, _) = cycle.sample(end);
+    let (sample, raised) = cycle.sample(end);
+    events.extend(raised.into_iter().map(|e| (k, e)));
     let published = sample.is_some();
     let latched_at_sample = !cycle.latched().is_empty();
     if let Some(mut s) = sample {

@@ -267,6 +267,36 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     })
 }
 
+/// The gateway's own heartbeat (the drives' consumer heartbeat watches
+/// it), sent from wherever the loop is waiting.
+struct OwnHeartbeat {
+    frame: protocol::can::CanFrame,
+    every: Duration,
+    next: Instant,
+}
+
+impl OwnHeartbeat {
+    fn new(config: &GatewayConfig) -> Self {
+        let own = protocol::can::canopen::NodeId::new(config.gateway.node_id).expect("validated");
+        OwnHeartbeat {
+            frame: protocol::can::canopen::heartbeat(
+                own,
+                protocol::can::canopen::NmtState::Operational,
+            ),
+            every: Duration::from_millis(u64::from(config.gateway.heartbeat_ms)),
+            next: Instant::now(),
+        }
+    }
+
+    fn send_if_due(&mut self, link: &mut Link) -> anyhow::Result<()> {
+        if Instant::now() >= self.next {
+            link.send(&self.frame)?;
+            self.next = Instant::now() + self.every;
+        }
+        Ok(())
+    }
+}
+
 /// What the loop counts besides the edge's accounting.
 #[derive(Debug, Default)]
 struct Tally {
@@ -326,8 +356,7 @@ fn run_loop(
     let crane = config.gateway.crane;
     let period = Duration::from_nanos(config.period_ns());
     let heartbeat = Duration::from_millis(u64::from(config.gateway.heartbeat_ms));
-    let own = protocol::can::canopen::NodeId::new(config.gateway.node_id).expect("validated");
-    let mut next_heartbeat = Instant::now();
+    let mut own_heartbeat = OwnHeartbeat::new(&config);
     let started = Instant::now();
     let mut k: u64 = 0;
     let mut missed_last = false;
@@ -378,13 +407,7 @@ fn run_loop(
         let window = collection_window(args.lockstep, &config);
         let collect_until = Instant::now() + window;
         loop {
-            if Instant::now() >= next_heartbeat {
-                link.send(&protocol::can::canopen::heartbeat(
-                    own,
-                    protocol::can::canopen::NmtState::Operational,
-                ))?;
-                next_heartbeat = Instant::now() + heartbeat;
-            }
+            own_heartbeat.send_if_due(link)?;
             if cycle.complete() {
                 break;
             }
@@ -434,13 +457,7 @@ fn run_loop(
                 repeat_at = Instant::now() + rpdo_timeout / 2;
             }
             // Keep the bus drained and the heartbeat going while waiting.
-            if Instant::now() >= next_heartbeat {
-                link.send(&protocol::can::canopen::heartbeat(
-                    own,
-                    protocol::can::canopen::NmtState::Operational,
-                ))?;
-                next_heartbeat = Instant::now() + heartbeat;
-            }
+            own_heartbeat.send_if_due(link)?;
             let left = wait_until.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 break;
@@ -460,6 +477,25 @@ fn run_loop(
                 report(health, events, faults);
             }
         }
+        // Lockstep runs as fast as the chain answers; with no node left to
+        // answer, at the crane's period, or its SYNCs would pile up faster
+        // than the bus carries them. (After the sample, as the wait for a
+        // command is: the replay sees the same order.)
+        if args.lockstep && !cycle.awaits_a_node() {
+            let due = started + period * (k as u32 + 1);
+            loop {
+                let left = due.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                // The bus is read all the while: nothing it carries is lost.
+                if let Some(r) = link.recv(left.min(heartbeat))? {
+                    let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
+                    report(health, events, faults);
+                }
+                own_heartbeat.send_if_due(link)?;
+            }
+        }
         // The status bit of the next sample: this one's answer was not
         // accepted in time. Not judged while a fault is latched (commands
         // are refused then), and decided from what the run record keeps,
@@ -471,6 +507,11 @@ fn run_loop(
         } else if missed {
             run.summary.missed_deadlines += 1;
             run.summary.deterministic = false;
+        }
+        // Once a period, so that a killed gateway's record is complete up
+        // to its last period, as its CAN log is up to its last frame.
+        if let Some(r) = run.record.as_mut() {
+            r.flush()?;
         }
         run.maybe_report(k + 1, loop_pub);
         k += 1;

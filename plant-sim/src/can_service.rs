@@ -49,7 +49,7 @@ pub struct ServeCanArgs {
 }
 
 /// What a run did, printed as JSON at the end.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct ServeCanSummary {
     /// SYNCs handled (periods simulated).
     pub syncs: u64,
@@ -63,6 +63,15 @@ pub struct ServeCanSummary {
     pub faults: Vec<String>,
     /// Lines written to the candump log.
     pub candump_lines: u64,
+    /// Each drive's CiA 402 state at the end (a drive whose master died
+    /// must be in Fault by then, by its own consumer heartbeat and RPDO
+    /// timeout).
+    pub drive_states: Vec<String>,
+    /// Each drive's position at the end, counts.
+    pub drive_positions_counts: Vec<i32>,
+    /// Whether the run ended because the master left before the scenario's
+    /// last period (a killed gateway), not at its end.
+    pub master_left: bool,
 }
 
 /// Lets the bus own a device that the service still reads.
@@ -115,23 +124,38 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
     spawn_stdin_faults(crane.clone());
     eprintln!("emulated crane on socketcand://{}/{}", bus.addr(), args.bus);
     let periods = scenario.sample_count();
+    let mut master_seen = false;
     loop {
         std::thread::sleep(Duration::from_millis(5));
+        let clients = bus.stats().raw_clients;
+        master_seen |= clients > 0;
+        // Never ask the bus for anything while holding the crane (see below).
         let c = crane.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(e) = c.error() {
             bail!("the simulation failed: {e}");
         }
         // Samples 0..=periods: one SYNC each; then the master may finish
-        // its last period before the bus goes away (5 s at most).
-        if c.syncs() > periods {
+        // its last period before the bus goes away (5 s at most). A master
+        // that leaves before (killed) ends the run too: the drives have
+        // faulted by themselves by then, which the summary shows.
+        let master_left = master_seen && clients == 0 && c.syncs() <= periods;
+        if c.syncs() > periods || master_left {
             drop(c);
-            let linger = std::time::Instant::now() + Duration::from_secs(5);
-            while bus.stats().raw_clients > 0 && std::time::Instant::now() < linger {
-                std::thread::sleep(Duration::from_millis(5));
+            if !master_left {
+                let linger = std::time::Instant::now() + Duration::from_secs(5);
+                while bus.stats().raw_clients > 0 && std::time::Instant::now() < linger {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            } else {
+                // Time for the drives' own timeouts to act on the bus.
+                std::thread::sleep(Duration::from_millis(500));
             }
-            let c = crane.lock().unwrap_or_else(|e| e.into_inner());
+            // The bus before the crane: the bus's threads take the bus's
+            // lock, then the crane's (a frame delivered to the devices), so
+            // holding the crane's while asking for the bus's deadlocks.
             let stats = bus.stats();
             let candump_lines = bus.finish_recording().context("writing the candump log")?;
+            let c = crane.lock().unwrap_or_else(|e| e.into_inner());
             return Ok(ServeCanSummary {
                 syncs: c.syncs(),
                 frames: stats.frames,
@@ -143,6 +167,13 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
                     .map(|(sync, f)| format!("{sync}:{f}"))
                     .collect(),
                 candump_lines,
+                drive_states: c
+                    .drives()
+                    .iter()
+                    .map(|d| format!("{:?}", d.state()))
+                    .collect(),
+                drive_positions_counts: c.drives().iter().map(|d| d.position()).collect(),
+                master_left,
             });
         }
     }

@@ -176,6 +176,13 @@ impl<W: Write> RecordWriter<W> {
         self.frames.saturating_sub(1)
     }
 
+    /// Pushes what was appended to the underlying writer (a recorder that
+    /// may be killed flushes once per period, so the record is complete up
+    /// to its last period).
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
     /// Flushes and returns the inner writer.
     pub fn finish(mut self) -> io::Result<W> {
         self.out.flush()?;

@@ -15,6 +15,7 @@ use anyhow::{bail, Context};
 use controller::service::CraneSummary;
 use controller::LawName;
 use gateway::service::GatewaySummary;
+use plant_sim::can_service::ServeCanSummary;
 
 use crate::distributed::{interrupted, Children};
 
@@ -66,6 +67,8 @@ pub struct HilSpec {
     pub inject: Vec<String>,
     /// The gateway's lockstep deadline, ms.
     pub deadline_ms: u64,
+    /// Real time (SYNC on the period) instead of lockstep.
+    pub realtime: bool,
 }
 
 impl HilSpec {
@@ -79,6 +82,12 @@ impl HilSpec {
         self.work_dir.join("bus.log")
     }
 
+    /// The virtual bus's own candump log (every frame on the bus, written
+    /// by the emulated crane: it outlives a killed gateway).
+    pub fn bus_log(&self) -> PathBuf {
+        self.work_dir.join("vbus.log")
+    }
+
     /// The controller's record of crane `crane`.
     pub fn controller_record(&self, crane: u32) -> PathBuf {
         self.work_dir
@@ -90,16 +99,65 @@ impl HilSpec {
 /// What a HIL run produced.
 #[derive(Debug, Clone)]
 pub struct HilOutcome {
-    /// The emulated crane's summary (JSON).
-    pub emulated_crane: serde_json::Value,
-    /// The gateway's summary.
-    pub gateway: GatewaySummary,
-    /// The controller's summary.
+    /// The emulated crane's summary.
+    pub emulated_crane: ServeCanSummary,
+    /// The gateway's summary (none if it was killed).
+    pub gateway: Option<GatewaySummary>,
+    /// The controller's summary (empty if it was killed).
     pub controller: Vec<CraneSummary>,
+}
+
+/// A service of the chain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HilService {
+    /// `rtg-gateway run`.
+    Gateway,
+    /// `rtg-controller`.
+    Controller,
+}
+
+/// The chain while it runs, for a test to act on: kill a service, reach
+/// the gateway's Zenoh endpoint.
+pub struct HilRunning<'a> {
+    children: &'a mut Children,
+    gateway: usize,
+    controller: usize,
+    killed: Vec<HilService>,
+    /// The gateway's Zenoh endpoint (the controller connects to it).
+    pub endpoint: String,
+    /// The crane's id.
+    pub crane: protocol::CraneId,
+}
+
+impl HilRunning<'_> {
+    /// Kills a service now (SIGKILL: no clean-up of its own).
+    pub fn kill(&mut self, service: HilService) {
+        let index = match service {
+            HilService::Gateway => self.gateway,
+            HilService::Controller => self.controller,
+        };
+        self.children.kill(index);
+        self.killed.push(service);
+    }
+
+    /// Fails if a service failed.
+    pub fn check_running(&mut self) -> anyhow::Result<()> {
+        self.children.check_running()
+    }
 }
 
 /// Runs the chain to the end of the scenario.
 pub fn run_hil(l: &HilLauncher, spec: &HilSpec, timeout: Duration) -> anyhow::Result<HilOutcome> {
+    run_hil_with(l, spec, timeout, |_| Ok(()))
+}
+
+/// Runs the chain, calling `during` once all three services are up.
+pub fn run_hil_with(
+    l: &HilLauncher,
+    spec: &HilSpec,
+    timeout: Duration,
+    during: impl FnOnce(&mut HilRunning<'_>) -> anyhow::Result<()>,
+) -> anyhow::Result<HilOutcome> {
     std::fs::create_dir_all(&spec.work_dir)?;
     let mut children = Children::default();
     let mut crane_cmd = Command::new(&l.emulated_crane.0);
@@ -109,7 +167,9 @@ pub fn run_hil(l: &HilLauncher, spec: &HilSpec, timeout: Duration) -> anyhow::Re
         .arg(&spec.scenario)
         .arg("--can-config")
         .arg(&spec.can_config)
-        .args(["--listen", "127.0.0.1:0"]);
+        .args(["--listen", "127.0.0.1:0"])
+        .arg("--candump")
+        .arg(spec.bus_log());
     for i in &spec.inject {
         crane_cmd.args(["--inject", i]);
     }
@@ -128,12 +188,17 @@ pub fn run_hil(l: &HilLauncher, spec: &HilSpec, timeout: Duration) -> anyhow::Re
     )?;
     let socket = spec.work_dir.join("gateway.sock");
     let endpoint = format!("unixsock-stream/{}", socket.display());
-    let gateway = Command::new(&l.gateway.0)
+    let mut gateway_cmd = Command::new(&l.gateway.0);
+    gateway_cmd
         .args(&l.gateway.1)
         .arg("--config")
         .arg(&spec.can_config)
-        .args(["--bus", &url, "--lockstep"])
-        .args(["--periods", &spec.periods.to_string()])
+        .args(["--bus", &url])
+        .args(["--periods", &spec.periods.to_string()]);
+    if !spec.realtime {
+        gateway_cmd.arg("--lockstep");
+    }
+    let gateway = gateway_cmd
         .args(["--deadline-ms", &spec.deadline_ms.to_string()])
         .arg("--record")
         .arg(spec.gateway_record())
@@ -172,18 +237,34 @@ pub fn run_hil(l: &HilLauncher, spec: &HilSpec, timeout: Duration) -> anyhow::Re
         .spawn()
         .with_context(|| format!("starting {}", l.controller.0.display()))?;
     let controller_index = children.push("controller", controller);
-    let out = children.wait_output(gateway_index, timeout)?;
-    let gateway: GatewaySummary =
-        serde_json::from_str(out.trim()).context("reading the gateway's summary")?;
-    let out = children.wait_output(crane_index, Duration::from_secs(20))?;
+    let mut running = HilRunning {
+        children: &mut children,
+        gateway: gateway_index,
+        controller: controller_index,
+        killed: Vec::new(),
+        endpoint: endpoint.clone(),
+        crane: crane_id,
+    };
+    during(&mut running)?;
+    let killed = running.killed;
+    let gateway = if killed.contains(&HilService::Gateway) {
+        None
+    } else {
+        let out = children.wait_output(gateway_index, timeout)?;
+        Some(serde_json::from_str(out.trim()).context("reading the gateway's summary")?)
+    };
+    let out = children.wait_output(crane_index, timeout)?;
     let emulated_crane =
         serde_json::from_str(out.trim()).context("reading the emulated crane's summary")?;
-    let out = children.wait_output(controller_index, Duration::from_secs(20))?;
-    let controller = out
-        .lines()
-        .map(serde_json::from_str)
-        .collect::<Result<Vec<CraneSummary>, _>>()
-        .context("reading the controller's summary")?;
+    let controller = if killed.contains(&HilService::Controller) {
+        Vec::new()
+    } else {
+        let out = children.wait_output(controller_index, Duration::from_secs(20))?;
+        out.lines()
+            .map(serde_json::from_str)
+            .collect::<Result<Vec<CraneSummary>, _>>()
+            .context("reading the controller's summary")?
+    };
     Ok(HilOutcome {
         emulated_crane,
         gateway,

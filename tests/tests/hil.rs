@@ -7,9 +7,11 @@ use std::time::Duration;
 
 use bench::distributed::run_from_records;
 use bench::experiment;
-use bench::hil::{run_hil, HilLauncher, HilSpec};
+use bench::hil::{run_hil, run_hil_with, HilLauncher, HilService, HilSpec};
 use bench::scenario::Scenario;
 use controller::LawName;
+use gateway::replay::Replayed;
+use protocol::{FaultCode, Role};
 
 fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
@@ -26,7 +28,15 @@ fn spec(name: &str, scenario: &str, can: &str, law: LawName, inject: &[&str]) ->
         work_dir: std::env::temp_dir().join(format!("rtg-hil-{}-{name}", std::process::id())),
         inject: inject.iter().map(|s| (*s).to_owned()).collect(),
         deadline_ms: 1000,
+        realtime: false,
     }
+}
+
+fn config_of(spec: &HilSpec) -> gateway::config::GatewayConfig {
+    gateway::config::GatewayConfig::from_toml_str(
+        &std::fs::read_to_string(&spec.can_config).unwrap(),
+    )
+    .unwrap()
 }
 
 fn launcher() -> HilLauncher {
@@ -41,7 +51,7 @@ fn launcher() -> HilLauncher {
 fn matches_the_direct_chain(name: &str, scenario: &str, can: &str, law: LawName, tolerance: f64) {
     let spec = spec(name, scenario, can, law, &[]);
     let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
-    let g = &outcome.gateway;
+    let g = outcome.gateway.as_ref().unwrap();
     assert_eq!(g.edge.samples, spec.periods + 1, "{g:?}");
     assert_eq!(g.edge.commands_accepted, spec.periods + 1, "{g:?}");
     assert!(g.edge.deterministic && g.faults.is_empty(), "{g:?}");
@@ -99,15 +109,9 @@ fn matches_the_direct_chain(name: &str, scenario: &str, can: &str, law: LawName,
 /// The run's CAN log played back through the cycle, with the run record's
 /// commands: every line consumed and counted, every RPDO as sent, every
 /// published sample reproduced bit for bit.
-fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) {
-    let config = gateway::config::GatewayConfig::from_toml_str(
-        &std::fs::read_to_string(&spec.can_config).unwrap(),
-    )
-    .unwrap();
-    let open = |p: PathBuf| std::io::BufReader::new(std::fs::File::open(p).unwrap());
-    let r = gateway::replay::replay(&config, open(spec.candump()), open(spec.gateway_record()))
-        .unwrap()
-        .summary;
+fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) -> Replayed {
+    let replayed = replay_of(spec);
+    let r = &replayed.summary;
     assert!(r.exact(), "{r:?}");
     assert_eq!(r.identical, g.edge.samples, "{r:?}");
     assert_eq!(r.lines, g.candump_lines, "{r:?}");
@@ -122,19 +126,31 @@ fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) {
         "every line of the log is accounted for: {r:?}"
     );
     assert_eq!(r.other_sent, 0, "{r:?}");
+    // The replay offers only the commands the run accepted, so it counts
+    // no refusals.
+    let live = gateway::cycle::FrameCounts {
+        refused_while_faulted: 0,
+        ..g.frames
+    };
     assert_eq!(
-        r.cycle, g.frames,
+        r.cycle, live,
         "the replayed cycle saw what the live one did"
     );
+    replayed
+}
+
+fn replay_of(spec: &HilSpec) -> Replayed {
+    let open = |p: PathBuf| std::io::BufReader::new(std::fs::File::open(p).unwrap());
+    gateway::replay::replay(
+        &config_of(spec),
+        open(spec.candump()),
+        open(spec.gateway_record()),
+    )
+    .unwrap()
 }
 
 fn spec_limit(spec: &HilSpec) -> f64 {
-    gateway::config::GatewayConfig::from_toml_str(
-        &std::fs::read_to_string(&spec.can_config).unwrap(),
-    )
-    .unwrap()
-    .can
-    .drive_limit_m
+    config_of(spec).can.drive_limit_m
 }
 
 #[test]
@@ -156,10 +172,7 @@ fn hil_lab_rig_settles_close_to_the_direct_chain() {
 
 /// The last RPDO targets the gateway wrote to drive 1, from the CAN log.
 fn last_drive1_target(spec: &HilSpec) -> i32 {
-    let config = gateway::config::GatewayConfig::from_toml_str(
-        &std::fs::read_to_string(&spec.can_config).unwrap(),
-    )
-    .unwrap();
+    let config = config_of(spec);
     let cob = config.can.drive_rpdo_cob(0);
     let mapping = config.can.rpdo_mapping().unwrap();
     let log = std::fs::read_to_string(spec.candump()).unwrap();
@@ -179,20 +192,76 @@ fn last_drive1_target(spec: &HilSpec) -> i32 {
     values[at] as i32
 }
 
-/// The encoder goes silent mid-run: the gateway latches a fault naming it,
-/// publishes no state without it, refuses commands and ramps the couple to
-/// zero skew (the last setpoints on the bus are the drives' zero).
+/// The first latched fault of `code` about a node of `role`, by period.
+fn first_fault(r: &Replayed, role: Role, code: fn(&FaultCode) -> bool) -> u64 {
+    r.events
+        .iter()
+        .find(|(_, e)| e.active && e.latched && e.node.role == role && code(&e.code))
+        .map(|(p, _)| *p)
+        .unwrap_or_else(|| panic!("no {role:?} fault in {:?}", r.events))
+}
+
+/// From period `from` on, the couple's setpoint ramps to zero no faster
+/// than the rate limit allows and no slower: at rest within |u| / rate
+/// limit (plus the period the ramp starts in), and there it stays.
+fn assert_ramps_to_rest(spec: &HilSpec, r: &Replayed, from: u64) {
+    let c = config_of(spec);
+    let period_s = c.period_ns() as f64 * 1e-9;
+    let step = c.gateway.skew_rate_limit_m_s * period_s;
+    let sp = &r.setpoints_m[from as usize..];
+    for w in sp.windows(2) {
+        assert!(
+            (w[1] - w[0]).abs() <= step + 1e-9,
+            "ramp faster than the rate limit: {w:?}"
+        );
+        assert!(
+            w[1].abs() <= w[0].abs() + 1e-12,
+            "moving away from zero: {w:?}"
+        );
+    }
+    let ramp_periods = (sp[0].abs() / step).ceil() as usize + 1;
+    let at_rest = sp
+        .iter()
+        .position(|u| *u == 0.0)
+        .unwrap_or_else(|| panic!("never at rest after period {from}: ends at {:?}", sp.last()));
+    assert!(
+        at_rest <= ramp_periods,
+        "at rest {at_rest} periods after {from}, the ramp takes {ramp_periods}"
+    );
+    assert!(sp[at_rest..].iter().all(|u| *u == 0.0), "left rest again");
+}
+
+/// The periods in which the loss of a node's TPDOs is detectable.
+fn loss_periods(spec: &HilSpec) -> u64 {
+    let c = config_of(spec);
+    (u64::from(c.gateway.node_loss_ms) * 1_000_000).div_ceil(c.period_ns())
+}
+
+/// A short run with `inject` on the emulated crane; returns the gateway's
+/// summary and the replay of its log (which must be exact).
+fn faulted(name: &str, inject: &[&str]) -> (HilSpec, gateway::service::GatewaySummary, Replayed) {
+    let spec = spec(name, "ci-short", "full-size", LawName::Lqr, inject);
+    let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+    let g = outcome.gateway.clone().unwrap();
+    let replayed = assert_replay_exact(&spec, &g);
+    let limit = spec_limit(&spec);
+    for s in &replayed.samples {
+        for x in [s.skew_position_1_m, s.skew_position_2_m] {
+            assert!(
+                x.abs() <= limit + 1e-6,
+                "{name}: trolley at {x} m past {limit} m"
+            );
+        }
+    }
+    (spec, g, replayed)
+}
+
+/// The encoder goes silent mid-run: the gateway latches a fault naming it
+/// within the loss time, publishes no state without it, refuses commands
+/// and ramps the couple to zero skew.
 #[test]
 fn hil_encoder_silence_latches_a_fault_and_ramps_to_zero() {
-    let spec = spec(
-        "silence",
-        "ci-short",
-        "full-size",
-        LawName::Lqr,
-        &["100:silence encoder"],
-    );
-    let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
-    let g = &outcome.gateway;
+    let (spec, g, r) = faulted("silence", &["100:silence encoder"]);
     assert!(
         g.faults
             .iter()
@@ -205,11 +274,249 @@ fn hil_encoder_silence_latches_a_fault_and_ramps_to_zero() {
         "no sample without the encoder: {g:?}"
     );
     assert!(g.frames.incomplete_syncs >= spec.periods - 100, "{g:?}");
-    let config = gateway::config::GatewayConfig::from_toml_str(
-        &std::fs::read_to_string(&spec.can_config).unwrap(),
-    )
+    let latched = first_fault(&r, Role::Encoder, |c| *c == FaultCode::EncoderSilent);
+    assert!(
+        latched <= 100 + loss_periods(&spec) + 1,
+        "latched at period {latched}"
+    );
+    assert_ramps_to_rest(&spec, &r, latched + 1);
+    assert_eq!(
+        last_drive1_target(&spec),
+        config_of(&spec).can.drive_counts(0, 0.0)
+    );
+}
+
+/// A drive stops talking (heartbeat and TPDOs, as a cut cable): node lost,
+/// named, within the loss time; safe stop.
+#[test]
+fn hil_drive_heartbeat_loss_latches_node_lost() {
+    let (spec, g, r) = faulted("drive-lost", &["100:silence drive1"]);
+    let latched = first_fault(&r, Role::Drive, |c| *c == FaultCode::NodeLost);
+    assert!(
+        latched <= 100 + loss_periods(&spec) + 1,
+        "latched at period {latched}"
+    );
+    let node = config_of(&spec).can.drive_node_ids[0];
+    assert!(
+        r.events
+            .iter()
+            .any(|(_, e)| e.node.canopen_node_id == Some(node)),
+        "the fault names drive node {node}: {:?}",
+        r.events
+    );
+    assert_ramps_to_rest(&spec, &r, latched + 1);
+    assert!(g.edge.samples <= 101, "{g:?}");
+}
+
+/// A drive trips (EMCY 0x5000, CiA 402 Fault): latched at once, commands
+/// refused, the other drive ramped to zero. The faulted drive stays where
+/// it tripped although every RPDO after carries "enable operation": it
+/// needs the fault reset the gateway does not send without an operator
+/// (the emulated drives are strict), and the run ends with it in Fault.
+#[test]
+fn hil_drive_fault_latches_and_the_tripped_drive_stays_still() {
+    let spec = spec(
+        "drive-fault",
+        "ci-short",
+        "full-size",
+        LawName::Lqr,
+        &["100:fault drive2"],
+    );
+    let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+    let g = outcome.gateway.clone().unwrap();
+    let r = assert_replay_exact(&spec, &g);
+    let latched = first_fault(&r, Role::Drive, |c| {
+        matches!(
+            c,
+            FaultCode::Emergency {
+                error_code: 0x5000,
+                ..
+            }
+        )
+    });
+    assert!(latched <= 101, "EMCY latched at period {latched}");
+    first_fault(&r, Role::Drive, |c| *c == FaultCode::DriveFault);
+    assert!(
+        g.edge.commands_rejected > 0,
+        "commands refused while latched: {g:?}"
+    );
+    assert_ramps_to_rest(&spec, &r, latched + 1);
+    let after: Vec<f64> = r
+        .samples
+        .iter()
+        .filter(|s| s.seq > latched + 1)
+        .map(|s| s.skew_position_2_m)
+        .collect();
+    assert!(after.len() > 100, "samples go on with the drive in Fault");
+    assert!(
+        after.iter().all(|x| *x == after[0]),
+        "the tripped drive moved: {:?}",
+        (after.first(), after.last())
+    );
+    assert_eq!(outcome.emulated_crane.drive_states[1], "Fault");
+    assert_eq!(outcome.emulated_crane.drive_states[0], "OperationEnabled");
+}
+
+/// Malformed frames (wrong lengths on the TPDOs, an empty heartbeat, a
+/// remote frame, a 29-bit id) and a bus error: each counted, none taken
+/// for data, no fault latched for a glitch shorter than the loss time.
+#[test]
+fn hil_malformed_frames_and_bus_errors_are_counted_not_used() {
+    let (_, g, r) = faulted("malformed", &["100:malformed", "150:bus-error"]);
+    assert!(g.frames.invalid >= 3, "{:?}", g.frames);
+    assert!(g.frames.unknown >= 1, "{:?}", g.frames);
+    assert!(g.frames.bus_errors >= 1, "{:?}", g.frames);
+    assert!(g.faults.is_empty(), "{:?}", g.faults);
+    assert!(r.events.iter().all(|(_, e)| !e.latched), "{:?}", r.events);
+}
+
+/// A flood of highest-priority frames holds the bus: every one of them
+/// counted, none taken for data. A short one (100 frames, about 25 ms of
+/// bus) is ridden through: TPDOs late, no node lost. A long one (1000
+/// frames, about 250 ms, past the 100 ms loss time) starves the
+/// SYNC-driven traffic: nodes lost, safe stop, never a made-up sample.
+#[test]
+fn hil_a_flood_of_high_priority_frames_is_met_safely() {
+    let (_, g, _) = faulted("flood-short", &["100:flood 100"]);
+    assert!(
+        g.frames.unknown >= 100,
+        "every flood frame counted: {:?}",
+        g.frames
+    );
+    assert!(g.faults.is_empty(), "{:?}", g.faults);
+    let (spec, g, r) = faulted("flood-long", &["100:flood 1000"]);
+    assert!(
+        g.frames.unknown >= 1000,
+        "every flood frame counted: {:?}",
+        g.frames
+    );
+    let latched = first_fault(&r, Role::Drive, |c| *c == FaultCode::NodeLost);
+    assert!(
+        latched <= 100 + loss_periods(&spec) + 1,
+        "latched at {latched}"
+    );
+    assert_ramps_to_rest(&spec, &r, latched + 1);
+}
+
+fn realtime_spec(name: &str) -> HilSpec {
+    HilSpec {
+        realtime: true,
+        ..spec(name, "ci-short", "full-size", LawName::Lqr, &[])
+    }
+}
+
+/// Real time: the controller is killed mid-run. The gateway's watchdog
+/// trips within k periods of the last accepted command and ramps the
+/// couple to zero; the gateway runs on and ends cleanly, its log and
+/// record complete (the replay is exact).
+#[test]
+fn hil_controller_killed_trips_the_watchdog() {
+    let spec = realtime_spec("controller-killed");
+    let outcome = run_hil_with(&launcher(), &spec, Duration::from_secs(300), |running| {
+        std::thread::sleep(Duration::from_secs(3));
+        running.check_running()?;
+        running.kill(HilService::Controller);
+        Ok(())
+    })
     .unwrap();
-    assert_eq!(last_drive1_target(&spec), config.can.drive_counts(0, 0.0));
-    assert_replay_exact(&spec, g);
-    let _ = std::fs::remove_dir_all(&spec.work_dir);
+    let g = outcome.gateway.clone().unwrap();
+    let r = assert_replay_exact(&spec, &g);
+    let k = u64::from(config_of(&spec).gateway.watchdog_periods);
+    // The last accepted command, from the record, and the trip after it.
+    let (_, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    let last = commands
+        .last()
+        .expect("commands before the kill")
+        .answers_state_seq;
+    let trip = r
+        .events
+        .iter()
+        .filter(|(p, e)| *p > last && e.code == FaultCode::CommandTimeout)
+        .map(|(p, _)| *p)
+        .next()
+        .expect("the watchdog trips after the kill");
+    assert!(
+        trip <= last + k + 1,
+        "last command answers {last}, trip at {trip}"
+    );
+    assert_ramps_to_rest(&spec, &r, trip);
+    assert!(
+        g.faults.iter().all(|f| f.contains("CommandTimeout")),
+        "{:?}",
+        g.faults
+    );
+}
+
+/// Real time: the gateway is killed mid-run. The drives fault by
+/// themselves (their consumer heartbeat of the gateway, and their RPDO
+/// timeout) within their configured time; the gateway's CAN log holds
+/// whole lines up to its death and its run record every period but the
+/// last, and both replay exactly.
+#[test]
+fn hil_gateway_killed_the_drives_fault_by_themselves() {
+    let spec = realtime_spec("gateway-killed");
+    let outcome = run_hil_with(&launcher(), &spec, Duration::from_secs(300), |running| {
+        std::thread::sleep(Duration::from_secs(3));
+        running.check_running()?;
+        running.kill(HilService::Gateway);
+        Ok(())
+    })
+    .unwrap();
+    let crane = &outcome.emulated_crane;
+    assert!(crane.master_left, "{crane:?}");
+    assert_eq!(crane.drive_states, ["Fault", "Fault"], "{crane:?}");
+    let config = config_of(&spec);
+    // On the bus's own log: the gateway's last frame, then each drive's
+    // EMCY within its consumer heartbeat time (plus one poll).
+    let lines: Vec<protocol::can::candump::LogLine> = std::fs::read_to_string(spec.bus_log())
+        .unwrap()
+        .lines()
+        .map(|l| protocol::can::candump::LogLine::parse(l).unwrap())
+        .collect();
+    let own = [
+        protocol::can::canopen::SYNC_COB,
+        0x700 + u32::from(config.gateway.node_id),
+        config.can.drive_rpdo_cob(0),
+        config.can.drive_rpdo_cob(1),
+    ];
+    let last = lines
+        .iter()
+        .filter(|l| own.contains(&l.frame.id()))
+        .map(|l| l.time_ns())
+        .max()
+        .unwrap();
+    let allowed = u64::from(
+        config
+            .gateway
+            .drive_consumer_heartbeat_ms
+            .max(config.gateway.drive_rpdo_timeout_ms),
+    ) * 1_000_000
+        + 20_000_000;
+    for node in config.can.drive_node_ids {
+        let emcy = lines
+            .iter()
+            .find(|l| l.frame.id() == 0x80 + u32::from(node) && l.time_ns() > last)
+            .unwrap_or_else(|| panic!("no EMCY from drive {node} after the gateway died"));
+        let after = emcy.time_ns() - last;
+        assert!(
+            after <= allowed,
+            "drive {node} faulted {} ms after the gateway's last frame",
+            after / 1_000_000
+        );
+    }
+    // Whole lines only, and a replay of what the gateway kept.
+    let log = std::fs::read_to_string(spec.candump()).unwrap();
+    assert!(
+        log.ends_with('\n'),
+        "the killed gateway's log ends in a whole line"
+    );
+    let r = replay_of(&spec);
+    assert!(r.summary.samples > 100, "{:?}", r.summary);
+    assert_eq!(
+        r.summary.differing + r.summary.rpdo_mismatches + r.summary.commands_refused,
+        0,
+        "{:?}",
+        r.summary
+    );
+    assert!(r.summary.missing <= 1, "{:?}", r.summary);
 }

@@ -135,7 +135,13 @@ impl Shared {
                     return true;
                 }
                 // A client that cannot take a frame is gone.
-                c.writer.write_all(text.as_bytes()).is_ok()
+                match c.writer.write_all(text.as_bytes()) {
+                    Ok(()) => true,
+                    Err(e) => {
+                        tracing::warn!(client = c.id, error = %e, "virtual bus client dropped");
+                        false
+                    }
+                }
             });
         }
     }

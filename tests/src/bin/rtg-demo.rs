@@ -442,6 +442,7 @@ fn hil(
             work_dir: work_dir.join(format!("hil-{}", law.key())),
             inject: vec![],
             deadline_ms: 1000,
+            realtime: false,
         };
         let outcome = bench::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
             .with_context(|| format!("the {} HIL loop", law.key()))?;
@@ -451,7 +452,10 @@ fn hil(
             &spec.controller_record(1),
             scenario.evaluation.settle_band_deg,
         )?;
-        let g = &outcome.gateway;
+        let g = outcome
+            .gateway
+            .as_ref()
+            .context("the gateway left no summary")?;
         let m = &run.metrics;
         println!(
             "{:<10} {:>12.3} {:>11} {:>10.4} {:>8} {:>10} {:>11.1} {:>13.0}",
