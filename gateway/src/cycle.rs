@@ -85,9 +85,12 @@ struct Collected {
     hoist: Option<u32>,
 }
 
-/// The controlwords of a re-enable after an acknowledge, one per SYNC: a
-/// rising edge of bit 7 (fault reset), shutdown, switch on, enable.
-const REENABLE: [u16; 5] = [0x0000, 0x0080, 0x0006, 0x0007, 0x000F];
+/// The controlwords of a re-enable after an acknowledge or an enable, one
+/// per SYNC: a rising edge of bit 7 (fault reset; ignored by a drive not in
+/// Fault), shutdown, switch on, enable, and enable once more while the
+/// drive's statusword catches up (its TPDO at a SYNC reports the state
+/// before that SYNC's controlword took effect).
+const REENABLE: [u16; 6] = [0x0000, 0x0080, 0x0006, 0x0007, 0x000F, 0x000F];
 
 /// The gateway's loop state.
 #[derive(Debug, Clone)]
@@ -110,9 +113,12 @@ pub struct Cycle {
     missed_tpdos: [u32; NODES],
     lost: [bool; NODES],
     last_states: [Option<State>; 2],
+    last_statuswords: [Option<u16>; 2],
     frozen: (Option<u32>, u32),
     latched: Vec<SafetyEvent>,
     reenable_step: Option<usize>,
+    /// An operator disabled the drives.
+    disabled: bool,
     last_sample: Option<StateSample>,
     counts: FrameCounts,
 }
@@ -152,9 +158,11 @@ impl Cycle {
             missed_tpdos: [0; NODES],
             lost: [false; NODES],
             last_states: [Some(State::OperationEnabled); 2],
+            last_statuswords: [None; 2],
             frozen: (None, 0),
             latched: Vec::new(),
             reenable_step: None,
+            disabled: false,
             last_sample: None,
             counts: FrameCounts::default(),
             config,
@@ -276,6 +284,9 @@ impl Cycle {
                 self.reenable_step = (step + 1 < REENABLE.len()).then_some(step + 1);
                 cw
             }
+            // Disabled: ramp to zero enabled, then "disable operation"
+            // (Switched on: powered, holding no position).
+            None if self.disabled && self.gate.applied_m() == 0.0 => 0x0007,
             None => 0x000F,
         };
         let u = self.gate.applied_m();
@@ -452,6 +463,17 @@ impl Cycle {
         .all(|(present, lost)| *present || lost)
     }
 
+    /// Each bus node as the cycle sees it (for the status query).
+    pub fn node_statuses(&self) -> Vec<protocol::NodeStatus> {
+        (0..NODES)
+            .map(|n| protocol::NodeStatus {
+                node: self.node_ref(n),
+                lost: self.lost[n],
+                statusword: self.last_statuswords.get(n).copied().flatten(),
+            })
+            .collect()
+    }
+
     /// Whether any node is still awaited (not declared lost).
     pub fn awaits_a_node(&self) -> bool {
         self.lost.iter().any(|l| !l)
@@ -486,8 +508,16 @@ impl Cycle {
         for i in 0..2 {
             if let Some((sw, _)) = c.drives[i] {
                 self.last_states[i] = State::from_statusword(sw);
+                self.last_statuswords[i] = Some(sw);
                 let enabling = self.reenable_step.is_some();
-                if self.last_states[i] != Some(State::OperationEnabled) && !enabling {
+                let expected = if self.disabled && self.gate.applied_m() == 0.0 {
+                    // Either, while "disable operation" takes effect.
+                    [State::SwitchedOn, State::OperationEnabled]
+                } else {
+                    [State::OperationEnabled; 2]
+                };
+                let ok = self.last_states[i].is_some_and(|s| expected.contains(&s));
+                if !ok && !enabling {
                     self.latch(i, FaultCode::DriveFault, &mut events);
                 }
             }
@@ -545,7 +575,43 @@ impl Cycle {
             self.counts.refused_while_faulted += 1;
             return Err(Rejection::FaultLatched);
         }
+        if self.disabled {
+            return Err(Rejection::Disabled);
+        }
         self.gate.offer(cmd, latest_seq)
+    }
+
+    /// The operator's disable: the couple ramps to zero at the rate limit,
+    /// then the drives are told "disable operation" and commands are
+    /// refused until [`Cycle::enable`].
+    pub fn disable(&mut self) {
+        self.disabled = true;
+        self.gate.safe_stop();
+    }
+
+    /// The operator's enable after a disable: the drives are brought back
+    /// to Operation enabled over the next SYNCs, from where they stand.
+    /// Refused while a fault is latched (that needs an acknowledge).
+    pub fn enable(&mut self) -> Result<(), Rejection> {
+        if !self.latched.is_empty() {
+            return Err(Rejection::FaultLatched);
+        }
+        if self.disabled {
+            self.disabled = false;
+            self.restart_from_rest();
+        }
+        Ok(())
+    }
+
+    /// Whether an operator disabled the drives.
+    pub fn disabled(&self) -> bool {
+        self.disabled
+    }
+
+    fn restart_from_rest(&mut self) {
+        let at = self.last_sample.map_or(0.0, |s| s.skew_position_1_m);
+        self.gate.hold_at(at);
+        self.reenable_step = Some(0);
     }
 
     /// The operator's acknowledge: clears the latched faults and re-enables
@@ -560,9 +626,8 @@ impl Cycle {
         self.lost = [false; NODES];
         self.missed_tpdos = [0; NODES];
         self.frozen = (None, 0);
-        let at = self.last_sample.map_or(0.0, |s| s.skew_position_1_m);
-        self.gate.hold_at(at);
-        self.reenable_step = Some(0);
+        self.disabled = false;
+        self.restart_from_rest();
         cleared
     }
 }

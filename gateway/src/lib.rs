@@ -12,6 +12,7 @@
 
 pub mod bus;
 pub mod config;
+pub mod ctl;
 pub mod cycle;
 pub mod link;
 pub mod master;

@@ -402,8 +402,15 @@ impl<'a> Master<'a> {
         Ok(actual)
     }
 
-    /// The whole start-up (the module's steps 1-5).
+    /// The whole start-up (the module's steps 1-5); a drive in Fault is
+    /// refused ([`MasterError::DriveInFault`]).
     pub fn bring_up(&mut self) -> Result<BringUpReport, MasterError> {
+        self.bring_up_resetting(false)
+    }
+
+    /// The start-up; with `reset_fault` (after an operator's acknowledge) a
+    /// drive in Fault is reset on its way to Operation enabled.
+    pub fn bring_up_resetting(&mut self, reset_fault: bool) -> Result<BringUpReport, MasterError> {
         let can = self.config.can.clone();
         let nodes = [
             can.drive_node(0),
@@ -427,7 +434,7 @@ impl<'a> Master<'a> {
         let mut drive_positions = [0; 2];
         for i in 0..2 {
             let started = Instant::now();
-            drive_positions[i] = self.enable_drive(i, false)?;
+            drive_positions[i] = self.enable_drive(i, reset_fault)?;
             drive_times[i] += started.elapsed();
             if drive_times[i] > budget {
                 return Err(MasterError::OverBudget {

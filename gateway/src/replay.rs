@@ -12,8 +12,9 @@
 //!   see [`Cycle::collection_end_ns`]);
 //! - the drives' positions at the end of the bring-up: their last 0x6064
 //!   SDO upload before the first SYNC;
-//! - the commands the gate accepted and the operator's acknowledges: the
-//!   gateway's run record, in the order it wrote them.
+//! - the commands the gate accepted and the operator's commands: the
+//!   gateway's run record, in the order it wrote them (operator commands
+//!   with the time they took effect, between two SYNCs).
 //!
 //! Every log line is consumed and counted by kind. The cycle's own output
 //! is checked too: the RPDOs it computes for each period must equal the
@@ -148,6 +149,8 @@ pub struct ReplaySummary {
     pub commands_refused: u64,
     /// Operator acknowledges applied.
     pub acknowledges: u64,
+    /// Operator commands applied (acknowledge, enable, disable).
+    pub operator_commands: u64,
     /// Sent RPDOs that differ from what the cycle computes.
     pub rpdo_mismatches: u64,
     /// Whether the run record ended in a cut-off entry (a killed gateway):
@@ -197,7 +200,7 @@ struct Line {
 enum Recorded {
     Sample(StateSample),
     Command(u64, ActuatorCommand),
-    Acknowledge(u64),
+    Operator(u64, OperatorAction),
 }
 
 fn read_log(log: impl BufRead) -> Result<Vec<Line>, ReplayError> {
@@ -241,9 +244,7 @@ fn read_record(record: impl Read) -> Result<(bool, Vec<Recorded>, bool), ReplayE
         match message {
             Message::State(s) => out.push(Recorded::Sample(s)),
             Message::Command(c) => out.push(Recorded::Command(entry.receive_time_ns, c)),
-            Message::Operator(op) if op.action == OperatorAction::AcknowledgeFault => {
-                out.push(Recorded::Acknowledge(entry.receive_time_ns))
-            }
+            Message::Operator(op) => out.push(Recorded::Operator(entry.receive_time_ns, op.action)),
             _ => {}
         }
     }
@@ -320,7 +321,7 @@ pub fn replay(
     // (commands) or start (acknowledges) handled them.
     let periods = syncs.len();
     let mut commands: Vec<Vec<ActuatorCommand>> = vec![Vec::new(); periods];
-    let mut acks: Vec<u64> = vec![0; periods];
+    let mut operator: Vec<Vec<OperatorAction>> = vec![Vec::new(); periods];
     let mut expected: VecDeque<StateSample> = VecDeque::new();
     // The seq of the next recorded sample after each entry.
     let mut next_sample = vec![None; recorded.len()];
@@ -350,11 +351,11 @@ pub fn replay(
                 let p = by_time.min(high).max(last_sample).min(last_period);
                 commands[p].push(*c);
             }
-            Recorded::Acknowledge(at) => {
+            Recorded::Operator(at, action) => {
                 // Taken between two periods, before the first SYNC after it.
                 let p = sync_times.partition_point(|&t| t <= *at);
                 if p < periods {
-                    acks[p] += 1;
+                    operator[p].push(*action);
                 }
             }
         }
@@ -373,10 +374,19 @@ pub fn replay(
     let mut samples = Vec::new();
     let mut missed_last = false;
     for p in 0..periods {
-        for _ in 0..acks[p] {
-            let cleared = cycle.acknowledge();
-            events.extend(cleared.into_iter().map(|e| (p as u64, e)));
-            summary.acknowledges += 1;
+        for action in &operator[p] {
+            match action {
+                OperatorAction::AcknowledgeFault => {
+                    let cleared = cycle.acknowledge();
+                    events.extend(cleared.into_iter().map(|e| (p as u64, e)));
+                    summary.acknowledges += 1;
+                }
+                OperatorAction::Disable => cycle.disable(),
+                OperatorAction::Enable => {
+                    let _ = cycle.enable();
+                }
+            }
+            summary.operator_commands += 1;
         }
         let (frames, raised) = cycle.next_sync(sync_times[p]);
         events.extend(raised.into_iter().map(|e| (p as u64, e)));

@@ -26,7 +26,10 @@ use net::edge::{Accounting, CommandInbox, EdgeSummary, Handled, Health};
 use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
-use protocol::{decode, keys, Fault, NodeState, OperatorAction, OperatorCommand, Role, StatusBits};
+use protocol::{
+    decode, encode, keys, Fault, GatewayStatus, NodeState, OperatorAction, OperatorCommand, Role,
+    StatusBits,
+};
 use serde::Serialize;
 
 use crate::bus::{socketcan::SocketCanBus, socketcand::SocketcandBus, CanBus};
@@ -176,6 +179,30 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to operator commands: {e}"))?;
 
+    // The status query's answer: a snapshot the loop refreshes each period.
+    let status = std::sync::Arc::new(std::sync::Mutex::new(GatewayStatus {
+        crane_id: crane,
+        time_unix_ns: protocol::unix_now_ns(),
+        state: NodeState::Starting,
+        syncs: 0,
+        disabled: false,
+        applied_skew_m: 0.0,
+        latched: Vec::new(),
+        nodes: Vec::new(),
+        version: env!("CARGO_PKG_VERSION").to_owned(),
+        config_hash: protocol::config_hash(text.as_bytes()),
+    }));
+    let answer = status.clone();
+    let _status = session
+        .declare_queryable(keys::status(crane))
+        .callback(move |query| {
+            let mut s = answer.lock().unwrap_or_else(|e| e.into_inner()).clone();
+            s.time_unix_ns = protocol::unix_now_ns();
+            let _ = query.reply(query.key_expr().clone(), encode(&s)).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the status queryable: {e}"))?;
+
     health.publish(NodeState::Starting, None);
     // Lockstep waits for its controller before the bring-up: from the
     // drives' enable on, the gateway's heartbeat and RPDOs must keep
@@ -187,28 +214,60 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         net::wait_for_subscriber(&state_pub, ready)
             .context("waiting for the controller's subscription")?;
     }
-    let report = {
-        let mut master = Master::new(&mut link, &config);
-        master.bring_up()
-    };
-    let report = match report {
-        Ok(r) => r,
-        Err(e) => {
-            health.publish(
-                NodeState::SafeStop,
-                Some(Fault {
-                    code: protocol::FaultCode::BringUpFailed,
+    // A drive found in Fault (a gateway that died, a drive that tripped
+    // while nobody watched) is not reset without an operator: the gateway
+    // waits for an acknowledge, then brings the drives up resetting it.
+    let mut reset_fault = false;
+    let report = loop {
+        let attempt = Master::new(&mut link, &config).bring_up_resetting(reset_fault);
+        match attempt {
+            Ok(r) => break r,
+            Err(crate::master::MasterError::DriveInFault { node }) => {
+                tracing::warn!(
+                    node,
+                    "a drive is in Fault at start-up: waiting for an operator acknowledge"
+                );
+                let faulted = protocol::NodeRef {
+                    role: Role::Drive,
+                    canopen_node_id: Some(node),
+                };
+                let fault = Fault {
+                    code: protocol::FaultCode::DriveFault,
                     latched: true,
                     active: true,
-                }),
-            );
-            link.flush()?;
-            return Err(e).context("bringing up the drives");
+                };
+                health.publish_about(faulted, NodeState::SafeStop, Some(fault));
+                {
+                    let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+                    s.state = NodeState::SafeStop;
+                    s.latched = vec![(faulted, protocol::FaultCode::DriveFault)];
+                }
+                wait_for_acknowledge(&op_rx, crane, &mut link)?;
+                reset_fault = true;
+                status
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .latched
+                    .clear();
+            }
+            Err(e) => {
+                health.publish(
+                    NodeState::SafeStop,
+                    Some(Fault {
+                        code: protocol::FaultCode::BringUpFailed,
+                        latched: true,
+                        active: true,
+                    }),
+                );
+                link.flush()?;
+                return Err(e).context("bringing up the drives");
+            }
         }
     };
     tracing::info!(crane, times = ?report.drive_times, "drives in Operation enabled");
 
     health.publish(NodeState::Running, None);
+    status.lock().unwrap_or_else(|e| e.into_inner()).state = NodeState::Running;
 
     let record = match &args.record {
         Some(path) => {
@@ -239,6 +298,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         &mut health,
         &mut run,
         &mut tally,
+        &status,
     );
     link.flush()?;
     if outcome.is_err() {
@@ -297,6 +357,33 @@ impl OwnHeartbeat {
     }
 }
 
+/// Blocks until an operator acknowledges (other operator commands are
+/// answered in the log: nothing else can be done before the bring-up),
+/// draining the bus meanwhile.
+fn wait_for_acknowledge(
+    op_rx: &Receiver<Vec<u8>>,
+    crane: protocol::CraneId,
+    link: &mut Link,
+) -> anyhow::Result<()> {
+    loop {
+        while link.recv(Duration::ZERO)?.is_some() {}
+        match op_rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(bytes) => match decode::<OperatorCommand>(&bytes) {
+                Ok(op) if op.crane_id == crane && op.action == OperatorAction::AcknowledgeFault => {
+                    tracing::info!(operator = op.operator, "fault acknowledged before bring-up");
+                    return Ok(());
+                }
+                Ok(op) => {
+                    tracing::warn!(action = ?op.action, "ignored before the bring-up: acknowledge the fault first")
+                }
+                Err(e) => tracing::warn!(error = %e, "malformed operator command ignored"),
+            },
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => bail!("the operator subscription closed"),
+        }
+    }
+}
+
 /// What the loop counts besides the edge's accounting.
 #[derive(Debug, Default)]
 struct Tally {
@@ -350,6 +437,7 @@ fn run_loop(
     health: &mut Health<'_>,
     run: &mut Accounting,
     tally: &mut Tally,
+    status: &std::sync::Mutex<GatewayStatus>,
 ) -> anyhow::Result<()> {
     let faults = &mut tally.faults;
     let config = cycle.config().clone();
@@ -371,24 +459,41 @@ fn run_loop(
                 std::thread::sleep(sync_at - now);
             }
         }
-        // Operator commands are taken between periods.
+        // Operator commands are taken between periods, and recorded with
+        // the time they took effect, for the replay.
         while let Ok(bytes) = op_rx.try_recv() {
-            match decode::<OperatorCommand>(&bytes) {
-                Ok(op) if op.crane_id == crane && op.action == OperatorAction::AcknowledgeFault => {
-                    tracing::info!(operator = op.operator, "fault acknowledged");
-                    // Recorded with the time it took effect, between two
-                    // SYNCs, for the replay.
-                    if let Some(r) = run.record.as_mut() {
-                        r.append(protocol::unix_now_ns(), &bytes)?;
-                    }
+            let op = match decode::<OperatorCommand>(&bytes) {
+                Ok(op) if op.crane_id == crane => op,
+                Ok(op) => {
+                    tracing::warn!(
+                        crane = op.crane_id,
+                        "operator command for another crane ignored"
+                    );
+                    continue;
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "malformed operator command ignored");
+                    continue;
+                }
+            };
+            if let Some(r) = run.record.as_mut() {
+                r.append(protocol::unix_now_ns(), &bytes)?;
+            }
+            tracing::info!(operator = op.operator, action = ?op.action, "operator command");
+            match op.action {
+                OperatorAction::AcknowledgeFault => {
                     tally.acknowledges += 1;
                     let cleared = cycle.acknowledge();
                     report(health, cleared, faults);
                 }
-                Ok(op) => {
-                    tracing::info!(action = ?op.action, crane = op.crane_id, "operator command ignored")
+                OperatorAction::Disable => {
+                    cycle.disable();
+                    health.publish(NodeState::SafeStop, None);
                 }
-                Err(e) => tracing::warn!(error = %e, "malformed operator command"),
+                OperatorAction::Enable => match cycle.enable() {
+                    Ok(()) => health.publish(NodeState::Running, None),
+                    Err(e) => tracing::warn!(error = %e, "enable refused"),
+                },
             }
         }
         let now = SystemTime::now();
@@ -507,6 +612,19 @@ fn run_loop(
         } else if missed {
             run.summary.missed_deadlines += 1;
             run.summary.deterministic = false;
+        }
+        {
+            let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+            s.syncs = cycle.syncs();
+            s.disabled = cycle.disabled();
+            s.applied_skew_m = cycle.gate().applied_m();
+            s.latched = cycle.latched().iter().map(|e| (e.node, e.code)).collect();
+            s.nodes = cycle.node_statuses();
+            s.state = if s.latched.is_empty() && !s.disabled {
+                NodeState::Running
+            } else {
+                NodeState::SafeStop
+            };
         }
         // Once a period, so that a killed gateway's record is complete up
         // to its last period, as its CAN log is up to its last frame.

@@ -147,15 +147,17 @@ pub enum Handled {
 impl Handled {
     /// The sample this payload answers, for a lockstep edge waiting for
     /// the controller's answer: an accepted command, or one refused only
-    /// because a fault is latched (the controller did answer; waiting the
-    /// deadline out every period of a faulted run would stall it). Any
-    /// other refusal (stale, another crane's id) is not an answer.
+    /// because the edge holds (a latched fault, drives disabled: the
+    /// controller did answer; waiting the deadline out every period of such
+    /// a run would stall it). Any other refusal (stale, another crane's id)
+    /// is not an answer.
     pub fn answers(&self) -> Option<u64> {
+        use protocol::acceptance::Rejection;
         match *self {
             Handled::Accepted { answers } => Some(answers),
             Handled::Refused {
                 answers,
-                rejection: protocol::acceptance::Rejection::FaultLatched,
+                rejection: Rejection::FaultLatched | Rejection::Disabled,
             } => Some(answers),
             _ => None,
         }

@@ -46,6 +46,12 @@ pub struct ServeCanArgs {
     /// Record every frame on the bus to this candump -l log.
     #[arg(long)]
     pub candump: Option<PathBuf>,
+    /// End when the master that produced SYNCs disconnects, before the
+    /// scenario's end (a killed gateway; the summary then shows what the
+    /// drives did by themselves). Without it, masters and tools may come
+    /// and go (scan, sdo, jog, then the gateway).
+    #[arg(long)]
+    pub until_master_leaves: bool,
 }
 
 /// What a run did, printed as JSON at the end.
@@ -138,7 +144,11 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
         // its last period before the bus goes away (5 s at most). A master
         // that leaves before (killed) ends the run too: the drives have
         // faulted by themselves by then, which the summary shows.
-        let master_left = master_seen && clients == 0 && c.syncs() <= periods;
+        let master_left = args.until_master_leaves
+            && master_seen
+            && clients == 0
+            && c.syncs() > 0
+            && c.syncs() <= periods;
         if c.syncs() > periods || master_left {
             drop(c);
             if !master_left {

@@ -92,6 +92,10 @@ pub enum Rejection {
     /// acknowledges it.
     #[error("a fault is latched; commands are refused until it is acknowledged")]
     FaultLatched,
+    /// An operator disabled the drives: nothing moves until one enables
+    /// them again.
+    #[error("the drives are disabled by an operator; commands are refused until enabled")]
+    Disabled,
 }
 
 /// What an accepted command did.

@@ -21,6 +21,8 @@ pub const LOOP: &str = "loop";
 pub const HEALTH: &str = "health";
 /// Operator console -> plant edge: [`crate::OperatorCommand`].
 pub const OPERATOR: &str = "operator";
+/// Gateway -> `rtg-ctl`, on query: [`crate::GatewayStatus`].
+pub const STATUS: &str = "status";
 /// Liveliness tokens: `rtg/<crane>/alive/<role>`.
 pub const ALIVE: &str = "alive";
 /// The liveliness role of a crane's plant edge, whichever it is (plant-sim's
@@ -60,6 +62,11 @@ pub fn health(crane: CraneId) -> String {
 /// `rtg/<crane>/operator`.
 pub fn operator(crane: CraneId) -> String {
     key(crane, OPERATOR)
+}
+
+/// `rtg/<crane>/status` (queryable).
+pub fn status(crane: CraneId) -> String {
+    key(crane, STATUS)
 }
 
 /// `rtg/<crane>/alive/<role>`: the liveliness token of one service.

@@ -42,17 +42,21 @@ pub enum MessageKind {
     Health = 5,
     /// [`crate::OperatorCommand`], operator console -> gateway / plant.
     Operator = 6,
+    /// [`crate::GatewayStatus`], gateway -> `rtg-ctl status` (a query's
+    /// answer).
+    Status = 7,
 }
 
 impl MessageKind {
     /// All kinds, in tag order.
-    pub const ALL: [MessageKind; 6] = [
+    pub const ALL: [MessageKind; 7] = [
         MessageKind::State,
         MessageKind::Command,
         MessageKind::ControllerTelemetry,
         MessageKind::LoopTelemetry,
         MessageKind::Health,
         MessageKind::Operator,
+        MessageKind::Status,
     ];
 
     /// The kind for a tag byte, if it is one.
@@ -69,6 +73,7 @@ impl MessageKind {
             MessageKind::LoopTelemetry => "loop",
             MessageKind::Health => "health",
             MessageKind::Operator => "operator",
+            MessageKind::Status => "status",
         }
     }
 }

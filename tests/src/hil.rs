@@ -169,7 +169,8 @@ pub fn run_hil_with(
         .arg(&spec.can_config)
         .args(["--listen", "127.0.0.1:0"])
         .arg("--candump")
-        .arg(spec.bus_log());
+        .arg(spec.bus_log())
+        .arg("--until-master-leaves");
     for i in &spec.inject {
         crane_cmd.args(["--inject", i]);
     }

@@ -520,3 +520,199 @@ fn hil_gateway_killed_the_drives_fault_by_themselves() {
     );
     assert!(r.summary.missing <= 1, "{:?}", r.summary);
 }
+
+/// `rtg-ctl` (as `rtg-demo ctl`) against the running chain.
+fn ctl(args: &[&str]) -> Result<String, String> {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-demo"))
+        .arg("ctl")
+        .args(args)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .map_err(|e| e.to_string())?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+/// A drive trips; nothing re-enables by itself; `rtg-ctl status` names the
+/// fault, `rtg-ctl ack` clears it and the drive is brought back (fault
+/// reset, shutdown, switch on, enable) and the loop resumes; `rtg-ctl
+/// disable` ramps to zero and switches the drives off, `rtg-ctl enable`
+/// brings them back. The replay, operator commands included, is exact.
+#[test]
+fn hil_operator_acknowledge_disable_and_enable_through_rtg_ctl() {
+    let spec = spec(
+        "operator",
+        "paper-digital",
+        "full-size",
+        LawName::Lqr,
+        &["100:fault drive2"],
+    );
+    let mut seen = Vec::new();
+    let outcome = run_hil_with(&launcher(), &spec, Duration::from_secs(300), |running| {
+        let crane = running.crane.to_string();
+        let endpoint = running.endpoint.clone();
+        let zenoh = ["--crane", &crane, "--connect", &endpoint];
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            running.check_running()?;
+            let status = ctl(&[&["status"][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
+            if status.contains("FAULT Drive node 3") {
+                seen.push(status);
+                break;
+            }
+            anyhow::ensure!(
+                std::time::Instant::now() < deadline,
+                "no fault shown: {status}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        for verb in ["ack", "disable", "enable"] {
+            let out = ctl(&[&[verb][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
+            seen.push(out);
+        }
+        Ok(())
+    })
+    .unwrap();
+    let g = outcome.gateway.clone().unwrap();
+    assert_eq!(g.acknowledges, 1, "{g:?}");
+    assert!(
+        seen[1].contains("no fault latched"),
+        "after ack: {}",
+        seen[1]
+    );
+    assert!(seen[2].contains("disabled"), "after disable: {}", seen[2]);
+    assert!(!seen[3].contains("disabled"), "after enable: {}", seen[3]);
+    let r = assert_replay_exact(&spec, &g);
+    assert_eq!(r.summary.operator_commands, 3, "{:?}", r.summary);
+    // The fault was cleared, and the loop ran again after the enable: the
+    // run ends with both drives enabled and commands accepted at the end.
+    let cleared = r
+        .events
+        .iter()
+        .find(|(_, e)| !e.active && e.node.canopen_node_id == Some(3))
+        .map(|(p, _)| *p)
+        .expect("the fault is cleared");
+    let last = r.samples.last().unwrap();
+    assert!(
+        !last.status.contains(protocol::StatusBits::FAULT_LATCHED),
+        "{last:?}"
+    );
+    assert!(last.seq > cleared + 100, "{last:?}");
+    assert_eq!(
+        outcome.emulated_crane.drive_states,
+        ["OperationEnabled", "OperationEnabled"]
+    );
+    let (_, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    assert_eq!(
+        commands.last().unwrap().answers_state_seq,
+        spec.periods,
+        "the last sample's command was accepted"
+    );
+}
+
+/// A gateway dies and the drives fault by themselves; a new gateway finds
+/// a drive in Fault at its bring-up and does not reset it on its own: it
+/// waits, says so in its status, and after `rtg-ctl ack` resets the drives
+/// on their way to Operation enabled and runs.
+#[test]
+fn hil_a_restarted_gateway_waits_for_an_acknowledge_before_resetting_a_faulted_drive() {
+    use bench::distributed::Children;
+    use std::process::{Command, Stdio};
+    let spec = realtime_spec("restart");
+    std::fs::create_dir_all(&spec.work_dir).unwrap();
+    let demo = env!("CARGO_BIN_EXE_rtg-demo");
+    let mut children = Children::default();
+    let crane = Command::new(demo)
+        .args([
+            "plant-sim",
+            "serve-can",
+            "--listen",
+            "127.0.0.1:0",
+            "--scenario",
+        ])
+        .arg(&spec.scenario)
+        .arg("--can-config")
+        .arg(&spec.can_config)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let crane = children.push("serve-can", crane);
+    let url = children
+        .wait_for_stderr_line(crane, "emulated crane on ", Duration::from_secs(20))
+        .unwrap();
+    let gateway = |name: &str, periods: &str| {
+        let endpoint = format!("unixsock-stream/{}", spec.work_dir.join(name).display());
+        let child = Command::new(demo)
+            .args(["gateway", "run", "--bus", &url, "--periods", periods])
+            .arg("--config")
+            .arg(&spec.can_config)
+            .args(["--listen", &endpoint])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        (child, endpoint)
+    };
+    let (first, endpoint) = gateway("first.sock", "100000");
+    let first = children.push("first gateway", first);
+    let crane_id = config_of(&spec).gateway.crane.to_string();
+    let zenoh = |endpoint: &str| -> Vec<String> {
+        ["--crane", &crane_id, "--connect", endpoint]
+            .map(str::to_owned)
+            .to_vec()
+    };
+    let ask = |verb: &str, endpoint: &str| {
+        let mut args = vec![verb.to_owned()];
+        args.extend(zenoh(endpoint));
+        ctl(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    // Running: the drives enabled.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !ask("status", &endpoint).is_ok_and(|s| s.contains("Running")) {
+        children.check_running().unwrap();
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the first gateway never ran"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    children.kill(first);
+    // The drives' consumer heartbeat (100 ms) faults them.
+    std::thread::sleep(Duration::from_millis(500));
+    let (second, endpoint) = gateway("second.sock", "200");
+    let second = children.push("second gateway", second);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let waiting = loop {
+        children.check_running().unwrap();
+        if let Ok(s) = ask("status", &endpoint) {
+            if s.contains("FAULT Drive") {
+                break s;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the second gateway shows no fault"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(waiting.contains("SafeStop"), "{waiting}");
+    // Waiting means waiting: it does not go on by itself.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(ask("status", &endpoint).unwrap().contains("FAULT Drive"));
+    ask("ack", &endpoint).unwrap();
+    let out = children
+        .wait_output(second, Duration::from_secs(60))
+        .unwrap();
+    let summary: gateway::service::GatewaySummary = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(summary.frames.incomplete_syncs, 0, "{summary:?}");
+    assert!(
+        summary.faults.iter().all(|f| f.contains("CommandTimeout")),
+        "{summary:?}"
+    );
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}

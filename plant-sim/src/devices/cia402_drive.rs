@@ -265,6 +265,8 @@ impl Cia402Drive {
     fn read_object(&self, index: u16, sub_index: u8) -> Result<Vec<u8>, u32> {
         let u32_bytes = |v: u32| v.to_le_bytes().to_vec();
         Ok(match (index, sub_index) {
+            // Device type: CiA 402, servo drive (additional information 2).
+            (0x1000, 0) => u32_bytes(0x0002_0192),
             (0x1017, 0) => self.heartbeat_ms.to_le_bytes().to_vec(),
             (0x1016, 0) => vec![1],
             (0x1016, 1) => u32_bytes(

@@ -83,6 +83,16 @@ impl BusDevice for PositionNode {
                 if node == self.node && self.nmt != NmtState::Stopped =>
             {
                 let response = match Request::decode(frame.data()) {
+                    // Device type: CiA 406, single-turn absolute encoder.
+                    Ok(Request::InitiateUpload {
+                        index: 0x1000,
+                        sub_index: 0,
+                    }) => Response::InitiateUpload {
+                        index: 0x1000,
+                        sub_index: 0,
+                        expedited: Some(0x0001_0196u32.to_le_bytes().to_vec()),
+                        size: Some(4),
+                    },
                     Ok(Request::InitiateUpload {
                         index: 0x6004,
                         sub_index: 0,

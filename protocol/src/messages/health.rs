@@ -142,3 +142,45 @@ pub struct OperatorCommand {
 impl WireMessage for OperatorCommand {
     const KIND: MessageKind = MessageKind::Operator;
 }
+
+/// One bus node as the gateway sees it, in a [`GatewayStatus`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeStatus {
+    /// The node.
+    pub node: NodeRef,
+    /// Whether it is declared lost (no heartbeat, no TPDO for the loss time).
+    pub lost: bool,
+    /// A drive's CiA 402 statusword from its last TPDO; `None` for other
+    /// nodes or before the first.
+    pub statusword: Option<u16>,
+}
+
+/// The gateway's answer on `rtg/<crane>/status` (a Zenoh query, for
+/// `rtg-ctl status` and monitors): what it is doing now.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GatewayStatus {
+    /// The crane.
+    pub crane_id: CraneId,
+    /// Wall clock of the answer, ns since the epoch.
+    pub time_unix_ns: u64,
+    /// The gateway's lifecycle state.
+    pub state: NodeState,
+    /// SYNCs produced so far.
+    pub syncs: u64,
+    /// Whether an operator disabled the drives.
+    pub disabled: bool,
+    /// The applied couple setpoint x_s1 = -x_s2, metres.
+    pub applied_skew_m: f64,
+    /// The latched faults (each needs an acknowledge).
+    pub latched: Vec<(NodeRef, FaultCode)>,
+    /// The bus nodes.
+    pub nodes: Vec<NodeStatus>,
+    /// The gateway's version.
+    pub version: String,
+    /// Hash of the gateway's configuration file.
+    pub config_hash: u64,
+}
+
+impl WireMessage for GatewayStatus {
+    const KIND: MessageKind = MessageKind::Status;
+}

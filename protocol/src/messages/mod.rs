@@ -12,7 +12,8 @@ mod telemetry;
 
 pub use command::{ActuatorCommand, CommandMode};
 pub use health::{
-    Fault, FaultCode, HealthEvent, NodeRef, NodeState, OperatorAction, OperatorCommand, Role,
+    Fault, FaultCode, GatewayStatus, HealthEvent, NodeRef, NodeState, NodeStatus, OperatorAction,
+    OperatorCommand, Role,
 };
 pub use state::{StateSample, StatusBits};
 pub use telemetry::{ControllerTelemetry, IrlOutcome, LawKind, LoopTelemetry, Percentiles};
@@ -38,6 +39,8 @@ pub enum Message {
     Health(HealthEvent),
     /// An operator command.
     Operator(OperatorCommand),
+    /// A gateway's status (a query's answer).
+    Status(GatewayStatus),
 }
 
 impl Message {
@@ -50,6 +53,7 @@ impl Message {
             MessageKind::LoopTelemetry => Message::LoopTelemetry(decode(bytes)?),
             MessageKind::Health => Message::Health(decode(bytes)?),
             MessageKind::Operator => Message::Operator(decode(bytes)?),
+            MessageKind::Status => Message::Status(decode(bytes)?),
         })
     }
 
@@ -62,6 +66,7 @@ impl Message {
             Message::LoopTelemetry(m) => encode(m),
             Message::Health(m) => encode(m),
             Message::Operator(m) => encode(m),
+            Message::Status(m) => encode(m),
         }
     }
 
@@ -74,6 +79,7 @@ impl Message {
             Message::LoopTelemetry(m) => m.crane_id,
             Message::Health(m) => m.crane_id,
             Message::Operator(m) => m.crane_id,
+            Message::Status(m) => m.crane_id,
         }
     }
 
@@ -86,6 +92,7 @@ impl Message {
             Message::LoopTelemetry(_) => MessageKind::LoopTelemetry,
             Message::Health(_) => MessageKind::Health,
             Message::Operator(_) => MessageKind::Operator,
+            Message::Status(_) => MessageKind::Status,
         }
     }
 }

@@ -91,6 +91,12 @@ enum Service {
     /// A UDP echo on loopback for the benchmarks' OS floor; prints its port.
     #[command(hide = true)]
     UdpEcho,
+    /// The operator and commissioning tool (as `rtg-ctl`).
+    #[command(hide = true)]
+    Ctl {
+        #[command(subcommand)]
+        verb: gateway::ctl::Verb,
+    },
 }
 
 #[derive(Subcommand)]
@@ -138,6 +144,10 @@ fn main() -> anyhow::Result<()> {
         }) => {
             let summary = gateway::replay::replay_files(&args)?;
             println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+        Some(Service::Ctl { verb }) => {
+            print!("{}", gateway::ctl::run(&verb)?);
             Ok(())
         }
         Some(Service::Controller(args)) => {

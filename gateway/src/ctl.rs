@@ -1,0 +1,507 @@
+//! `rtg-ctl`: the operator's and the commissioning engineer's tool, one
+//! verb per command.
+//!
+//! Operator verbs go through Zenoh to a running gateway (the deployment's
+//! access control gives them to the operator role only): `status` (a query
+//! of `rtg/<crane>/status`, and who is alive), `ack`, `enable`, `disable`
+//! (operator commands on `rtg/<crane>/operator`, each confirmed by the
+//! status that follows).
+//!
+//! Commissioning verbs talk to the bus directly, with the gateway stopped:
+//! `scan` (which nodes answer an SDO), `sdo read` / `sdo write`, and `jog`
+//! (the full bring-up, then the couple moved to a target at reduced speed
+//! within reduced travel, through the same cycle and acceptance gate as the
+//! gateway's loop; then the drives are left switched off and unwatched, for
+//! the gateway's next bring-up to take over).
+
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use net::zenoh::Wait;
+use net::{Flow, ZenohArgs};
+use protocol::can::canopen::{self, NmtCommand, NodeId};
+use protocol::can::sdo::{Request, Response};
+use protocol::can::CanFrame;
+use protocol::{
+    decode, encode, keys, ActuatorCommand, CommandMode, CraneId, GatewayStatus, OperatorAction,
+    OperatorCommand,
+};
+
+use crate::config::GatewayConfig;
+use crate::cycle::Cycle;
+use crate::link::{log_time_ns, Link};
+use crate::master::Master;
+use crate::service::open_bus;
+
+/// `rtg-ctl` verbs.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum Verb {
+    /// A crane's gateway now: nodes, drive states, latched faults, version;
+    /// and which services are alive.
+    Status(ZenohVerb),
+    /// Acknowledge the latched faults: the drives' faults are reset and
+    /// they are enabled again, from where they stand.
+    Ack(ZenohVerb),
+    /// Enable the drives after a disable.
+    Enable(ZenohVerb),
+    /// Ramp the couple to zero and switch the drives off (commands refused
+    /// until enabled).
+    Disable(ZenohVerb),
+    /// Commissioning: which nodes answer on the bus (SDO 0x1000, device
+    /// type). The gateway must not be running.
+    Scan(BusVerb),
+    /// Commissioning: one SDO transfer.
+    #[command(subcommand)]
+    Sdo(SdoVerb),
+    /// Commissioning: bring the drives up and move the couple to a target
+    /// at reduced speed within reduced travel. The gateway must not be
+    /// running.
+    Jog(JogVerb),
+}
+
+/// Flags of the verbs that reach a gateway through Zenoh.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ZenohVerb {
+    /// The crane.
+    #[arg(long)]
+    pub crane: CraneId,
+    /// Who is asking, for the gateway's record.
+    #[arg(long, default_value = "rtg-ctl")]
+    pub operator: String,
+    /// How long to wait for the gateway, s.
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+    /// Print the status as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Zenoh flags.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Flags of the verbs that talk to the bus.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusVerb {
+    /// The bus: `socketcan://can0` or `socketcand://HOST:PORT/can0`.
+    #[arg(long)]
+    pub bus: String,
+    /// How long to collect answers, ms.
+    #[arg(long, default_value_t = 300)]
+    pub timeout_ms: u64,
+}
+
+/// `rtg-ctl sdo` verbs.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum SdoVerb {
+    /// Read an object.
+    Read(SdoTarget),
+    /// Write an object.
+    Write {
+        /// The object.
+        #[command(flatten)]
+        target: SdoTarget,
+        /// The value, as hexadecimal bytes in wire (little-endian) order,
+        /// e.g. `0f00` for the controlword 0x000F.
+        #[arg(long)]
+        data: String,
+    },
+}
+
+/// One object on one node, with the crane's CAN file (its SDO timeout
+/// and the heartbeat the drives expect).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SdoTarget {
+    /// The crane's CAN file (deploy/can/*.toml).
+    #[arg(long)]
+    pub config: std::path::PathBuf,
+    /// The bus.
+    #[arg(long)]
+    pub bus: String,
+    /// The node id (1-127).
+    #[arg(long)]
+    pub node: u8,
+    /// The object index, hexadecimal (e.g. 6041).
+    #[arg(long, value_parser = parse_hex_u16)]
+    pub index: u16,
+    /// The sub-index.
+    #[arg(long, default_value_t = 0)]
+    pub sub: u8,
+}
+
+/// `rtg-ctl jog` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct JogVerb {
+    /// The crane's CAN file.
+    #[arg(long)]
+    pub config: std::path::PathBuf,
+    /// The bus.
+    #[arg(long)]
+    pub bus: String,
+    /// The couple's target x_s1 = -x_s2, metres (clamped to the jog's
+    /// travel).
+    #[arg(long, allow_hyphen_values = true)]
+    pub to: f64,
+    /// Speed, m/s; at most a quarter of the configured rate limit.
+    #[arg(long, default_value_t = 0.01)]
+    pub speed_m_s: f64,
+    /// How long to hold at the target before switching off, s.
+    #[arg(long, default_value_t = 0.5)]
+    pub hold_s: f64,
+}
+
+/// The jog's share of the configured travel and rate limits.
+pub const JOG_TRAVEL_SHARE: f64 = 0.5;
+/// The jog's largest share of the configured rate limit.
+pub const JOG_RATE_SHARE: f64 = 0.25;
+
+fn parse_hex_u16(s: &str) -> Result<u16, String> {
+    let digits = s.trim_start_matches("0x").trim_start_matches("0X");
+    u16::from_str_radix(digits, 16).map_err(|e| format!("{s:?} is not a hexadecimal index: {e}"))
+}
+
+fn parse_hex_bytes(s: &str) -> anyhow::Result<Vec<u8>> {
+    let digits = s.trim_start_matches("0x");
+    if digits.is_empty() || digits.len() % 2 != 0 {
+        bail!("--data {s:?}: expected an even number of hexadecimal digits");
+    }
+    (0..digits.len())
+        .step_by(2)
+        .map(|i| {
+            u8::from_str_radix(&digits[i..i + 2], 16)
+                .with_context(|| format!("--data {s:?}: not hexadecimal"))
+        })
+        .collect()
+}
+
+fn load(path: &std::path::Path) -> anyhow::Result<GatewayConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    GatewayConfig::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+}
+
+/// Runs one verb; returns what it prints.
+pub fn run(verb: &Verb) -> anyhow::Result<String> {
+    match verb {
+        Verb::Status(v) => status(v),
+        Verb::Ack(v) => operator(v, OperatorAction::AcknowledgeFault),
+        Verb::Enable(v) => operator(v, OperatorAction::Enable),
+        Verb::Disable(v) => operator(v, OperatorAction::Disable),
+        Verb::Scan(v) => scan(v),
+        Verb::Sdo(v) => sdo(v),
+        Verb::Jog(v) => jog(v),
+    }
+}
+
+/// Asks a crane's gateway for its status.
+pub fn query_status(
+    session: &net::zenoh::Session,
+    crane: CraneId,
+    timeout: Duration,
+) -> anyhow::Result<GatewayStatus> {
+    let replies = session
+        .get(keys::status(crane))
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("querying {}: {e}", keys::status(crane)))?;
+    let deadline = Instant::now() + timeout;
+    while let Ok(Some(reply)) =
+        replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+    {
+        if let Ok(sample) = reply.result() {
+            return decode::<GatewayStatus>(&sample.payload().to_bytes())
+                .context("the gateway's status does not decode");
+        }
+    }
+    bail!(
+        "no gateway of crane {crane} answered on {} within {timeout:?}",
+        keys::status(crane)
+    )
+}
+
+fn describe(s: &GatewayStatus, alive: &[String]) -> String {
+    let mut out = format!(
+        "crane {}: gateway {} ({:?}{}), {} SYNCs, couple at {:+.4} m, config {:016x}\n",
+        s.crane_id,
+        s.version,
+        s.state,
+        if s.disabled { ", disabled" } else { "" },
+        s.syncs,
+        s.applied_skew_m,
+        s.config_hash
+    );
+    for n in &s.nodes {
+        let id = n.node.canopen_node_id.unwrap_or(0);
+        let state = n
+            .statusword
+            .map(|sw| {
+                protocol::can::cia402::State::from_statusword(sw)
+                    .map_or(format!("statusword {sw:04X}"), |st| format!("{st:?}"))
+            })
+            .unwrap_or_default();
+        out += &format!(
+            "  node {id:>3} {:<8} {:<5} {state}\n",
+            format!("{:?}", n.node.role),
+            if n.lost { "LOST" } else { "ok" }
+        );
+    }
+    if s.latched.is_empty() {
+        out += "  no fault latched\n";
+    }
+    for (node, code) in &s.latched {
+        out += &format!(
+            "  FAULT {:?} node {}: {code:?} (needs `rtg-ctl ack`)\n",
+            node.role,
+            node.canopen_node_id.unwrap_or(0)
+        );
+    }
+    out += &format!("  alive: {}\n", alive.join(", "));
+    out
+}
+
+fn status(v: &ZenohVerb) -> anyhow::Result<String> {
+    let session = net::open(&v.zenoh).context("opening the Zenoh session")?;
+    let timeout = Duration::from_secs_f64(v.timeout_s);
+    let s = query_status(&session, v.crane, timeout)?;
+    let alive_key = format!("{}/{}/{}/*", keys::ROOT, v.crane, keys::ALIVE);
+    let tokens = session
+        .liveliness()
+        .get(&alive_key)
+        .timeout(Duration::from_millis(500))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("querying {alive_key}: {e}"))?;
+    let mut alive = Vec::new();
+    while let Ok(Some(reply)) = tokens.recv_timeout(Duration::from_millis(600)) {
+        if let Ok(sample) = reply.result() {
+            let key = sample.key_expr().as_str();
+            alive.push(key.rsplit('/').next().unwrap_or(key).to_owned());
+        }
+    }
+    alive.sort();
+    alive.dedup();
+    if v.json {
+        return Ok(serde_json::to_string(&serde_json::json!({
+            "status": s,
+            "alive": alive,
+        }))?);
+    }
+    Ok(describe(&s, &alive))
+}
+
+/// Sends an operator command and waits until the gateway's status shows it
+/// took effect.
+fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
+    let session = net::open(&v.zenoh).context("opening the Zenoh session")?;
+    let timeout = Duration::from_secs_f64(v.timeout_s);
+    let before = query_status(&session, v.crane, timeout)?;
+    let publisher = net::publisher(&session, keys::operator(v.crane), Flow::Event)?;
+    net::wait_for_subscriber(&publisher, timeout)
+        .context("no gateway subscribes to operator commands")?;
+    let cmd = OperatorCommand {
+        crane_id: v.crane,
+        seq: 0,
+        time_unix_ns: protocol::unix_now_ns(),
+        operator: v.operator.clone(),
+        action,
+    };
+    publisher
+        .put(encode(&cmd))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("publishing the operator command: {e}"))?;
+    let deadline = Instant::now() + timeout;
+    loop {
+        std::thread::sleep(Duration::from_millis(20));
+        let now = query_status(&session, v.crane, timeout)?;
+        let done = now.syncs > before.syncs
+            && match action {
+                OperatorAction::AcknowledgeFault => now.latched.is_empty(),
+                OperatorAction::Enable => !now.disabled,
+                OperatorAction::Disable => now.disabled,
+            };
+        if done {
+            return Ok(describe(&now, &[]));
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "{action:?} sent, but the gateway's status does not show it after {timeout:?}:\n{}",
+                describe(&now, &[])
+            );
+        }
+    }
+}
+
+fn sdo_frame(node: u8, request: &Request) -> anyhow::Result<CanFrame> {
+    let bytes = request.encode().context("encoding the SDO request")?;
+    Ok(CanFrame::new(
+        canopen::SDO_RX_BASE + u32::from(node),
+        &bytes,
+    )?)
+}
+
+/// Asks every node id for its device type (0x1000) at once and lists who
+/// answers (an abort is an answer too: the node is there).
+fn scan(v: &BusVerb) -> anyhow::Result<String> {
+    let mut link = Link::new(open_bus(&v.bus)?);
+    for node in 1..=127u8 {
+        let request = Request::InitiateUpload {
+            index: 0x1000,
+            sub_index: 0,
+        };
+        link.send(&sdo_frame(node, &request)?)?;
+    }
+    let deadline = Instant::now() + Duration::from_millis(v.timeout_ms);
+    let mut found = std::collections::BTreeMap::new();
+    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+        let Some(r) = link.recv(left)? else { break };
+        let id = r.frame.id();
+        if r.frame.is_extended()
+            || !(canopen::SDO_TX_BASE + 1..canopen::SDO_TX_BASE + 128).contains(&id)
+        {
+            continue;
+        }
+        let node = (id - canopen::SDO_TX_BASE) as u8;
+        let what = match Response::decode(r.frame.data()) {
+            Ok(Response::InitiateUpload {
+                expedited: Some(d), ..
+            }) if d.len() >= 4 => {
+                let t = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+                format!("device type {t:08X} (CiA {}, {:04X})", t & 0xFFFF, t >> 16)
+            }
+            Ok(Response::Abort { code, .. }) => {
+                format!("answers (0x1000: {})", protocol::can::sdo::abort_text(code))
+            }
+            Ok(other) => format!("answers ({other:?})"),
+            Err(e) => format!("answers with a bad SDO frame ({e})"),
+        };
+        found.insert(node, what);
+    }
+    if found.is_empty() {
+        bail!("no node answered on {} within {} ms", v.bus, v.timeout_ms);
+    }
+    Ok(found
+        .iter()
+        .map(|(n, w)| format!("node {n:>3}: {w}\n"))
+        .collect())
+}
+
+fn sdo(v: &SdoVerb) -> anyhow::Result<String> {
+    let (target, data) = match v {
+        SdoVerb::Read(t) => (t, None),
+        SdoVerb::Write { target, data } => (target, Some(parse_hex_bytes(data)?)),
+    };
+    let config = load(&target.config)?;
+    let node = NodeId::new(target.node)
+        .with_context(|| format!("--node {}: a node id is 1-127", target.node))?;
+    let mut link = Link::new(open_bus(&target.bus)?);
+    let mut master = Master::new(&mut link, &config);
+    let (i, s) = (target.index, target.sub);
+    match data {
+        None => {
+            let value = master.sdo_read(node, i, s)?;
+            let hex: String = value.iter().map(|b| format!("{b:02x}")).collect();
+            let number = (value.len() <= 8).then(|| {
+                let mut b = [0u8; 8];
+                b[..value.len()].copy_from_slice(&value);
+                u64::from_le_bytes(b)
+            });
+            Ok(format!(
+                "node {} {i:04X}:{s:02X} = {hex}{}\n",
+                node.get(),
+                number.map_or(String::new(), |n| format!(" ({n}, 0x{n:X})"))
+            ))
+        }
+        Some(bytes) => {
+            master.sdo_write(node, i, s, &bytes)?;
+            Ok(format!("node {} {i:04X}:{s:02X} written\n", node.get()))
+        }
+    }
+}
+
+/// The jog: a full bring-up with the travel limit cut to
+/// [`JOG_TRAVEL_SHARE`] (so the drives' own 0x607D enforce it too), then
+/// the gateway's cycle run at the crane's period with one command, the
+/// target, offered every period; the gate's rate limit is the jog's speed.
+fn jog(v: &JogVerb) -> anyhow::Result<String> {
+    let mut config = load(&v.config)?;
+    let rate_limit = config.gateway.skew_rate_limit_m_s;
+    if !(v.speed_m_s > 0.0 && v.speed_m_s <= rate_limit * JOG_RATE_SHARE) {
+        bail!(
+            "--speed-m-s {}: a jog moves at most {} m/s (a quarter of the rate limit {rate_limit} m/s)",
+            v.speed_m_s,
+            rate_limit * JOG_RATE_SHARE
+        );
+    }
+    if !v.to.is_finite() || !v.hold_s.is_finite() || v.hold_s < 0.0 {
+        bail!("--to and --hold-s must be finite numbers, --hold-s not negative");
+    }
+    config.can.drive_limit_m *= JOG_TRAVEL_SHARE;
+    config.gateway.skew_rate_limit_m_s = v.speed_m_s;
+    let travel = config.can.drive_limit_m;
+    let mut link = Link::new(open_bus(&v.bus)?);
+    let report = Master::new(&mut link, &config)
+        .bring_up()
+        .context("bringing the drives up for the jog")?;
+    let mut cycle = Cycle::new(config.clone(), report.drive_positions);
+    let period = Duration::from_nanos(config.period_ns());
+    let window = period.as_nanos() as u64;
+    let target = v.to.clamp(-travel, travel);
+    let travel_time =
+        (target - config.can.drive_metres(0, report.drive_positions[0])).abs() / v.speed_m_s;
+    let until = Instant::now() + Duration::from_secs_f64(travel_time + v.hold_s + 1.0);
+    let own = NodeId::new(config.gateway.node_id).expect("validated");
+    let heartbeat = canopen::heartbeat(own, canopen::NmtState::Operational);
+    let mut last = None;
+    let started = Instant::now();
+    let mut k: u64 = 0;
+    while Instant::now() < until {
+        let now = std::time::SystemTime::now();
+        let (frames, _) = cycle.next_sync(log_time_ns(now));
+        for f in &frames {
+            link.send_at(f, now)?;
+        }
+        link.send(&heartbeat)?;
+        let due = started + period * (k as u32 + 1);
+        while let Some(left) = due.checked_duration_since(Instant::now()) {
+            match link.recv(left)? {
+                Some(r) => {
+                    cycle.on_frame(&r.frame, log_time_ns(r.time));
+                }
+                None => break,
+            }
+        }
+        let (sample, events) = cycle.sample(cycle.collection_end_ns(window));
+        if let Some(e) = events.iter().find(|e| e.active) {
+            bail!("jog stopped: {:?} on {:?}", e.code, e.node);
+        }
+        if let Some(s) = sample {
+            let cmd = ActuatorCommand {
+                crane_id: config.gateway.crane,
+                seq: k + 1,
+                answers_state_seq: s.seq,
+                state_receive_unix_ns: 0,
+                publish_unix_ns: 0,
+                skew_displacement_m: target,
+                mode: CommandMode::Track,
+            };
+            cycle
+                .offer(&cmd, s.seq)
+                .map_err(|e| anyhow::anyhow!("the jog's command was refused: {e}"))?;
+            last = Some(s);
+        }
+        k += 1;
+    }
+    // Switched off where it stands, and unwatched: the gateway's bring-up
+    // (NMT reset communication) takes the drives over from here.
+    let mut master = Master::new(&mut link, &config);
+    for i in 0..2 {
+        let node = config.can.drive_node(i);
+        master.sdo_write(node, 0x6040, 0, &0x0006u16.to_le_bytes())?;
+        master.sdo_write(node, 0x1016, 1, &0u32.to_le_bytes())?;
+        master.sdo_write(node, 0x1400, 5, &0u16.to_le_bytes())?;
+    }
+    link.send(&canopen::nmt(NmtCommand::PreOperational, None))?;
+    let s = last.context("the jog saw no complete SYNC: no state from the drives")?;
+    Ok(format!(
+        "jogged to {target:+.4} m (travel limited to ±{travel:.3} m, {} m/s): drive 1 at {:+.4} m, drive 2 at {:+.4} m; drives switched off\n",
+        v.speed_m_s, s.skew_position_1_m, s.skew_position_2_m
+    ))
+}
