@@ -160,6 +160,16 @@ pub struct SimulationConfig {
     /// A command may answer a sample at most this many samples old.
     #[serde(default = "default_max_age")]
     pub command_max_age_samples: u64,
+    /// Control periods between the edge's setpoint and its effect on the
+    /// skew servos. 0, the default, is the ideal direct chain: the command
+    /// answering sample k drives the servos from sample k on. 1 is what a
+    /// CiA 402 drive in cyclic synchronous position mode does, and so what
+    /// the HIL chain has by construction: the target answering the sample
+    /// taken at SYNC k reaches the drive after that SYNC and is latched at
+    /// SYNC k + 1. Set it to compare the direct chain with the HIL chain
+    /// like for like.
+    #[serde(default)]
+    pub actuation_delay_periods: u32,
 }
 
 fn default_watchdog_periods() -> u32 {

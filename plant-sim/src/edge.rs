@@ -26,6 +26,9 @@ pub struct DirectEdge {
     extra_status: StatusBits,
     rejected: u64,
     watchdog_trips: u64,
+    /// The setpoints on their way to the servos, one per physics step
+    /// (`actuation_delay_periods` periods of them); empty without a delay.
+    in_flight: std::collections::VecDeque<f64>,
 }
 
 impl DirectEdge {
@@ -39,13 +42,16 @@ impl DirectEdge {
             max_age_samples: scenario.simulation.command_max_age_samples,
             watchdog_periods: scenario.simulation.watchdog_periods,
         });
+        let sim = Simulation::new(scenario);
+        let delay_steps = scenario.simulation.actuation_delay_periods * sim.substeps();
         DirectEdge {
-            sim: Simulation::new(scenario),
+            sim,
             gate,
             crane_id,
             extra_status: StatusBits::SIMULATED,
             rejected: 0,
             watchdog_trips: 0,
+            in_flight: std::iter::repeat_n(0.0, delay_steps as usize).collect(),
         }
     }
 
@@ -94,7 +100,16 @@ impl DirectEdge {
         if tick.watchdog_tripped {
             self.watchdog_trips += 1;
         }
-        self.sim.advance(tick.applied_m)?;
+        if self.in_flight.is_empty() {
+            self.sim.advance(tick.applied_m)?;
+        } else {
+            let in_flight = &mut self.in_flight;
+            self.sim.advance_with(|_| {
+                in_flight.push_back(tick.applied_m);
+                let u = in_flight.pop_front().expect("a delay line is never empty");
+                [u, -u]
+            })?;
+        }
         Ok(tick)
     }
 
@@ -110,9 +125,14 @@ impl DirectEdge {
         let h = self.sim.period_s() / f64::from(self.sim.substeps());
         let latest = self.sim.sample().seq;
         let gate = &mut self.gate;
+        let in_flight = &mut self.in_flight;
         self.sim.advance_with(|i| {
             at_step(i, gate, latest);
-            let u = gate.ramp(h);
+            let mut u = gate.ramp(h);
+            if !in_flight.is_empty() {
+                in_flight.push_back(u);
+                u = in_flight.pop_front().expect("a delay line is never empty");
+            }
             [u, -u]
         })?;
         let watchdog_tripped = self.gate.end_period();

@@ -73,28 +73,35 @@ fn matches_the_direct_chain(name: &str, scenario: &str, can: &str, law: LawName,
             .settle_band_deg,
     )
     .unwrap();
-    let scenario = Scenario::load(&spec.scenario, &[]).unwrap();
-    let direct = experiment::run(
-        &scenario,
-        law,
-        || {},
-        None::<&mut protocol::record::RecordWriter<Vec<u8>>>,
-    )
-    .unwrap();
-    let (h, d) = (
-        hil.metrics.settling_time_s.expect("the HIL run settles"),
-        direct
-            .metrics
-            .settling_time_s
-            .expect("the direct run settles"),
-    );
+    // The direct chain twice: ideal (the command answering sample k acts
+    // from k on) and with CiA 402 CSP's latch (from k + 1 on), which the
+    // HIL chain has by construction: the like-for-like comparison.
+    let direct = |delay: &str| {
+        let scenario = Scenario::load(
+            &spec.scenario,
+            &[format!("simulation.actuation_delay_periods={delay}")],
+        )
+        .unwrap();
+        experiment::run(
+            &scenario,
+            law,
+            || {},
+            None::<&mut protocol::record::RecordWriter<Vec<u8>>>,
+        )
+        .unwrap()
+        .metrics
+        .settling_time_s
+        .expect("the direct run settles")
+    };
+    let (ideal, d) = (direct("0"), direct("1"));
+    let h = hil.metrics.settling_time_s.expect("the HIL run settles");
     eprintln!(
-        "{name}: HIL settles in {h:.3} s, direct in {d:.3} s; max |u| {:.4} m",
+        "{name}: HIL settles in {h:.3} s; direct {d:.3} s with the CSP latch, {ideal:.3} s ideal; max |u| {:.4} m",
         hil.metrics.max_abs_u_m
     );
     assert!(
         (h - d).abs() <= tolerance * d,
-        "{name}: HIL {h} s vs direct {d} s"
+        "{name}: HIL {h} s vs direct with the latch {d} s"
     );
     let limit = spec_limit(&spec);
     for s in &hil.samples {
@@ -158,16 +165,12 @@ fn hil_paper_digital_matches_the_direct_chain() {
     matches_the_direct_chain("paper", "paper-digital", "full-size", LawName::Irl, 0.1);
 }
 
-/// Not yet within 10 percent: measured 0.99 s through the chain against
-/// 0.72 s direct (LQR). The chain adds CiA 402 CSP's latch delay (a target
-/// sent after sample k takes effect at SYNC k+1, one period later than the
-/// direct model applies it) and a 13-bit encoder behind the rate tracker;
-/// which of the two costs the rig's aggressive LQR the 0.27 s is not yet
-/// measured. Until it is, this test holds the chain to 40 percent, so a
-/// regression still fails it.
+/// The lab rig's aggressive LQR is sensitive to the one period of CiA 402
+/// CSP's latch, which the ideal direct chain does not have; against the
+/// direct chain with the latch the HIL chain is held to 10 percent.
 #[test]
-fn hil_lab_rig_settles_close_to_the_direct_chain() {
-    matches_the_direct_chain("rig", "lab-rig", "lab-rig", LawName::Lqr, 0.4);
+fn hil_lab_rig_matches_the_direct_chain() {
+    matches_the_direct_chain("rig", "lab-rig", "lab-rig", LawName::Lqr, 0.1);
 }
 
 /// The last RPDO targets the gateway wrote to drive 1, from the CAN log.
