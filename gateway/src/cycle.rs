@@ -119,6 +119,8 @@ pub struct Cycle {
     reenable_step: Option<usize>,
     /// An operator disabled the drives.
     disabled: bool,
+    /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
+    lockstep: bool,
     last_sample: Option<StateSample>,
     counts: FrameCounts,
 }
@@ -163,10 +165,20 @@ impl Cycle {
             latched: Vec::new(),
             reenable_step: None,
             disabled: false,
+            lockstep: false,
             last_sample: None,
             counts: FrameCounts::default(),
             config,
         }
+    }
+
+    /// Lockstep: a period lasts as long as the chain takes to answer, so
+    /// the bus's wall time is not the crane's time, and a node's loss is
+    /// counted in SYNCs without its TPDOs only (node_loss_ms worth of
+    /// periods), never in wall time without a frame.
+    pub fn in_lockstep(mut self) -> Self {
+        self.lockstep = true;
+        self
     }
 
     /// The configuration.
@@ -494,7 +506,7 @@ impl Cycle {
         let loss_syncs = loss_ns.div_ceil(self.period_ns.max(1)).max(1);
         for (n, present) in present.into_iter().enumerate() {
             self.missed_tpdos[n] = if present { 0 } else { self.missed_tpdos[n] + 1 };
-            let silent = now_ns.saturating_sub(self.last_heard_ns[n]) > loss_ns;
+            let silent = !self.lockstep && now_ns.saturating_sub(self.last_heard_ns[n]) > loss_ns;
             if (silent || u64::from(self.missed_tpdos[n]) >= loss_syncs) && !self.lost[n] {
                 self.lost[n] = true;
                 let code = if n == ENCODER {

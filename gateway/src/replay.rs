@@ -371,6 +371,9 @@ pub fn replay(
     let mut setpoints_m = Vec::with_capacity(periods);
     let window_ns = crate::service::collection_window(lockstep, config).as_nanos() as u64;
     let mut cycle = Cycle::new(config.clone(), positions);
+    if lockstep {
+        cycle = cycle.in_lockstep();
+    }
     let mut samples = Vec::new();
     let mut missed_last = false;
     for p in 0..periods {

@@ -286,6 +286,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     };
     let mut run = Accounting::new(crane, record);
     let mut cycle = Cycle::new(config.clone(), report.drive_positions);
+    if args.lockstep {
+        cycle = cycle.in_lockstep();
+    }
     let mut tally = Tally::default();
     let outcome = run_loop(
         args,
