@@ -182,6 +182,16 @@ impl Children {
         slot.3 = captured;
     }
 
+    /// What a child has written to stderr so far.
+    pub fn stderr_of(&self, index: usize) -> String {
+        self.children[index].3.stderr_now()
+    }
+
+    /// Whether a child has exited (without waiting, without killing it).
+    pub fn has_exited(&mut self, index: usize) -> bool {
+        matches!(self.children[index].1.try_wait(), Ok(Some(_)))
+    }
+
     /// Waits until a line of a child's stderr starts with `prefix`, and
     /// returns the rest of that line (a service announcing its address).
     pub fn wait_for_stderr_line(

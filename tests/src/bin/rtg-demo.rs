@@ -97,6 +97,12 @@ enum Service {
         #[command(subcommand)]
         verb: gateway::ctl::Verb,
     },
+    /// The site's router and make-site (as `rtg-router`).
+    #[command(hide = true)]
+    Router {
+        #[command(subcommand)]
+        command: router::Command,
+    },
 }
 
 #[derive(Subcommand)]
@@ -156,6 +162,7 @@ fn main() -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Some(Service::Router { command }) => router::execute(command),
         Some(Service::Echo { id, zenoh }) => bench::floor::echo(id, &zenoh),
         Some(Service::UdpEcho) => bench::floor::udp_echo(),
         None => demo(&cli.demo),

@@ -1,0 +1,31 @@
+//! `rtg-router`: the site's Zenoh router (`run`), and `make-site`, which
+//! makes a site's certificates, credentials and configs.
+
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "The site's Zenoh router, and the command that makes a site"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: router::Command,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    router::execute(Cli::parse().command)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn flags_are_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}
