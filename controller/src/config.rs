@@ -146,6 +146,11 @@ pub struct ControllerConfig {
     pub irl: IrlConfig,
     /// `[controller.model]`.
     pub model: NominalModel,
+    /// The cranes a deployed controller serves (its deployment config
+    /// names them; a scenario need not: the command line's `--crane` then
+    /// does). Both given, they must agree.
+    #[serde(default)]
+    pub cranes: Vec<protocol::CraneId>,
 }
 
 /// `[controller.irl]`: the policy evaluation of eq. 42-45 (IRL and IRL-PI).

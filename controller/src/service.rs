@@ -24,13 +24,14 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context};
+use anyhow::{anyhow, bail, Context};
+use net::edge::Health;
 use net::zenoh::pubsub::Publisher;
 use net::zenoh::sample::SampleKind;
 use net::zenoh::Wait;
 use net::{Flow, LatestSlot, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
-use protocol::{decode, encode, keys, CraneId, Percentiles, StateSample};
+use protocol::{decode, encode, keys, CraneId, NodeState, Percentiles, Role, StateSample};
 use serde::Serialize;
 use std::sync::mpsc::{channel, Sender};
 
@@ -44,8 +45,9 @@ pub struct ControllerArgs {
     /// scenario file: the other sections are left to their owners).
     #[arg(long)]
     pub config: PathBuf,
-    /// The cranes to serve (repeatable).
-    #[arg(long = "crane", required = true)]
+    /// The cranes to serve (repeatable; default: the config's `cranes`,
+    /// which must agree when both are given).
+    #[arg(long = "crane")]
     pub cranes: Vec<CraneId>,
     /// Run this law instead of the file's: none, lqr, adaptive, irl, irl_pi.
     #[arg(long)]
@@ -68,6 +70,14 @@ pub struct ControllerArgs {
     /// (its liveliness token), as at the end of a simulated run.
     #[arg(long)]
     pub until_plants_leave: bool,
+    /// Run each control thread under SCHED_FIFO at this priority (1-99)
+    /// where the kernel allows it; refused, it runs with a warning.
+    #[arg(long, value_name = "PRIORITY")]
+    pub realtime_priority: Option<i32>,
+    /// Testing the systemd watchdog: each control loop hangs after this
+    /// many commands.
+    #[arg(long, hide = true, value_name = "COMMANDS")]
+    pub inject_loop_hang_after: Option<u64>,
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -100,6 +110,33 @@ struct Counters {
     sent: AtomicU64,
     malformed: AtomicU64,
     rejected: AtomicU64,
+    /// When the control loop last went round, ns since the service's start
+    /// (the systemd watchdog is fed only while every loop goes round).
+    alive_ns: AtomicU64,
+}
+
+/// How long a control loop may go without a round before the service
+/// stops feeding the systemd watchdog. A loop waits at most 100 ms for a
+/// sample, so this is ten missed rounds.
+const LOOP_STALL: Duration = Duration::from_secs(1);
+
+/// The cranes to serve: the command line's, or the config's; both given,
+/// they must be the same, since a controller serving another crane than
+/// its deployment config was written for is a mistake to catch before
+/// anything moves.
+pub fn served_cranes(cli: &[CraneId], config: &[CraneId]) -> anyhow::Result<Vec<CraneId>> {
+    let mut a = cli.to_vec();
+    let mut b = config.to_vec();
+    a.sort_unstable();
+    b.sort_unstable();
+    match (a.is_empty(), b.is_empty()) {
+        (true, true) => bail!("no crane to serve: give --crane or the config's `cranes`"),
+        (false, false) if a != b => bail!(
+            "crane id mismatch: --crane {cli:?}, but the config's `cranes` is {config:?}; nothing was started"
+        ),
+        (false, _) => Ok(cli.to_vec()),
+        (true, false) => Ok(config.to_vec()),
+    }
 }
 
 /// Reads `[controller]` from a file, refusing unknown top-level sections.
@@ -128,8 +165,11 @@ pub fn load_config(path: &std::path::Path, law: Option<&str>) -> anyhow::Result<
 /// `--until-plants-leave`, until their plants are gone.
 pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let config = load_config(&args.config, args.law.as_deref())?;
+    let cranes = served_cranes(&args.cranes, &config.cranes)?;
     let text = std::fs::read(&args.config)?;
     let config_hash = protocol::config_hash(&text);
+    let zenoh_config = args.zenoh.to_config().context("the Zenoh config")?;
+    let epoch = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -138,13 +178,14 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         // only a standalone process relies on it.
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
     }
-    let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
+    let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
     let mut workers = Vec::new();
     let mut subscriptions = Vec::new();
     let mut slots = Vec::new();
     let mut all_counters: Vec<(CraneId, Arc<Counters>)> = Vec::new();
-    let plants_seen = Arc::new(Mutex::new(vec![(false, false); args.cranes.len()]));
-    for (index, &crane) in args.cranes.iter().enumerate() {
+    let mut health = Vec::new();
+    let plants_seen = Arc::new(Mutex::new(vec![(false, false); cranes.len()]));
+    for (index, &crane) in cranes.iter().enumerate() {
         let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
         let put = slot.clone();
         let counters = Arc::new(Counters::default());
@@ -208,6 +249,12 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
             .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
         let command_pub = net::publisher(&session, keys::command(crane), Flow::Loop)?;
         let telemetry_pub = net::publisher(&session, keys::telemetry(crane), Flow::Telemetry)?;
+        health.push(Health::new(
+            net::publisher(&session, keys::health(crane), Flow::Event)?,
+            crane,
+            Role::Controller,
+            config_hash,
+        ));
         let controller = CraneController::new(crane, &config)
             .with_context(|| format!("designing the law for crane {crane}"))?;
         let (recorder, recorder_thread) = match &args.record_dir {
@@ -222,10 +269,16 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         let every = args.telemetry_every.max(1);
         let spin_us = args.spin_us;
         let period_s = config.nominal_period_s;
+        let realtime_priority = args.realtime_priority;
+        let hang_after = args.inject_loop_hang_after;
         let worker = std::thread::Builder::new()
             .name(format!("crane-{crane}"))
             .spawn(move || {
                 let _token = token;
+                net::systemd::realtime_thread_or_warn(
+                    realtime_priority,
+                    &format!("crane {crane}'s control loop"),
+                );
                 let outputs = Outputs {
                     command: &command_pub,
                     telemetry: &telemetry_pub,
@@ -233,6 +286,8 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                     telemetry_every: every,
                     spin: Duration::from_micros(spin_us),
                     period: Duration::from_secs_f64(period_s),
+                    epoch,
+                    hang_after,
                 };
                 control_loop(crane, controller, &worker_slot, &outputs, &counters, &stop)
             })
@@ -240,7 +295,21 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         workers.push((crane, worker, slot.clone(), recorder_thread));
         slots.push(slot);
     }
-    tracing::info!(cranes = ?args.cranes, law = config.law.key(), config_hash, "controller running");
+    tracing::info!(
+        ?cranes,
+        law = config.law.key(),
+        config_hash,
+        "controller running"
+    );
+    for h in &mut health {
+        h.publish(NodeState::Running, None);
+    }
+    net::systemd::ready(&format!(
+        "serving cranes {cranes:?} with {}",
+        config.law.key()
+    ));
+    let mut watchdog = net::systemd::Watchdog::from_env();
+    let mut last_health = Instant::now();
     // The main thread only watches: the stop flag, and once a second the
     // refusal counters, which it turns into warnings (logging never runs on
     // a control thread).
@@ -248,6 +317,27 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let mut last_report = Instant::now();
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(20));
+        let now_ns = epoch.elapsed().as_nanos() as u64;
+        let stalled = all_counters.iter().find(|(_, c)| {
+            now_ns.saturating_sub(c.alive_ns.load(Ordering::Relaxed)) > LOOP_STALL.as_nanos() as u64
+        });
+        match stalled {
+            None => watchdog.feed(),
+            Some((crane, _)) if watchdog.enabled() => {
+                tracing::error!(
+                    crane,
+                    "a control loop is stalled: the systemd watchdog is no longer fed"
+                );
+            }
+            Some(_) => {}
+        }
+        // A monitor that joins later learns what runs here within seconds.
+        if last_health.elapsed() >= HEALTH_EVERY {
+            last_health = Instant::now();
+            for h in &mut health {
+                h.publish(NodeState::Running, None);
+            }
+        }
         if last_report.elapsed() >= Duration::from_secs(1) {
             last_report = Instant::now();
             for ((crane, c), seen) in all_counters.iter().zip(reported.iter_mut()) {
@@ -266,6 +356,10 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                 }
             }
         }
+    }
+    net::systemd::stopping();
+    for h in &mut health {
+        h.publish(NodeState::Stopping, None);
     }
     for s in &slots {
         s.close();
@@ -298,7 +392,15 @@ struct Outputs<'a> {
     telemetry_every: u64,
     spin: Duration,
     period: Duration,
+    /// The service's start, the origin of [`Counters::alive_ns`].
+    epoch: Instant,
+    /// `--inject-loop-hang-after`.
+    hang_after: Option<u64>,
 }
+
+/// How often the controller repeats its health event (version, config
+/// hash) for monitors that joined later.
+const HEALTH_EVERY: Duration = Duration::from_secs(5);
 
 type RecorderThread = std::thread::JoinHandle<anyhow::Result<()>>;
 
@@ -350,6 +452,21 @@ fn control_loop(
     let mut last_received: Option<Instant> = None;
     let mut residence = net::latency_histogram();
     while !stop.load(Ordering::SeqCst) {
+        counters
+            .alive_ns
+            .store(out.epoch.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        if out
+            .hang_after
+            .is_some_and(|n| counters.sent.load(Ordering::Relaxed) >= n)
+        {
+            tracing::error!(
+                crane,
+                "--inject-loop-hang-after: the loop hangs here, as a test of the watchdog"
+            );
+            loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            }
+        }
         let next = match (last_received, out.spin.is_zero()) {
             // Block until shortly before the next sample is due, then spin
             // through its expected arrival.
@@ -419,4 +536,42 @@ fn control_loop(
         period_mismatches: controller.period_mismatches(),
         residence: net::percentiles(&residence),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_deployment_config_loads_alone_and_designs_its_law() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/controller");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let config = load_config(&path, None).unwrap_or_else(|e| panic!("{e:#}"));
+            let cranes = served_cranes(&[], &config.cranes).unwrap();
+            for crane in cranes {
+                CraneController::new(crane, &config)
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            }
+            seen += 1;
+        }
+        assert!(
+            seen >= 2,
+            "deploy/controller holds the lab rig's and a full-size crane's"
+        );
+    }
+
+    #[test]
+    fn the_cranes_come_from_either_side_and_must_agree_when_both_name_them() {
+        assert_eq!(served_cranes(&[41], &[]).unwrap(), vec![41]);
+        assert_eq!(served_cranes(&[], &[41, 42]).unwrap(), vec![41, 42]);
+        assert_eq!(served_cranes(&[42, 41], &[41, 42]).unwrap(), vec![42, 41]);
+        let e = served_cranes(&[41], &[42]).unwrap_err().to_string();
+        assert!(
+            e.contains("mismatch") && e.contains("41") && e.contains("42"),
+            "{e}"
+        );
+        assert!(served_cranes(&[], &[]).is_err());
+    }
 }

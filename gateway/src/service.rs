@@ -73,6 +73,17 @@ pub struct RunArgs {
     /// accepted) here.
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// The crane this instance is for (a systemd unit's instance name): the
+    /// config's `crane` must be this one, or nothing starts.
+    #[arg(long)]
+    pub crane: Option<protocol::CraneId>,
+    /// Run the loop under SCHED_FIFO at this priority (1-99) where the
+    /// kernel allows it; refused, the loop runs with a warning.
+    #[arg(long, value_name = "PRIORITY")]
+    pub realtime_priority: Option<i32>,
+    /// Testing the systemd watchdog: the loop hangs at this period.
+    #[arg(long, hide = true, value_name = "PERIOD")]
+    pub inject_loop_hang_at: Option<u64>,
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -138,6 +149,17 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     let config = GatewayConfig::from_toml_str(&text)
         .with_context(|| format!("in {}", args.config.display()))?;
     let crane = config.gateway.crane;
+    if let Some(expected) = args.crane {
+        if expected != crane {
+            bail!(
+                "crane id mismatch: this gateway is for crane {expected} (--crane), but {} is crane {crane}'s file; nothing was started",
+                args.config.display()
+            );
+        }
+    }
+    // Every file the Zenoh config names is checked before the bus is
+    // touched: a missing certificate is a clear error, not a retry loop.
+    let zenoh_config = args.zenoh.to_config().context("the Zenoh config")?;
     let mut link = Link::new(open_bus(&args.bus)?);
     if let Some(path) = &args.candump {
         let file = File::create(path)
@@ -147,7 +169,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         link.record(Box::new(file), &interface);
     }
 
-    let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
+    let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
     let state_pub = net::publisher(&session, keys::state(crane), Flow::Loop)?;
     let loop_pub = net::publisher(&session, keys::loop_telemetry(crane), Flow::Telemetry)?;
     let mut health = Health::new(
@@ -204,6 +226,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         .map_err(|e| anyhow::anyhow!("declaring the status queryable: {e}"))?;
 
     health.publish(NodeState::Starting, None);
+    net::systemd::ready(&format!("crane {crane}: bringing up the drives"));
     // Lockstep waits for its controller before the bring-up: from the
     // drives' enable on, the gateway's heartbeat and RPDOs must keep
     // coming, or the drives fault by themselves (as they should).
@@ -242,6 +265,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
                     s.state = NodeState::SafeStop;
                     s.latched = vec![(faulted, protocol::FaultCode::DriveFault)];
                 }
+                net::systemd::status(&format!(
+                    "crane {crane}: drive {node} in Fault at start-up, waiting for an operator acknowledge"
+                ));
                 wait_for_acknowledge(&op_rx, crane, &mut link)?;
                 reset_fault = true;
                 status
@@ -268,6 +294,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
 
     health.publish(NodeState::Running, None);
     status.lock().unwrap_or_else(|e| e.into_inner()).state = NodeState::Running;
+    net::systemd::status(&format!("crane {crane}: running"));
 
     let record = match &args.record {
         Some(path) => {
@@ -304,6 +331,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         &status,
     );
     link.flush()?;
+    net::systemd::stopping();
     if outcome.is_err() {
         health.publish(NodeState::Stopping, None);
     }
@@ -368,7 +396,9 @@ fn wait_for_acknowledge(
     crane: protocol::CraneId,
     link: &mut Link,
 ) -> anyhow::Result<()> {
+    let mut watchdog = net::systemd::Watchdog::from_env();
     loop {
+        watchdog.feed();
         while link.recv(Duration::ZERO)?.is_some() {}
         match op_rx.recv_timeout(Duration::from_millis(20)) {
             Ok(bytes) => match decode::<OperatorCommand>(&bytes) {
@@ -384,6 +414,16 @@ fn wait_for_acknowledge(
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => bail!("the operator subscription closed"),
         }
+    }
+}
+
+/// `--inject-loop-hang-at`: the loop stops making progress (its bus, its
+/// heartbeat and its watchdog kicks stop with it), as a deadlocked loop
+/// would.
+fn hang_for_the_watchdog_test() -> ! {
+    tracing::error!("--inject-loop-hang-at: the loop hangs here, as a test of the watchdog");
+    loop {
+        std::thread::sleep(Duration::from_secs(3600));
     }
 }
 
@@ -451,10 +491,18 @@ fn run_loop(
     let started = Instant::now();
     let mut k: u64 = 0;
     let mut missed_last = false;
+    // The loop itself feeds the systemd watchdog: a hung loop is restarted
+    // (and, while it hangs, the drives' RPDO timeout has stopped them).
+    let mut watchdog = net::systemd::Watchdog::from_env();
+    net::systemd::realtime_thread_or_warn(args.realtime_priority, "the gateway's loop");
     loop {
         if args.periods.is_some_and(|n| k > n) {
             break;
         }
+        if args.inject_loop_hang_at == Some(k) {
+            hang_for_the_watchdog_test();
+        }
+        watchdog.feed();
         let sync_at = started + period * (k as u32);
         if !args.lockstep {
             let now = Instant::now();
@@ -566,6 +614,7 @@ fn run_loop(
             }
             // Keep the bus drained and the heartbeat going while waiting.
             own_heartbeat.send_if_due(link)?;
+            watchdog.feed();
             let left = wait_until.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 break;

@@ -13,11 +13,13 @@
 pub mod edge;
 mod latest;
 mod session;
+pub mod systemd;
 mod timing;
 
 pub use latest::{LatestSlot, SlotStats};
 pub use session::{
-    open, publisher, wait_for_liveliness, wait_for_subscriber, Flow, NetError, ZenohArgs,
+    open, open_config, publisher, wait_for_liveliness, wait_for_subscriber, Flow, NetError,
+    ZenohArgs,
 };
 pub use timing::{latency_histogram, percentiles};
 

@@ -139,13 +139,63 @@ impl ZenohArgs {
                 .insert_json5("listen/endpoints", &list(&self.listen))
                 .map_err(|e| NetError::Config(format!("--listen: {e}")))?;
         }
+        check_files(&config)?;
         Ok(config)
     }
 }
 
+/// The config's keys that name a file (TLS identities and the user
+/// dictionary).
+const FILE_KEYS: [&str; 6] = [
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/auth/usrpwd/dictionary_file",
+];
+
+/// Every file the config names must be readable now: zenoh would find out
+/// only when a link opens, and a client would retry the router forever
+/// with a certificate that is not there.
+fn check_files(config: &Config) -> Result<(), NetError> {
+    for key in FILE_KEYS {
+        let Ok(json) = config.get_json(key) else {
+            continue;
+        };
+        let Ok(Some(path)) = serde_json::from_str::<Option<String>>(&json) else {
+            continue;
+        };
+        if let Err(e) = std::fs::File::open(&path) {
+            return Err(NetError::Config(format!("{key} names {path}: {e}")));
+        }
+    }
+    Ok(())
+}
+
 /// Opens a session from the flags.
 pub fn open(args: &ZenohArgs) -> Result<Session, NetError> {
-    zenoh::open(args.to_config()?).wait().map_err(zerr)
+    open_config(args.to_config()?)
+}
+
+/// Opens a session from a config (e.g. [`ZenohArgs::to_config`]'s, checked
+/// before anything else was started). A client that finds no router says
+/// where it looked.
+pub fn open_config(config: Config) -> Result<Session, NetError> {
+    let client = config
+        .get_json("mode")
+        .is_ok_and(|m| m.trim_matches('"') == "client");
+    let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
+    let timeout = config.get_json("connect/timeout_ms").unwrap_or_default();
+    zenoh::open(config).wait().map_err(|e| {
+        if client {
+            NetError::Zenoh(format!(
+                "no router answered at {endpoints} (connect/timeout_ms {timeout}): {e}"
+            ))
+        } else {
+            zerr(e)
+        }
+    })
 }
 
 /// The kinds of flow, each with its QoS.
