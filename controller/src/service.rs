@@ -309,6 +309,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         config.law.key()
     ));
     let mut watchdog = net::systemd::Watchdog::from_env();
+    let mut stall_reported = false;
     let mut last_health = Instant::now();
     // The main thread only watches: the stop flag, and once a second the
     // refusal counters, which it turns into warnings (logging never runs on
@@ -322,12 +323,16 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
             now_ns.saturating_sub(c.alive_ns.load(Ordering::Relaxed)) > LOOP_STALL.as_nanos() as u64
         });
         match stalled {
-            None => watchdog.feed(),
-            Some((crane, _)) if watchdog.enabled() => {
+            None => {
+                watchdog.feed();
+                stall_reported = false;
+            }
+            Some((crane, _)) if watchdog.enabled() && !stall_reported => {
                 tracing::error!(
                     crane,
                     "a control loop is stalled: the systemd watchdog is no longer fed"
                 );
+                stall_reported = true;
             }
             Some(_) => {}
         }
@@ -459,10 +464,8 @@ fn control_loop(
             .hang_after
             .is_some_and(|n| counters.sent.load(Ordering::Relaxed) >= n)
         {
-            tracing::error!(
-                crane,
-                "--inject-loop-hang-after: the loop hangs here, as a test of the watchdog"
-            );
+            // A plain line (not a log record) that a test waits for.
+            eprintln!("loop hangs here (--inject-loop-hang-after, crane {crane})");
             loop {
                 std::thread::sleep(Duration::from_secs(3600));
             }

@@ -157,9 +157,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
             );
         }
     }
-    // Every file the Zenoh config names is checked before the bus is
-    // touched: a missing certificate is a clear error, not a retry loop.
+    // The network before the bus: every file the Zenoh config names is
+    // checked, and the router must answer, before a frame is sent, so a
+    // config that points nowhere or lacks a certificate leaves the drives
+    // as they are (not enabled) and says why.
     let zenoh_config = args.zenoh.to_config().context("the Zenoh config")?;
+    let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
     let mut link = Link::new(open_bus(&args.bus)?);
     if let Some(path) = &args.candump {
         let file = File::create(path)
@@ -169,7 +172,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         link.record(Box::new(file), &interface);
     }
 
-    let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
     let state_pub = net::publisher(&session, keys::state(crane), Flow::Loop)?;
     let loop_pub = net::publisher(&session, keys::loop_telemetry(crane), Flow::Telemetry)?;
     let mut health = Health::new(
@@ -421,7 +423,8 @@ fn wait_for_acknowledge(
 /// heartbeat and its watchdog kicks stop with it), as a deadlocked loop
 /// would.
 fn hang_for_the_watchdog_test() -> ! {
-    tracing::error!("--inject-loop-hang-at: the loop hangs here, as a test of the watchdog");
+    // A plain line (not a log record) that a test waits for.
+    eprintln!("loop hangs here (--inject-loop-hang-at)");
     loop {
         std::thread::sleep(Duration::from_secs(3600));
     }

@@ -103,9 +103,16 @@ pub fn run(config: &Path) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("starting the router from {}: {e}", config.display()))?;
     tracing::info!(zid = %session.zid(), endpoints = %listen, "router running");
     eprintln!("router {} listening on {listen}", session.zid());
+    net::systemd::ready(&format!("routing on {listen}"));
+    let mut watchdog = net::systemd::Watchdog::from_env();
     while !stop.load(Ordering::SeqCst) {
+        // Listing its sessions goes through the transport manager (and
+        // Zenoh's runtime): a router stuck there stops feeding the watchdog.
+        let _sessions = session.info().peers_zid().wait().count();
+        watchdog.feed();
         std::thread::sleep(Duration::from_millis(50));
     }
+    net::systemd::stopping();
     session
         .close()
         .wait()

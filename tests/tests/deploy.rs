@@ -67,13 +67,9 @@ fn start_router(children: &mut Children, site: &Site) -> usize {
     index
 }
 
-/// A config of the site's with `edit` applied, and connecting given up
-/// after 3 s (the shipped clients retry forever, as services should).
+/// A config of the site's with `edit` applied.
 fn variant(site: &Site, role: &str, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(site.client_config(role)).unwrap();
-    let text = text
-        .replace("timeout_ms: -1", "timeout_ms: 3000")
-        .replace("exit_on_failure: false", "exit_on_failure: true");
     let path = site.dir.join(format!("{name}.json5"));
     std::fs::write(&path, edit(text)).unwrap();
     path
