@@ -46,10 +46,9 @@ fn site(name: &str) -> (tempfile::TempDir, Site) {
     (tmp, site)
 }
 
-/// Starts the router with access-control denials logged, and waits for it
-/// to listen.
-fn start_router(children: &mut Children, site: &Site) -> usize {
-    let child = Command::new(demo())
+/// The router, with access-control denials logged.
+fn spawn_router(site: &Site) -> std::process::Child {
+    Command::new(demo())
         .args(["router", "run", "--config"])
         .arg(site.router_config())
         .env(
@@ -59,8 +58,12 @@ fn start_router(children: &mut Children, site: &Site) -> usize {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap();
-    let index = children.push("router", child);
+        .unwrap()
+}
+
+/// Starts the router and waits for it to listen.
+fn start_router(children: &mut Children, site: &Site) -> usize {
+    let index = children.push("router", spawn_router(site));
     children
         .wait_for_stderr_line(index, "router ", Duration::from_secs(20))
         .unwrap();
@@ -218,4 +221,192 @@ fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
         open(&plain).is_err(),
         "plain TCP reached the TLS-only router"
     );
+}
+
+/// The router killed 3 s into a real-time run and started again 1 s later,
+/// with no restart of the plant or the controller: while it is gone the
+/// plant's command watchdog latches within its k periods and ramps to zero
+/// skew; once it is back the clients reconnect by themselves, the command
+/// stream resumes and the plant leaves its safe stop.
+#[test]
+fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
+    let (_tmp, site) = site("restart");
+    let mut children = Children::default();
+    let router = start_router(&mut children, &site);
+    // ci-short, long enough for the outage and the recovery.
+    let text = std::fs::read_to_string(root().join("scenarios/ci-short.toml")).unwrap();
+    assert!(text.contains("duration_s = 6.0"));
+    let scenario = site.dir.join("ci-long.toml");
+    std::fs::write(&scenario, text.replace("duration_s = 6.0", "duration_s = 12.0")).unwrap();
+    let record = site.dir.join("plant.rtgrun");
+    let plant = Command::new(demo())
+        .args(["plant-sim", "serve", "--crane", "42", "--realtime"])
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--record")
+        .arg(&record)
+        .arg("--zenoh-config")
+        .arg(site.client_config("gateway"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let plant = children.push("plant-sim", plant);
+    let controller = Command::new(demo())
+        .args(["controller", "--law", "lqr", "--crane", "42"])
+        .arg("--config")
+        .arg(&scenario)
+        .arg("--zenoh-config")
+        .arg(site.client_config("controller"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let controller = children.push("controller", controller);
+    std::thread::sleep(Duration::from_secs(3));
+    children.check_running().unwrap();
+    children.kill(router);
+    std::thread::sleep(Duration::from_secs(1));
+    children.replace(router, spawn_router(&site));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !children.has_exited(plant) {
+        assert!(Instant::now() < deadline, "the plant did not finish");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = children.wait_output(plant, Duration::from_secs(5)).unwrap();
+    let summary: plant_sim::service::ServeSummary = serde_json::from_str(out.trim()).unwrap();
+    assert!(
+        !children.has_exited(controller),
+        "the controller rode the outage out"
+    );
+    children.kill(controller);
+
+    let (states, commands) = read_record(&record).unwrap();
+    assert_eq!(states.len() as u64, summary.samples, "{summary:?}");
+    let safe = |s: &protocol::StateSample| s.status.contains(protocol::StatusBits::SAFE_STOP);
+    let first_safe = states
+        .iter()
+        .find(|s| safe(s))
+        .expect("the plant never went to its safe stop");
+    let last_answered = commands
+        .iter()
+        .map(|c| c.answers_state_seq)
+        .filter(|&a| a < first_safe.seq)
+        .max()
+        .unwrap();
+    let k = 3;
+    let reaction = first_safe.seq - last_answered;
+    assert!(
+        reaction <= k + 1,
+        "safe stop {reaction} periods after the last command (k = {k})"
+    );
+    let resumed = commands
+        .iter()
+        .find(|c| c.answers_state_seq > first_safe.seq)
+        .expect("the command stream never came back");
+    let outage_s = (resumed.answers_state_seq - last_answered) as f64 * 0.01;
+    let tail = &states[states.len() - 100..];
+    assert!(
+        tail.iter().all(|s| !safe(s)),
+        "the plant did not leave its safe stop"
+    );
+    assert!(summary.watchdog_trips >= 1, "{summary:?}");
+    eprintln!(
+        "router restart: safe stop {reaction} periods after the last command; commands back after {outage_s:.2} s without one; {} of {} samples answered",
+        commands.len(),
+        states.len()
+    );
+}
+
+/// Mistakes in a deployment's configuration are named, and nothing starts:
+/// a router endpoint where nothing listens, a certificate that is not
+/// there, a crane id that does not match the gateway's file. The gateway
+/// checks the network before the bus: its bus here points nowhere either,
+/// and the error is the network's, so the bus (and the drives) were never
+/// touched.
+#[test]
+fn configuration_errors_are_named_and_nothing_starts() {
+    let (_tmp, site) = site("mistakes");
+    // No router runs: the site's endpoint points nowhere.
+    let nowhere = site.client_config("gateway");
+    let no_ca = variant(&site, "gateway", "no-ca", |t| t.replace("/ca.crt", "/missing.crt"));
+    let can = root().join("deploy/can/full-size.toml");
+    let gateway = |zenoh: &Path, crane: &str| {
+        let mut c = Command::new(demo());
+        c.args(["gateway", "run", "--crane", crane])
+            .arg("--config")
+            .arg(&can)
+            .args(["--bus", "socketcand://127.0.0.1:9/can0", "--zenoh-config"])
+            .arg(zenoh);
+        c
+    };
+    let controller = |zenoh: &Path, crane: &str| {
+        let mut c = Command::new(demo());
+        c.args(["controller", "--crane", crane])
+            .arg("--config")
+            .arg(root().join("deploy/controller/full-size.toml"))
+            .arg("--zenoh-config")
+            .arg(zenoh);
+        c
+    };
+    let cases: Vec<(&str, Command, &str)> = vec![
+        (
+            "gateway, no router",
+            gateway(&nowhere, "1"),
+            "no router answered at",
+        ),
+        (
+            "gateway, no CA",
+            gateway(&no_ca, "1"),
+            "root_ca_certificate names",
+        ),
+        (
+            "gateway, another crane's file",
+            gateway(&nowhere, "42"),
+            "crane id mismatch",
+        ),
+        (
+            "controller, no router",
+            controller(&nowhere, "1"),
+            "no router answered at",
+        ),
+        (
+            "controller, no CA",
+            controller(&no_ca, "1"),
+            "root_ca_certificate names",
+        ),
+        (
+            "controller, another crane's config",
+            controller(&nowhere, "42"),
+            "crane id mismatch",
+        ),
+    ];
+    // In parallel: each "no router" case waits out the 5 s start timeout.
+    let runs: Vec<_> = cases
+        .into_iter()
+        .map(|(what, mut command, expected)| {
+            let child = command
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap();
+            (what, child, expected)
+        })
+        .collect();
+    for (what, child, expected) in runs {
+        let started = Instant::now();
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{what}: exit 0");
+        assert!(
+            stderr.contains(expected),
+            "{what}: expected \"{expected}\" in {stderr}"
+        );
+        assert!(
+            !stderr.contains("socketcand"),
+            "{what}: the bus was touched: {stderr}"
+        );
+        let last = stderr.lines().last().unwrap_or("");
+        eprintln!("{what} ({:.1} s): {last}", started.elapsed().as_secs_f64());
+    }
 }
