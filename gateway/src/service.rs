@@ -213,7 +213,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         applied_skew_m: 0.0,
         latched: Vec::new(),
         nodes: Vec::new(),
-        version: env!("CARGO_PKG_VERSION").to_owned(),
+        version: net::VERSION.to_owned(),
         config_hash: protocol::config_hash(text.as_bytes()),
     }));
     let answer = status.clone();

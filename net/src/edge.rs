@@ -94,7 +94,7 @@ impl<'a> Health<'a> {
             node,
             state,
             fault,
-            version: env!("CARGO_PKG_VERSION").to_owned(),
+            version: crate::VERSION.to_owned(),
             config_hash: self.config_hash,
         };
         self.seq += 1;

@@ -24,3 +24,8 @@ pub use session::{
 pub use timing::{latency_histogram, percentiles};
 
 pub use zenoh;
+
+/// This build's version: the workspace version and the commit it was built
+/// from (`0.1.0+a1b2c3d4e5`, `-dirty` for uncommitted changes), as health
+/// events and status answers carry it.
+pub const VERSION: &str = env!("RTG_BUILD_VERSION");

@@ -237,7 +237,11 @@ fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
     let text = std::fs::read_to_string(root().join("scenarios/ci-short.toml")).unwrap();
     assert!(text.contains("duration_s = 6.0"));
     let scenario = site.dir.join("ci-long.toml");
-    std::fs::write(&scenario, text.replace("duration_s = 6.0", "duration_s = 12.0")).unwrap();
+    std::fs::write(
+        &scenario,
+        text.replace("duration_s = 6.0", "duration_s = 12.0"),
+    )
+    .unwrap();
     let record = site.dir.join("plant.rtgrun");
     let plant = Command::new(demo())
         .args(["plant-sim", "serve", "--crane", "42", "--realtime"])
@@ -329,7 +333,9 @@ fn configuration_errors_are_named_and_nothing_starts() {
     let (_tmp, site) = site("mistakes");
     // No router runs: the site's endpoint points nowhere.
     let nowhere = site.client_config("gateway");
-    let no_ca = variant(&site, "gateway", "no-ca", |t| t.replace("/ca.crt", "/missing.crt"));
+    let no_ca = variant(&site, "gateway", "no-ca", |t| {
+        t.replace("/ca.crt", "/missing.crt")
+    });
     let can = root().join("deploy/can/full-size.toml");
     let gateway = |zenoh: &Path, crane: &str| {
         let mut c = Command::new(demo());
@@ -408,5 +414,76 @@ fn configuration_errors_are_named_and_nothing_starts() {
         );
         let last = stderr.lines().last().unwrap_or("");
         eprintln!("{what} ({:.1} s): {last}", started.elapsed().as_secs_f64());
+    }
+}
+
+/// The access control, key by key: every role puts on every one of a
+/// crane's keys, and a monitor (which may receive everything) sees only
+/// what the role may send: commands from the controller, state from the
+/// gateway, the operator's acknowledge from the operator, nothing from a
+/// monitor.
+#[test]
+fn each_role_may_put_only_on_its_own_keys() {
+    use std::collections::BTreeSet;
+    use std::sync::{Arc, Mutex};
+    let (_tmp, site) = site("matrix");
+    let mut children = Children::default();
+    start_router(&mut children, &site);
+    let crane = 43;
+    let keys = [
+        protocol::keys::command(crane),
+        protocol::keys::state(crane),
+        protocol::keys::operator(crane),
+        protocol::keys::telemetry(crane),
+        protocol::keys::health(crane),
+    ];
+    let seen = Arc::new(Mutex::new(BTreeSet::new()));
+    let watcher = open(&site.client_config("monitor")).unwrap();
+    let into = seen.clone();
+    let _sub = watcher
+        .declare_subscriber(format!("rtg/{crane}/**"))
+        .callback(move |s| {
+            let from = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+            into.lock()
+                .unwrap()
+                .insert((s.key_expr().as_str().to_owned(), from));
+        })
+        .wait()
+        .unwrap();
+    let roles = router::site::ROLES;
+    let sessions: Vec<_> = roles
+        .iter()
+        .map(|r| open(&site.client_config(r)).unwrap())
+        .collect();
+    // Repeated for a while: declarations take time to reach the router.
+    let until = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < until {
+        for (role, session) in roles.iter().zip(&sessions) {
+            for key in &keys {
+                session.put(key, *role).wait().unwrap();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let seen = seen.lock().unwrap().clone();
+    let allowed = |role: &str, key: &str| match role {
+        "controller" => {
+            key.ends_with("/cmd") || key.ends_with("/telemetry") || key.ends_with("/health")
+        }
+        "gateway" => key.ends_with("/state") || key.ends_with("/health"),
+        "operator" => key.ends_with("/operator"),
+        _ => false,
+    };
+    for role in roles {
+        for key in &keys {
+            let arrived = seen.contains(&(key.clone(), role.to_owned()));
+            assert_eq!(
+                arrived,
+                allowed(role, key),
+                "{role} on {key}: {}",
+                if arrived { "arrived" } else { "denied" }
+            );
+        }
     }
 }
