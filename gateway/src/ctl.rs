@@ -213,7 +213,7 @@ pub fn query_status(
         }
     }
     bail!(
-        "no gateway of crane {crane} answered on {} within {timeout:?}",
+        "no gateway of crane {crane} answered on {} within {timeout:?} (through a router: only the operator and monitor roles may ask)",
         keys::status(crane)
     )
 }
@@ -254,7 +254,9 @@ fn describe(s: &GatewayStatus, alive: &[String]) -> String {
             node.canopen_node_id.unwrap_or(0)
         );
     }
-    out += &format!("  alive: {}\n", alive.join(", "));
+    if !alive.is_empty() {
+        out += &format!("  alive: {}\n", alive.join(", "));
+    }
     out
 }
 
@@ -294,8 +296,10 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
     let timeout = Duration::from_secs_f64(v.timeout_s);
     let before = query_status(&session, v.crane, timeout)?;
     let publisher = net::publisher(&session, keys::operator(v.crane), Flow::Event)?;
-    net::wait_for_subscriber(&publisher, timeout)
-        .context("no gateway subscribes to operator commands")?;
+    net::wait_for_subscriber(&publisher, timeout).context(
+        "no gateway subscribes to operator commands (through a router: is this session's \
+             user the operator? the access control lets no other role send them)",
+    )?;
     let cmd = OperatorCommand {
         crane_id: v.crane,
         seq: 0,
