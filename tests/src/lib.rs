@@ -16,4 +16,5 @@ pub mod hil;
 pub mod metrics;
 pub mod plot;
 pub mod scenario;
+pub mod site;
 pub mod sweep;

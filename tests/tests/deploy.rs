@@ -8,9 +8,10 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use bench::distributed::{read_record, Children};
+use bench::site::TestSite;
 use net::zenoh::Wait;
 use net::ZenohArgs;
-use router::site::{make_site, Site, SiteSpec};
+use router::site::Site;
 
 fn demo() -> &'static str {
     env!("CARGO_BIN_EXE_rtg-demo")
@@ -20,54 +21,10 @@ fn root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
 }
 
-/// A free TCP port on loopback (bound, read, released: a router started
-/// right after takes it).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn site(name: &str) -> (tempfile::TempDir, Site) {
-    let tmp = tempfile::Builder::new()
-        .prefix(&format!("rtg-deploy-{name}-"))
-        .tempdir()
-        .unwrap();
-    let site = make_site(&SiteSpec {
-        dir: tmp.path().join("site"),
-        host: "127.0.0.1".into(),
-        port: free_port(),
-        listen_address: "127.0.0.1".into(),
-        force: false,
-    })
-    .unwrap();
-    (tmp, site)
-}
-
-/// The router, with access-control denials logged.
-fn spawn_router(site: &Site) -> std::process::Child {
-    Command::new(demo())
-        .args(["router", "run", "--config"])
-        .arg(site.router_config())
-        .env(
-            "RUST_LOG",
-            "zenoh::net::routing::interceptor::access_control=trace",
-        )
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
-}
-
-/// Starts the router and waits for it to listen.
-fn start_router(children: &mut Children, site: &Site) -> usize {
-    let index = children.push("router", spawn_router(site));
-    children
-        .wait_for_stderr_line(index, "router ", Duration::from_secs(20))
-        .unwrap();
-    index
+fn site(name: &str) -> (TestSite, Site) {
+    let t = TestSite::new(name).unwrap();
+    let site = t.site.clone();
+    (t, site)
 }
 
 /// A config of the site's with `edit` applied.
@@ -93,9 +50,11 @@ fn open(config: &Path) -> Result<net::zenoh::Session, String> {
 /// none of them, and the router's log holds the denial.
 #[test]
 fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
-    let (_tmp, site) = site("loop");
+    let (test_site, site) = site("loop");
     let mut children = Children::default();
-    let router = start_router(&mut children, &site);
+    let router = test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
     let scenario = root().join("scenarios/ci-short.toml");
     let crane = "41";
     let record = site.dir.join("plant.rtgrun");
@@ -191,9 +150,11 @@ fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
 /// failure is the one named.
 #[test]
 fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
-    let (_tmp, site) = site("auth");
+    let (test_site, site) = site("auth");
     let mut children = Children::default();
-    start_router(&mut children, &site);
+    test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
     let good = variant(&site, "monitor", "good", |t| t);
     open(&good).expect("the right credentials connect");
     let wrong = variant(&site, "monitor", "wrong", |t| {
@@ -230,9 +191,11 @@ fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
 /// stream resumes and the plant leaves its safe stop.
 #[test]
 fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
-    let (_tmp, site) = site("restart");
+    let (test_site, site) = site("restart");
     let mut children = Children::default();
-    let router = start_router(&mut children, &site);
+    let router = test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
     // ci-short, long enough for the outage and the recovery.
     let text = std::fs::read_to_string(root().join("scenarios/ci-short.toml")).unwrap();
     assert!(text.contains("duration_s = 6.0"));
@@ -271,7 +234,7 @@ fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
     children.check_running().unwrap();
     children.kill(router);
     std::thread::sleep(Duration::from_secs(1));
-    children.replace(router, spawn_router(&site));
+    children.replace(router, test_site.spawn_router(Path::new(demo())).unwrap());
     let deadline = Instant::now() + Duration::from_secs(60);
     while !children.has_exited(plant) {
         assert!(Instant::now() < deadline, "the plant did not finish");
@@ -298,11 +261,15 @@ fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
         .filter(|&a| a < first_safe.seq)
         .max()
         .unwrap();
+    // The watchdog counts from the period the last command arrived in (on
+    // a loaded machine, a command can arrive a period after its sample):
+    // the samples published before it, in the record's order.
+    let arrived_in = last_arrival_period(&record, first_safe.seq);
     let k = 3;
-    let reaction = first_safe.seq - last_answered;
+    let reaction = first_safe.seq - arrived_in;
     assert!(
         reaction <= k + 1,
-        "safe stop {reaction} periods after the last command (k = {k})"
+        "safe stop {reaction} periods after the period of the last command (k = {k})"
     );
     let resumed = commands
         .iter()
@@ -316,10 +283,29 @@ fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
     );
     assert!(summary.watchdog_trips >= 1, "{summary:?}");
     eprintln!(
-        "router restart: safe stop {reaction} periods after the last command; commands back after {outage_s:.2} s without one; {} of {} samples answered",
+        "router restart: safe stop {reaction} periods after the period of the last command (it answered sample {last_answered}, arrived in period {arrived_in}); commands back after {outage_s:.2} s without one; {} of {} samples answered",
         commands.len(),
         states.len()
     );
+}
+
+/// The period (the seq of the last sample published before it) in which
+/// the last command before `before_seq`'s sample arrived, from a plant's
+/// record, whose entries are in the order the plant saw them.
+fn last_arrival_period(record: &Path, before_seq: u64) -> u64 {
+    let file = std::fs::File::open(record).unwrap();
+    let reader = protocol::record::RecordReader::new(std::io::BufReader::new(file)).unwrap();
+    let (mut published, mut arrived_in) = (0, 0);
+    for entry in reader {
+        match entry.unwrap().message().unwrap() {
+            protocol::Message::State(s) if s.seq < before_seq => published = s.seq,
+            protocol::Message::Command(c) if c.answers_state_seq < before_seq => {
+                arrived_in = published
+            }
+            _ => {}
+        }
+    }
+    arrived_in
 }
 
 /// Mistakes in a deployment's configuration are named, and nothing starts:
@@ -330,7 +316,7 @@ fn the_router_restarted_mid_run_stops_the_trolleys_and_the_loop_resumes() {
 /// touched.
 #[test]
 fn configuration_errors_are_named_and_nothing_starts() {
-    let (_tmp, site) = site("mistakes");
+    let (_test_site, site) = site("mistakes");
     // No router runs: the site's endpoint points nowhere.
     let nowhere = site.client_config("gateway");
     let no_ca = variant(&site, "gateway", "no-ca", |t| {
@@ -426,9 +412,11 @@ fn configuration_errors_are_named_and_nothing_starts() {
 fn each_role_may_put_only_on_its_own_keys() {
     use std::collections::BTreeSet;
     use std::sync::{Arc, Mutex};
-    let (_tmp, site) = site("matrix");
+    let (test_site, site) = site("matrix");
     let mut children = Children::default();
-    start_router(&mut children, &site);
+    test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
     let crane = 43;
     let keys = [
         protocol::keys::command(crane),
@@ -455,12 +443,28 @@ fn each_role_may_put_only_on_its_own_keys() {
         .iter()
         .map(|r| open(&site.client_config(r)).unwrap())
         .collect();
+    // Declared publishers with the services' QoS, as the services declare
+    // them: a publisher that is not told of a subscriber (the router's
+    // egress of declarations) drops at the source.
+    let flow = |key: &str| match key.rsplit('/').next() {
+        Some("cmd") | Some("state") => net::Flow::Loop,
+        Some("telemetry") => net::Flow::Telemetry,
+        _ => net::Flow::Event,
+    };
+    let publishers: Vec<Vec<_>> = sessions
+        .iter()
+        .map(|session| {
+            keys.iter()
+                .map(|key| net::publisher(session, key.clone(), flow(key)).unwrap())
+                .collect()
+        })
+        .collect();
     // Repeated for a while: declarations take time to reach the router.
     let until = Instant::now() + Duration::from_secs(2);
     while Instant::now() < until {
-        for (role, session) in roles.iter().zip(&sessions) {
-            for key in &keys {
-                session.put(key, *role).wait().unwrap();
+        for (role, publishers) in roles.iter().zip(&publishers) {
+            for publisher in publishers {
+                publisher.put(*role).wait().unwrap();
             }
         }
         std::thread::sleep(Duration::from_millis(50));

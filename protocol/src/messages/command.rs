@@ -9,6 +9,7 @@ use crate::wire::{MessageKind, WireMessage};
 /// one state sample. The plant edge applies it through
 /// [`crate::acceptance::CommandGate`] as the couple x_s1 = u, x_s2 = -u.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ActuatorCommand {
     /// The crane this command is meant for; any other crane rejects it.
     pub crane_id: CraneId,
@@ -32,6 +33,7 @@ impl WireMessage for ActuatorCommand {
 
 /// How the plant edge treats a command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum CommandMode {
     /// Track `skew_displacement_m`.
     Track,

@@ -7,6 +7,7 @@ use crate::wire::{MessageKind, WireMessage};
 
 /// The kind of node an event comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum Role {
     /// The simulated crane (direct mode or emulated CAN devices).
     PlantSim,
@@ -28,6 +29,7 @@ pub enum Role {
 
 /// A node: its role, and its CANopen node id where it has one (1..=127).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct NodeRef {
     /// What the node is.
     pub role: Role,
@@ -37,6 +39,7 @@ pub struct NodeRef {
 
 /// A service's lifecycle state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum NodeState {
     /// Bringing up (configuring drives, waiting for peers).
     Starting,
@@ -50,6 +53,7 @@ pub enum NodeState {
 
 /// What went wrong. Payloads carry the device's own codes where there are any.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum FaultCode {
     /// No valid fresh command for k control periods.
     CommandTimeout,
@@ -76,6 +80,7 @@ pub enum FaultCode {
 
 /// A fault attached to a health event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Fault {
     /// What went wrong.
     pub code: FaultCode,
@@ -88,6 +93,7 @@ pub struct Fault {
 
 /// A health report or fault event, published on `rtg/<crane>/health`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct HealthEvent {
     /// The crane.
     pub crane_id: CraneId,
@@ -114,6 +120,7 @@ impl WireMessage for HealthEvent {
 
 /// What an operator asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum OperatorAction {
     /// Acknowledge latched faults; the drives may be enabled again.
     AcknowledgeFault,
@@ -126,6 +133,7 @@ pub enum OperatorAction {
 /// An operator command, on `rtg/<crane>/operator` (allowed to the operator
 /// role only, by the router's access control).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct OperatorCommand {
     /// The crane.
     pub crane_id: CraneId,
@@ -145,6 +153,7 @@ impl WireMessage for OperatorCommand {
 
 /// One bus node as the gateway sees it, in a [`GatewayStatus`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct NodeStatus {
     /// The node.
     pub node: NodeRef,
@@ -158,6 +167,7 @@ pub struct NodeStatus {
 /// The gateway's answer on `rtg/<crane>/status` (a Zenoh query, for
 /// `rtg-ctl status` and monitors): what it is doing now.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct GatewayStatus {
     /// The crane.
     pub crane_id: CraneId,

@@ -15,6 +15,7 @@ use crate::wire::{MessageKind, WireMessage};
 /// 2262. With the 2-byte envelope the sample is 72 bytes at most in service
 /// (see the size test in `tests/golden.rs`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct StateSample {
     /// The crane this sample belongs to.
     pub crane_id: CraneId,
@@ -49,6 +50,7 @@ impl WireMessage for StateSample {
 /// Condition flags carried with each state sample (a bit set, `u16` on the
 /// wire). Bits not named here are reserved and must be zero.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(transparent)]
 pub struct StatusBits(pub u16);
 

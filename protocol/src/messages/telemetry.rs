@@ -7,6 +7,7 @@ use crate::wire::{MessageKind, WireMessage};
 
 /// Which control law produced a command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum LawKind {
     /// No control (u = 0).
     None,
@@ -23,6 +24,7 @@ pub enum LawKind {
 /// Outcome of the last IRL policy-evaluation attempt (step iii of the
 /// paper's procedure).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum IrlOutcome {
     /// No attempt yet, or the law has no IRL.
     NoAttempt,
@@ -39,6 +41,7 @@ pub enum IrlOutcome {
 /// Controller internals for one crane, published on `rtg/<crane>/telemetry`.
 /// Also enough to restore a law's adaptive state after a restart.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ControllerTelemetry {
     /// The crane.
     pub crane_id: CraneId,
@@ -78,6 +81,7 @@ impl WireMessage for ControllerTelemetry {
 
 /// Summary of a latency distribution, nanoseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Percentiles {
     /// Smallest value.
     pub min_ns: u64,
@@ -94,6 +98,7 @@ pub struct Percentiles {
 /// Plant-side loop timing, published at a low rate (e.g. 1 Hz) on
 /// `rtg/<crane>/loop` by plant-sim and by the gateway.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct LoopTelemetry {
     /// The crane.
     pub crane_id: CraneId,

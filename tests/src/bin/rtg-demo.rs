@@ -103,6 +103,12 @@ enum Service {
         #[command(subcommand)]
         command: router::Command,
     },
+    /// The monitor's recorder and export (as `rtg-monitor`).
+    #[command(hide = true)]
+    Monitor {
+        #[command(subcommand)]
+        command: monitor::cli::Command,
+    },
 }
 
 #[derive(Subcommand)]
@@ -163,6 +169,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Some(Service::Router { command }) => router::execute(command),
+        Some(Service::Monitor { command }) => monitor::cli::execute(command),
         Some(Service::Echo { id, zenoh }) => bench::floor::echo(id, &zenoh),
         Some(Service::UdpEcho) => bench::floor::udp_echo(),
         None => demo(&cli.demo),

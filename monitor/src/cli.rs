@@ -1,0 +1,117 @@
+//! The `rtg-monitor` command line (also `rtg-demo monitor ...` in tests).
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use net::ZenohArgs;
+use protocol::CraneId;
+
+use crate::recording::RecordingOptions;
+
+/// `rtg-monitor` commands.
+#[derive(Debug, Clone, Subcommand)]
+pub enum Command {
+    /// Record every message of the cranes (all of them without --crane)
+    /// until stopped (Ctrl-C / SIGTERM) or --duration-s.
+    Record {
+        /// A crane to record (repeatable; default: every crane).
+        #[arg(long = "crane")]
+        cranes: Vec<CraneId>,
+        /// Stop after this long, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        #[command(flatten)]
+        out: OutArgs,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Convert a service's run record (.rtgrun) to MCAP and CSV.
+    Export {
+        /// The run record.
+        #[arg(long)]
+        record: PathBuf,
+        #[command(flatten)]
+        out: OutArgs,
+    },
+}
+
+/// Where and how the files are written.
+#[derive(Debug, Clone, Args)]
+pub struct OutArgs {
+    /// The output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// File name prefix.
+    #[arg(long, default_value = "rtg")]
+    pub prefix: String,
+    /// Write only MCAP.
+    #[arg(long, conflicts_with = "csv_only")]
+    pub mcap_only: bool,
+    /// Write only CSV.
+    #[arg(long)]
+    pub csv_only: bool,
+    /// Start new files after this many MiB.
+    #[arg(long)]
+    pub rotate_mib: Option<f64>,
+    /// Start new files after this many seconds.
+    #[arg(long)]
+    pub rotate_s: Option<f64>,
+}
+
+impl OutArgs {
+    /// The recording options these flags ask for.
+    pub fn options(&self) -> anyhow::Result<RecordingOptions> {
+        let positive = |name: &str, v: Option<f64>| match v {
+            Some(x) if !(x.is_finite() && x > 0.0) => {
+                anyhow::bail!("--{name} {x}: must be a positive number")
+            }
+            _ => Ok(v),
+        };
+        let mut o = RecordingOptions::new(&self.out);
+        o.prefix = self.prefix.clone();
+        o.mcap = !self.csv_only;
+        o.csv = !self.mcap_only;
+        o.rotate_bytes = positive("rotate-mib", self.rotate_mib)?.map(|m| (m * 1048576.0) as u64);
+        o.rotate_after = positive("rotate-s", self.rotate_s)?.map(Duration::from_secs_f64);
+        Ok(o)
+    }
+}
+
+/// Carries out a command, printing its summary as JSON on stdout.
+pub fn execute(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Record {
+            cranes,
+            duration_s,
+            out,
+            zenoh,
+        } => {
+            let stop = Arc::new(AtomicBool::new(false));
+            let flag = stop.clone();
+            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+                .context("installing the SIGINT/SIGTERM handler")?;
+            let duration = match duration_s {
+                Some(s) if !(s.is_finite() && s > 0.0) => {
+                    anyhow::bail!("--duration-s {s}: must be a positive number")
+                }
+                s => s.map(Duration::from_secs_f64),
+            };
+            let watch = crate::subscribe::Watch { cranes, duration };
+            let (summary, dropped) =
+                crate::subscribe::record(&zenoh, &watch, out.options()?, &stop)?;
+            println!(
+                "{}",
+                serde_json::json!({ "recording": summary, "dropped": dropped })
+            );
+        }
+        Command::Export { record, out } => {
+            let summary = crate::export::export(&record, out.options()?)?;
+            println!("{}", serde_json::to_string(&summary)?);
+        }
+    }
+    Ok(())
+}

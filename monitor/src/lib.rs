@@ -1,0 +1,17 @@
+//! The monitor: watches cranes without ever commanding them.
+//!
+//! - [`recording`]: MCAP (JSON messages with a JSON schema per channel,
+//!   opened by Foxglove) and CSV (for MATLAB and Python), rotated by size
+//!   or time, every message and every sequence gap counted;
+//! - [`subscribe`]: `rtg-monitor record`, live from Zenoh;
+//! - [`export`]: `rtg-monitor export`, from a service's run record;
+//! - [`channel`]: channels, schemas and CSV columns.
+//!
+//! It runs with the deployment's monitor credentials: the router lets that
+//! role subscribe and query, nothing else.
+
+pub mod channel;
+pub mod cli;
+pub mod export;
+pub mod recording;
+pub mod subscribe;

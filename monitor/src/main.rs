@@ -1,0 +1,30 @@
+//! `rtg-monitor`: record cranes to MCAP and CSV, export run records.
+
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Watches RTG cranes without commanding them: recordings (MCAP for Foxglove, CSV) and exports"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: monitor::cli::Command,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    monitor::cli::execute(Cli::parse().command)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn flags_are_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}

@@ -1,0 +1,100 @@
+//! `rtg-monitor record`: every message of one or more cranes from Zenoh
+//! into a [`Recording`]. A subscriber only: the monitor never declares a
+//! publisher on a crane's keys, and with the monitor's credentials the
+//! router would refuse one anyway.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context};
+use net::zenoh::Wait;
+use net::ZenohArgs;
+use protocol::{keys, CraneId};
+
+use crate::recording::{Recording, RecordingOptions, RecordingSummary};
+
+/// How long the recorder may go without making its files durable.
+const FLUSH_EVERY: Duration = Duration::from_secs(1);
+
+/// What to record.
+#[derive(Debug, Clone)]
+pub struct Watch {
+    /// The cranes (empty: all of them, `rtg/*/**`).
+    pub cranes: Vec<CraneId>,
+    /// Stop after this long (none: until stopped).
+    pub duration: Option<Duration>,
+}
+
+impl Watch {
+    /// The key expressions to subscribe to.
+    pub fn key_exprs(&self) -> Vec<String> {
+        if self.cranes.is_empty() {
+            vec![format!("{}/*/**", keys::ROOT)]
+        } else {
+            self.cranes.iter().map(|c| keys::all_of(*c)).collect()
+        }
+    }
+}
+
+/// Records until `stop` is set or the watch's duration is over. Messages
+/// are taken from Zenoh's callback into a bounded queue; one that finds it
+/// full is counted as dropped, never blocks Zenoh.
+pub fn record(
+    zenoh: &ZenohArgs,
+    watch: &Watch,
+    options: RecordingOptions,
+    stop: &AtomicBool,
+) -> anyhow::Result<(RecordingSummary, u64)> {
+    let session = net::open(zenoh).context("opening the Zenoh session")?;
+    let (tx, rx) = sync_channel::<(u64, Vec<u8>)>(65_536);
+    let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let mut subscribers = Vec::new();
+    for key in watch.key_exprs() {
+        let tx = tx.clone();
+        let dropped = dropped.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(&key)
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes().into_owned();
+                    if tx.try_send((protocol::unix_now_ns(), bytes)).is_err() {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
+        );
+    }
+    drop(tx);
+    let mut recording = Recording::create(options)?;
+    let started = Instant::now();
+    let mut flushed = Instant::now();
+    eprintln!("recording {}", watch.key_exprs().join(", "));
+    loop {
+        if stop.load(Ordering::SeqCst) || watch.duration.is_some_and(|d| started.elapsed() >= d) {
+            break;
+        }
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok((time, bytes)) => recording.record(time, &bytes)?,
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if flushed.elapsed() >= FLUSH_EVERY {
+            recording.flush()?;
+            flushed = Instant::now();
+        }
+    }
+    drop(subscribers);
+    // What was queued when the stop came is written too.
+    while let Ok((time, bytes)) = rx.try_recv() {
+        recording.record(time, &bytes)?;
+    }
+    let summary = recording.finish()?;
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the session: {e}"))?;
+    Ok((summary, dropped.load(Ordering::Relaxed)))
+}

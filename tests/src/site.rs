@@ -1,0 +1,70 @@
+//! A deployment's site made at test time (router::site: CA, router
+//! certificate, one password per role, every config) and its router
+//! process started from the shipped templates, for the tests that run
+//! services through a real router with authentication and access control.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use router::site::{make_site, Site, SiteSpec};
+
+use crate::distributed::Children;
+
+/// A throw-away site on loopback (removed when dropped).
+pub struct TestSite {
+    /// The site's files and endpoint.
+    pub site: Site,
+    _dir: tempfile::TempDir,
+}
+
+/// A free TCP port on loopback (bound, read, released: a router started
+/// right after takes it).
+fn free_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+impl TestSite {
+    /// Makes a site named after the test.
+    pub fn new(name: &str) -> anyhow::Result<Self> {
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("rtg-site-{name}-"))
+            .tempdir()?;
+        let site = make_site(&SiteSpec {
+            dir: dir.path().join("site"),
+            host: "127.0.0.1".into(),
+            port: free_port()?,
+            listen_address: "127.0.0.1".into(),
+            force: false,
+        })?;
+        Ok(TestSite { site, _dir: dir })
+    }
+
+    /// The router (`program router run`), access-control denials logged.
+    pub fn spawn_router(&self, program: &Path) -> std::io::Result<Child> {
+        Command::new(program)
+            .args(["router", "run", "--config"])
+            .arg(self.site.router_config())
+            .env(
+                "RUST_LOG",
+                "zenoh::net::routing::interceptor::access_control=trace",
+            )
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+    }
+
+    /// Starts the router and waits until it listens.
+    pub fn start_router(&self, children: &mut Children, program: &Path) -> anyhow::Result<usize> {
+        let index = children.push("router", self.spawn_router(program)?);
+        children.wait_for_stderr_line(index, "router ", Duration::from_secs(20))?;
+        Ok(index)
+    }
+
+    /// A role's client config.
+    pub fn client(&self, role: &str) -> std::path::PathBuf {
+        self.site.client_config(role)
+    }
+}
