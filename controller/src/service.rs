@@ -21,13 +21,12 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
 use net::edge::Health;
 use net::zenoh::pubsub::Publisher;
-use net::zenoh::sample::SampleKind;
 use net::zenoh::Wait;
 use net::{Flow, LatestSlot, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
@@ -113,6 +112,8 @@ struct Counters {
     /// When the control loop last went round, ns since the service's start
     /// (the systemd watchdog is fed only while every loop goes round).
     alive_ns: AtomicU64,
+    /// When the last sample was taken, ns since the service's start.
+    sample_ns: AtomicU64,
 }
 
 /// How long a control loop may go without a round before the service
@@ -184,8 +185,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let mut slots = Vec::new();
     let mut all_counters: Vec<(CraneId, Arc<Counters>)> = Vec::new();
     let mut health = Vec::new();
-    let plants_seen = Arc::new(Mutex::new(vec![(false, false); cranes.len()]));
-    for (index, &crane) in cranes.iter().enumerate() {
+    for &crane in &cranes {
         let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
         let put = slot.clone();
         let counters = Arc::new(Counters::default());
@@ -220,27 +220,6 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                 })
                 .wait()
                 .map_err(|e| anyhow!("subscribing to {}: {e}", keys::state(crane)))?,
-        );
-        let seen = plants_seen.clone();
-        let stop_when_gone = stop.clone();
-        let until = args.until_plants_leave;
-        subscriptions.push(
-            session
-                .liveliness()
-                .declare_subscriber(keys::alive(crane, keys::PLANT_EDGE))
-                .history(true)
-                .callback(move |sample| {
-                    let mut seen = seen.lock().unwrap_or_else(|e| e.into_inner());
-                    match sample.kind() {
-                        SampleKind::Put => seen[index].0 = true,
-                        SampleKind::Delete => seen[index].1 = true,
-                    }
-                    if until && seen.iter().all(|(came, went)| *came && *went) {
-                        stop_when_gone.store(true, Ordering::SeqCst);
-                    }
-                })
-                .wait()
-                .map_err(|e| anyhow!("watching the plant of crane {crane}: {e}"))?,
         );
         let token = session
             .liveliness()
@@ -310,6 +289,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     ));
     let mut watchdog = net::systemd::Watchdog::from_env();
     let mut stall_reported = false;
+    let mut last_gone_check = Instant::now();
     let mut last_health = Instant::now();
     // The main thread only watches: the stop flag, and once a second the
     // refusal counters, which it turns into warnings (logging never runs on
@@ -335,6 +315,14 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                 stall_reported = true;
             }
             Some(_) => {}
+        }
+        if args.until_plants_leave && last_gone_check.elapsed() >= GONE_CHECK_EVERY {
+            last_gone_check = Instant::now();
+            if plants_gone(&session, &all_counters, epoch) {
+                // The control threads stop on the flag, not on the break.
+                stop.store(true, Ordering::SeqCst);
+                break;
+            }
         }
         // A monitor that joins later learns what runs here within seconds.
         if last_health.elapsed() >= HEALTH_EVERY {
@@ -389,6 +377,60 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     Ok(summaries)
 }
 
+/// Whether every served crane's plant has appeared (its samples reached
+/// the law), fallen silent (no sample for [`PLANT_SILENT`]) and gone (its
+/// liveliness token is no longer there, asked of the tokens). Liveliness
+/// alone is not trusted here: through a router, a client serving ten
+/// cranes has been seen to get Deletes, and empty liveliness replies, for
+/// plants that were still publishing (zenoh 1.10), so a plant that still
+/// sends samples is never taken for gone.
+fn plants_gone(
+    session: &net::zenoh::Session,
+    cranes: &[(CraneId, Arc<Counters>)],
+    epoch: Instant,
+) -> bool {
+    let now_ns = epoch.elapsed().as_nanos() as u64;
+    let silent = |c: &Counters| {
+        c.used.load(Ordering::Relaxed) > 0
+            && now_ns.saturating_sub(c.sample_ns.load(Ordering::Relaxed))
+                >= PLANT_SILENT.as_nanos() as u64
+    };
+    cranes.iter().all(|(_, c)| silent(c))
+        && cranes.iter().all(|(crane, _)| {
+            let gone = token_gone(session, &keys::alive(*crane, keys::PLANT_EDGE));
+            if !gone {
+                tracing::debug!(crane, "the plant's liveliness token is still there");
+            }
+            gone
+        })
+}
+
+/// Whether a liveliness query for `key` completed with no token. A query
+/// that does not complete in time counts as "still there": the next check
+/// asks again.
+fn token_gone(session: &net::zenoh::Session, key: &str) -> bool {
+    let Ok(replies) = session
+        .liveliness()
+        .get(key)
+        .timeout(Duration::from_millis(300))
+        .wait()
+    else {
+        return false;
+    };
+    let deadline = Instant::now() + Duration::from_millis(500);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match replies.recv_timeout(left) {
+            Ok(Some(reply)) if reply.result().is_ok() => return false,
+            Ok(Some(_)) => {}
+            // The wait ran out before the query completed: unknown.
+            Ok(None) => return false,
+            // The query completed (its channel closed) without a token.
+            Err(_) => return true,
+        }
+    }
+}
+
 /// Where a control thread's results go.
 struct Outputs<'a> {
     command: &'a Publisher<'static>,
@@ -402,6 +444,13 @@ struct Outputs<'a> {
     /// `--inject-loop-hang-after`.
     hang_after: Option<u64>,
 }
+
+/// How long a plant must have sent nothing before `--until-plants-leave`
+/// asks whether it is gone.
+const PLANT_SILENT: Duration = Duration::from_secs(1);
+
+/// How often `--until-plants-leave` asks whether the plants are gone.
+const GONE_CHECK_EVERY: Duration = Duration::from_millis(250);
 
 /// How often the controller repeats its health event (version, config
 /// hash) for monitors that joined later.
@@ -485,6 +534,9 @@ fn control_loop(
             continue;
         };
         last_received = Some(Instant::now());
+        counters
+            .sample_ns
+            .store(out.epoch.elapsed().as_nanos() as u64, Ordering::Relaxed);
         let received = Instant::now();
         if !ready {
             // The plant's command subscriber must be known before the first

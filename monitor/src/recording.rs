@@ -89,6 +89,10 @@ pub struct ChannelCount {
     pub missing: u64,
     /// Sequence numbers at or below one already seen.
     pub out_of_order: u64,
+    /// The first and the last sequence number seen (streams only): what
+    /// was missed before the first or after the last is not a gap the
+    /// recorder can see, but a reader that knows the run's length can.
+    pub seq_range: Option<(u64, u64)>,
 }
 
 /// What a recording holds, printed as JSON at the end.
@@ -98,6 +102,9 @@ pub struct RecordingSummary {
     pub channels: Vec<ChannelCount>,
     /// Payloads that were not a message (counted, not written).
     pub malformed: u64,
+    /// Messages whose key names another crane than the message itself
+    /// (written, and counted: a message that crossed cranes).
+    pub crossed: u64,
     /// Every file written, in order.
     pub files: Vec<PathBuf>,
 }
@@ -124,8 +131,10 @@ pub struct Recording {
     segment: Option<Segment>,
     next_index: u32,
     gaps: BTreeMap<ChannelId, GapCounter>,
+    seq_ranges: BTreeMap<ChannelId, (u64, u64)>,
     counts: BTreeMap<ChannelId, u64>,
     malformed: u64,
+    crossed: u64,
     files: Vec<PathBuf>,
 }
 
@@ -156,8 +165,10 @@ impl Recording {
             segment: None,
             next_index: 0,
             gaps: BTreeMap::new(),
+            seq_ranges: BTreeMap::new(),
             counts: BTreeMap::new(),
             malformed: 0,
+            crossed: 0,
             files: Vec::new(),
         })
     }
@@ -174,6 +185,28 @@ impl Recording {
         }
     }
 
+    /// Records one payload received on `key`; a message whose crane is not
+    /// the key's is counted as crossed.
+    pub fn record_from(
+        &mut self,
+        key: &str,
+        receive_unix_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), RecordingError> {
+        match Message::decode_any(payload) {
+            Ok(message) => {
+                if protocol::keys::crane_of(key) != Some(message.crane_id()) {
+                    self.crossed += 1;
+                }
+                self.record_message(receive_unix_ns, &message)
+            }
+            Err(_) => {
+                self.malformed += 1;
+                Ok(())
+            }
+        }
+    }
+
     /// Records one decoded message.
     pub fn record_message(
         &mut self,
@@ -183,6 +216,8 @@ impl Recording {
         let id = ChannelId::of(message);
         if let Some(seq) = channel::stream_seq(message) {
             self.gaps.entry(id).or_default().observe(seq);
+            let range = self.seq_ranges.entry(id).or_insert((seq, seq));
+            *range = (range.0.min(seq), range.1.max(seq));
         }
         let count = self.counts.entry(id).or_default();
         *count += 1;
@@ -342,10 +377,12 @@ impl Recording {
                         messages: *messages,
                         missing: gaps.missing,
                         out_of_order: gaps.out_of_order,
+                        seq_range: self.seq_ranges.get(id).copied(),
                     }
                 })
                 .collect(),
             malformed: self.malformed,
+            crossed: self.crossed,
             files: self.files.clone(),
         }
     }

@@ -48,7 +48,7 @@ pub fn record(
     stop: &AtomicBool,
 ) -> anyhow::Result<(RecordingSummary, u64)> {
     let session = net::open(zenoh).context("opening the Zenoh session")?;
-    let (tx, rx) = sync_channel::<(u64, Vec<u8>)>(65_536);
+    let (tx, rx) = sync_channel::<(String, u64, Vec<u8>)>(65_536);
     let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let mut subscribers = Vec::new();
     for key in watch.key_exprs() {
@@ -59,7 +59,8 @@ pub fn record(
                 .declare_subscriber(&key)
                 .callback(move |sample| {
                     let bytes = sample.payload().to_bytes().into_owned();
-                    if tx.try_send((protocol::unix_now_ns(), bytes)).is_err() {
+                    let key = sample.key_expr().as_str().to_owned();
+                    if tx.try_send((key, protocol::unix_now_ns(), bytes)).is_err() {
                         dropped.fetch_add(1, Ordering::Relaxed);
                     }
                 })
@@ -77,7 +78,7 @@ pub fn record(
             break;
         }
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok((time, bytes)) => recording.record(time, &bytes)?,
+            Ok((key, time, bytes)) => recording.record_from(&key, time, &bytes)?,
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
@@ -88,8 +89,8 @@ pub fn record(
     }
     drop(subscribers);
     // What was queued when the stop came is written too.
-    while let Ok((time, bytes)) = rx.try_recv() {
-        recording.record(time, &bytes)?;
+    while let Ok((key, time, bytes)) = rx.try_recv() {
+        recording.record_from(&key, time, &bytes)?;
     }
     let summary = recording.finish()?;
     session

@@ -69,6 +69,7 @@ fn main() -> anyhow::Result<()> {
             realtime: false,
             spin_us: 0,
             controller_connect: vec![],
+            via_router: None,
         };
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
         let plant = &outcome.plants[0];

@@ -138,6 +138,7 @@ fn main() -> anyhow::Result<()> {
             realtime,
             spin_us,
             controller_connect: vec![],
+            via_router: None,
         };
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600))?;
         let p = &outcome.plants[0];

@@ -309,9 +309,30 @@ pub struct LoopSpec {
     /// More endpoints for the controller to connect to (a test's own
     /// session, so that it is linked to the controller before the run).
     pub controller_connect: Vec<String>,
+    /// Through a router instead of direct sockets: the plants' and the
+    /// controller's client configs (a site's gateway.json5 and
+    /// controller.json5).
+    pub via_router: Option<RouterClients>,
+}
+
+/// The client configs of a run through a router.
+#[derive(Debug, Clone)]
+pub struct RouterClients {
+    /// The plants' (the gateway role's).
+    pub plant: PathBuf,
+    /// The controller's.
+    pub controller: PathBuf,
 }
 
 impl LoopSpec {
+    /// A plant's Zenoh flags: its own socket, or the router's client config.
+    fn plant_zenoh(&self, crane: CraneId) -> Vec<String> {
+        match &self.via_router {
+            Some(r) => vec!["--zenoh-config".into(), r.plant.display().to_string()],
+            None => vec!["--listen".into(), self.plant_endpoint(crane)],
+        }
+    }
+
     /// The socket a crane's plant listens on.
     pub fn plant_endpoint(&self, crane: CraneId) -> String {
         format!(
@@ -357,7 +378,7 @@ pub fn start_plants(
             .args(["--deadline-ms", &spec.deadline_ms.to_string()])
             .arg("--record")
             .arg(spec.record(crane))
-            .args(["--listen", &spec.plant_endpoint(crane)])
+            .args(spec.plant_zenoh(crane))
             .args(if spec.realtime {
                 vec![
                     "--realtime".to_owned(),
@@ -373,7 +394,14 @@ pub fn start_plants(
             .with_context(|| format!("starting {}", l.plant.0.display()))?;
         indices.push(children.push(&format!("plant-sim (crane {crane})"), child));
     }
-    for &crane in &spec.cranes {
+    // Through a router there is no socket to wait for: a lockstep plant
+    // waits for its controller by liveliness.
+    let direct = if spec.via_router.is_some() {
+        &[][..]
+    } else {
+        &spec.cranes[..]
+    };
+    for &crane in direct {
         let socket = spec.work_dir.join(format!("plant-{crane}.sock"));
         let deadline = Instant::now() + Duration::from_secs(20);
         while !socket.exists() {
@@ -397,14 +425,20 @@ pub fn start_controller(l: &Launcher, spec: &LoopSpec) -> anyhow::Result<Child> 
         .args(["--law", spec.law.key()])
         .args(["--telemetry-every", "1", "--until-plants-leave"])
         .arg("--record-dir")
-        .arg(spec.controller_records())
-        .args(["--listen", &spec.controller_endpoint()]);
+        .arg(spec.controller_records());
+    if let Some(r) = &spec.via_router {
+        cmd.arg("--zenoh-config").arg(&r.controller);
+    } else {
+        cmd.args(["--listen", &spec.controller_endpoint()]);
+    }
     if spec.realtime {
         cmd.args(["--spin-us", &spec.spin_us.to_string()]);
     }
     for &crane in &spec.cranes {
-        cmd.args(["--crane", &crane.to_string()])
-            .args(["--connect", &spec.plant_endpoint(crane)]);
+        cmd.args(["--crane", &crane.to_string()]);
+        if spec.via_router.is_none() {
+            cmd.args(["--connect", &spec.plant_endpoint(crane)]);
+        }
     }
     for endpoint in &spec.controller_connect {
         cmd.args(["--connect", endpoint]);
@@ -448,6 +482,31 @@ pub fn run_lockstep(
         plants: summaries,
         controller,
     })
+}
+
+/// The loop's round trip per answered sample, ns: from the state's entry
+/// in a plant's record (its publication) to the entry of the command that
+/// answers it (its arrival), both on the plant's wall clock.
+pub fn round_trips(plant_record: &Path) -> anyhow::Result<Vec<u64>> {
+    let file = std::fs::File::open(plant_record)
+        .with_context(|| format!("opening {}", plant_record.display()))?;
+    let mut published = std::collections::HashMap::new();
+    let mut out = Vec::new();
+    for entry in RecordReader::new(std::io::BufReader::new(file))? {
+        let entry = entry?;
+        match entry.message()? {
+            Message::State(s) => {
+                published.insert(s.seq, entry.receive_time_ns);
+            }
+            Message::Command(c) => {
+                if let Some(t) = published.get(&c.answers_state_seq) {
+                    out.push(entry.receive_time_ns.saturating_sub(*t));
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(out)
 }
 
 /// The states and commands of a run record, in order.

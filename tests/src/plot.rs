@@ -1,6 +1,7 @@
 //! The paper's Figures 6 and 7 (twist angle and skew trolley displacement
 //! against time, all controllers on shared axes) and a panel each for the
-//! feedback gains F and the Lyapunov matrix P. PNG or SVG by the extension.
+//! feedback gains F and the Lyapunov matrix P; a run's report adds the
+//! histogram of the loop's round trip. PNG or SVG by the extension.
 
 use std::path::Path;
 
@@ -50,15 +51,51 @@ const COLORS: [RGBColor; 5] = [
 
 /// Draws the figure for `runs` of the scenario `title` into `path`.
 pub fn draw(path: &Path, title: &str, runs: &[Run]) -> anyhow::Result<()> {
+    draw_with(path, title, runs, None)
+}
+
+/// A report's latency panel: what is measured, and its values per run.
+#[derive(Debug, Clone, Copy)]
+pub struct Latency<'a> {
+    /// The panel's caption (what the latency is, from where to where).
+    pub caption: &'a str,
+    /// Each run's values, ns, in the runs' order.
+    pub per_run_ns: &'a [Vec<u64>],
+}
+
+/// Draws a run's report: the figure's panels and, below, a histogram of
+/// each run's latency (the loop's round trip over Zenoh, or the control
+/// law's step time in-process).
+pub fn draw_report(
+    path: &Path,
+    title: &str,
+    runs: &[Run],
+    latency: Latency<'_>,
+) -> anyhow::Result<()> {
+    draw_with(path, title, runs, Some(latency))
+}
+
+fn draw_with(
+    path: &Path,
+    title: &str,
+    runs: &[Run],
+    latency: Option<Latency<'_>>,
+) -> anyhow::Result<()> {
     register_font()?;
-    let size = (1200, 1400);
+    let size = (1200, if latency.is_some() { 1750 } else { 1400 });
     match path.extension().and_then(|e| e.to_str()) {
         Some("png") => draw_on(
             BitMapBackend::new(path, size).into_drawing_area(),
             title,
             runs,
+            latency,
         ),
-        Some("svg") => draw_on(SVGBackend::new(path, size).into_drawing_area(), title, runs),
+        Some("svg") => draw_on(
+            SVGBackend::new(path, size).into_drawing_area(),
+            title,
+            runs,
+            latency,
+        ),
         _ => bail!(
             "--plot {}: the file must end in .png or .svg",
             path.display()
@@ -73,6 +110,7 @@ fn draw_on<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     runs: &[Run],
+    latency: Option<Latency<'_>>,
 ) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
@@ -81,7 +119,7 @@ where
     let root = root
         .titled(title, ("sans-serif", 26))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let panels = root.split_evenly((4, 1));
+    let panels = root.split_evenly((if latency.is_some() { 5 } else { 4 }, 1));
     let color = |i: usize| COLORS[i % COLORS.len()];
     let series = |f: &dyn Fn(&crate::experiment::Point) -> f64, r: &Run| -> Vec<(f64, f64)> {
         r.points.iter().map(|p| (p.time_s, f(p))).collect()
@@ -154,13 +192,81 @@ where
         &lyapunov,
         true,
     )?;
+    if let Some(latency) = latency {
+        let histograms: Vec<Series<'_>> = runs
+            .iter()
+            .zip(latency.per_run_ns)
+            .enumerate()
+            .map(|(i, (r, values))| (r.law.key(), color(i), histogram_us(values), false))
+            .collect();
+        panel_x(
+            &panels[4],
+            latency.caption,
+            "latency / us",
+            "share of samples / %",
+            &histograms,
+        )?;
+    }
     root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
+}
+
+/// A histogram as a line: (bin centre in us, percent of the samples), 20
+/// bins from the smallest to the 99.9th percentile (the slowest 0.1
+/// percent would stretch the axis past everything else).
+fn histogram_us(round_trips_ns: &[u64]) -> Vec<(f64, f64)> {
+    let mut sorted = round_trips_ns.to_vec();
+    sorted.sort_unstable();
+    let (Some(&lo), false) = (sorted.first(), sorted.is_empty()) else {
+        return Vec::new();
+    };
+    let hi = sorted[(sorted.len() - 1) * 999 / 1000].max(lo + 1);
+    const BINS: u64 = 20;
+    let width = (hi - lo).div_ceil(BINS).max(1);
+    let mut counts = [0u64; BINS as usize];
+    for &v in sorted.iter().filter(|&&v| v <= hi) {
+        counts[(((v - lo) / width) as usize).min(BINS as usize - 1)] += 1;
+    }
+    counts
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            let centre = lo + width * i as u64 + width / 2;
+            (centre as f64 / 1e3, 100.0 * c as f64 / sorted.len() as f64)
+        })
+        .collect()
 }
 
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     caption: &str,
+    y_label: &str,
+    series: &[Series<'_>],
+    log_y: bool,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    panel_axes(area, caption, "time / s", y_label, series, log_y)
+}
+
+fn panel_x<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    caption: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series<'_>],
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    panel_axes(area, caption, x_label, y_label, series, false)
+}
+
+fn panel_axes<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    caption: &str,
+    x_label: &str,
     y_label: &str,
     series: &[Series<'_>],
     log_y: bool,
@@ -191,7 +297,7 @@ where
             let mut chart = $chart;
             chart
                 .configure_mesh()
-                .x_desc("time / s")
+                .x_desc(x_label)
                 .y_desc(y_label)
                 .draw()
                 .map_err(err)?;

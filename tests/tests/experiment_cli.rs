@@ -138,3 +138,28 @@ fn bad_input_is_refused_with_a_clear_message() {
         assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
     }
 }
+
+/// `--report` writes a PNG a person can look at: the figure's four panels
+/// and the step-time histogram, 1200 x 1750 pixels.
+#[test]
+fn a_report_is_a_png_with_the_latency_panel() {
+    let dir = temp_dir("report");
+    let png = dir.join("report.png");
+    let out = experiment()
+        .args(["--scenario", &scenario("ci-short"), "--controller", "irl"])
+        .arg("--report")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "a PNG");
+    let width = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+    let height = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+    assert_eq!((width, height), (1200, 1750), "five panels");
+    let _ = std::fs::remove_dir_all(&dir);
+}

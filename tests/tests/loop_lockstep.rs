@@ -120,6 +120,7 @@ fn lockstep_over_zenoh_reproduces_the_in_process_run_exactly() {
             realtime: false,
             spin_us: 0,
             controller_connect: vec![],
+            via_router: None,
         };
         let outcome =
             distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(300)).unwrap();
@@ -160,6 +161,7 @@ fn two_cranes_served_by_one_controller_do_not_cross_talk() {
         realtime: false,
         spin_us: 0,
         controller_connect: vec![],
+        via_router: None,
     };
     let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
     let reference = in_process(&path, LawName::Irl);
@@ -242,6 +244,7 @@ fn a_killed_controller_trips_the_watchdog_and_a_restart_resumes_bumplessly() {
         realtime: false,
         spin_us: 0,
         controller_connect: vec![],
+        via_router: None,
     };
     let l = launcher();
     let mut children = Children::default();
@@ -356,6 +359,7 @@ fn malformed_and_foreign_payloads_are_counted_and_never_applied() {
         // The controller connects to the rogue too (peers do not route for
         // each other, so the rogue needs its own link to reach it).
         controller_connect: vec![rogue_endpoint.clone()],
+        via_router: None,
     };
     let l = launcher();
     let mut children = Children::default();
@@ -471,6 +475,7 @@ fn real_time_at_100_hz_settles_like_the_in_process_run() {
         realtime: true,
         spin_us: 0,
         controller_connect: vec![],
+        via_router: None,
     };
     let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(120)).unwrap();
     let plant = &outcome.plants[0];

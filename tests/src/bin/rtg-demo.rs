@@ -39,6 +39,10 @@ struct DemoArgs {
     /// Draw the figure here (.png or .svg).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Write a report here (.png or .svg): the figure's panels and the
+    /// histogram of each run's loop round trip.
+    #[arg(long)]
+    report: Option<PathBuf>,
     /// Lockstep deadline, ms.
     #[arg(long, default_value_t = 1000)]
     deadline_ms: u64,
@@ -205,6 +209,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             realtime: true,
             spin_us: args.spin_us,
             controller_connect: vec![],
+            via_router: None,
         };
         let result = realtime(&launcher, &spec, &scenario);
         if temporary {
@@ -221,6 +226,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     }
     let mut runs = Vec::new();
     let mut rows = Vec::new();
+    let mut round_trips = Vec::new();
     println!(
         "{}: {} controllers, each as plant-sim + controller processes over Zenoh, in lockstep",
         scenario.name,
@@ -236,6 +242,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             realtime: false,
             spin_us: 0,
             controller_connect: vec![],
+            via_router: None,
         };
         let started = std::time::Instant::now();
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600))
@@ -254,6 +261,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             law.key()
         );
         rows.push((outcome.plants[0].clone(), wall));
+        round_trips.push(distributed::round_trips(&spec.record(1))?);
         runs.push(run);
     }
     println!(
@@ -294,6 +302,21 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             &runs,
         )?;
         println!("figure written to {}", path.display());
+    }
+    if let Some(path) = &args.report {
+        bench::plot::draw_report(
+            path,
+            &format!(
+                "{}: plant-sim + controller over Zenoh, lockstep",
+                scenario.name
+            ),
+            &runs,
+            bench::plot::Latency {
+                caption: "loop round trip: state published -> its command received (share of samples, 20 bins to p99.9)",
+                per_run_ns: &round_trips,
+            },
+        )?;
+        println!("report written to {}", path.display());
     }
     if temporary {
         let _ = std::fs::remove_dir_all(&work_dir);

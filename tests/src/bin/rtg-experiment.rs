@@ -38,6 +38,10 @@ struct Args {
     /// Write one run record per controller into this directory.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Write a report here (.png or .svg): the figure's panels and the
+    /// histogram of each law's step time.
+    #[arg(long)]
+    report: Option<PathBuf>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -127,6 +131,18 @@ fn main() -> anyhow::Result<()> {
                 scenario.name, scenario.plant.simulation.initial_twist_deg
             ),
             &runs,
+        )?;
+    }
+    if let Some(path) = &args.report {
+        let step_times: Vec<Vec<u64>> = runs.iter().map(|r| r.step_times_ns.clone()).collect();
+        bench::plot::draw_report(
+            path,
+            &format!("{}: in-process, deterministic", scenario.name),
+            &runs,
+            bench::plot::Latency {
+                caption: "the control law's step time, sample in -> command out (in-process: no network; 20 bins to p99.9)",
+                per_run_ns: &step_times,
+            },
         )?;
     }
     Ok(())
