@@ -63,8 +63,43 @@ impl TestSite {
         Ok(index)
     }
 
+    /// Starts `program monitor record ARGS --out OUT` with the monitor's
+    /// credentials and waits until it subscribes; returns its index and
+    /// pid (it stops on SIGTERM, see [`terminate`]).
+    pub fn start_recorder(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        args: &[&str],
+        out: &Path,
+    ) -> anyhow::Result<(usize, u32)> {
+        let child = Command::new(program)
+            .args(["monitor", "record"])
+            .args(args)
+            .arg("--zenoh-config")
+            .arg(self.client("monitor"))
+            .arg("--out")
+            .arg(out)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()?;
+        let pid = child.id();
+        let index = children.push("monitor", child);
+        children.wait_for_stderr_line(index, "recording ", Duration::from_secs(20))?;
+        Ok((index, pid))
+    }
+
     /// A role's client config.
     pub fn client(&self, role: &str) -> std::path::PathBuf {
         self.site.client_config(role)
     }
+}
+
+/// Asks a process to stop as systemd does (SIGTERM).
+pub fn terminate(pid: u32) -> anyhow::Result<()> {
+    let status = Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()?;
+    anyhow::ensure!(status.success(), "kill -TERM {pid} failed");
+    Ok(())
 }

@@ -6,11 +6,10 @@
 //! crosses cranes.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use bench::distributed::{self, read_record, Children, Launcher, LoopSpec, RouterClients};
-use bench::site::TestSite;
+use bench::site::{terminate, TestSite};
 use controller::LawName;
 use monitor::recording::RecordingSummary;
 
@@ -25,19 +24,13 @@ fn ten_cranes_through_one_router_each_settle_and_nothing_crosses() {
     let mut children = Children::default();
     site.start_router(&mut children, Path::new(demo())).unwrap();
     let recording = work.path().join("recording");
-    let recorder = Command::new(demo())
-        .args(["monitor", "record", "--mcap-only", "--zenoh-config"])
-        .arg(site.client("monitor"))
-        .arg("--out")
-        .arg(&recording)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let recorder_pid = recorder.id();
-    let recorder = children.push("monitor", recorder);
-    children
-        .wait_for_stderr_line(recorder, "recording ", Duration::from_secs(20))
+    let (recorder, recorder_pid) = site
+        .start_recorder(
+            &mut children,
+            Path::new(demo()),
+            &["--mcap-only"],
+            &recording,
+        )
         .unwrap();
 
     let cranes: Vec<u32> = (201..=210).collect();
@@ -109,11 +102,7 @@ fn ten_cranes_through_one_router_each_settle_and_nothing_crosses() {
     }
 
     std::thread::sleep(Duration::from_millis(300));
-    let status = Command::new("kill")
-        .args(["-TERM", &recorder_pid.to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    terminate(recorder_pid).unwrap();
     let printed = children
         .wait_output(recorder, Duration::from_secs(20))
         .unwrap();

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use bench::distributed::{read_record, Children};
-use bench::site::TestSite;
+use bench::site::{terminate, TestSite};
 use monitor::recording::RecordingSummary;
 
 fn demo() -> &'static str {
@@ -36,14 +36,6 @@ fn read_mcap(file: &Path, fields: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-fn terminate(pid: u32) {
-    let status = Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-}
-
 /// A lockstep run of ci-short through the site's router, recorded live by
 /// the monitor with the monitor's credentials, then stopped with SIGTERM
 /// as systemd would: the MCAP file holds every state and command of the
@@ -58,19 +50,8 @@ fn a_live_recording_holds_every_message_of_the_run() {
     let out = dir.path().join("rec");
     let mut children = Children::default();
     site.start_router(&mut children, Path::new(demo())).unwrap();
-    let recorder = Command::new(demo())
-        .args(["monitor", "record", "--crane", "51", "--zenoh-config"])
-        .arg(site.client("monitor"))
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let recorder_pid = recorder.id();
-    let recorder = children.push("monitor", recorder);
-    children
-        .wait_for_stderr_line(recorder, "recording ", Duration::from_secs(20))
+    let (recorder, recorder_pid) = site
+        .start_recorder(&mut children, Path::new(demo()), &["--crane", "51"], &out)
         .unwrap();
     let plant = Command::new(demo())
         .args(["plant-sim", "serve", "--crane", "51", "--zenoh-config"])
@@ -105,7 +86,7 @@ fn a_live_recording_holds_every_message_of_the_run() {
         .wait_output(controller, Duration::from_secs(30))
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    terminate(recorder_pid);
+    terminate(recorder_pid).unwrap();
     let printed = children
         .wait_output(recorder, Duration::from_secs(20))
         .unwrap();
