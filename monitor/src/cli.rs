@@ -29,6 +29,15 @@ pub enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Watch cranes live in the terminal (one at a time; left/right to
+    /// switch, q to quit).
+    Live {
+        /// A crane to watch (repeatable; default: every crane).
+        #[arg(long = "crane")]
+        cranes: Vec<CraneId>,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Convert a service's run record (.rtgrun) to MCAP and CSV.
     Export {
         /// The run record.
@@ -107,6 +116,10 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 "{}",
                 serde_json::json!({ "recording": summary, "dropped": dropped })
             );
+        }
+        Command::Live { cranes, zenoh } => {
+            let stop = AtomicBool::new(false);
+            crate::tui::run(&zenoh, &cranes, &stop)?;
         }
         Command::Export { record, out } => {
             let summary = crate::export::export(&record, out.options()?)?;

@@ -5,6 +5,7 @@
 //!   or time, every message and every sequence gap counted;
 //! - [`subscribe`]: `rtg-monitor record`, live from Zenoh;
 //! - [`export`]: `rtg-monitor export`, from a service's run record;
+//! - [`live`] and [`tui`]: `rtg-monitor live`, the terminal view;
 //! - [`channel`]: channels, schemas and CSV columns.
 //!
 //! It runs with the deployment's monitor credentials: the router lets that
@@ -13,5 +14,7 @@
 pub mod channel;
 pub mod cli;
 pub mod export;
+pub mod live;
 pub mod recording;
 pub mod subscribe;
+pub mod tui;

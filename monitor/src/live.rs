@@ -1,0 +1,203 @@
+//! What a live view shows, kept from the messages as they arrive: per
+//! crane, the recent twist angle and command, the controller's gains, P
+//! and IRL updates, the loop's latency percentiles, faults, which services
+//! are alive, and each service's version and config hash. Pure: fed by
+//! [`LiveModel::on_message`] and [`LiveModel::on_alive`], so a view can be
+//! tested without a terminal or a network.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+
+use protocol::{
+    ControllerTelemetry, CraneId, FaultCode, LoopTelemetry, Message, NodeRef, Role, StateSample,
+};
+
+/// How much of each trace a view keeps, samples (10 s at 100 Hz).
+pub const TRACE_LEN: usize = 1000;
+
+/// One service's identity, from its health events.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Service {
+    /// Its version (workspace version and commit).
+    pub version: String,
+    /// The hash of its configuration.
+    pub config_hash: u64,
+}
+
+/// One crane as the view knows it.
+#[derive(Debug, Clone, Default)]
+pub struct CraneView {
+    /// (sample time s, twist angle deg), oldest first.
+    pub twist_deg: VecDeque<(f64, f64)>,
+    /// (sample time s of the answered sample, skew command m).
+    pub command_m: VecDeque<(f64, f64)>,
+    /// The newest state.
+    pub last_state: Option<StateSample>,
+    /// The newest controller telemetry.
+    pub telemetry: Option<ControllerTelemetry>,
+    /// The newest loop telemetry (the plant edge's latency window).
+    pub loop_window: Option<LoopTelemetry>,
+    /// Active faults, by node.
+    pub faults: BTreeMap<String, FaultCode>,
+    /// Services alive (liveliness), by role name.
+    pub alive: BTreeSet<String>,
+    /// Each reporting service's identity, by role.
+    pub services: BTreeMap<String, Service>,
+    /// Messages received.
+    pub messages: u64,
+    /// State sample time of each sample's seq, to place commands.
+    sample_time_of: VecDeque<(u64, f64)>,
+}
+
+fn push<T>(q: &mut VecDeque<T>, v: T) {
+    if q.len() == TRACE_LEN {
+        q.pop_front();
+    }
+    q.push_back(v);
+}
+
+fn node_name(node: &NodeRef) -> String {
+    match node.canopen_node_id {
+        Some(id) => format!("{:?} {id}", node.role),
+        None => format!("{:?}", node.role),
+    }
+}
+
+impl CraneView {
+    fn on_message(&mut self, message: &Message) {
+        self.messages += 1;
+        match message {
+            Message::State(s) => {
+                let t = s.sample_time_ns as f64 * 1e-9;
+                push(&mut self.twist_deg, (t, s.twist_angle_rad.to_degrees()));
+                push(&mut self.sample_time_of, (s.seq, t));
+                self.last_state = Some(*s);
+            }
+            Message::Command(c) => {
+                let t = self
+                    .sample_time_of
+                    .iter()
+                    .rev()
+                    .find(|(seq, _)| *seq == c.answers_state_seq)
+                    .map(|(_, t)| *t);
+                if let Some(t) = t {
+                    push(&mut self.command_m, (t, c.skew_displacement_m));
+                }
+            }
+            Message::ControllerTelemetry(t) => self.telemetry = Some(*t),
+            Message::LoopTelemetry(l) => self.loop_window = Some(*l),
+            Message::Health(h) => {
+                let reporter = match h.node.role {
+                    Role::Drive | Role::Encoder | Role::Hoist => None,
+                    role => Some(format!("{role:?}")),
+                };
+                if let Some(role) = reporter {
+                    self.services.insert(
+                        role,
+                        Service {
+                            version: h.version.clone(),
+                            config_hash: h.config_hash,
+                        },
+                    );
+                }
+                if let Some(f) = h.fault {
+                    let node = node_name(&h.node);
+                    if f.active {
+                        self.faults.insert(node, f.code);
+                    } else {
+                        self.faults.remove(&node);
+                    }
+                }
+            }
+            Message::Operator(_) | Message::Status(_) => {}
+        }
+    }
+}
+
+/// Every crane seen.
+#[derive(Debug, Clone, Default)]
+pub struct LiveModel {
+    /// By crane id.
+    pub cranes: BTreeMap<CraneId, CraneView>,
+    /// Payloads that were not messages.
+    pub malformed: u64,
+}
+
+impl LiveModel {
+    /// A payload received (the crane is the message's).
+    pub fn on_payload(&mut self, payload: &[u8]) {
+        match Message::decode_any(payload) {
+            Ok(m) => self.on_message(&m),
+            Err(_) => self.malformed += 1,
+        }
+    }
+
+    /// A decoded message.
+    pub fn on_message(&mut self, message: &Message) {
+        self.cranes
+            .entry(message.crane_id())
+            .or_default()
+            .on_message(message);
+    }
+
+    /// A liveliness token `rtg/<crane>/alive/<role>` appeared (`alive`) or
+    /// went.
+    pub fn on_alive(&mut self, key: &str, alive: bool) {
+        let Some(crane) = protocol::keys::crane_of(key) else {
+            return;
+        };
+        let role = key.rsplit('/').next().unwrap_or(key).to_owned();
+        let view = self.cranes.entry(crane).or_default();
+        if alive {
+            view.alive.insert(role);
+        } else {
+            view.alive.remove(&role);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn traces_are_bounded_and_commands_sit_at_their_sample_time() {
+        let mut model = LiveModel::default();
+        for seq in 0..(TRACE_LEN as u64 + 10) {
+            let state = StateSample {
+                crane_id: 7,
+                seq,
+                sample_time_ns: seq * 10_000_000,
+                publish_unix_ns: 0,
+                twist_angle_rad: 0.01,
+                twist_rate_rad_s: 0.0,
+                rope_length_m: 20.0,
+                skew_position_1_m: 0.0,
+                skew_position_2_m: 0.0,
+                status: protocol::StatusBits::empty(),
+            };
+            model.on_payload(&protocol::encode(&state));
+        }
+        let cmd = protocol::ActuatorCommand {
+            crane_id: 7,
+            seq: 0,
+            answers_state_seq: 1005,
+            state_receive_unix_ns: 0,
+            publish_unix_ns: 0,
+            skew_displacement_m: 0.1,
+            mode: protocol::CommandMode::Track,
+        };
+        model.on_payload(&protocol::encode(&cmd));
+        model.on_payload(b"garbage");
+        let view = &model.cranes[&7];
+        assert_eq!(view.twist_deg.len(), TRACE_LEN);
+        assert_eq!(view.command_m.back(), Some(&(10.05, 0.1)));
+        assert_eq!(model.malformed, 1);
+        model.on_alive("rtg/7/alive/controller", true);
+        model.on_alive("rtg/7/alive/plant", true);
+        model.on_alive("rtg/7/alive/plant", false);
+        assert_eq!(
+            model.cranes[&7].alive.iter().collect::<Vec<_>>(),
+            ["controller"]
+        );
+    }
+}
