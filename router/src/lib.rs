@@ -70,9 +70,10 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 force,
             })?;
             println!(
-                "site in {}: router at {} (router.json5); clients: {}",
+                "site in {}: router at {} and {} (router.json5); clients: {}",
                 site.dir.display(),
                 site.endpoint,
+                site.local_endpoint,
                 site::ROLES.map(|r| format!("{r}.json5")).join(", ")
             );
             Ok(())

@@ -28,6 +28,10 @@ pub const CLIENT_TEMPLATE: &str = include_str!("../../deploy/zenoh/client.json5"
 /// The roles the router's access control knows, each a user of its own.
 pub const ROLES: [&str; 4] = ["gateway", "controller", "operator", "monitor"];
 
+/// The roles that run on the crane's IPC beside the router, and reach it
+/// by its Unix socket; the others come over TLS.
+pub const LOCAL_ROLES: [&str; 2] = ["gateway", "controller"];
+
 /// What a site is made for.
 #[derive(Debug, Clone)]
 pub struct SiteSpec {
@@ -82,8 +86,11 @@ pub enum SiteError {
 pub struct Site {
     /// The directory.
     pub dir: PathBuf,
-    /// The endpoint clients connect to, `tls/host:port`.
+    /// The endpoint remote clients connect to, `tls/host:port`.
     pub endpoint: String,
+    /// The endpoint the IPC's own services connect to: a Unix socket in
+    /// the site's directory.
+    pub local_endpoint: String,
 }
 
 impl Site {
@@ -183,6 +190,7 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     let site_dir = dir.display().to_string();
     let endpoint = format!("tls/{}:{}", spec.host, spec.port);
     let listen = format!("tls/{}:{}", spec.listen_address, spec.port);
+    let local_endpoint = format!("unixsock-stream/{site_dir}/router.sock");
     let passwords: Vec<(&str, String)> = ROLES.iter().map(|r| (*r, password())).collect();
     let users: String = passwords
         .iter()
@@ -195,17 +203,23 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         ROUTER_TEMPLATE,
         &[
             ("ROUTER_ENDPOINT", &listen),
+            ("LOCAL_ENDPOINT", &local_endpoint),
             ("SITE_DIR", &site_dir),
             ("ROUTER_PASSWORD", &router_password),
         ],
     )?;
     write(&dir.join("router.json5"), &router_text, 0o600)?;
     for (user, pw) in &passwords {
+        let reach = if LOCAL_ROLES.contains(user) {
+            &local_endpoint
+        } else {
+            &endpoint
+        };
         let text = render(
             "client",
             CLIENT_TEMPLATE,
             &[
-                ("ROUTER_ENDPOINT", &endpoint),
+                ("ROUTER_ENDPOINT", reach),
                 ("SITE_DIR", &site_dir),
                 ("USER", user),
                 ("PASSWORD", pw),
@@ -213,7 +227,11 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         )?;
         write(&dir.join(format!("{user}.json5")), &text, 0o600)?;
     }
-    Ok(Site { dir, endpoint })
+    Ok(Site {
+        dir,
+        endpoint,
+        local_endpoint,
+    })
 }
 
 #[cfg(test)]
