@@ -38,6 +38,20 @@ pub enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Serve the web dashboard (a fleet overview and live charts per
+    /// crane) until stopped (Ctrl-C / SIGTERM). Prints the address it
+    /// listens on as JSON on stdout.
+    Web {
+        /// A crane to show (repeatable; default: every crane).
+        #[arg(long = "crane")]
+        cranes: Vec<CraneId>,
+        /// The HTTP address to serve on. Loopback by default: the page
+        /// shows the whole site to whoever reaches it.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        bind: std::net::SocketAddr,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Convert a service's run record (.rtgrun) to MCAP and CSV.
     Export {
         /// The run record.
@@ -90,6 +104,15 @@ impl OutArgs {
     }
 }
 
+/// A flag that SIGINT or SIGTERM sets.
+fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the SIGINT/SIGTERM handler")?;
+    Ok(stop)
+}
+
 /// Carries out a command, printing its summary as JSON on stdout.
 pub fn execute(command: Command) -> anyhow::Result<()> {
     match command {
@@ -99,10 +122,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             out,
             zenoh,
         } => {
-            let stop = Arc::new(AtomicBool::new(false));
-            let flag = stop.clone();
-            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
-                .context("installing the SIGINT/SIGTERM handler")?;
+            let stop = stop_on_signal()?;
             let duration = match duration_s {
                 Some(s) if !(s.is_finite() && s > 0.0) => {
                     anyhow::bail!("--duration-s {s}: must be a positive number")
@@ -120,6 +140,17 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
         Command::Live { cranes, zenoh } => {
             let stop = AtomicBool::new(false);
             crate::tui::run(&zenoh, &cranes, &stop)?;
+        }
+        Command::Web {
+            cranes,
+            bind,
+            zenoh,
+        } => {
+            let stop = stop_on_signal()?;
+            crate::web::serve(&zenoh, &cranes, bind, &stop, |bound| {
+                eprintln!("dashboard at http://{bound}/");
+                println!("{}", serde_json::json!({ "listening": bound.to_string() }));
+            })?;
         }
         Command::Export { record, out } => {
             let summary = crate::export::export(&record, out.options()?)?;

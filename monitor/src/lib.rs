@@ -6,6 +6,7 @@
 //! - [`subscribe`]: `rtg-monitor record`, live from Zenoh;
 //! - [`export`]: `rtg-monitor export`, from a service's run record;
 //! - [`live`] and [`tui`]: `rtg-monitor live`, the terminal view;
+//! - [`web`]: `rtg-monitor web`, the dashboard in a browser;
 //! - [`channel`]: channels, schemas and CSV columns.
 //!
 //! It runs with the deployment's monitor credentials: the router lets that
@@ -18,3 +19,4 @@ pub mod live;
 pub mod recording;
 pub mod subscribe;
 pub mod tui;
+pub mod web;

@@ -42,6 +42,11 @@ pub struct CraneView {
     pub alive: BTreeSet<String>,
     /// Each reporting service's identity, by role.
     pub services: BTreeMap<String, Service>,
+    /// Twist points ever added to the trace (the trace keeps the last
+    /// [`TRACE_LEN`]), so a client holding a copy knows which are new.
+    pub twist_total: u64,
+    /// Command points ever added to the trace.
+    pub command_total: u64,
     /// Messages received.
     pub messages: u64,
     /// State sample time of each sample's seq, to place commands.
@@ -69,6 +74,7 @@ impl CraneView {
             Message::State(s) => {
                 let t = s.sample_time_ns as f64 * 1e-9;
                 push(&mut self.twist_deg, (t, s.twist_angle_rad.to_degrees()));
+                self.twist_total += 1;
                 push(&mut self.sample_time_of, (s.seq, t));
                 self.last_state = Some(*s);
             }
@@ -81,6 +87,7 @@ impl CraneView {
                     .map(|(_, t)| *t);
                 if let Some(t) = t {
                     push(&mut self.command_m, (t, c.skew_displacement_m));
+                    self.command_total += 1;
                 }
             }
             Message::ControllerTelemetry(t) => self.telemetry = Some(*t),

@@ -99,3 +99,81 @@ pub fn record(
         .map_err(|e| anyhow!("closing the session: {e}"))?;
     Ok((summary, dropped.load(Ordering::Relaxed)))
 }
+
+/// What a live view (terminal or web) is fed from Zenoh.
+pub trait LiveSink: Send + 'static {
+    /// A payload received on one of the watched cranes' keys.
+    fn on_payload(&mut self, payload: &[u8]);
+    /// A liveliness token `rtg/<crane>/alive/<role>` appeared or went.
+    fn on_alive(&mut self, key: &str, alive: bool);
+}
+
+impl LiveSink for crate::live::LiveModel {
+    fn on_payload(&mut self, payload: &[u8]) {
+        crate::live::LiveModel::on_payload(self, payload)
+    }
+    fn on_alive(&mut self, key: &str, alive: bool) {
+        crate::live::LiveModel::on_alive(self, key, alive)
+    }
+}
+
+/// The subscriptions feeding a live view; dropping them stops the feed.
+pub struct LiveFeed {
+    _data: Vec<net::zenoh::pubsub::Subscriber<()>>,
+    _alive: Vec<net::zenoh::pubsub::Subscriber<()>>,
+}
+
+// A panic elsewhere must not blind the view.
+fn lock<S>(s: &std::sync::Mutex<S>) -> std::sync::MutexGuard<'_, S> {
+    s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Subscribes `sink` to the watched cranes' messages and to their
+/// liveliness tokens (with history, so services already up are seen).
+pub fn feed_live<S: LiveSink>(
+    session: &net::zenoh::Session,
+    cranes: &[CraneId],
+    sink: Arc<std::sync::Mutex<S>>,
+) -> anyhow::Result<LiveFeed> {
+    use net::zenoh::sample::SampleKind;
+    let watch = Watch {
+        cranes: cranes.to_vec(),
+        duration: None,
+    };
+    let alive_keys: Vec<String> = if cranes.is_empty() {
+        vec![format!("{}/*/{}/*", keys::ROOT, keys::ALIVE)]
+    } else {
+        cranes.iter().map(|c| keys::alive(*c, "*")).collect()
+    };
+    let mut data = Vec::new();
+    for key in watch.key_exprs() {
+        let sink = sink.clone();
+        data.push(
+            session
+                .declare_subscriber(&key)
+                .callback(move |sample| lock(&sink).on_payload(&sample.payload().to_bytes()))
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
+        );
+    }
+    let mut alive = Vec::new();
+    for key in alive_keys {
+        let sink = sink.clone();
+        alive.push(
+            session
+                .liveliness()
+                .declare_subscriber(&key)
+                .history(true)
+                .callback(move |sample| {
+                    lock(&sink)
+                        .on_alive(sample.key_expr().as_str(), sample.kind() == SampleKind::Put)
+                })
+                .wait()
+                .map_err(|e| anyhow!("watching liveliness on {key}: {e}"))?,
+        );
+    }
+    Ok(LiveFeed {
+        _data: data,
+        _alive: alive,
+    })
+}

@@ -8,11 +8,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use anyhow::{anyhow, Context};
-use net::zenoh::sample::SampleKind;
-use net::zenoh::Wait;
+use anyhow::Context;
 use net::ZenohArgs;
-use protocol::{keys, CraneId};
+use protocol::CraneId;
 use ratatui::layout::{Constraint, Direction, Layout};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols;
@@ -207,39 +205,7 @@ pub fn run(zenoh: &ZenohArgs, cranes: &[CraneId], stop: &AtomicBool) -> anyhow::
     use ratatui::crossterm::event::{self, Event, KeyCode};
     let session = net::open(zenoh).context("opening the Zenoh session")?;
     let model = Arc::new(Mutex::new(LiveModel::default()));
-    let data_keys: Vec<String> = if cranes.is_empty() {
-        vec![format!("{}/*/**", keys::ROOT)]
-    } else {
-        cranes.iter().map(|c| keys::all_of(*c)).collect()
-    };
-    let mut subscribers = Vec::new();
-    for key in &data_keys {
-        let m = model.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(key)
-                .callback(move |sample| {
-                    let bytes = sample.payload().to_bytes();
-                    m.lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .on_payload(&bytes);
-                })
-                .wait()
-                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
-        );
-    }
-    let m = model.clone();
-    let _alive = session
-        .liveliness()
-        .declare_subscriber(format!("{}/*/{}/*", keys::ROOT, keys::ALIVE))
-        .history(true)
-        .callback(move |sample| {
-            m.lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .on_alive(sample.key_expr().as_str(), sample.kind() == SampleKind::Put);
-        })
-        .wait()
-        .map_err(|e| anyhow!("watching liveliness: {e}"))?;
+    let _feed = crate::subscribe::feed_live(&session, cranes, model.clone())?;
     let mut terminal = ratatui::init();
     let mut selected: Option<CraneId> = cranes.first().copied();
     let result = (|| -> anyhow::Result<()> {

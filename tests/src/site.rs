@@ -89,6 +89,52 @@ impl TestSite {
         Ok((index, pid))
     }
 
+    /// Starts `program monitor web ARGS --bind 127.0.0.1:0` with the
+    /// monitor's credentials and waits until it listens; returns its index
+    /// and the page's address (`http://127.0.0.1:PORT/`).
+    pub fn start_dashboard(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        args: &[&str],
+    ) -> anyhow::Result<(usize, String)> {
+        let child = Command::new(program)
+            .args(["monitor", "web", "--bind", "127.0.0.1:0"])
+            .args(args)
+            .arg("--zenoh-config")
+            .arg(self.client("monitor"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()?;
+        let index = children.push("dashboard", child);
+        let url = children.wait_for_stderr_line(index, "dashboard at ", Duration::from_secs(20))?;
+        Ok((index, url))
+    }
+
+    /// Starts `program ARGS --zenoh-config <role's client config>`: one of
+    /// the site's services (`plant-sim serve ...` as the gateway,
+    /// `controller ...`) under that role's credentials, its output
+    /// captured; returns its index, named after its first argument.
+    pub fn start_service<S: AsRef<std::ffi::OsStr>>(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        role: &str,
+        args: &[S],
+    ) -> anyhow::Result<usize> {
+        let child = Command::new(program)
+            .args(args)
+            .arg("--zenoh-config")
+            .arg(self.client(role))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()?;
+        let name = args
+            .first()
+            .map_or("service".into(), |a| a.as_ref().to_string_lossy());
+        Ok(children.push(&name, child))
+    }
+
     /// A role's client config.
     pub fn client(&self, role: &str) -> std::path::PathBuf {
         self.site.client_config(role)

@@ -53,32 +53,47 @@ fn a_live_recording_holds_every_message_of_the_run() {
     let (recorder, recorder_pid) = site
         .start_recorder(&mut children, Path::new(demo()), &["--crane", "51"], &out)
         .unwrap();
-    let plant = Command::new(demo())
-        .args(["plant-sim", "serve", "--crane", "51", "--zenoh-config"])
-        .arg(site.client("gateway"))
-        .arg("--scenario")
-        .arg(&scenario)
-        .arg("--record")
-        .arg(&record)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
+    let path = |p: &Path| p.to_str().unwrap().to_owned();
+    let (scenario_arg, record_arg) = (path(&scenario), path(&record));
+    let controller_dir = path(&dir.path().join("controller"));
+    let plant = site
+        .start_service(
+            &mut children,
+            Path::new(demo()),
+            "gateway",
+            &[
+                "plant-sim",
+                "serve",
+                "--crane",
+                "51",
+                "--scenario",
+                &scenario_arg,
+                "--record",
+                &record_arg,
+            ],
+        )
         .unwrap();
-    let plant = children.push("plant-sim", plant);
-    let controller = Command::new(demo())
-        .args(["controller", "--crane", "51", "--law", "irl"])
-        .args(["--until-plants-leave", "--telemetry-every", "1"])
-        .arg("--record-dir")
-        .arg(dir.path().join("controller"))
-        .arg("--config")
-        .arg(&scenario)
-        .arg("--zenoh-config")
-        .arg(site.client("controller"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
+    let controller = site
+        .start_service(
+            &mut children,
+            Path::new(demo()),
+            "controller",
+            &[
+                "controller",
+                "--crane",
+                "51",
+                "--law",
+                "irl",
+                "--until-plants-leave",
+                "--telemetry-every",
+                "1",
+                "--record-dir",
+                &controller_dir,
+                "--config",
+                &scenario_arg,
+            ],
+        )
         .unwrap();
-    let controller = children.push("controller", controller);
     children
         .wait_output(plant, Duration::from_secs(120))
         .unwrap();

@@ -1,0 +1,227 @@
+//! The monitor's web dashboard in a real browser: Debian's chromium,
+//! headless, driven through WebDriver (chromedriver). While a simulated
+//! crane runs in real time through the site's router, the page's counter
+//! of received points grows, its fleet table lists the crane, and a
+//! screenshot shows the twist trace drawn.
+//!
+//! Needs `chromium` and `chromium-driver` (.ci/run installs them); without
+//! them the test fails saying so.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use std::time::{Duration, Instant};
+
+use base64::Engine;
+use bench::distributed::Children;
+use bench::site::TestSite;
+use serde_json::{json, Value};
+
+fn demo() -> &'static str {
+    env!("CARGO_BIN_EXE_rtg-demo")
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+/// A chromedriver process and one headless chromium session on it:
+/// the few WebDriver commands (W3C) the test needs.
+struct Browser {
+    driver: Child,
+    base: String,
+    session: String,
+}
+
+impl Browser {
+    fn start() -> Self {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let driver = Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver (apt install chromium chromium-driver)");
+        let base = format!("http://127.0.0.1:{port}");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while ureq::get(&format!("{base}/status")).call().is_err() {
+            assert!(Instant::now() < deadline, "chromedriver did not answer");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let created: Value = ureq::post(&format!("{base}/session"))
+            .send_json(json!({
+                "capabilities": { "alwaysMatch": {
+                    "browserName": "chrome",
+                    "goog:chromeOptions": {
+                        "binary": "/usr/bin/chromium",
+                        // A container runs as root without a user namespace
+                        // for chromium's sandbox, and a small /dev/shm.
+                        "args": ["--headless=new", "--no-sandbox", "--disable-gpu",
+                                 "--disable-dev-shm-usage", "--window-size=1200,1000"]
+                    }
+                }}
+            }))
+            .expect("a headless chromium session")
+            .into_json()
+            .unwrap();
+        let session = created["value"]["sessionId"]
+            .as_str()
+            .expect("a session id")
+            .to_owned();
+        Browser {
+            driver,
+            base,
+            session,
+        }
+    }
+
+    fn command(&self, path: &str, body: Value) -> Value {
+        let url = format!("{}/session/{}/{path}", self.base, self.session);
+        let reply: Value = ureq::post(&url)
+            .send_json(body)
+            .unwrap_or_else(|e| panic!("WebDriver {path}: {e}"))
+            .into_json()
+            .unwrap();
+        reply["value"].clone()
+    }
+
+    fn go(&self, url: &str) {
+        self.command("url", json!({ "url": url }));
+    }
+
+    fn script(&self, script: &str) -> Value {
+        self.command("execute/sync", json!({ "script": script, "args": [] }))
+    }
+
+    fn screenshot(&self) -> Vec<u8> {
+        let url = format!("{}/session/{}/screenshot", self.base, self.session);
+        let reply: Value = ureq::get(&url).call().unwrap().into_json().unwrap();
+        base64::engine::general_purpose::STANDARD
+            .decode(reply["value"].as_str().unwrap())
+            .unwrap()
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = ureq::delete(&format!("{}/session/{}", self.base, self.session)).call();
+        let _ = self.driver.kill();
+        let _ = self.driver.wait();
+    }
+}
+
+fn points_on_page(browser: &Browser) -> u64 {
+    let text = browser.script("return document.getElementById('points-received').textContent;");
+    text.as_str().unwrap().parse().unwrap()
+}
+
+#[test]
+fn the_dashboard_charts_a_running_crane_in_a_real_browser() {
+    let site = TestSite::new("dashboard").unwrap();
+    let mut children = Children::default();
+    site.start_router(&mut children, Path::new(demo())).unwrap();
+    let (_, url) = site
+        .start_dashboard(&mut children, Path::new(demo()), &["--crane", "61"])
+        .unwrap();
+
+    // The page is open before the crane exists: it must pick it up.
+    let browser = Browser::start();
+    browser.go(&url);
+    assert_eq!(points_on_page(&browser), 0);
+    let title = browser.script("return document.title;");
+    assert_eq!(title, "RTG anti-twist: fleet");
+
+    let scenario = root().join("scenarios/ci-short.toml");
+    let scenario = scenario.to_str().unwrap();
+    let program = Path::new(demo());
+    let plant = site
+        .start_service(
+            &mut children,
+            program,
+            "gateway",
+            &[
+                "plant-sim",
+                "serve",
+                "--realtime",
+                "--crane",
+                "61",
+                "--scenario",
+                scenario,
+            ],
+        )
+        .unwrap();
+    let controller = site
+        .start_service(
+            &mut children,
+            program,
+            "controller",
+            &[
+                "controller",
+                "--crane",
+                "61",
+                "--law",
+                "irl",
+                "--until-plants-leave",
+                "--config",
+                scenario,
+            ],
+        )
+        .unwrap();
+
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while points_on_page(&browser) == 0 {
+        assert!(Instant::now() < deadline, "no point reached the page");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let first = points_on_page(&browser);
+    std::thread::sleep(Duration::from_secs(1));
+    let second = points_on_page(&browser);
+    // 100 samples and up to 100 commands a second; the page gets them in
+    // ticks of 100 ms, so at least half a second's worth must show.
+    assert!(
+        second >= first + 50,
+        "the counter grew from {first} to {second} in 1 s"
+    );
+    let row = browser.script(
+        "const r = document.querySelector('#fleet tbody tr'); return r ? r.dataset.crane : null;",
+    );
+    assert_eq!(row, "61", "the fleet table lists the crane");
+    let title = browser.script("return document.getElementById('crane-title').textContent;");
+    assert_eq!(title, "crane 61");
+    let png = browser.screenshot();
+    let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
+    std::fs::write(&shot, &png).unwrap();
+    eprintln!("screenshot: {}", shot.display());
+
+    // The twist trace is drawn in #1f5fbf: the screenshot has a line of it.
+    let image = image::load_from_memory(&png).unwrap().to_rgb8();
+    assert!(image.width() >= 900, "{}x{}", image.width(), image.height());
+    let trace = image
+        .pixels()
+        .filter(|p| {
+            let [r, g, b] = p.0;
+            r.abs_diff(0x1f) < 40 && g.abs_diff(0x5f) < 40 && b.abs_diff(0xbf) < 40
+        })
+        .count();
+    assert!(trace > 200, "{trace} pixels of the twist trace in {shot:?}");
+
+    children
+        .wait_output(plant, Duration::from_secs(60))
+        .unwrap();
+    children
+        .wait_output(controller, Duration::from_secs(30))
+        .unwrap();
+    // The API agrees with the page: the crane, and nothing crossed into it.
+    let fleet: Value = ureq::get(&format!("{url}api/fleet"))
+        .call()
+        .unwrap()
+        .into_json()
+        .unwrap();
+    assert_eq!(fleet[0]["crane"], 61, "{fleet}");
+    assert!(fleet[0]["messages"].as_u64().unwrap() >= 600, "{fleet}");
+    assert_eq!(fleet.as_array().unwrap().len(), 1);
+}
