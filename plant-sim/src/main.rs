@@ -111,8 +111,10 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Serve(args) => {
-            let summary = plant_sim::service::serve(&args)?;
-            println!("{}", serde_json::to_string(&summary)?);
+            // One line per crane, so one crane prints what it always did.
+            for summary in plant_sim::service::serve(&args)? {
+                println!("{}", serde_json::to_string(&summary)?);
+            }
         }
         Command::Simulate {
             scenario,

@@ -44,9 +44,12 @@ pub struct ServeArgs {
     /// Scenario file (TOML).
     #[arg(long)]
     pub scenario: PathBuf,
-    /// The crane id this plant answers to (the `<crane>` of its keys).
-    #[arg(long)]
-    pub crane: CraneId,
+    /// The crane this plant answers to (the `<crane>` of its keys).
+    /// Repeatable: one process then simulates a fleet, each crane on its
+    /// own thread with its own loop and accounting, all sharing one Zenoh
+    /// session (one connection to the router instead of one per crane).
+    #[arg(long = "crane", required = true)]
+    pub cranes: Vec<CraneId>,
     /// Lockstep deadline: how long to wait for the command answering a
     /// sample, ms.
     #[arg(long, default_value_t = 1000)]
@@ -59,7 +62,8 @@ pub struct ServeArgs {
     /// How long to wait for a controller at start-up, s.
     #[arg(long, default_value_t = 30.0)]
     pub ready_timeout_s: f64,
-    /// Write the run record here.
+    /// Write the run record here; with several cranes the path must hold
+    /// `{crane}`, replaced by each crane's id.
     #[arg(long)]
     pub record: Option<PathBuf>,
     /// Run on the wall clock instead of in lockstep: samples on the
@@ -79,8 +83,12 @@ pub struct ServeArgs {
 
 pub use net::edge::EdgeSummary as ServeSummary;
 
-/// Runs the scenario as a Zenoh service until its last sample.
-pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
+/// The token a record path holds when several cranes share it.
+const CRANE_IN_PATH: &str = "{crane}";
+
+/// Runs the scenario for each crane as a Zenoh service until its last
+/// sample; one summary per crane, in the order given.
+pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
     let text = std::fs::read_to_string(&args.scenario)
         .with_context(|| format!("reading scenario {}", args.scenario.display()))?;
     let scenario = PlantScenario::from_toml_str(&text)
@@ -88,12 +96,77 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     if !(args.give_up_after_s > 0.0 && args.ready_timeout_s > 0.0) {
         bail!("--give-up-after-s and --ready-timeout-s must be positive");
     }
-    let crane = args.crane;
+    let mut distinct = args.cranes.clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    if distinct.len() != args.cranes.len() {
+        bail!("--crane: a crane is given twice in {:?}", args.cranes);
+    }
+    let record_of = |crane: CraneId| -> anyhow::Result<Option<PathBuf>> {
+        let Some(path) = &args.record else {
+            return Ok(None);
+        };
+        let text = path.to_string_lossy();
+        if args.cranes.len() > 1 && !text.contains(CRANE_IN_PATH) {
+            bail!(
+                "--record {}: with several cranes the path must hold {CRANE_IN_PATH}",
+                path.display()
+            );
+        }
+        Ok(Some(PathBuf::from(
+            text.replace(CRANE_IN_PATH, &crane.to_string()),
+        )))
+    };
+    let records = args
+        .cranes
+        .iter()
+        .map(|c| record_of(*c))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
-    let state_pub = net::publisher(&session, keys::state(crane), Flow::Loop)?;
-    let loop_pub = net::publisher(&session, keys::loop_telemetry(crane), Flow::Telemetry)?;
+    let outcomes: Vec<anyhow::Result<ServeSummary>> = std::thread::scope(|scope| {
+        let threads: Vec<_> = args
+            .cranes
+            .iter()
+            .zip(records)
+            .map(|(crane, record)| {
+                let (session, text, scenario) = (&session, &text, &scenario);
+                std::thread::Builder::new()
+                    .name(format!("plant-{crane}"))
+                    .spawn_scoped(scope, move || {
+                        serve_crane(args, session, text, scenario, *crane, record)
+                    })
+            })
+            .collect();
+        threads
+            .into_iter()
+            .zip(&args.cranes)
+            .map(|(t, crane)| {
+                match t {
+                    Ok(t) => t
+                        .join()
+                        .unwrap_or_else(|_| Err(anyhow::anyhow!("the loop panicked"))),
+                    Err(e) => Err(anyhow::anyhow!("starting its thread: {e}")),
+                }
+                .with_context(|| format!("crane {crane}"))
+            })
+            .collect()
+    });
+    outcomes.into_iter().collect()
+}
+
+/// One crane's plant on a shared session.
+fn serve_crane(
+    args: &ServeArgs,
+    session: &net::zenoh::Session,
+    text: &str,
+    scenario: &PlantScenario,
+    crane: CraneId,
+    record: Option<PathBuf>,
+) -> anyhow::Result<ServeSummary> {
+    let state_pub = net::publisher(session, keys::state(crane), Flow::Loop)?;
+    let loop_pub = net::publisher(session, keys::loop_telemetry(crane), Flow::Telemetry)?;
     let mut health = Health::new(
-        net::publisher(&session, keys::health(crane), Flow::Event)?,
+        net::publisher(session, keys::health(crane), Flow::Event)?,
         crane,
         Role::PlantSim,
         protocol::config_hash(text.as_bytes()),
@@ -109,21 +182,21 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
         subscriber: _commands,
         rx,
         overflowed,
-    } = net::edge::command_inbox(&session, crane)?;
+    } = net::edge::command_inbox(session, crane)?;
 
     health.publish(NodeState::Starting, None);
     // Readiness: the controller's liveliness token (its hello: not a
     // monitor's or a test's subscriber), then its state subscriber known
     // here, so that sample 0 reaches it.
     let ready = Duration::from_secs_f64(args.ready_timeout_s);
-    net::wait_for_liveliness(&session, &keys::alive(crane, "controller"), ready)
+    net::wait_for_liveliness(session, &keys::alive(crane, "controller"), ready)
         .context("waiting for a controller")?;
     net::wait_for_subscriber(&state_pub, ready)
         .context("waiting for the controller's subscription")?;
     health.publish(NodeState::Running, None);
     tracing::info!(crane, scenario = %args.scenario.display(), "controller found, running in lockstep");
 
-    let record = match &args.record {
+    let record = match &record {
         Some(path) => {
             let file =
                 File::create(path).with_context(|| format!("creating {}", path.display()))?;
@@ -139,7 +212,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
         None => None,
     };
 
-    let mut edge = DirectEdge::new(&scenario, crane);
+    let mut edge = DirectEdge::new(scenario, crane);
     if !args.realtime {
         edge = edge.with_status(StatusBits::LOCKSTEP);
     }
@@ -147,7 +220,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     let outcome = if args.realtime {
         realtime_loop(
             args,
-            &scenario,
+            scenario,
             &mut edge,
             &rx,
             &state_pub,
@@ -158,7 +231,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<ServeSummary> {
     } else {
         lockstep_loop(
             args,
-            &scenario,
+            scenario,
             &mut edge,
             &rx,
             &state_pub,
@@ -232,7 +305,7 @@ fn lockstep_loop(
             .advance()
             .with_context(|| format!("simulating period {k}"))?;
         if tick.watchdog_tripped {
-            run.tripped(args.crane, k, health);
+            run.tripped(run.summary.crane_id, k, health);
         }
         run.maybe_report(k + 1, loop_pub);
     }
@@ -306,7 +379,7 @@ fn realtime_loop(
         }
         let tick = tick.with_context(|| format!("simulating period {k}"))?;
         if tick.watchdog_tripped {
-            run.tripped(args.crane, k, health);
+            run.tripped(run.summary.crane_id, k, health);
         }
         answered_previous = answered_now;
         run.maybe_report(k + 1, loop_pub);

@@ -322,6 +322,9 @@ pub struct RouterClients {
     pub plant: PathBuf,
     /// The controller's.
     pub controller: PathBuf,
+    /// One plant-sim process simulates every crane (one session, a
+    /// thread per crane) instead of one process per crane.
+    pub plants_in_one_process: bool,
 }
 
 impl LoopSpec {
@@ -349,7 +352,8 @@ impl LoopSpec {
         )
     }
 
-    /// The plant's run record of a crane.
+    /// The plant's run record of a crane (the `{crane}` of the path the
+    /// plants are given).
     pub fn record(&self, crane: CraneId) -> PathBuf {
         self.work_dir.join(format!("plant-{crane}.rtgrun"))
     }
@@ -368,31 +372,37 @@ pub fn start_plants(
     children: &mut Children,
 ) -> anyhow::Result<Vec<usize>> {
     std::fs::create_dir_all(&spec.work_dir)?;
+    let one_process = spec
+        .via_router
+        .as_ref()
+        .is_some_and(|r| r.plants_in_one_process);
+    let groups: Vec<&[CraneId]> = if one_process {
+        vec![&spec.cranes[..]]
+    } else {
+        spec.cranes.chunks(1).collect()
+    };
     let mut indices = Vec::new();
-    for &crane in &spec.cranes {
-        let child = Command::new(&l.plant.0)
-            .args(&l.plant.1)
+    for cranes in groups {
+        let mut cmd = Command::new(&l.plant.0);
+        cmd.args(&l.plant.1)
             .arg("--scenario")
             .arg(&spec.scenario)
-            .args(["--crane", &crane.to_string()])
             .args(["--deadline-ms", &spec.deadline_ms.to_string()])
             .arg("--record")
-            .arg(spec.record(crane))
-            .args(spec.plant_zenoh(crane))
-            .args(if spec.realtime {
-                vec![
-                    "--realtime".to_owned(),
-                    "--spin-us".to_owned(),
-                    spec.spin_us.to_string(),
-                ]
-            } else {
-                vec![]
-            })
+            .arg(spec.work_dir.join("plant-{crane}.rtgrun"))
+            .args(spec.plant_zenoh(cranes[0]));
+        for crane in cranes {
+            cmd.args(["--crane", &crane.to_string()]);
+        }
+        if spec.realtime {
+            cmd.args(["--realtime", "--spin-us", &spec.spin_us.to_string()]);
+        }
+        let child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting {}", l.plant.0.display()))?;
-        indices.push(children.push(&format!("plant-sim (crane {crane})"), child));
+        indices.push(children.push(&format!("plant-sim (cranes {cranes:?})"), child));
     }
     // Through a router there is no socket to wait for: a lockstep plant
     // waits for its controller by liveliness.
@@ -469,8 +479,11 @@ pub fn run_lockstep(
     let controller = children.push("controller", start_controller(l, spec)?);
     let mut summaries = Vec::new();
     for index in plants {
+        // A line per crane the process simulated, in crane order.
         let out = children.wait_output(index, timeout)?;
-        summaries.push(serde_json::from_str(out.trim()).context("reading the plant's summary")?);
+        for line in out.lines() {
+            summaries.push(serde_json::from_str(line).context("reading the plant's summary")?);
+        }
     }
     let out = children.wait_output(controller, Duration::from_secs(20))?;
     let controller = out

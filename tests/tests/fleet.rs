@@ -1,5 +1,5 @@
 //! A fleet through one router: ten simulated cranes (one plant-sim process
-//! each), one controller serving all ten, a monitor recording every crane,
+//! each, or one process for all), one controller serving all ten, a monitor recording every crane,
 //! all clients of the site's router with authentication and access control.
 //! Each crane settles as it does alone (within 10 percent: a sample the
 //! loop drops under load is counted, not waited for), and no message
@@ -19,6 +19,17 @@ fn demo() -> &'static str {
 
 #[test]
 fn ten_cranes_through_one_router_each_settle_and_nothing_crosses() {
+    ten_cranes_through_one_router(false);
+}
+
+/// The same fleet simulated by one plant-sim process (a thread per crane,
+/// one Zenoh session).
+#[test]
+fn ten_cranes_of_one_plant_process_each_settle_and_nothing_crosses() {
+    ten_cranes_through_one_router(true);
+}
+
+fn ten_cranes_through_one_router(plants_in_one_process: bool) {
     let site = TestSite::new("fleet").unwrap();
     let work = tempfile::tempdir().unwrap();
     let mut children = Children::default();
@@ -33,7 +44,9 @@ fn ten_cranes_through_one_router_each_settle_and_nothing_crosses() {
         )
         .unwrap();
 
-    let cranes: Vec<u32> = (201..=210).collect();
+    // Each test its own cranes: the two may share a machine, never keys.
+    let first = if plants_in_one_process { 221 } else { 201 };
+    let cranes: Vec<u32> = (first..first + 10).collect();
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/ci-short.toml");
     let spec = LoopSpec {
         scenario: scenario.clone(),
@@ -47,6 +60,7 @@ fn ten_cranes_through_one_router_each_settle_and_nothing_crosses() {
         via_router: Some(RouterClients {
             plant: site.client("gateway"),
             controller: site.client("controller"),
+            plants_in_one_process,
         }),
     };
     let launcher = Launcher {
@@ -125,7 +139,8 @@ fn ten_cranes_through_one_router_each_settle_and_nothing_crosses() {
         monitor_missed += state.missing + first + (600 - last);
     }
     eprintln!(
-        "fleet: 10 cranes settled within {worst_settle:.2} s ({:?} s alone), {missed} samples of 6010 unanswered in time; the monitor recorded {} messages on {} channels, {monitor_missed} states missed, {} dropped, none crossed",
+        "fleet ({}): 10 cranes settled within {worst_settle:.2} s ({:?} s alone), {missed} samples of 6010 unanswered in time; the monitor recorded {} messages on {} channels, {monitor_missed} states missed, {} dropped, none crossed",
+        if plants_in_one_process { "one plant process" } else { "a plant process per crane" },
         alone.metrics.settling_time_s,
         summary.channels.iter().map(|c| c.messages).sum::<u64>(),
         summary.channels.len(),
