@@ -10,6 +10,10 @@
 #
 #   cargo build --release -p rtg-router -p rtg-plant-sim -p rtg-controller -p rtg-monitor
 #   tests/fleet-bench.sh 1 10 20 30        # the Ns to run
+#   PLANTS=one tests/fleet-bench.sh 10     # one plant-sim process for all N
+#
+# Zenoh settings of the site (e.g. the router's queues) can be tried with
+# ROUTER_JSON5=file: that file replaces the site's router.json5.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=${B:-target/release}
@@ -18,6 +22,7 @@ work=$(mktemp -d /tmp/rtg-fleet-bench.XXXXXX)
 trap 'kill $(jobs -p) 2>/dev/null || true; rm -rf "$work"' EXIT
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 "$B/rtg-router" make-site --dir "$work/site" --host 127.0.0.1 --listen-address 127.0.0.1 --port "$port" >/dev/null
+if [ -n "${ROUTER_JSON5:-}" ]; then cp "$ROUTER_JSON5" "$work/site/router.json5"; fi
 "$B/rtg-router" run --config "$work/site/router.json5" 2>"$work/router.log" &
 sleep 1
 printf '%8s %10s %10s %12s %12s %10s %14s\n' cranes "p50/us" "p99/us" "p99.9/us" "missed/%" overruns "monitor ms/crane"
@@ -31,11 +36,16 @@ for n in "${@:-1 10}"; do
     mon_pid=$!
     sleep 0.5
   fi
-  for c in $cranes; do
-    "$B/rtg-plant-sim" serve --realtime --crane "$c" --scenario "$SCENARIO" \
-      --zenoh-config "$work/site/gateway.json5" >"$dir/plant-$c.json" 2>"$dir/plant-$c.err" &
-  done
   args=(); for c in $cranes; do args+=(--crane "$c"); done
+  if [ "${PLANTS:-}" = one ]; then
+    "$B/rtg-plant-sim" serve --realtime "${args[@]}" --scenario "$SCENARIO" \
+      --zenoh-config "$work/site/gateway.json5" >"$dir/plant-all.json" 2>"$dir/plant-all.err" &
+  else
+    for c in $cranes; do
+      "$B/rtg-plant-sim" serve --realtime --crane "$c" --scenario "$SCENARIO" \
+        --zenoh-config "$work/site/gateway.json5" >"$dir/plant-$c.json" 2>"$dir/plant-$c.err" &
+    done
+  fi
   "$B/rtg-controller" "${args[@]}" --config "$SCENARIO" --zenoh-config "$work/site/controller.json5" \
     --until-plants-leave >"$dir/controller.json" 2>"$dir/controller.err"
   mon_ms=""
@@ -47,7 +57,7 @@ for n in "${@:-1 10}"; do
   python3 - "$dir" "$n" "$mon_ms" <<'PY'
 import glob, json, statistics, sys
 d, n, mon = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-s = [json.load(open(f)) for f in sorted(glob.glob(f"{d}/plant-*.json"))]
+s = [json.loads(l) for f in sorted(glob.glob(f"{d}/plant-*.json")) for l in open(f) if l.strip()]
 assert len(s) == n, f"{len(s)} of {n} plants reported"
 p50 = statistics.median(x["round_trip"]["p50_ns"] for x in s) / 1e3
 p99 = max(x["round_trip"]["p99_ns"] for x in s) / 1e3
