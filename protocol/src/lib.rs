@@ -20,15 +20,19 @@
 //!   angular rate, shared by both plant edges.
 //! - [`record`]: the run-record file format written by every recorder.
 //! - [`sections`]: the top-level section names of a scenario file.
+//! - [`impairment`]: the seeded network impairment model (`[impairment]`)
+//!   that plant-sim and the gateway apply at the plant's edge.
 //!
 //! Units are SI throughout (radians, metres, seconds); a field whose unit is
 //! not obvious carries it in its name (`_rad`, `_m`, `_ns`).
 //!
-//! This crate depends on serde, postcard, thiserror and crc32fast only: no
-//! async runtime, no Zenoh, so that any process (or firmware) can use it.
+//! This crate depends on serde, postcard, thiserror, crc32fast, toml and
+//! (for the impairment model's seeded streams) rand_chacha: no async
+//! runtime, no Zenoh, so that any process (or firmware) can use it.
 
 pub mod acceptance;
 pub mod can;
+pub mod impairment;
 pub mod keys;
 pub mod messages;
 pub mod rate_estimator;

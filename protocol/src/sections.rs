@@ -7,6 +7,7 @@
 //! | `[profile]`      | plant-sim  | the rope-length profile l(t)                  |
 //! | `[disturbance]`  | plant-sim  | wind torque: steady and gusts                 |
 //! | `[simulation]`   | plant-sim  | physics step, sample period, duration, initial state, seed |
+//! | `[impairment]`   | plant-sim  | the network at the plant's edge: delay, jitter, loss, bursts, duplicates, reordering (off if absent) |
 //! | `[controller]`   | controller | the law, its parameters and `[controller.model]` |
 //! | `[evaluation]`   | tests      | how a run is judged (settling band)           |
 
@@ -19,6 +20,7 @@ pub const SCENARIO_SECTIONS: &[&str] = &[
     "profile",
     "disturbance",
     "simulation",
+    "impairment",
     "controller",
     "evaluation",
 ];
