@@ -53,6 +53,10 @@ pub struct EdgeSummary {
     pub loop_wall_s: f64,
     /// Real time: samples published more than one physics step late.
     pub overruns: u64,
+    /// Under `[impairment]`: what the impaired links did to every state
+    /// and command, and the gate's verdict on each command delivered.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub impairment: Option<protocol::impairment::ImpairmentReport>,
 }
 
 pub struct Health<'a> {
@@ -182,6 +186,7 @@ impl Accounting {
                 controller_residence: Percentiles::default(),
                 loop_wall_s: 0.0,
                 overruns: 0,
+                impairment: None,
             },
             record,
             rtt: histogram(),
@@ -240,23 +245,8 @@ impl Accounting {
         };
         match offer(&cmd) {
             Ok(accepted) => {
-                if let Some(r) = self.record.as_mut() {
-                    r.append(received_unix_ns, bytes)?;
-                }
                 self.summary.commands_accepted += 1;
-                self.last_accepted = Instant::now();
-                if let (seq, Some(at)) = self.published[(cmd.answers_state_seq % 8) as usize] {
-                    if seq == cmd.answers_state_seq {
-                        let ns = at.elapsed().as_nanos() as u64;
-                        self.rtt.saturating_record(ns);
-                        self.window_rtt.saturating_record(ns);
-                    }
-                }
-                let residence = cmd
-                    .publish_unix_ns
-                    .saturating_sub(cmd.state_receive_unix_ns);
-                self.residence.saturating_record(residence);
-                self.window_residence.saturating_record(residence);
+                self.answered(&cmd, bytes, received_unix_ns)?;
                 if accepted.resumed {
                     health.publish(
                         NodeState::Running,
@@ -281,6 +271,57 @@ impl Accounting {
                 })
             }
         }
+    }
+
+    /// Under `[impairment]`: a payload from the command key decoded and
+    /// recorded, its round trip measured, but not offered to the gate: the
+    /// impaired link delivers it later in simulated time, and the gate's
+    /// verdicts are counted there. `None` for a payload that is not a
+    /// command (counted as malformed).
+    pub fn arrived(
+        &mut self,
+        bytes: &[u8],
+        received_unix_ns: u64,
+    ) -> anyhow::Result<Option<ActuatorCommand>> {
+        match decode::<ActuatorCommand>(bytes) {
+            Ok(cmd) => {
+                self.answered(&cmd, bytes, received_unix_ns)?;
+                Ok(Some(cmd))
+            }
+            Err(e) => {
+                self.summary.commands_malformed += 1;
+                self.window.3 += 1;
+                tracing::debug!(error = %e, "malformed command ignored");
+                Ok(None)
+            }
+        }
+    }
+
+    /// A command that answers the loop: recorded, its round trip and the
+    /// controller's residence measured.
+    fn answered(
+        &mut self,
+        cmd: &ActuatorCommand,
+        bytes: &[u8],
+        received_unix_ns: u64,
+    ) -> anyhow::Result<()> {
+        if let Some(r) = self.record.as_mut() {
+            r.append(received_unix_ns, bytes)?;
+        }
+        self.last_accepted = Instant::now();
+        if let (seq, Some(at)) = self.published[(cmd.answers_state_seq % 8) as usize] {
+            if seq == cmd.answers_state_seq {
+                let ns = at.elapsed().as_nanos() as u64;
+                self.rtt.saturating_record(ns);
+                self.window_rtt.saturating_record(ns);
+            }
+        }
+        let residence = cmd
+            .publish_unix_ns
+            .saturating_sub(cmd.state_receive_unix_ns);
+        self.residence.saturating_record(residence);
+        self.window_residence.saturating_record(residence);
+        Ok(())
     }
 
     /// Counts a missed deadline; fails once no command was accepted for

@@ -191,6 +191,8 @@ pub struct PlantScenario {
     pub disturbance: DisturbanceConfig,
     /// `[simulation]`.
     pub simulation: SimulationConfig,
+    /// `[impairment]` (optional: a perfect network at the plant's edge).
+    pub impairment: Option<protocol::impairment::LinkImpairment>,
 }
 
 /// Why a scenario cannot be used.
@@ -233,11 +235,16 @@ impl PlantScenario {
             Some(v) => parse_section("disturbance", v.clone())?,
             None => DisturbanceConfig::default(),
         };
+        let impairment = match table.get("impairment") {
+            Some(v) => Some(parse_section("impairment", v.clone())?),
+            None => None,
+        };
         let scenario = PlantScenario {
             plant: parse_section("plant", section("plant")?)?,
             profile: parse_section("profile", section("profile")?)?,
             disturbance,
             simulation: parse_section("simulation", section("simulation")?)?,
+            impairment,
         };
         scenario.validate()?;
         Ok(scenario)
@@ -331,6 +338,9 @@ impl PlantScenario {
             ));
         }
 
+        if let Some(i) = &self.impairment {
+            i.validate("impairment")?;
+        }
         self.validate_profile()
     }
 

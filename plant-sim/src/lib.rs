@@ -27,6 +27,7 @@ pub mod devices;
 pub mod disturbance;
 pub mod edge;
 pub mod encoder;
+pub mod impaired;
 pub mod model;
 pub mod profile;
 pub mod service;
@@ -37,4 +38,5 @@ pub mod vbus;
 
 pub use config::{PlantScenario, ScenarioError};
 pub use edge::DirectEdge;
+pub use impaired::{ImpairedEdge, ImpairmentReport};
 pub use sim::{PlantSample, SimError, Simulation};

@@ -37,6 +37,7 @@ use net::edge::{wait_handling, Accounting, CommandInbox, Health};
 
 use crate::config::PlantScenario;
 use crate::edge::DirectEdge;
+use crate::impaired::ImpairedEdge;
 
 /// `rtg-plant-sim serve` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -95,6 +96,17 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
         .with_context(|| format!("in scenario {}", args.scenario.display()))?;
     if !(args.give_up_after_s > 0.0 && args.ready_timeout_s > 0.0) {
         bail!("--give-up-after-s and --ready-timeout-s must be positive");
+    }
+    if args.realtime
+        && scenario
+            .impairment
+            .as_ref()
+            .is_some_and(|l| !l.is_perfect())
+    {
+        bail!(
+            "{}: [impairment] is applied in simulated time and needs lockstep: drop --realtime or the section",
+            args.scenario.display()
+        );
     }
     let mut distinct = args.cranes.clone();
     distinct.sort_unstable();
@@ -217,7 +229,25 @@ fn serve_crane(
         edge = edge.with_status(StatusBits::LOCKSTEP);
     }
     let mut run = Accounting::new(crane, record);
-    let outcome = if args.realtime {
+    let impairment = scenario.impairment.as_ref().filter(|l| !l.is_perfect());
+    let outcome = if let Some(link) = impairment {
+        impaired_lockstep_loop(
+            args,
+            scenario,
+            edge.clone(),
+            link,
+            &rx,
+            &state_pub,
+            &loop_pub,
+            &mut health,
+            &mut run,
+        )
+        .map(|report| {
+            run.summary.commands_accepted = report.accepted;
+            run.summary.commands_rejected = report.rejected.values().sum();
+            run.summary.impairment = Some(report);
+        })
+    } else if args.realtime {
         realtime_loop(
             args,
             scenario,
@@ -311,6 +341,68 @@ fn lockstep_loop(
     }
     run.summary.loop_wall_s = started.elapsed().as_secs_f64();
     Ok(())
+}
+
+/// Lockstep behind `[impairment]` ([`ImpairedEdge`]): each state the
+/// impaired link delivers (at its simulated instant) is published and its
+/// answer waited for, up to the deadline; the answer then crosses the
+/// command link and meets the gate when simulated time says. The
+/// controller sees the states the in-process run's controller sees, at the
+/// same instants, so the two runs agree bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn impaired_lockstep_loop(
+    args: &ServeArgs,
+    scenario: &PlantScenario,
+    edge: DirectEdge,
+    link: &protocol::impairment::LinkImpairment,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    state_pub: &Publisher<'_>,
+    loop_pub: &Publisher<'_>,
+    health: &mut Health<'_>,
+    run: &mut Accounting,
+) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
+    let deadline = Duration::from_millis(args.deadline_ms);
+    let samples = scenario.sample_count();
+    let mut edge = ImpairedEdge::new(edge, link);
+    let started = Instant::now();
+    for k in 0..samples {
+        let tick = edge
+            .period(
+                |state| -> anyhow::Result<Option<protocol::ActuatorCommand>> {
+                    run.publish(*state, state_pub)?;
+                    let until = Instant::now() + deadline;
+                    loop {
+                        match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
+                            Ok((bytes, received)) => match run.arrived(&bytes, received)? {
+                                Some(cmd) if cmd.answers_state_seq == state.seq => {
+                                    return Ok(Some(cmd))
+                                }
+                                // An answer after its deadline, or not a
+                                // command: counted, not waited for.
+                                _ => {}
+                            },
+                            Err(RecvTimeoutError::Timeout) => {
+                                run.missed(state.seq, args.give_up_after_s, health)?;
+                                return Ok(None);
+                            }
+                            Err(RecvTimeoutError::Disconnected) => {
+                                bail!("the command subscription closed")
+                            }
+                        }
+                    }
+                },
+            )
+            .with_context(|| format!("period {k}"))?;
+        if tick.watchdog_tripped {
+            run.tripped(run.summary.crane_id, k, health);
+        }
+        run.maybe_report(k + 1, loop_pub);
+    }
+    // The last sample, as the unimpaired loop ends: published, not waited
+    // for.
+    run.publish(edge.edge().state_sample(0), state_pub)?;
+    run.summary.loop_wall_s = started.elapsed().as_secs_f64();
+    Ok(edge.report())
 }
 
 /// Real time: samples published on the wall clock's period; physics stepped

@@ -98,6 +98,21 @@ pub enum Rejection {
     Disabled,
 }
 
+impl Rejection {
+    /// A short name of the reason, for counts by reason.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            Rejection::WrongCrane { .. } => "wrong_crane",
+            Rejection::OutOfOrder { .. } => "out_of_order",
+            Rejection::FromTheFuture { .. } => "from_the_future",
+            Rejection::Stale { .. } => "stale",
+            Rejection::NotFinite(_) => "not_finite",
+            Rejection::FaultLatched => "fault_latched",
+            Rejection::Disabled => "disabled",
+        }
+    }
+}
+
 /// What an accepted command did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Accepted {

@@ -188,6 +188,25 @@ pub struct LinkStats {
     pub delivered: u64,
 }
 
+/// What became of every state and command of a run under impairment.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImpairmentReport {
+    /// The state link's counts.
+    pub states: LinkStats,
+    /// The command link's counts.
+    pub commands: LinkStats,
+    /// States delivered that the controller answered.
+    pub answered: u64,
+    /// States delivered that it did not answer (duplicates, overtaken).
+    pub unanswered: u64,
+    /// Commands delivered and accepted by the gate.
+    pub accepted: u64,
+    /// Of those, how many the travel clamp changed.
+    pub clamped: u64,
+    /// Commands delivered and refused, by reason.
+    pub rejected: std::collections::BTreeMap<String, u64>,
+}
+
 /// One direction of an impaired link: messages go in with their send
 /// time, come out when simulated time reaches their delivery time.
 #[derive(Debug, Clone)]

@@ -49,6 +49,10 @@ pub struct Run {
     pub commands: Vec<protocol::ActuatorCommand>,
     /// The metrics.
     pub metrics: Metrics,
+    /// The plant edge's watchdog trips (its safety acting).
+    pub watchdog_trips: u64,
+    /// Under `[impairment]`: what became of every state and command.
+    pub impairment: Option<plant_sim::ImpairmentReport>,
 }
 
 /// Runs `law` on the scenario. `progress` is called once per sample;
@@ -63,6 +67,14 @@ pub fn run<W: std::io::Write>(
     config.law = law;
     let mut controller = CraneController::new(CRANE, &config)
         .with_context(|| format!("designing the {} law", law.key()))?;
+    if let Some(link) = scenario
+        .plant
+        .impairment
+        .as_ref()
+        .filter(|l| !l.is_perfect())
+    {
+        return run_impaired(scenario, law, controller, link, progress, record);
+    }
     let mut edge = DirectEdge::new(&scenario.plant, CRANE);
     let samples = scenario.plant.sample_count();
     let mut points = Vec::with_capacity(samples as usize + 1);
@@ -109,14 +121,90 @@ pub fn run<W: std::io::Write>(
         edge.advance()
             .with_context(|| format!("{} run", law.key()))?;
     }
-    Ok(Run::new(
+    let mut run = Run::new(
         law,
         points,
         step_times_ns,
         states,
         commands,
         scenario.evaluation.settle_band_deg,
-    ))
+    );
+    run.watchdog_trips = edge.watchdog_trips();
+    Ok(run)
+}
+
+/// [`run`] behind `[impairment]`: states and commands cross seeded
+/// impaired links in simulated time ([`plant_sim::ImpairedEdge`]); the
+/// controller answers each state when it is delivered. A point's command
+/// is the newest the controller has sent by the period's end.
+fn run_impaired<W: std::io::Write>(
+    scenario: &Scenario,
+    law: LawName,
+    mut controller: CraneController,
+    link: &protocol::impairment::LinkImpairment,
+    mut progress: impl FnMut(),
+    mut record: Option<&mut RecordWriter<W>>,
+) -> anyhow::Result<Run> {
+    let mut edge = plant_sim::ImpairedEdge::new(DirectEdge::new(&scenario.plant, CRANE), link);
+    let samples = scenario.plant.sample_count();
+    let mut points = Vec::with_capacity(samples as usize + 1);
+    let mut step_times_ns = Vec::with_capacity(samples as usize);
+    let mut states = Vec::with_capacity(samples as usize + 1);
+    let mut commands = Vec::with_capacity(samples as usize);
+    let mut command_m = 0.0;
+    for k in 0..=samples {
+        progress();
+        let sample = edge.edge().state_sample(0);
+        states.push(sample);
+        let truth = *edge.edge().plant_sample();
+        if let Some(r) = record.as_deref_mut() {
+            r.append(truth.sample_time_ns, &encode(&sample))?;
+        }
+        let mut point = Point {
+            time_s: truth.sample_time_ns as f64 * 1e-9,
+            twist_angle_deg: truth.true_twist_angle_rad.to_degrees(),
+            rope_length_m: truth.rope_length_m,
+            command_m,
+            applied_m: edge.edge().gate().applied_m(),
+            law: controller.law_state(),
+        };
+        if k == samples {
+            points.push(point);
+            break;
+        }
+        edge.period(|state| -> anyhow::Result<_> {
+            let started = Instant::now();
+            let step = controller
+                .on_sample(state, 0)
+                .map_err(|e| anyhow!("sample {} refused by the controller: {e}", state.seq))?;
+            step_times_ns.push(started.elapsed().as_nanos() as u64);
+            command_m = step.command.skew_displacement_m;
+            commands.push(step.command);
+            if let Some(r) = record.as_deref_mut() {
+                r.append(truth.sample_time_ns, &encode(&step.command))?;
+                r.append(
+                    truth.sample_time_ns,
+                    &encode(&controller.telemetry(0, 0, 0)),
+                )?;
+            }
+            Ok(Some(step.command))
+        })
+        .with_context(|| format!("{} run, period {k}", law.key()))?;
+        point.command_m = command_m;
+        point.law = controller.law_state();
+        points.push(point);
+    }
+    let mut run = Run::new(
+        law,
+        points,
+        step_times_ns,
+        states,
+        commands,
+        scenario.evaluation.settle_band_deg,
+    );
+    run.watchdog_trips = edge.edge().watchdog_trips();
+    run.impairment = Some(edge.report());
+    Ok(run)
 }
 
 impl Run {
@@ -140,6 +228,8 @@ impl Run {
             samples,
             commands,
             metrics,
+            watchdog_trips: 0,
+            impairment: None,
         }
     }
 }

@@ -507,3 +507,70 @@ fn real_time_at_100_hz_settles_like_the_in_process_run() {
     assert!(live.max_abs_u_m <= 0.4 + 1e-12);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
+
+/// Under `[impairment]` (delay, a Pareto jitter, random and burst loss,
+/// duplicates, reordering), the lockstep run over Zenoh is the in-process
+/// run: the controller answers the same states with the same commands, bit
+/// for bit, and every state and command meets the same fate, as counted
+/// by both.
+#[test]
+fn lockstep_under_impairment_reproduces_the_in_process_run_exactly() {
+    let _serial = serial();
+    let dir = work_dir("impaired");
+    let path = dir.join("impaired.toml");
+    let text = std::fs::read_to_string(scenario_path("ci-short")).unwrap();
+    std::fs::write(
+        &path,
+        format!(
+            "{text}\n[impairment]\nseed = 11\ndelay_ms = 2.0\njitter_ms = 3.0\njitter = \"pareto\"\n\
+             loss = 0.05\nburst_enter = 0.01\nburst_exit = 0.3\nduplicate = 0.02\nreorder = 0.02\nreorder_ms = 15.0\n"
+        ),
+    )
+    .unwrap();
+    let c = crane(60);
+    let spec = LoopSpec {
+        scenario: path.clone(),
+        law: LawName::Irl,
+        cranes: vec![c],
+        deadline_ms: 5000,
+        work_dir: dir.clone(),
+        realtime: false,
+        spin_us: 0,
+        controller_connect: vec![],
+        via_router: None,
+    };
+    let outcome = distributed::run_lockstep(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+    let plant = &outcome.plants[0];
+    assert!(plant.deterministic, "{plant:?}");
+    let reference = in_process(&path, LawName::Irl);
+    let expected = reference.impairment.clone().expect("an impaired run");
+    assert_eq!(plant.impairment.as_ref(), Some(&expected));
+    let lost = expected.states.lost_random + expected.states.lost_burst;
+    assert!(lost > 10 && expected.states.duplicated > 0, "{expected:?}");
+    assert!(expected.rejected.values().sum::<u64>() > 0, "{expected:?}");
+    // The plant published the states its link delivered (and the last);
+    // each is the in-process run's.
+    let (states, commands) = distributed::read_record(&spec.record(c)).unwrap();
+    assert_eq!(states.len() as u64, expected.answered + 1);
+    for s in &states {
+        let mut s = *s;
+        s.publish_unix_ns = 0;
+        s.crane_id = experiment::CRANE;
+        s.status.set(StatusBits::LOCKSTEP, false);
+        assert_eq!(s, reference.samples[s.seq as usize], "sample {}", s.seq);
+    }
+    // The controller's answers: one per delivered state, the same bits.
+    let answers: Vec<_> = commands
+        .iter()
+        .filter(|c| c.answers_state_seq < reference.samples.len() as u64 - 1)
+        .collect();
+    assert_eq!(answers.len(), reference.commands.len());
+    for (a, b) in answers.iter().zip(&reference.commands) {
+        assert_eq!(a.answers_state_seq, b.answers_state_seq);
+        assert_eq!(
+            a.skew_displacement_m.to_bits(),
+            b.skew_displacement_m.to_bits()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,245 @@
+//! The plant edge behind an impaired network (`[impairment]`, see
+//! [`protocol::impairment`]), in simulated time.
+//!
+//! One control period k runs at physics-step resolution:
+//! 1. sample k is sent into the state link at its sample time t_k;
+//! 2. at each physics step t_k + i h, the states due are delivered to the
+//!    controller side (`answer`), whose command (if any) is sent into the
+//!    command link at that instant; then the commands due are offered to the
+//!    acceptance gate, and the gate ramps for one step;
+//! 3. the watchdog runs at the period's end, as in real time.
+//!
+//! The controller side is a closure: the controller itself in-process, or
+//! the lockstep service's publish-and-wait over Zenoh. Both see the same
+//! states at the same simulated instants, so a lockstep run under
+//! impairment reproduces the in-process one bit for bit.
+//!
+//! The controller only answers a state newer than every one it has had
+//! (its seq filter): a duplicate or an overtaken state gets no answer, and
+//! the lockstep service must not wait for one ([`ImpairedEdge::expects_answer`]).
+//!
+//! Chosen: with a perfect link (`is_perfect`) the caller uses the plain
+//! [`DirectEdge`] path instead, whose commands act from the period's
+//! start; the impaired path lets a command act from the physics step it
+//! arrives in, as on a real network, so a zero-delay impaired run differs
+//! from an unimpaired one by the ramp's discretisation only.
+
+use protocol::acceptance::Tick;
+pub use protocol::impairment::ImpairmentReport;
+use protocol::impairment::{ImpairedLink, LinkImpairment};
+use protocol::{ActuatorCommand, StateSample};
+
+use crate::edge::DirectEdge;
+use crate::sim::SimError;
+
+/// The direct edge with an impaired link in each direction.
+#[derive(Debug, Clone)]
+pub struct ImpairedEdge {
+    edge: DirectEdge,
+    states: ImpairedLink<StateSample>,
+    commands: ImpairedLink<ActuatorCommand>,
+    newest_delivered: Option<u64>,
+    report: ImpairmentReport,
+}
+
+impl ImpairedEdge {
+    /// `edge` behind `link` (stream 0 for states, 1 for commands).
+    pub fn new(edge: DirectEdge, link: &LinkImpairment) -> Self {
+        ImpairedEdge {
+            edge,
+            states: ImpairedLink::new(link, 0),
+            commands: ImpairedLink::new(link, 1),
+            newest_delivered: None,
+            report: ImpairmentReport::default(),
+        }
+    }
+
+    /// The edge behind the links.
+    pub fn edge(&self) -> &DirectEdge {
+        &self.edge
+    }
+
+    /// Whether the controller will answer `state` (it is newer than every
+    /// state delivered before it).
+    pub fn expects_answer(&self, state: &StateSample) -> bool {
+        self.newest_delivered.is_none_or(|n| state.seq > n)
+    }
+
+    /// The counts so far (the links' in-flight copies are neither lost nor
+    /// delivered yet).
+    pub fn report(&self) -> ImpairmentReport {
+        let mut r = self.report.clone();
+        r.states = self.states.stats();
+        r.commands = self.commands.stats();
+        r
+    }
+
+    /// One control period: sample k goes out, states and commands cross
+    /// the links at physics-step resolution, `answer` stands for the
+    /// controller. Its error ends the period.
+    pub fn period<E: From<SimError>>(
+        &mut self,
+        mut answer: impl FnMut(&StateSample) -> Result<Option<ActuatorCommand>, E>,
+    ) -> Result<Tick, E> {
+        let sample = self.edge.state_sample(0);
+        let t0 = sample.sample_time_ns;
+        self.states.send(t0, sample);
+        let step_ns =
+            self.edge.simulation().period_ns() / u64::from(self.edge.simulation().substeps());
+        let (states, commands) = (&mut self.states, &mut self.commands);
+        let (newest, report) = (&mut self.newest_delivered, &mut self.report);
+        let mut failure = None;
+        let tick = self.edge.advance_live(|i, gate, latest| {
+            if failure.is_some() {
+                return;
+            }
+            let now = t0 + u64::from(i) * step_ns;
+            for state in states.deliver(now) {
+                if newest.is_some_and(|n| state.seq <= n) {
+                    report.unanswered += 1;
+                    continue;
+                }
+                *newest = Some(state.seq);
+                match answer(&state) {
+                    Ok(Some(command)) => {
+                        report.answered += 1;
+                        commands.send(now, command);
+                    }
+                    Ok(None) => report.unanswered += 1,
+                    Err(e) => {
+                        failure = Some(e);
+                        return;
+                    }
+                }
+            }
+            for command in commands.deliver(now) {
+                match gate.offer(&command, latest) {
+                    Ok(accepted) => {
+                        report.accepted += 1;
+                        report.clamped += u64::from(accepted.clamped);
+                    }
+                    Err(rejection) => {
+                        *report
+                            .rejected
+                            .entry(rejection.reason().to_owned())
+                            .or_default() += 1;
+                    }
+                }
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        Ok(tick?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::PlantScenario;
+    use protocol::CommandMode;
+    use std::collections::BTreeMap;
+
+    fn scenario() -> PlantScenario {
+        PlantScenario::from_toml_str(crate::config::tests::MINIMAL).unwrap()
+    }
+
+    /// A controller that answers each state with a fixed setpoint.
+    fn run(link: &LinkImpairment, periods: u64) -> (Vec<f64>, ImpairmentReport) {
+        let s = scenario();
+        let mut edge = ImpairedEdge::new(DirectEdge::new(&s, 1), link);
+        let mut seq = 0;
+        let mut applied = Vec::new();
+        for _ in 0..periods {
+            let tick = edge
+                .period(|state| -> Result<_, SimError> {
+                    seq += 1;
+                    Ok(Some(ActuatorCommand {
+                        crane_id: 1,
+                        seq,
+                        answers_state_seq: state.seq,
+                        state_receive_unix_ns: 0,
+                        publish_unix_ns: 0,
+                        skew_displacement_m: 0.1,
+                        mode: CommandMode::Track,
+                    }))
+                })
+                .unwrap();
+            applied.push(tick.applied_m);
+        }
+        (applied, edge.report())
+    }
+
+    #[test]
+    fn a_delay_shows_in_when_the_trolleys_start_moving_and_stale_commands_are_refused() {
+        let (prompt, _) = run(&LinkImpairment::default(), 10);
+        let late = LinkImpairment {
+            delay_ms: 6.0,
+            ..LinkImpairment::default()
+        };
+        let (delayed, report) = run(&late, 10);
+        // 6 ms each way: the answer to sample 0 arrives at 12 ms, in
+        // period 1, two physics steps in.
+        assert!(prompt[0] > 0.0);
+        assert_eq!(delayed[0], 0.0, "{delayed:?}");
+        assert!(delayed[1] > 0.0, "{delayed:?}");
+        assert!(
+            delayed[1] < prompt[1],
+            "it ramps from 12 ms on: {delayed:?}"
+        );
+        assert_eq!(report.rejected, BTreeMap::new());
+        assert_eq!(report.accepted, 9, "the last answer is still on its way");
+
+        // 25 ms each way: every answer is 5 samples old when it arrives,
+        // beyond the acceptance rules' 1: refused, and the trolleys stay.
+        let too_late = LinkImpairment {
+            delay_ms: 25.0,
+            ..LinkImpairment::default()
+        };
+        let (stayed, report) = run(&too_late, 20);
+        assert!(stayed.iter().all(|u| *u == 0.0), "{stayed:?}");
+        assert_eq!(report.accepted, 0);
+        assert_eq!(report.rejected["stale"], 15, "{report:?}");
+    }
+
+    #[test]
+    fn every_state_and_command_is_accounted_for_under_loss() {
+        let lossy = LinkImpairment {
+            seed: 5,
+            loss: 0.3,
+            ..LinkImpairment::default()
+        };
+        let (_, r) = run(&lossy, 500);
+        assert_eq!(r.states.sent, 500);
+        let states_lost = r.states.lost_random + r.states.lost_burst;
+        assert_eq!(r.answered + r.unanswered, r.states.delivered);
+        assert_eq!(r.states.sent, states_lost + r.states.delivered);
+        let commands_lost = r.commands.lost_random + r.commands.lost_burst;
+        assert_eq!(r.commands.sent, r.answered);
+        assert_eq!(
+            r.commands.delivered,
+            r.accepted + r.rejected.values().sum::<u64>()
+        );
+        assert_eq!(r.commands.sent, commands_lost + r.commands.delivered);
+        assert!(states_lost > 100 && commands_lost > 50, "{r:?}");
+    }
+
+    #[test]
+    fn duplicates_are_not_answered_twice_and_a_run_repeats_exactly() {
+        let messy = LinkImpairment {
+            seed: 9,
+            jitter_ms: 30.0,
+            duplicate: 0.2,
+            ..LinkImpairment::default()
+        };
+        let (a, ra) = run(&messy, 300);
+        let (b, rb) = run(&messy, 300);
+        assert_eq!((a, &ra), (b, &rb));
+        assert!(ra.unanswered > 0, "{ra:?}");
+        assert!(
+            ra.rejected.get("out_of_order").copied().unwrap_or(0) > 0,
+            "reordered commands are refused by the gate: {ra:?}"
+        );
+    }
+}
