@@ -1,0 +1,111 @@
+//! The robustness matrix's machinery on a short scenario (the full matrix
+//! is `rtg-robustness`, docs/robustness.md): a perfect network changes
+//! nothing, a link slower than the acceptance rules allow makes the
+//! plant's safety act, the target cell holds on the paper's crane,
+//! and no cell applies a setpoint past the travel limit.
+
+use std::path::Path;
+
+use bench::robustness::{self, Perturbation};
+use bench::scenario::Scenario;
+use controller::LawName;
+use protocol::impairment::LinkImpairment;
+
+fn ci_short() -> Scenario {
+    Scenario::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/ci-short.toml"),
+        &[],
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_perfect_network_changes_nothing_and_a_slow_one_makes_the_safety_act() {
+    let base = ci_short();
+    let nominal = robustness::run_cell(&base, LawName::Irl, &Perturbation::None);
+    let perfect = robustness::run_cell(
+        &base,
+        LawName::Irl,
+        &Perturbation::Network {
+            link: LinkImpairment::default(),
+            wide_age: false,
+        },
+    );
+    assert_eq!(perfect, nominal);
+    assert!(!nominal.safety_acted());
+
+    // 50 ms each way: every answer is older than the acceptance age of 1
+    // sample. The gate refuses them, the watchdog brings the trolleys to
+    // rest, the twist is not damped.
+    let slow = robustness::run_cell(
+        &base,
+        LawName::Irl,
+        &Perturbation::Network {
+            link: LinkImpairment {
+                delay_ms: 50.0,
+                ..LinkImpairment::default()
+            },
+            wide_age: false,
+        },
+    );
+    assert!(
+        slow.commands_refused > 500 && slow.watchdog_trips >= 1,
+        "{slow:?}"
+    );
+    assert_eq!(slow.settling_time_s, None);
+    assert_eq!(
+        slow.max_abs_applied_m, 0.0,
+        "no stale command moved the trolleys"
+    );
+}
+
+#[test]
+fn the_target_cell_holds_on_the_paper_crane() {
+    let base = ci_short();
+    let target = robustness::families()
+        .into_iter()
+        .flat_map(|f| f.levels)
+        .find(|(label, _)| label == robustness::TARGET_LEVEL)
+        .unwrap()
+        .1;
+    let nominal = robustness::run_cell(&base, LawName::Irl, &Perturbation::None)
+        .settling_time_s
+        .unwrap();
+    let cell = robustness::run_cell(&base, LawName::Irl, &target);
+    let settled = cell
+        .settling_time_s
+        .expect("settles under 10 % loss and 20 ms jitter");
+    assert!(
+        settled <= 1.5 * nominal,
+        "{settled} s against {nominal} s nominal"
+    );
+    assert!(cell.safety_acted(), "the link loses commands: {cell:?}");
+}
+
+#[test]
+fn no_cell_applies_a_setpoint_past_the_travel_limit() {
+    let base = ci_short();
+    let families = robustness::families();
+    let matrix = robustness::run_matrix(&base, &families, 2, &|| {});
+    let mut cells = 0;
+    for family in &matrix.families {
+        for (law, row) in &family.laws {
+            assert_eq!(row.len(), family.levels.len());
+            for (level, cell) in family.levels.iter().zip(row) {
+                let title = &family.title;
+                assert!(cell.error.is_none(), "{law} {title} {level}: {cell:?}");
+                assert!(
+                    cell.max_abs_applied_m <= cell.travel_limit_m,
+                    "{law} {title} {level}: {cell:?}"
+                );
+                cells += 1;
+            }
+        }
+    }
+    assert_eq!(
+        cells,
+        4 * families.iter().map(|f| f.levels.len()).sum::<usize>()
+    );
+    let report = robustness::report(&matrix);
+    assert!(report.contains("### encoder noise"), "{report}");
+}
