@@ -18,6 +18,7 @@ pub mod crane;
 pub mod design;
 pub mod laws;
 pub mod linalg;
+#[cfg(feature = "service")]
 pub mod service;
 
 pub use config::{ControllerConfig, LawName, NominalModel};

@@ -12,9 +12,12 @@
 
 pub mod bus;
 pub mod config;
+#[cfg(feature = "service")]
 pub mod ctl;
 pub mod cycle;
 pub mod link;
 pub mod master;
+#[cfg(feature = "service")]
 pub mod replay;
+#[cfg(feature = "service")]
 pub mod service;

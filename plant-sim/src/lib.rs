@@ -30,6 +30,7 @@ pub mod encoder;
 pub mod impaired;
 pub mod model;
 pub mod profile;
+#[cfg(feature = "service")]
 pub mod service;
 pub mod sim;
 pub mod simulate;

@@ -136,6 +136,10 @@ pub fn parse_element(inner: &str) -> Result<Element, SocketcandError> {
             let (id, extended) = parse_id(text, id)?;
             let (secs, usecs) = parse_stamp(text, stamp)?;
             let hex: String = data.concat();
+            // Byte offsets below: a non-ASCII character would split.
+            if !hex.is_ascii() {
+                return Err(malformed(text, "data not hex"));
+            }
             if hex.len() % 2 != 0 {
                 return Err(malformed(text, "odd number of hex digits"));
             }
@@ -372,5 +376,22 @@ mod tests {
             d.next_element(),
             Some(Err(SocketcandError::TooLong))
         ));
+    }
+
+    /// Found by the fuzzer (fuzz/corpus/socketcand/regression-nonascii):
+    /// a frame line whose data held a multi-byte character panicked on a
+    /// byte-offset slice; it is now a malformed element.
+    #[test]
+    fn non_ascii_frame_data_is_malformed_not_a_panic() {
+        let line = "frame 181 1436509052.27 1436 22\u{3d4}n";
+        assert!(matches!(
+            parse_element(line),
+            Err(SocketcandError::Malformed { .. })
+        ));
+        let mut d = Decoder::new();
+        d.feed("< frame 181 1.000000 0\u{e9}0 >< ok >".as_bytes());
+        let got = all(&mut d);
+        assert!(got[0].is_err());
+        assert_eq!(got[1], Ok(Element::Ok));
     }
 }
