@@ -61,6 +61,16 @@ pub struct Step {
     pub dt_s: f64,
 }
 
+/// Samples in a row refused as behind the newest one taken before the
+/// controller follows the stream it is being sent (a resync). Without it,
+/// one forged or corrupted sample with a seq or time far ahead would blind
+/// the controller for good (found by the hostile-payload test); with it,
+/// the real stream wins back after 10 samples (100 ms at 100 Hz), while the
+/// plant edge's watchdog (3 periods) has already brought the trolleys to a
+/// safe stop. Keeping forged samples off the key at all is the router's
+/// access control's job.
+pub const RESYNC_AFTER_SAMPLES: u32 = 10;
+
 /// One crane's controller.
 #[derive(Debug, Clone)]
 pub struct CraneController {
@@ -68,6 +78,8 @@ pub struct CraneController {
     law: Law,
     nominal_period_ns: u64,
     last: Option<(u64, u64)>,
+    behind_in_a_row: u32,
+    resyncs: u64,
     next_command_seq: u64,
     next_telemetry_seq: u64,
     period_mismatches: u64,
@@ -77,6 +89,12 @@ pub struct CraneController {
 }
 
 impl CraneController {
+    /// How often the controller followed a stream that had fallen behind
+    /// its newest sample ([`RESYNC_AFTER_SAMPLES`]).
+    pub fn resyncs(&self) -> u64 {
+        self.resyncs
+    }
+
     /// A controller for `crane_id` running the configured law.
     pub fn new(crane_id: CraneId, config: &ControllerConfig) -> Result<Self, SolveError> {
         Ok(CraneController {
@@ -84,6 +102,8 @@ impl CraneController {
             law: Law::build(config)?,
             nominal_period_ns: (config.nominal_period_s * 1e9).round() as u64,
             last: None,
+            behind_in_a_row: 0,
+            resyncs: 0,
             next_command_seq: 0,
             next_telemetry_seq: 0,
             period_mismatches: 0,
@@ -121,23 +141,31 @@ impl CraneController {
                 value: sample.rope_length_m,
             });
         }
+        let behind = match self.last {
+            Some((last_seq, _)) if sample.seq <= last_seq => Some(SampleRejection::OutOfOrder {
+                last: last_seq,
+                got: sample.seq,
+            }),
+            Some((_, last_ns)) if sample.sample_time_ns <= last_ns => {
+                Some(SampleRejection::TimeNotIncreasing {
+                    last_ns,
+                    got_ns: sample.sample_time_ns,
+                })
+            }
+            _ => None,
+        };
+        if let Some(rejection) = behind {
+            self.behind_in_a_row += 1;
+            if self.behind_in_a_row < RESYNC_AFTER_SAMPLES {
+                return Err(rejection);
+            }
+            self.resyncs += 1;
+            self.last = None;
+        }
+        self.behind_in_a_row = 0;
         let dt_ns = match self.last {
             None => self.nominal_period_ns,
-            Some((last_seq, last_ns)) => {
-                if sample.seq <= last_seq {
-                    return Err(SampleRejection::OutOfOrder {
-                        last: last_seq,
-                        got: sample.seq,
-                    });
-                }
-                if sample.sample_time_ns <= last_ns {
-                    return Err(SampleRejection::TimeNotIncreasing {
-                        last_ns,
-                        got_ns: sample.sample_time_ns,
-                    });
-                }
-                sample.sample_time_ns - last_ns
-            }
+            Some((_, last_ns)) => sample.sample_time_ns - last_ns,
         };
         // A dt that is not the nominal period (a lost sample, another plant
         // rate) is used as measured, and counted.
@@ -212,5 +240,58 @@ impl CraneController {
     /// Samples whose dt differed from the nominal period by more than 1 %.
     pub fn period_mismatches(&self) -> u64 {
         self.period_mismatches
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::StatusBits;
+
+    fn controller() -> CraneController {
+        let table: toml::Table = include_str!("../../scenarios/ci-short.toml")
+            .parse()
+            .unwrap();
+        CraneController::new(7, &ControllerConfig::from_table(&table).unwrap()).unwrap()
+    }
+
+    fn sample(seq: u64) -> StateSample {
+        StateSample {
+            crane_id: 7,
+            seq,
+            sample_time_ns: seq * 10_000_000,
+            publish_unix_ns: 0,
+            twist_angle_rad: 0.01,
+            twist_rate_rad_s: 0.0,
+            rope_length_m: 20.0,
+            skew_position_1_m: 0.0,
+            skew_position_2_m: 0.0,
+            status: StatusBits::empty(),
+        }
+    }
+
+    #[test]
+    fn one_sample_far_ahead_does_not_blind_the_controller_for_good() {
+        let mut c = controller();
+        for seq in 0..5 {
+            c.on_sample(&sample(seq), 0).unwrap();
+        }
+        // A corrupted or forged sample, far ahead: taken (it is newer).
+        c.on_sample(&sample(1 << 30), 0).unwrap();
+        // The real stream is behind it: refused, until it has been behind
+        // for RESYNC_AFTER_SAMPLES samples in a row; then followed.
+        for seq in 5..5 + u64::from(RESYNC_AFTER_SAMPLES) - 1 {
+            assert!(matches!(
+                c.on_sample(&sample(seq), 0),
+                Err(SampleRejection::OutOfOrder { .. })
+            ));
+        }
+        let resumed = 5 + u64::from(RESYNC_AFTER_SAMPLES) - 1;
+        let step = c.on_sample(&sample(resumed), 0).unwrap();
+        assert_eq!(step.command.answers_state_seq, resumed);
+        assert_eq!(c.resyncs(), 1);
+        // From there on, the ordinary rules.
+        c.on_sample(&sample(resumed + 1), 0).unwrap();
+        assert!(c.on_sample(&sample(resumed), 0).is_err());
     }
 }

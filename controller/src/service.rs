@@ -193,6 +193,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         let filtered = counters.clone();
         // The newest seq taken, plus one (0: none yet).
         let newest = AtomicU64::new(0);
+        let behind = std::sync::atomic::AtomicU32::new(0);
         subscriptions.push(
             session
                 .declare_subscriber(keys::state(crane))
@@ -202,13 +203,22 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                     let received = protocol::unix_now_ns();
                     // Samples for another crane, or not newer than the newest
                     // one seen, are refused here for the same reason.
+                    // A stream that stays behind the newest seq for
+                    // RESYNC_AFTER_SAMPLES samples is followed (see there).
                     match decode::<StateSample>(&sample.payload().to_bytes()) {
-                        Ok(state)
-                            if state.crane_id == crane
-                                && state.seq.saturating_add(1) > newest.load(Ordering::Relaxed) =>
-                        {
-                            newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
-                            put.put((state, received))
+                        Ok(state) if state.crane_id == crane => {
+                            let fresh =
+                                state.seq.saturating_add(1) > newest.load(Ordering::Relaxed);
+                            let resync = !fresh
+                                && behind.fetch_add(1, Ordering::Relaxed) + 1
+                                    >= crate::crane::RESYNC_AFTER_SAMPLES;
+                            if fresh || resync {
+                                behind.store(0, Ordering::Relaxed);
+                                newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
+                                put.put((state, received))
+                            } else {
+                                filtered.rejected.fetch_add(1, Ordering::Relaxed);
+                            }
                         }
                         Ok(_) => {
                             filtered.rejected.fetch_add(1, Ordering::Relaxed);
@@ -548,7 +558,8 @@ fn control_loop(
         let started = Instant::now();
         let step = match controller.on_sample(&sample, received_unix_ns) {
             Ok(step) => step,
-            Err(_refused) => {
+            Err(refused) => {
+                tracing::debug!(crane, %refused, "sample refused");
                 counters.rejected.fetch_add(1, Ordering::Relaxed);
                 continue;
             }

@@ -35,6 +35,12 @@ pub struct EdgeSummary {
     pub commands_accepted: u64,
     /// Commands refused by the gate (wrong crane, stale, out of order, ...).
     pub commands_rejected: u64,
+    /// The same, by reason ([`protocol::acceptance::Rejection::reason`]).
+    #[serde(default)]
+    pub commands_rejected_by_reason: std::collections::BTreeMap<String, u64>,
+    /// Accepted commands whose setpoint the travel clamp changed.
+    #[serde(default)]
+    pub commands_clamped: u64,
     /// Payloads on the command key that did not decode.
     pub commands_malformed: u64,
     /// Payloads dropped because the command channel was full.
@@ -177,6 +183,8 @@ impl Accounting {
                 samples: 0,
                 commands_accepted: 0,
                 commands_rejected: 0,
+                commands_rejected_by_reason: Default::default(),
+                commands_clamped: 0,
                 commands_malformed: 0,
                 commands_overflowed: 0,
                 missed_deadlines: 0,
@@ -246,6 +254,7 @@ impl Accounting {
         match offer(&cmd) {
             Ok(accepted) => {
                 self.summary.commands_accepted += 1;
+                self.summary.commands_clamped += u64::from(accepted.clamped);
                 self.answered(&cmd, bytes, received_unix_ns)?;
                 if accepted.resumed {
                     health.publish(
@@ -263,6 +272,11 @@ impl Accounting {
             }
             Err(rejection) => {
                 self.summary.commands_rejected += 1;
+                *self
+                    .summary
+                    .commands_rejected_by_reason
+                    .entry(rejection.reason().to_owned())
+                    .or_default() += 1;
                 self.window.2 += 1;
                 tracing::debug!(%rejection, "command refused");
                 Ok(Handled::Refused {

@@ -245,6 +245,8 @@ fn serve_crane(
         .map(|report| {
             run.summary.commands_accepted = report.accepted;
             run.summary.commands_rejected = report.rejected.values().sum();
+            run.summary.commands_rejected_by_reason = report.rejected.clone();
+            run.summary.commands_clamped = report.clamped;
             run.summary.impairment = Some(report);
         })
     } else if args.realtime {

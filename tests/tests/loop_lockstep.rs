@@ -203,6 +203,8 @@ impl Observer {
         let l = latest.clone();
         let sub = session
             .declare_subscriber(keys::state(crane))
+            // The plant's samples, not what this session publishes itself.
+            .allowed_origin(net::zenoh::sample::Locality::Remote)
             .callback(move |s| {
                 if let Ok(state) = protocol::decode::<StateSample>(&s.payload().to_bytes()) {
                     l.fetch_max(state.seq, Ordering::SeqCst);
@@ -573,4 +575,253 @@ fn lockstep_under_impairment_reproduces_the_in_process_run_exactly() {
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One hostile payload: random bytes, a valid encoding mutated (bytes
+/// flipped, cut, extended), or a well-formed message with hostile values
+/// (another crane, NaN or huge setpoints, seq far ahead).
+fn hostile_payload(
+    rng: &mut rand_chacha::ChaCha8Rng,
+    crane: CraneId,
+    latest: u64,
+    seq: &mut u64,
+    on_state_key: bool,
+) -> Vec<u8> {
+    use rand::Rng;
+    let extreme = |rng: &mut rand_chacha::ChaCha8Rng| match rng.gen_range(0..6) {
+        0 => f64::NAN,
+        1 => f64::INFINITY,
+        2 => -1e300,
+        3 => rng.gen_range(-100.0..100.0),
+        4 => rng.gen_range(-1.0..1.0),
+        _ => 0.0,
+    };
+    *seq += 1;
+    let valid = if on_state_key {
+        encode(&StateSample {
+            crane_id: if rng.gen_bool(0.9) { crane } else { rng.gen() },
+            seq: if rng.gen_bool(0.99) {
+                latest
+            } else {
+                rng.gen()
+            },
+            // Likewise near its time (10 ms a sample): a time far ahead
+            // would make every real sample "not advancing".
+            sample_time_ns: (latest + rng.gen_range(0..3)) * 10_000_000,
+            publish_unix_ns: rng.gen(),
+            twist_angle_rad: extreme(rng),
+            twist_rate_rad_s: extreme(rng),
+            rope_length_m: extreme(rng),
+            skew_position_1_m: extreme(rng),
+            skew_position_2_m: extreme(rng),
+            status: StatusBits::empty(),
+        })
+    } else {
+        encode(&ActuatorCommand {
+            crane_id: if rng.gen_bool(0.9) { crane } else { rng.gen() },
+            seq: (1 << 40) + *seq,
+            answers_state_seq: if rng.gen_bool(0.9) { latest } else { rng.gen() },
+            state_receive_unix_ns: rng.gen(),
+            publish_unix_ns: rng.gen(),
+            skew_displacement_m: extreme(rng),
+            mode: if rng.gen_bool(0.9) {
+                CommandMode::Track
+            } else {
+                CommandMode::Neutral
+            },
+        })
+    };
+    match rng.gen_range(0..4) {
+        0 => (0..rng.gen_range(0..64)).map(|_| rng.gen()).collect(),
+        1 => {
+            let mut v = valid;
+            for _ in 0..rng.gen_range(1..4) {
+                let i = rng.gen_range(0..v.len());
+                v[i] ^= 1 << rng.gen_range(0..8);
+            }
+            v
+        }
+        2 => {
+            let mut v = valid;
+            if rng.gen_bool(0.5) {
+                v.truncate(rng.gen_range(0..v.len()));
+            } else {
+                v.extend((0..rng.gen_range(1..8)).map(|_| rng.gen::<u8>()));
+            }
+            v
+        }
+        _ => valid,
+    }
+}
+
+/// Random and mutated payloads on a crane's command and state keys while
+/// the loop runs in real time: 2 x 10^5 by default (about 20 s in a debug
+/// build), RTG_HOSTILE_PAYLOADS=1000000 for the full million (the run is
+/// as long as the count needs):
+/// neither service panics; every payload is counted, as malformed, refused
+/// by reason, or accepted (and clamped where its setpoint was outside the
+/// limits); the trolleys never pass their travel limit nor move faster
+/// than the rate limit.
+#[test]
+fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_their_limits() {
+    use rand::SeedableRng;
+    let _serial = serial();
+    let total: u64 = std::env::var("RTG_HOSTILE_PAYLOADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200_000);
+    let c = crane(70);
+    let dir = work_dir("hostile");
+    let path = dir.join("long.toml");
+    let text = std::fs::read_to_string(scenario_path("ci-short")).unwrap();
+    // Long enough for the count at a debug build's 5000 payloads/s, and
+    // not much longer: the plant runs its scenario to the end.
+    let duration_s = (total as f64 / 5000.0 + 10.0).ceil();
+    std::fs::write(
+        &path,
+        text.replace("duration_s = 6.0", &format!("duration_s = {duration_s:.1}")),
+    )
+    .unwrap();
+    let rogue_endpoint = format!("unixsock-stream/{}", dir.join("rogue.sock").display());
+    let spec = LoopSpec {
+        scenario: path.clone(),
+        law: LawName::Irl,
+        cranes: vec![c],
+        deadline_ms: 1000,
+        work_dir: dir,
+        realtime: true,
+        spin_us: 0,
+        controller_connect: vec![rogue_endpoint.clone()],
+        via_router: None,
+    };
+    let l = launcher();
+    let mut children = Children::default();
+    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    let rogue = Observer::new(&[spec.plant_endpoint(c)], &[rogue_endpoint], c);
+    let controller = children.push(
+        "controller",
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    rogue.wait_for_seq(20, &mut children);
+    let publisher = |key: String| {
+        rogue
+            .session
+            .declare_publisher(key)
+            .congestion_control(net::zenoh::qos::CongestionControl::Block)
+            .wait()
+            .unwrap()
+    };
+    let (cmd_pub, state_pub) = (publisher(keys::command(c)), publisher(keys::state(c)));
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(70);
+    let (mut on_cmd, mut on_state, mut seq) = (0u64, 0u64, 0u64);
+    let started = Instant::now();
+    for i in 0..total {
+        let latest = rogue.latest.load(Ordering::Relaxed);
+        let state_key = i % 2 == 1;
+        let payload = hostile_payload(&mut rng, c, latest, &mut seq, state_key);
+        if state_key {
+            state_pub.put(payload).wait().unwrap();
+            on_state += 1;
+        } else {
+            cmd_pub.put(payload).wait().unwrap();
+            on_cmd += 1;
+        }
+        if i % 10_000 == 0 {
+            children.check_running().unwrap();
+        }
+    }
+    let blast_s = started.elapsed().as_secs_f64();
+    eprintln!("{total} hostile payloads in {blast_s:.1} s");
+    assert!(
+        blast_s < duration_s - 2.0,
+        "the payloads took {blast_s:.0} s, the run lasts {duration_s} s: some arrived after the plant stopped"
+    );
+    let out = children
+        .wait_output(plants[0], Duration::from_secs(180))
+        .unwrap();
+    let plant: plant_sim::service::ServeSummary = serde_json::from_str(out.trim()).unwrap();
+    let out = children
+        .wait_output(controller, Duration::from_secs(30))
+        .unwrap();
+    let ctrl: controller::service::CraneSummary = serde_json::from_str(out.trim()).unwrap();
+    drop(rogue);
+    eprintln!("plant: {plant:?}\ncontroller: {ctrl:?}");
+    if std::env::var("RTG_HOSTILE_DEBUG").is_ok() {
+        let err = children.stderr_of(controller);
+        let refused: Vec<&str> = err.lines().filter(|l| l.contains("refused")).collect();
+        eprintln!(
+            "{} refusals, last: {:?}",
+            refused.len(),
+            refused.iter().rev().take(5).collect::<Vec<_>>()
+        );
+    }
+
+    // Every payload on the command key is counted: the rogue's all (sent
+    // with CongestionControl::Block, so none is lost on the way), the
+    // controller's but those its loop publisher dropped under this load (the
+    // loop's QoS drops a late command rather than queue it) and the answer
+    // to the last sample, which comes after the plant's end.
+    let commands_seen = plant.commands_accepted
+        + plant.commands_rejected
+        + plant.commands_malformed
+        + plant.commands_overflowed;
+    let commands_sent = on_cmd + ctrl.commands_sent;
+    assert!(
+        commands_seen >= on_cmd && commands_seen <= commands_sent,
+        "{commands_seen} of {commands_sent} commands counted: {plant:?}"
+    );
+    assert!(
+        (commands_sent - commands_seen) * 100 <= ctrl.commands_sent,
+        "{} of the controller's {} commands lost: {plant:?}",
+        commands_sent - commands_seen,
+        ctrl.commands_sent
+    );
+    assert_eq!(
+        plant.commands_rejected,
+        plant.commands_rejected_by_reason.values().sum::<u64>()
+    );
+    assert!(plant.commands_malformed > on_cmd / 4, "{plant:?}");
+    assert!(
+        plant.commands_clamped > 0,
+        "hostile setpoints were clamped: {plant:?}"
+    );
+    // Every payload on the state key likewise: the rogue's all, the
+    // plant's but those dropped under load (and one may still sit in the
+    // controller's slot when it stops).
+    let states_seen = ctrl.samples_malformed
+        + ctrl.samples_rejected
+        + ctrl.samples_used
+        + ctrl.samples_overwritten;
+    let states_sent = plant.samples + on_state;
+    assert!(
+        states_seen >= on_state
+            && states_seen <= states_sent
+            && (states_sent - states_seen) * 100 <= plant.samples,
+        "{states_seen} of {states_sent} states counted: {ctrl:?}"
+    );
+    eprintln!(
+        "unaccounted by the loop's drop-on-congestion QoS: {} commands, {} states",
+        commands_sent - commands_seen,
+        states_sent - states_seen
+    );
+    // The trolleys, sample by sample: never past the travel limit, never
+    // faster than the rate limit (0.4 m, 1 m/s in ci-short).
+    let (states, _) = distributed::read_record(&spec.record(c)).unwrap();
+    assert_eq!(states.len() as u64, plant.samples);
+    for w in states.windows(2) {
+        for (a, b) in [
+            (w[0].skew_position_1_m, w[1].skew_position_1_m),
+            (w[0].skew_position_2_m, w[1].skew_position_2_m),
+        ] {
+            assert!(b.abs() <= 0.4 + 1e-12, "sample {}: {b} m", w[1].seq);
+            let dt = (w[1].sample_time_ns - w[0].sample_time_ns) as f64 * 1e-9;
+            assert!(
+                (b - a).abs() <= 1.0 * dt + 1e-9,
+                "sample {}: step {} m",
+                w[1].seq,
+                b - a
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
