@@ -37,6 +37,8 @@ const ABORT_NO_OBJECT: u32 = 0x0602_0000;
 const ABORT_READ_ONLY: u32 = 0x0601_0002;
 /// Data cannot be transferred in the present device state.
 const ABORT_STATE: u32 = 0x0800_0022;
+/// CiA 301 SDO abort: maximum value is less than minimum value.
+const ABORT_MAX_BELOW_MIN: u32 = 0x0609_0036;
 
 /// PDO length error: an RPDO of the wrong length was not processed.
 pub const EMCY_PDO_LENGTH: u16 = 0x8210;
@@ -158,6 +160,11 @@ impl Cia402Drive {
     /// in a HIL run).
     pub fn set_position(&mut self, counts: i32) {
         self.actual = counts;
+    }
+
+    /// The software position limits (0x607D:1, :2), counts.
+    pub fn limits(&self) -> (i32, i32) {
+        self.limits
     }
 
     /// Sets the software position limits (0x607D:1, :2), counts.
@@ -312,6 +319,11 @@ impl Cia402Drive {
             (0x6040, 0) => self.apply_controlword(value as u16),
             (0x6060, 0) => self.mode = value as u8 as i8,
             (0x607a, 0) => self.target = value as i32,
+            // A minimum above the maximum (or the reverse) is refused, as
+            // CiA 301 says; accepted, it would leave no position to hold
+            // (found by the random-frame test: it panicked the drive).
+            (0x607d, 1) if value as i32 > self.limits.1 => return Err(ABORT_MAX_BELOW_MIN),
+            (0x607d, 2) if (value as i32) < self.limits.0 => return Err(ABORT_MAX_BELOW_MIN),
             (0x607d, 1) => self.limits.0 = value as i32,
             (0x607d, 2) => self.limits.1 = value as i32,
             (0x1016 | 0x607d, 0) | (0x6041 | 0x6061 | 0x6064, 0) => return Err(ABORT_READ_ONLY),
@@ -587,6 +599,21 @@ mod tests {
             step(&mut d, 0x0f, 50_000, t);
         }
         assert_eq!(d.position(), 10_000, "held at its own software limit");
+    }
+
+    /// Found by the random-frame test (tests/tests/can_random_frames.rs):
+    /// a minimum limit written above the maximum panicked the drive.
+    #[test]
+    fn crossed_software_limits_are_refused_by_sdo() {
+        let mut d = drive();
+        // 0x607D:1 = 20000 (above the maximum of 10000): abort 0x06090036.
+        let r = d.on_frame(&f("602#237D6001204E0000"), 0);
+        assert_eq!(r, vec![f("582#807D600136000906")]);
+        // 0x607D:2 = -20000 (below the minimum of -10000): refused too.
+        let r = d.on_frame(&f("602#237D6002E0B1FFFF"), 0);
+        assert_eq!(r, vec![f("582#807D600236000906")]);
+        assert_eq!(d.limits(), (-10_000, 10_000));
+        assert_eq!(d.setpoint(), 0);
     }
 
     #[test]
