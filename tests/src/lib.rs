@@ -15,6 +15,7 @@ pub mod floor;
 pub mod hil;
 pub mod metrics;
 pub mod plot;
+pub mod proxy;
 pub mod robustness;
 pub mod scenario;
 pub mod site;
