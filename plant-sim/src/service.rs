@@ -97,17 +97,6 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
     if !(args.give_up_after_s > 0.0 && args.ready_timeout_s > 0.0) {
         bail!("--give-up-after-s and --ready-timeout-s must be positive");
     }
-    if args.realtime
-        && scenario
-            .impairment
-            .as_ref()
-            .is_some_and(|l| !l.is_perfect())
-    {
-        bail!(
-            "{}: [impairment] is applied in simulated time and needs lockstep: drop --realtime or the section",
-            args.scenario.display()
-        );
-    }
     let mut distinct = args.cranes.clone();
     distinct.sort_unstable();
     distinct.dedup();
@@ -230,7 +219,26 @@ fn serve_crane(
     }
     let mut run = Accounting::new(crane, record);
     let impairment = scenario.impairment.as_ref().filter(|l| !l.is_perfect());
-    let outcome = if let Some(link) = impairment {
+    let outcome = if let (Some(link), true) = (impairment, args.realtime) {
+        realtime_impaired_loop(
+            args,
+            scenario,
+            &mut edge,
+            link,
+            &rx,
+            &state_pub,
+            &loop_pub,
+            &mut health,
+            &mut run,
+        )
+        .map(|report| {
+            run.summary.commands_accepted = report.accepted;
+            run.summary.commands_rejected = report.rejected.values().sum();
+            run.summary.commands_rejected_by_reason = report.rejected.clone();
+            run.summary.commands_clamped = report.clamped;
+            run.summary.impairment = Some(report);
+        })
+    } else if let Some(link) = impairment {
         impaired_lockstep_loop(
             args,
             scenario,
@@ -405,6 +413,118 @@ fn impaired_lockstep_loop(
     run.publish(edge.edge().state_sample(0), state_pub)?;
     run.summary.loop_wall_s = started.elapsed().as_secs_f64();
     Ok(edge.report())
+}
+
+/// Real time behind `[impairment]`: the links run on the plant's simulated
+/// clock, which the wall clock paces (sample k at t_k, physics step i at
+/// t_k + i h). Each sample enters the state link when taken and is
+/// published when the link delivers it; each command that arrives enters
+/// the command link at the step it arrived in and meets the gate when the
+/// link delivers it. A period whose gate accepted no command is a missed
+/// deadline. Seeded like the lockstep path, but the arrival times are the
+/// network's, so a real-time run does not repeat exactly. Which delivered
+/// state a command answers is the gate's business here, so the report's
+/// answered/unanswered counts stay 0.
+#[allow(clippy::too_many_arguments)]
+fn realtime_impaired_loop(
+    args: &ServeArgs,
+    scenario: &PlantScenario,
+    edge: &mut DirectEdge,
+    link: &protocol::impairment::LinkImpairment,
+    rx: &Receiver<(Vec<u8>, u64)>,
+    state_pub: &Publisher<'_>,
+    loop_pub: &Publisher<'_>,
+    health: &mut Health<'_>,
+    run: &mut Accounting,
+) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
+    use protocol::impairment::{ImpairedLink, ImpairmentReport};
+    let samples = scenario.sample_count();
+    let period = Duration::from_nanos(edge.simulation().period_ns());
+    let substeps = edge.simulation().substeps();
+    let step = period / substeps;
+    let step_ns = edge.simulation().period_ns() / u64::from(substeps);
+    let spin = Duration::from_micros(args.spin_us);
+    let mut states = ImpairedLink::<protocol::StateSample>::new(link, 0);
+    let mut commands = ImpairedLink::<protocol::ActuatorCommand>::new(link, 1);
+    let mut report = ImpairmentReport::default();
+    let start = Instant::now() + Duration::from_millis(10);
+    for k in 0..=samples {
+        let due = start + period * (k as u32);
+        let t0 = edge.simulation().sample().sample_time_ns;
+        // What arrived since the last step enters the link at this instant.
+        wait_handling(due, spin, rx, |bytes, received| {
+            if let Some(cmd) = run.arrived(&bytes, received)? {
+                commands.send(t0, cmd);
+            }
+            Ok(())
+        })?;
+        if Instant::now() > due + step {
+            run.summary.overruns += 1;
+        }
+        states.send(t0, sample_of(edge, false));
+        for state in states.deliver(t0) {
+            run.publish(state, state_pub)?;
+        }
+        if k == samples {
+            break;
+        }
+        let mut accepted_now = 0u64;
+        let mut failure = None;
+        let tick = edge.advance_live(|i, gate, latest| {
+            if failure.is_some() {
+                return;
+            }
+            let now = t0 + u64::from(i) * step_ns;
+            if i > 0 {
+                let at = due + step * i;
+                if let Err(e) = wait_handling(at, Duration::ZERO, rx, |bytes, received| {
+                    if let Some(cmd) = run.arrived(&bytes, received)? {
+                        commands.send(now, cmd);
+                    }
+                    Ok(())
+                }) {
+                    failure = Some(e);
+                    return;
+                }
+                for state in states.deliver(now) {
+                    if let Err(e) = run.publish(state, state_pub) {
+                        failure = Some(e);
+                        return;
+                    }
+                }
+            }
+            for command in commands.deliver(now) {
+                match gate.offer(&command, latest) {
+                    Ok(accepted) => {
+                        report.accepted += 1;
+                        report.clamped += u64::from(accepted.clamped);
+                        accepted_now += 1;
+                    }
+                    Err(rejection) => {
+                        *report
+                            .rejected
+                            .entry(rejection.reason().to_owned())
+                            .or_default() += 1;
+                    }
+                }
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        let tick = tick.with_context(|| format!("simulating period {k}"))?;
+        if accepted_now == 0 {
+            run.missed(k, args.give_up_after_s, health)?;
+        }
+        if tick.watchdog_tripped {
+            run.tripped(run.summary.crane_id, k, health);
+        }
+        run.maybe_report(k + 1, loop_pub);
+    }
+    run.summary.loop_wall_s = start.elapsed().as_secs_f64();
+    report.states = states.stats();
+    report.commands = commands.stats();
+    Ok(report)
 }
 
 /// Real time: samples published on the wall clock's period; physics stepped

@@ -182,6 +182,11 @@ impl Children {
         slot.3 = captured;
     }
 
+    /// A child's process id.
+    pub fn pid(&self, index: usize) -> u32 {
+        self.children[index].1.id()
+    }
+
     /// What a child has written to stderr so far.
     pub fn stderr_of(&self, index: usize) -> String {
         self.children[index].3.stderr_now()
