@@ -30,7 +30,9 @@ use net::zenoh::pubsub::Publisher;
 use net::zenoh::Wait;
 use net::{Flow, LatestSlot, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
-use protocol::{decode, encode, keys, CraneId, NodeState, Percentiles, Role, StateSample};
+use protocol::{
+    decode, encode, keys, CraneId, Fault, FaultCode, NodeState, Percentiles, Role, StateSample,
+};
 use serde::Serialize;
 use std::sync::mpsc::{channel, Sender};
 
@@ -115,6 +117,13 @@ struct Counters {
     /// When the last sample was taken, ns since the service's start.
     sample_ns: AtomicU64,
 }
+
+/// Nominal periods without a sample after which the controller reports its
+/// plant lost (a health event from the controller with an active NodeLost
+/// fault). 2.5: past one late sample's jitter, and with the main thread's
+/// 5 ms polling the report leaves within 3 periods of the first missing
+/// sample's due time.
+const PLANT_LOST_PERIODS: f64 = 2.5;
 
 /// How long a control loop may go without a round before the service
 /// stops feeding the systemd watchdog. A loop waits at most 100 ms for a
@@ -306,9 +315,37 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     // a control thread).
     let mut reported = vec![(0u64, 0u64); all_counters.len()];
     let mut last_report = Instant::now();
+    // A plant that falls silent is reported within PLANT_LOST_PERIODS of
+    // its last sample (the control loop only commands on samples, so it has
+    // stopped commanding already); its return clears the fault.
+    let plant_lost_ns = (PLANT_LOST_PERIODS * config.nominal_period_s * 1e9) as u64;
+    let mut plant_lost = vec![false; all_counters.len()];
     while !stop.load(Ordering::SeqCst) {
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(5));
         let now_ns = epoch.elapsed().as_nanos() as u64;
+        for ((i, (crane, c)), h) in all_counters.iter().enumerate().zip(health.iter_mut()) {
+            let last = c.sample_ns.load(Ordering::Relaxed);
+            let lost = last > 0 && now_ns.saturating_sub(last) > plant_lost_ns;
+            if lost != plant_lost[i] {
+                plant_lost[i] = lost;
+                if lost {
+                    tracing::warn!(
+                        crane,
+                        "the plant sent no sample for {PLANT_LOST_PERIODS} periods: lost"
+                    );
+                } else {
+                    tracing::info!(crane, "the plant's samples are back");
+                }
+                h.publish(
+                    NodeState::Running,
+                    Some(Fault {
+                        code: FaultCode::NodeLost,
+                        latched: false,
+                        active: lost,
+                    }),
+                );
+            }
+        }
         let stalled = all_counters.iter().find(|(_, c)| {
             now_ns.saturating_sub(c.alive_ns.load(Ordering::Relaxed)) > LOOP_STALL.as_nanos() as u64
         });

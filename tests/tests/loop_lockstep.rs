@@ -825,3 +825,104 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
     }
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
+
+/// A plant killed in the middle of a real-time run: the controller
+/// reports it lost (a health event with an active NodeLost fault) within
+/// 3 periods of the first missing sample's due time, and sends no command
+/// after the answer to the last sample it had.
+#[test]
+fn a_killed_plant_is_reported_lost_and_no_longer_commanded() {
+    let _serial = serial();
+    let c = crane(80);
+    let dir = work_dir("plant-killed");
+    let observer_endpoint = format!("unixsock-stream/{}", dir.join("observer.sock").display());
+    let spec = LoopSpec {
+        scenario: scenario_path("ci-short"),
+        law: LawName::Lqr,
+        cranes: vec![c],
+        deadline_ms: 1000,
+        work_dir: dir,
+        realtime: true,
+        spin_us: 0,
+        controller_connect: vec![observer_endpoint.clone()],
+        via_router: None,
+    };
+    let l = launcher();
+    let mut children = Children::default();
+    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    let observer = Observer::new(&[spec.plant_endpoint(c)], &[observer_endpoint], c);
+    let seen = Arc::new(Mutex::new(Vec::<(u64, protocol::Message)>::new()));
+    let mut subs = Vec::new();
+    for key in [keys::state(c), keys::command(c), keys::health(c)] {
+        let seen = seen.clone();
+        subs.push(
+            observer
+                .session
+                .declare_subscriber(key)
+                .callback(move |s| {
+                    if let Ok(m) = protocol::Message::decode_any(&s.payload().to_bytes()) {
+                        seen.lock().unwrap().push((protocol::unix_now_ns(), m));
+                    }
+                })
+                .wait()
+                .unwrap(),
+        );
+    }
+    let controller = children.push(
+        "controller",
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    observer.wait_for_seq(200, &mut children);
+    children.kill(plants[0]);
+    // The controller leaves by itself once the plant is gone
+    // (--until-plants-leave): 1 s of silence and no liveliness token.
+    children
+        .wait_output(controller, Duration::from_secs(30))
+        .unwrap();
+    drop(subs);
+    let seen = seen.lock().unwrap().clone();
+    let last_state = seen
+        .iter()
+        .filter_map(|(_, m)| match m {
+            protocol::Message::State(s) => Some(*s),
+            _ => None,
+        })
+        .max_by_key(|s| s.seq)
+        .unwrap();
+    let lost = seen
+        .iter()
+        .find_map(|(_, m)| match m {
+            protocol::Message::Health(h)
+                if h.fault
+                    .is_some_and(|f| f.code == protocol::FaultCode::NodeLost && f.active) =>
+            {
+                Some(h.time_unix_ns)
+            }
+            _ => None,
+        })
+        .expect("the controller reported its plant lost");
+    let period_ns = 10_000_000;
+    let detectable = last_state.publish_unix_ns + period_ns;
+    let reaction = lost.saturating_sub(detectable);
+    eprintln!(
+        "plant killed after sample {}: reported lost {:.1} ms after the next sample was due",
+        last_state.seq,
+        reaction as f64 / 1e6
+    );
+    assert!(
+        reaction <= 3 * period_ns,
+        "reported {reaction} ns after it was detectable"
+    );
+    for (received, m) in &seen {
+        if let protocol::Message::Command(cmd) = m {
+            assert!(cmd.answers_state_seq <= last_state.seq, "{cmd:?}");
+            assert!(
+                *received <= last_state.publish_unix_ns + period_ns,
+                "a command {} ms after the last sample",
+                (received - last_state.publish_unix_ns) / 1_000_000
+            );
+        }
+    }
+    drop(observer);
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
