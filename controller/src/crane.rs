@@ -39,7 +39,11 @@ pub enum SampleRejection {
         /// This sample time.
         got_ns: u64,
     },
-    /// A physical value is NaN or infinite, or the rope length not positive.
+    /// The law's output was not finite: the law was started again.
+    #[error("the law's output was not finite; it was started again")]
+    LawDiverged,
+    /// A physical value is NaN, infinite or impossible (see the MAX_
+    /// bounds), or the rope length not positive.
     #[error("sample field {field} is invalid: {value}")]
     InvalidValue {
         /// Which field.
@@ -71,6 +75,21 @@ pub struct Step {
 /// access control's job.
 pub const RESYNC_AFTER_SAMPLES: u32 = 10;
 
+/// A gap between samples longer than this many nominal periods starts a
+/// new stream (dt = one period).
+pub const MAX_DT_PERIODS: u64 = 100;
+
+/// The largest twist a sample may report, rad: a quarter turn, far past
+/// anything the models cover (scenarios start within 45 degrees).
+pub const MAX_TWIST_RAD: f64 = std::f64::consts::FRAC_PI_2;
+/// The largest twist rate, rad/s (a full turn in 0.6 s).
+pub const MAX_TWIST_RATE_RAD_S: f64 = 10.0;
+/// The largest skew trolley position, m (a skew trolley travels
+/// centimetres to decimetres).
+pub const MAX_SKEW_M: f64 = 10.0;
+/// The longest rope, m (an RTG lifts some 20 m).
+pub const MAX_ROPE_M: f64 = 200.0;
+
 /// One crane's controller.
 #[derive(Debug, Clone)]
 pub struct CraneController {
@@ -80,6 +99,8 @@ pub struct CraneController {
     last: Option<(u64, u64)>,
     behind_in_a_row: u32,
     resyncs: u64,
+    law_resets: u64,
+    config: ControllerConfig,
     next_command_seq: u64,
     next_telemetry_seq: u64,
     period_mismatches: u64,
@@ -89,6 +110,11 @@ pub struct CraneController {
 }
 
 impl CraneController {
+    /// How often the law diverged and was started again.
+    pub fn law_resets(&self) -> u64 {
+        self.law_resets
+    }
+
     /// How often the controller followed a stream that had fallen behind
     /// its newest sample ([`RESYNC_AFTER_SAMPLES`]).
     pub fn resyncs(&self) -> u64 {
@@ -104,6 +130,8 @@ impl CraneController {
             last: None,
             behind_in_a_row: 0,
             resyncs: 0,
+            law_resets: 0,
+            config: config.clone(),
             next_command_seq: 0,
             next_telemetry_seq: 0,
             period_mismatches: 0,
@@ -125,17 +153,27 @@ impl CraneController {
                 got: sample.crane_id,
             });
         }
-        for (field, value) in [
-            ("twist_angle_rad", sample.twist_angle_rad),
-            ("twist_rate_rad_s", sample.twist_rate_rad_s),
-            ("skew_position_1_m", sample.skew_position_1_m),
-            ("skew_position_2_m", sample.skew_position_2_m),
+        // Finite and physically possible: a finite but absurd value (a twist
+        // of 1e300 rad) would drive the adaptive laws' gains to infinity
+        // and every later command to NaN (found by the hostile-payload test).
+        for (field, value, bound) in [
+            ("twist_angle_rad", sample.twist_angle_rad, MAX_TWIST_RAD),
+            (
+                "twist_rate_rad_s",
+                sample.twist_rate_rad_s,
+                MAX_TWIST_RATE_RAD_S,
+            ),
+            ("skew_position_1_m", sample.skew_position_1_m, MAX_SKEW_M),
+            ("skew_position_2_m", sample.skew_position_2_m, MAX_SKEW_M),
         ] {
-            if !value.is_finite() {
+            if !(value.is_finite() && value.abs() <= bound) {
                 return Err(SampleRejection::InvalidValue { field, value });
             }
         }
-        if !(sample.rope_length_m.is_finite() && sample.rope_length_m > 0.0) {
+        if !(sample.rope_length_m.is_finite()
+            && sample.rope_length_m > 0.0
+            && sample.rope_length_m <= MAX_ROPE_M)
+        {
             return Err(SampleRejection::InvalidValue {
                 field: "rope_length_m",
                 value: sample.rope_length_m,
@@ -165,6 +203,14 @@ impl CraneController {
         self.behind_in_a_row = 0;
         let dt_ns = match self.last {
             None => self.nominal_period_ns,
+            // A gap of more than MAX_DT_PERIODS is a new stream, not a step
+            // to integrate over (a corrupted time would otherwise hand the
+            // law a dt of hours).
+            Some((_, last_ns))
+                if sample.sample_time_ns - last_ns > MAX_DT_PERIODS * self.nominal_period_ns =>
+            {
+                self.nominal_period_ns
+            }
             Some((_, last_ns)) => sample.sample_time_ns - last_ns,
         };
         // A dt that is not the nominal period (a lost sample, another plant
@@ -183,6 +229,15 @@ impl CraneController {
                 || sample.status.contains(StatusBits::TRAVEL_CLAMPED)
                 || sample.status.contains(StatusBits::SAFE_STOP),
         });
+        if !output.skew_displacement_m.is_finite() {
+            // A diverged law is started again from its configuration rather
+            // than left to command NaN for ever.
+            self.law_resets += 1;
+            if let Ok(law) = Law::build(&self.config) {
+                self.law = law;
+            }
+            return Err(SampleRejection::LawDiverged);
+        }
         self.last_output = Some(output);
         self.last_state_seq = sample.seq;
         self.last_sample_time_ns = sample.sample_time_ns;
@@ -268,6 +323,36 @@ mod tests {
             skew_position_2_m: 0.0,
             status: StatusBits::empty(),
         }
+    }
+
+    #[test]
+    fn an_absurd_sample_is_refused_and_a_long_gap_is_not_integrated_over() {
+        let mut c = controller();
+        c.on_sample(&sample(0), 0).unwrap();
+        let absurd = StateSample {
+            twist_angle_rad: -1e300,
+            ..sample(1)
+        };
+        assert!(matches!(
+            c.on_sample(&absurd, 0),
+            Err(SampleRejection::InvalidValue {
+                field: "twist_angle_rad",
+                ..
+            })
+        ));
+        let far = StateSample {
+            rope_length_m: 1e6,
+            ..sample(1)
+        };
+        assert!(c.on_sample(&far, 0).is_err());
+        // An hour later: a new stream, one nominal period of dt.
+        let later = StateSample {
+            sample_time_ns: 3_600_000_000_000,
+            ..sample(2)
+        };
+        let step = c.on_sample(&later, 0).unwrap();
+        assert_eq!(step.dt_s, 0.01);
+        assert!(step.command.skew_displacement_m.is_finite());
     }
 
     #[test]
