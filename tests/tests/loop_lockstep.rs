@@ -694,7 +694,10 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
         controller_connect: vec![rogue_endpoint.clone()],
         via_router: None,
     };
-    let l = launcher();
+    let mut l = launcher();
+    // The plant runs its scenario to the end whatever the rogue did to
+    // the loop, so that every count is read.
+    l.plant.1.extend(["--give-up-after-s".into(), "600".into()]);
     let mut children = Children::default();
     let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
     let rogue = Observer::new(&[spec.plant_endpoint(c)], &[rogue_endpoint], c);
@@ -736,9 +739,22 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
         blast_s < duration_s - 2.0,
         "the payloads took {blast_s:.0} s, the run lasts {duration_s} s: some arrived after the plant stopped"
     );
-    let out = children
-        .wait_output(plants[0], Duration::from_secs(180))
-        .unwrap();
+    let out = match children.wait_output(plants[0], Duration::from_secs_f64(duration_s + 60.0)) {
+        Ok(out) => out,
+        Err(e) => {
+            let tail: Vec<String> = children
+                .stderr_of(controller)
+                .lines()
+                .rev()
+                .take(15)
+                .map(str::to_owned)
+                .collect();
+            panic!(
+                "{e:#}\ncontroller's stderr, last lines first:\n{}",
+                tail.join("\n")
+            );
+        }
+    };
     let plant: plant_sim::service::ServeSummary = serde_json::from_str(out.trim()).unwrap();
     let out = children
         .wait_output(controller, Duration::from_secs(30))
@@ -925,4 +941,71 @@ fn a_killed_plant_is_reported_lost_and_no_longer_commanded() {
     }
     drop(observer);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+/// The controller's own filters (the service's seq filter with its resync,
+/// then the law's checks) recover from a burst of hostile states: replayed
+/// in-process, the same kind of stream as the hostile-payload test sends,
+/// 20 per real sample for 10 s, then the real samples alone; every one of
+/// those is used.
+#[test]
+fn the_controllers_filters_recover_after_a_hostile_burst() {
+    use rand::SeedableRng;
+    let table: toml::Table = std::fs::read_to_string(scenario_path("ci-short"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let config = controller::ControllerConfig::from_table(&table).unwrap();
+    let mut ctl = controller::CraneController::new(5, &config).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(70);
+    let (mut newest, mut behind) = (0u64, 0u32);
+    let mut seq = 0u64;
+    let reference = in_process(&scenario_path("ci-short"), LawName::Irl).samples;
+    let mut ok_after = 0;
+    let mut reasons = std::collections::BTreeMap::new();
+    for k in 0..2000u64 {
+        let mut payloads = Vec::new();
+        if k < 1000 {
+            for _ in 0..20 {
+                payloads.push(hostile_payload(&mut rng, 5, k, &mut seq, true));
+            }
+        }
+        let mut real = reference[(k % 600) as usize];
+        real.crane_id = 5;
+        real.seq = k;
+        real.sample_time_ns = k * 10_000_000;
+        payloads.push(encode(&real));
+        for p in payloads {
+            let Ok(state) = protocol::decode::<StateSample>(&p) else {
+                continue;
+            };
+            if state.crane_id != 5 {
+                continue;
+            }
+            let fresh = state.seq.saturating_add(1) > newest;
+            behind += 1;
+            let resync = !fresh && behind >= controller::crane::RESYNC_AFTER_SAMPLES;
+            if !(fresh || resync) {
+                continue;
+            }
+            behind = 0;
+            newest = state.seq.saturating_add(1);
+            match ctl.on_sample(&state, 0) {
+                Ok(_) if k >= 1000 => ok_after += 1,
+                Ok(_) => {}
+                Err(e) if k >= 1000 => {
+                    *reasons
+                        .entry(format!("{e:?}").chars().take(40).collect::<String>())
+                        .or_insert(0) += 1
+                }
+                Err(_) => {}
+            }
+        }
+    }
+    eprintln!(
+        "after the burst: {ok_after} of 1000 used; refusals {reasons:?}; resyncs {}, law resets {}",
+        ctl.resyncs(),
+        ctl.law_resets()
+    );
+    assert_eq!(ok_after, 1000, "{reasons:?}");
 }
