@@ -219,6 +219,12 @@ mod tests {
         c.write_all(b"hello").unwrap();
         c.read_exact(&mut b).unwrap();
         assert_eq!(&b, b"hello");
+        // The echo's bytes are counted just after they are written: the
+        // client may read them first.
+        let deadline = std::time::Instant::now() + Duration::from_secs(2);
+        while proxy.forwarded() < 10 && std::time::Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
         assert_eq!(proxy.forwarded(), 10);
 
         proxy.set_mode(LinkMode::Stalled);
