@@ -108,9 +108,12 @@ fn cut_the_link_for(cut: Duration, crane: u32) -> CutOutcome {
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_secs(3));
-    let before_cut = proxy.forwarded();
     proxy.set_mode(LinkMode::Cut);
-    std::thread::sleep(cut);
+    // A chunk already past the mode check when the cut came may still be
+    // counted; what crosses after that is the cut failing.
+    std::thread::sleep(Duration::from_millis(10));
+    let before_cut = proxy.forwarded();
+    std::thread::sleep(cut.saturating_sub(Duration::from_millis(10)));
     let during_cut = proxy.forwarded() - before_cut;
     let restored_unix_ns = protocol::unix_now_ns();
     proxy.set_mode(LinkMode::Up);
