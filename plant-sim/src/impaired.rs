@@ -113,18 +113,7 @@ impl ImpairedEdge {
                 }
             }
             for command in commands.deliver(now) {
-                match gate.offer(&command, latest) {
-                    Ok(accepted) => {
-                        report.accepted += 1;
-                        report.clamped += u64::from(accepted.clamped);
-                    }
-                    Err(rejection) => {
-                        *report
-                            .rejected
-                            .entry(rejection.reason().to_owned())
-                            .or_default() += 1;
-                    }
-                }
+                report.count_offer(gate.offer(&command, latest));
             }
         });
         if let Some(e) = failure {

@@ -231,13 +231,7 @@ fn serve_crane(
             &mut health,
             &mut run,
         )
-        .map(|report| {
-            run.summary.commands_accepted = report.accepted;
-            run.summary.commands_rejected = report.rejected.values().sum();
-            run.summary.commands_rejected_by_reason = report.rejected.clone();
-            run.summary.commands_clamped = report.clamped;
-            run.summary.impairment = Some(report);
-        })
+        .map(|report| take_report(&mut run, report))
     } else if let Some(link) = impairment {
         impaired_lockstep_loop(
             args,
@@ -250,13 +244,7 @@ fn serve_crane(
             &mut health,
             &mut run,
         )
-        .map(|report| {
-            run.summary.commands_accepted = report.accepted;
-            run.summary.commands_rejected = report.rejected.values().sum();
-            run.summary.commands_rejected_by_reason = report.rejected.clone();
-            run.summary.commands_clamped = report.clamped;
-            run.summary.impairment = Some(report);
-        })
+        .map(|report| take_report(&mut run, report))
     } else if args.realtime {
         realtime_loop(
             args,
@@ -351,6 +339,16 @@ fn lockstep_loop(
     }
     run.summary.loop_wall_s = started.elapsed().as_secs_f64();
     Ok(())
+}
+
+/// Under `[impairment]` the gate's verdicts are counted by the links'
+/// report: the summary takes them from there.
+fn take_report(run: &mut Accounting, report: protocol::impairment::ImpairmentReport) {
+    run.summary.commands_accepted = report.accepted;
+    run.summary.commands_rejected = report.rejected.values().sum();
+    run.summary.commands_rejected_by_reason = report.rejected.clone();
+    run.summary.commands_clamped = report.clamped;
+    run.summary.impairment = Some(report);
 }
 
 /// Lockstep behind `[impairment]` ([`ImpairedEdge`]): each state the
@@ -494,19 +492,7 @@ fn realtime_impaired_loop(
                 }
             }
             for command in commands.deliver(now) {
-                match gate.offer(&command, latest) {
-                    Ok(accepted) => {
-                        report.accepted += 1;
-                        report.clamped += u64::from(accepted.clamped);
-                        accepted_now += 1;
-                    }
-                    Err(rejection) => {
-                        *report
-                            .rejected
-                            .entry(rejection.reason().to_owned())
-                            .or_default() += 1;
-                    }
-                }
+                accepted_now += u64::from(report.count_offer(gate.offer(&command, latest)));
             }
         });
         if let Some(e) = failure {

@@ -207,6 +207,30 @@ pub struct ImpairmentReport {
     pub rejected: std::collections::BTreeMap<String, u64>,
 }
 
+impl ImpairmentReport {
+    /// Counts the gate's verdict on a command the link delivered; true if
+    /// it was accepted.
+    pub fn count_offer(
+        &mut self,
+        verdict: Result<crate::acceptance::Accepted, crate::acceptance::Rejection>,
+    ) -> bool {
+        match verdict {
+            Ok(accepted) => {
+                self.accepted += 1;
+                self.clamped += u64::from(accepted.clamped);
+                true
+            }
+            Err(rejection) => {
+                *self
+                    .rejected
+                    .entry(rejection.reason().to_owned())
+                    .or_default() += 1;
+                false
+            }
+        }
+    }
+}
+
 /// One direction of an impaired link: messages go in with their send
 /// time, come out when simulated time reaches their delivery time.
 #[derive(Debug, Clone)]
