@@ -16,7 +16,7 @@
 //!
 //! The controller only answers a state newer than every one it has had
 //! (its seq filter): a duplicate or an overtaken state gets no answer, and
-//! the lockstep service must not wait for one ([`ImpairedEdge::expects_answer`]).
+//! the lockstep service must not wait for one ([`protocol::impairment::DeliveredState`]).
 //!
 //! Chosen: with a perfect link (`is_perfect`) the caller uses the plain
 //! [`DirectEdge`] path instead, whose commands act from the period's
@@ -26,20 +26,17 @@
 
 use protocol::acceptance::Tick;
 pub use protocol::impairment::ImpairmentReport;
-use protocol::impairment::{ImpairedLink, LinkImpairment};
+use protocol::impairment::{ImpairedNetwork, LinkImpairment};
 use protocol::{ActuatorCommand, StateSample};
 
 use crate::edge::DirectEdge;
 use crate::sim::SimError;
 
-/// The direct edge with an impaired link in each direction.
+/// The direct edge behind an impaired network.
 #[derive(Debug, Clone)]
 pub struct ImpairedEdge {
     edge: DirectEdge,
-    states: ImpairedLink<StateSample>,
-    commands: ImpairedLink<ActuatorCommand>,
-    newest_delivered: Option<u64>,
-    report: ImpairmentReport,
+    net: ImpairedNetwork,
 }
 
 impl ImpairedEdge {
@@ -47,10 +44,7 @@ impl ImpairedEdge {
     pub fn new(edge: DirectEdge, link: &LinkImpairment) -> Self {
         ImpairedEdge {
             edge,
-            states: ImpairedLink::new(link, 0),
-            commands: ImpairedLink::new(link, 1),
-            newest_delivered: None,
-            report: ImpairmentReport::default(),
+            net: ImpairedNetwork::new(link),
         }
     }
 
@@ -59,61 +53,46 @@ impl ImpairedEdge {
         &self.edge
     }
 
-    /// Whether the controller will answer `state` (it is newer than every
-    /// state delivered before it).
-    pub fn expects_answer(&self, state: &StateSample) -> bool {
-        self.newest_delivered.is_none_or(|n| state.seq > n)
-    }
-
     /// The counts so far (the links' in-flight copies are neither lost nor
     /// delivered yet).
     pub fn report(&self) -> ImpairmentReport {
-        let mut r = self.report.clone();
-        r.states = self.states.stats();
-        r.commands = self.commands.stats();
-        r
+        self.net.report()
     }
 
     /// One control period: sample k goes out, states and commands cross
     /// the links at physics-step resolution, `answer` stands for the
-    /// controller. Its error ends the period.
+    /// controller and is asked only about fresh states (the ones its seq
+    /// filter lets through). Its error ends the period.
     pub fn period<E: From<SimError>>(
         &mut self,
         mut answer: impl FnMut(&StateSample) -> Result<Option<ActuatorCommand>, E>,
     ) -> Result<Tick, E> {
         let sample = self.edge.state_sample(0);
         let t0 = sample.sample_time_ns;
-        self.states.send(t0, sample);
+        self.net.send_state(t0, sample);
         let step_ns =
             self.edge.simulation().period_ns() / u64::from(self.edge.simulation().substeps());
-        let (states, commands) = (&mut self.states, &mut self.commands);
-        let (newest, report) = (&mut self.newest_delivered, &mut self.report);
+        let net = &mut self.net;
         let mut failure = None;
         let tick = self.edge.advance_live(|i, gate, latest| {
             if failure.is_some() {
                 return;
             }
             let now = t0 + u64::from(i) * step_ns;
-            for state in states.deliver(now) {
-                if newest.is_some_and(|n| state.seq <= n) {
-                    report.unanswered += 1;
+            for delivered in net.deliver_states(now) {
+                if !delivered.fresh {
                     continue;
                 }
-                *newest = Some(state.seq);
-                match answer(&state) {
-                    Ok(Some(command)) => {
-                        report.answered += 1;
-                        commands.send(now, command);
-                    }
-                    Ok(None) => report.unanswered += 1,
+                match answer(&delivered.state) {
+                    Ok(command) => net.answer(now, command),
                     Err(e) => {
                         failure = Some(e);
                         return;
                     }
                 }
             }
-            for command in commands.deliver(now) {
-                report.count_offer(gate.offer(&command, latest));
+            for command in net.deliver_commands(now) {
+                net.count_offer(gate.offer(&command, latest));
             }
         });
         if let Some(e) = failure {

@@ -422,7 +422,9 @@ fn impaired_lockstep_loop(
 /// deadline. Seeded like the lockstep path, but the arrival times are the
 /// network's, so a real-time run does not repeat exactly. Which delivered
 /// state a command answers is the gate's business here, so the report's
-/// answered/unanswered counts stay 0.
+/// answered count stays 0; its unanswered count is the stale copies
+/// (duplicates, overtaken states), published all the same, that the
+/// controller's seq filter drops.
 #[allow(clippy::too_many_arguments)]
 fn realtime_impaired_loop(
     args: &ServeArgs,
@@ -435,16 +437,14 @@ fn realtime_impaired_loop(
     health: &mut Health<'_>,
     run: &mut Accounting,
 ) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
-    use protocol::impairment::{ImpairedLink, ImpairmentReport};
+    use protocol::impairment::ImpairedNetwork;
     let samples = scenario.sample_count();
     let period = Duration::from_nanos(edge.simulation().period_ns());
     let substeps = edge.simulation().substeps();
     let step = period / substeps;
     let step_ns = edge.simulation().period_ns() / u64::from(substeps);
     let spin = Duration::from_micros(args.spin_us);
-    let mut states = ImpairedLink::<protocol::StateSample>::new(link, 0);
-    let mut commands = ImpairedLink::<protocol::ActuatorCommand>::new(link, 1);
-    let mut report = ImpairmentReport::default();
+    let mut net = ImpairedNetwork::new(link);
     let start = Instant::now() + Duration::from_millis(10);
     for k in 0..=samples {
         let due = start + period * (k as u32);
@@ -452,16 +452,16 @@ fn realtime_impaired_loop(
         // What arrived since the last step enters the link at this instant.
         wait_handling(due, spin, rx, |bytes, received| {
             if let Some(cmd) = run.arrived(&bytes, received)? {
-                commands.send(t0, cmd);
+                net.send_command(t0, cmd);
             }
             Ok(())
         })?;
         if Instant::now() > due + step {
             run.summary.overruns += 1;
         }
-        states.send(t0, sample_of(edge, false));
-        for state in states.deliver(t0) {
-            run.publish(state, state_pub)?;
+        net.send_state(t0, sample_of(edge, false));
+        for delivered in net.deliver_states(t0) {
+            run.publish(delivered.state, state_pub)?;
         }
         if k == samples {
             break;
@@ -477,22 +477,22 @@ fn realtime_impaired_loop(
                 let at = due + step * i;
                 if let Err(e) = wait_handling(at, Duration::ZERO, rx, |bytes, received| {
                     if let Some(cmd) = run.arrived(&bytes, received)? {
-                        commands.send(now, cmd);
+                        net.send_command(now, cmd);
                     }
                     Ok(())
                 }) {
                     failure = Some(e);
                     return;
                 }
-                for state in states.deliver(now) {
-                    if let Err(e) = run.publish(state, state_pub) {
+                for delivered in net.deliver_states(now) {
+                    if let Err(e) = run.publish(delivered.state, state_pub) {
                         failure = Some(e);
                         return;
                     }
                 }
             }
-            for command in commands.deliver(now) {
-                accepted_now += u64::from(report.count_offer(gate.offer(&command, latest)));
+            for command in net.deliver_commands(now) {
+                accepted_now += u64::from(net.count_offer(gate.offer(&command, latest)));
             }
         });
         if let Some(e) = failure {
@@ -508,9 +508,7 @@ fn realtime_impaired_loop(
         run.maybe_report(k + 1, loop_pub);
     }
     run.summary.loop_wall_s = start.elapsed().as_secs_f64();
-    report.states = states.stats();
-    report.commands = commands.stats();
-    Ok(report)
+    Ok(net.report())
 }
 
 /// Real time: samples published on the wall clock's period; physics stepped

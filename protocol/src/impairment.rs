@@ -30,6 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::sections::ConfigError;
+use crate::{ActuatorCommand, StateSample};
 
 /// The jitter's distribution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -336,6 +337,11 @@ impl<T: Clone> ImpairedLink<T> {
         self.in_flight.drain(..due).map(|(_, _, m)| m).collect()
     }
 
+    /// When the next copy is due, ns.
+    pub fn next_due_ns(&self) -> Option<u64> {
+        self.in_flight.first().map(|(t, _, _)| *t)
+    }
+
     /// Copies on their way.
     pub fn in_flight(&self) -> usize {
         self.in_flight.len()
@@ -344,6 +350,118 @@ impl<T: Clone> ImpairedLink<T> {
     /// The counts so far.
     pub fn stats(&self) -> LinkStats {
         self.stats
+    }
+}
+
+/// A delivered state, and whether the controller will answer it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeliveredState {
+    /// The state as it arrives.
+    pub state: StateSample,
+    /// Newer than every state delivered before it: the controller's seq
+    /// filter lets it through, so an answer is due (a duplicate or an
+    /// overtaken state gets none, and a lockstep edge must not wait for
+    /// one).
+    pub fresh: bool,
+}
+
+/// An edge's network under `[impairment]`: the state link out, the
+/// command link in, the controller's seq filter, and the report of what
+/// became of every message. The part both edges (plant-sim's and the
+/// gateway's) share, whatever their clock: each calls it with its own
+/// simulated time (a physics step, a SYNC, the wall clock since the
+/// loop's start).
+#[derive(Debug, Clone)]
+pub struct ImpairedNetwork {
+    states: ImpairedLink<StateSample>,
+    commands: ImpairedLink<ActuatorCommand>,
+    newest_delivered: Option<u64>,
+    report: ImpairmentReport,
+}
+
+impl ImpairedNetwork {
+    /// Both directions with `config`: states on random stream 0, commands
+    /// on stream 1.
+    pub fn new(config: &LinkImpairment) -> Self {
+        ImpairedNetwork {
+            states: ImpairedLink::new(config, 0),
+            commands: ImpairedLink::new(config, 1),
+            newest_delivered: None,
+            report: ImpairmentReport::default(),
+        }
+    }
+
+    /// The edge sends a state at `now_ns`.
+    pub fn send_state(&mut self, now_ns: u64, state: StateSample) -> Fate {
+        self.states.send(now_ns, state)
+    }
+
+    /// The states due by `now_ns`, in delivery order; the stale ones (not
+    /// `fresh`) are counted unanswered here.
+    pub fn deliver_states(&mut self, now_ns: u64) -> Vec<DeliveredState> {
+        let mut out = Vec::new();
+        for state in self.states.deliver(now_ns) {
+            let fresh = self.newest_delivered.is_none_or(|n| state.seq > n);
+            if fresh {
+                self.newest_delivered = Some(state.seq);
+            } else {
+                self.report.unanswered += 1;
+            }
+            out.push(DeliveredState { state, fresh });
+        }
+        out
+    }
+
+    /// The controller's answer to a fresh state, at `now_ns`: sent into the
+    /// command link; `None` (no answer within the deadline) is counted
+    /// unanswered. Lockstep only: in real time which state a command
+    /// answers is the gate's business, and commands go in by
+    /// [`ImpairedNetwork::send_command`].
+    pub fn answer(&mut self, now_ns: u64, command: Option<ActuatorCommand>) {
+        match command {
+            Some(c) => {
+                self.report.answered += 1;
+                self.commands.send(now_ns, c);
+            }
+            None => self.report.unanswered += 1,
+        }
+    }
+
+    /// A command that reached the edge's side of the network at `now_ns`
+    /// (real time: whenever it arrived).
+    pub fn send_command(&mut self, now_ns: u64, command: ActuatorCommand) -> Fate {
+        self.commands.send(now_ns, command)
+    }
+
+    /// The commands due by `now_ns`, in delivery order, for the gate.
+    pub fn deliver_commands(&mut self, now_ns: u64) -> Vec<ActuatorCommand> {
+        self.commands.deliver(now_ns)
+    }
+
+    /// Counts the gate's verdict on a delivered command; true if accepted.
+    pub fn count_offer(
+        &mut self,
+        verdict: Result<crate::acceptance::Accepted, crate::acceptance::Rejection>,
+    ) -> bool {
+        self.report.count_offer(verdict)
+    }
+
+    /// When the next message (either way) is due, ns; `None` if none is in
+    /// flight. An edge whose clock is not stepped waits until then.
+    pub fn next_due_ns(&self) -> Option<u64> {
+        match (self.states.next_due_ns(), self.commands.next_due_ns()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// The counts so far (copies in flight are neither lost nor delivered
+    /// yet).
+    pub fn report(&self) -> ImpairmentReport {
+        let mut r = self.report.clone();
+        r.states = self.states.stats();
+        r.commands = self.commands.stats();
+        r
     }
 }
 
@@ -373,6 +491,54 @@ mod tests {
             (0..100).map(|k| (k * 10_000_000, k)).collect::<Vec<_>>()
         );
         assert_eq!(stats.delivered, 100);
+    }
+
+    #[test]
+    fn the_network_flags_stale_states_and_says_when_the_next_message_is_due() {
+        let c = LinkImpairment {
+            delay_ms: 2.0,
+            duplicate: 1.0,
+            ..LinkImpairment::default()
+        };
+        let mut net = ImpairedNetwork::new(&c);
+        assert_eq!(net.next_due_ns(), None);
+        let state = |seq| StateSample {
+            crane_id: 1,
+            seq,
+            sample_time_ns: 0,
+            publish_unix_ns: 0,
+            twist_angle_rad: 0.0,
+            twist_rate_rad_s: 0.0,
+            rope_length_m: 10.0,
+            skew_position_1_m: 0.0,
+            skew_position_2_m: 0.0,
+            status: crate::StatusBits::default(),
+        };
+        net.send_state(0, state(0));
+        assert_eq!(net.next_due_ns(), Some(2_000_000));
+        assert!(net.deliver_states(1_999_999).is_empty());
+        let both = net.deliver_states(2_000_000);
+        assert_eq!(
+            both.iter().map(|d| d.fresh).collect::<Vec<_>>(),
+            [true, false],
+            "the duplicate is stale"
+        );
+        net.answer(2_000_000, None);
+        let r = net.report();
+        assert_eq!((r.answered, r.unanswered), (0, 2));
+        assert_eq!(r.states.delivered, 2);
+        let command = ActuatorCommand {
+            crane_id: 1,
+            seq: 0,
+            answers_state_seq: 0,
+            state_receive_unix_ns: 0,
+            publish_unix_ns: 0,
+            skew_displacement_m: 0.0,
+            mode: crate::CommandMode::Track,
+        };
+        net.send_command(5_000_000, command);
+        assert_eq!(net.next_due_ns(), Some(7_000_000));
+        assert_eq!(net.deliver_commands(7_000_000).len(), 2);
     }
 
     #[test]
