@@ -1,8 +1,12 @@
 //! The gateway's configuration: a crane's CAN file (deploy/can/), its
 //! `[can]` section (the devices, as protocol describes them) and its
-//! `[gateway]` section (the loop, the timeouts, the safety limits).
+//! `[gateway]` section (the loop, the timeouts, the safety limits) and,
+//! for tests and robustness runs, an optional `[impairment]` section: the
+//! network at the gateway's Zenoh edge ([`protocol::impairment`]), off when
+//! absent. A deployed crane's file has none.
 
 use protocol::can::crane::CraneBus;
+use protocol::impairment::LinkImpairment;
 use protocol::sections::{parse_section, require_positive, ConfigError};
 use protocol::CraneId;
 use serde::Deserialize;
@@ -55,6 +59,9 @@ pub struct GatewayConfig {
     pub can: CraneBus,
     /// The loop and its safety.
     pub gateway: GatewaySettings,
+    /// `[impairment]`: the network applied to the states the gateway
+    /// publishes and the commands it receives; `None`: a perfect link.
+    pub impairment: Option<LinkImpairment>,
 }
 
 impl GatewayConfig {
@@ -130,7 +137,19 @@ impl GatewayConfig {
                 "must be at least two periods",
             ));
         }
-        Ok(GatewayConfig { can, gateway })
+        let impairment = match table.get("impairment") {
+            Some(v) => {
+                let link: LinkImpairment = parse_section("impairment", v.clone())?;
+                link.validate("impairment")?;
+                Some(link)
+            }
+            None => None,
+        };
+        Ok(GatewayConfig {
+            can,
+            gateway,
+            impairment,
+        })
     }
 
     /// The SYNC period, ns.
@@ -168,5 +187,20 @@ mod tests {
         assert!(e.key.starts_with("gateway"), "{e}");
         let e = GatewayConfig::from_toml_str(&text.replace("[gateway]", "[gateways]")).unwrap_err();
         assert_eq!(e.key, "gateways");
+        assert_eq!(
+            GatewayConfig::from_toml_str(&text).unwrap().impairment,
+            None
+        );
+        let impaired = format!("{text}\n[impairment]\nseed = 3\ndelay_ms = 5.0\nloss = 0.1\n");
+        let link = GatewayConfig::from_toml_str(&impaired)
+            .unwrap()
+            .impairment
+            .unwrap();
+        assert_eq!((link.seed, link.delay_ms, link.loss), (3, 5.0, 0.1));
+        let e = GatewayConfig::from_toml_str(&impaired.replace("loss = 0.1", "loss = 1.5"))
+            .unwrap_err();
+        assert_eq!(e.key, "impairment.loss", "{e}");
+        let e = GatewayConfig::from_toml_str(&impaired.replace("loss =", "los =")).unwrap_err();
+        assert!(e.key.starts_with("impairment"), "{e}");
     }
 }

@@ -25,10 +25,11 @@ use anyhow::{bail, Context};
 use net::edge::{Accounting, CommandInbox, EdgeSummary, Handled, Health};
 use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
+use protocol::impairment::ImpairedNetwork;
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{
-    decode, encode, keys, Fault, GatewayStatus, NodeState, OperatorAction, OperatorCommand, Role,
-    StatusBits,
+    decode, encode, keys, ActuatorCommand, Fault, GatewayStatus, NodeState, OperatorAction,
+    OperatorCommand, Role, StatusBits,
 };
 use serde::Serialize;
 
@@ -469,6 +470,214 @@ fn report(health: &mut Health<'_>, events: Vec<SafetyEvent>, faults: &mut Vec<St
     }
 }
 
+/// The period's RPDOs, sent again while a lockstep loop waits for a slow
+/// controller (see [`GatewaySummary::rpdo_repeats`]).
+struct RpdoRepeat<'a> {
+    frames: &'a [protocol::can::CanFrame],
+    every: Duration,
+    at: Instant,
+    count: &'a mut u64,
+}
+
+/// Where the loop waits for commands after a sample: the bus drained, the
+/// gateway's heartbeat and the systemd watchdog fed, the RPDOs repeated in
+/// lockstep; the command payloads handled as the loop's network says
+/// (directly, or through `[impairment]`'s links).
+struct CommandWait<'a, 'h> {
+    link: &'a mut Link,
+    cycle: &'a mut Cycle,
+    rx: &'a Receiver<(Vec<u8>, u64)>,
+    run: &'a mut Accounting,
+    health: &'a mut Health<'h>,
+    faults: &'a mut Vec<String>,
+    heartbeat: &'a mut OwnHeartbeat,
+    watchdog: &'a mut net::systemd::Watchdog,
+    repeat: Option<RpdoRepeat<'a>>,
+    drain_pending: bool,
+}
+
+impl CommandWait<'_, '_> {
+    /// The next payload on the command key, or `None` once `until` has
+    /// passed. The bus is read after each payload is handled, as before.
+    fn next_payload(&mut self, until: Instant) -> anyhow::Result<Option<(Vec<u8>, u64)>> {
+        loop {
+            if self.drain_pending {
+                self.finish()?;
+            }
+            if let Some(r) = self.repeat.as_mut() {
+                if Instant::now() >= r.at {
+                    for f in r
+                        .frames
+                        .iter()
+                        .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
+                    {
+                        self.link.send(f)?;
+                        *r.count += 1;
+                    }
+                    r.at = Instant::now() + r.every;
+                }
+            }
+            self.heartbeat.send_if_due(self.link)?;
+            self.watchdog.feed();
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.drain_pending = true;
+            match self.rx.recv_timeout(left.min(Duration::from_millis(2))) {
+                Ok(payload) => return Ok(Some(payload)),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
+            }
+        }
+    }
+
+    /// Reads what the bus holds (after the last payload handled).
+    fn finish(&mut self) -> anyhow::Result<()> {
+        self.drain_pending = false;
+        while let Some(r) = self.link.recv(Duration::ZERO)? {
+            let events = self.cycle.on_frame(&r.frame, log_time_ns(r.time));
+            report(self.health, events, self.faults);
+        }
+        Ok(())
+    }
+
+    /// No impairment: each payload goes to the gate as it arrives, until
+    /// `until` or, in lockstep, the answer to sample `k` (a SYNC without a
+    /// sample, its TPDOs incomplete, has none to wait for). Returns whether
+    /// sample k was answered, and whether its answer was accepted.
+    fn direct(
+        &mut self,
+        lockstep: bool,
+        k: u64,
+        published: bool,
+        until: Instant,
+    ) -> anyhow::Result<(bool, bool)> {
+        let mut answered = lockstep && !published;
+        let mut accepted_answer = false;
+        while !(lockstep && answered) {
+            let Some((bytes, received)) = self.next_payload(until)? else {
+                break;
+            };
+            let cycle = &mut *self.cycle;
+            let answers = self
+                .run
+                .command(&bytes, received, self.health, |c| cycle.offer(c, k))?;
+            answered |= answers.answers() == Some(k);
+            accepted_answer |= answers == Handled::Accepted { answers: k };
+        }
+        Ok((answered, accepted_answer))
+    }
+
+    /// A command the link delivers now, to the gate; whether it was
+    /// accepted, and whether it answers sample `k`.
+    fn deliver(
+        &mut self,
+        network: &mut ImpairedNetwork,
+        command: &ActuatorCommand,
+        k: u64,
+    ) -> anyhow::Result<(bool, bool)> {
+        let cycle = &mut *self.cycle;
+        let handled = self.run.delivered(command, self.health, |c| {
+            let verdict = cycle.offer(c, k);
+            network.count_offer(verdict);
+            verdict
+        })?;
+        let accepted = matches!(handled, Handled::Accepted { .. });
+        Ok((accepted, handled == Handled::Accepted { answers: k }))
+    }
+
+    /// Lockstep behind `[impairment]`: simulated time runs from SYNC k to
+    /// SYNC k + 1 by the links' own delivery times. Each state delivered is
+    /// published; a fresh one's answer is waited for (up to `deadline`,
+    /// else a missed deadline) and sent into the command link at the
+    /// state's delivery time (the controller takes no simulated time); any
+    /// other command that arrives enters the link then too. The commands
+    /// delivered before SYNC k + 1 meet the gate and act from that SYNC,
+    /// as on the crane. Returns whether sample k's answer was accepted.
+    fn impaired_lockstep(
+        &mut self,
+        network: &mut ImpairedNetwork,
+        state_pub: &net::zenoh::pubsub::Publisher<'_>,
+        k: u64,
+        period_ns: u64,
+        deadline: Duration,
+        give_up_after_s: f64,
+    ) -> anyhow::Result<bool> {
+        let next_sync_ns = (k + 1) * period_ns;
+        let mut accepted_answer = false;
+        while let Some(at) = network.next_due_ns().filter(|&t| t < next_sync_ns) {
+            for delivered in network.deliver_states(at) {
+                self.run.publish_copy(delivered.state, state_pub)?;
+                if !delivered.fresh {
+                    continue;
+                }
+                let until = Instant::now() + deadline;
+                let answer = loop {
+                    let Some((bytes, _)) = self.next_payload(until)? else {
+                        self.run
+                            .missed(delivered.state.seq, give_up_after_s, self.health)?;
+                        break None;
+                    };
+                    match self.run.decode_command(&bytes) {
+                        Some(c) if c.answers_state_seq == delivered.state.seq => break Some(c),
+                        // A late answer, or another publisher's: it crosses
+                        // the network as well, and the gate judges it.
+                        Some(c) => {
+                            network.send_command(at, c);
+                        }
+                        None => {}
+                    }
+                };
+                network.answer(at, answer);
+            }
+            for command in network.deliver_commands(at) {
+                accepted_answer |= self.deliver(network, &command, k)?.1;
+            }
+        }
+        Ok(accepted_answer)
+    }
+
+    /// Real time behind `[impairment]`: the links run on the wall clock
+    /// since the loop's start; until `until` (the next SYNC), each command
+    /// that arrives enters the command link, and states and commands are
+    /// delivered at their due instants (the wait wakes for each). Returns
+    /// whether the gate accepted any command, and whether sample k's answer.
+    fn impaired_realtime(
+        &mut self,
+        network: &mut ImpairedNetwork,
+        state_pub: &net::zenoh::pubsub::Publisher<'_>,
+        started: Instant,
+        k: u64,
+        until: Instant,
+    ) -> anyhow::Result<(bool, bool)> {
+        let now_ns = || started.elapsed().as_nanos() as u64;
+        let (mut accepted_any, mut accepted_answer) = (false, false);
+        loop {
+            let due = network
+                .next_due_ns()
+                .map_or(until, |t| until.min(started + Duration::from_nanos(t)));
+            if let Some((bytes, _)) = self.next_payload(due)? {
+                if let Some(c) = self.run.decode_command(&bytes) {
+                    network.send_command(now_ns(), c);
+                }
+            }
+            let now = now_ns();
+            for delivered in network.deliver_states(now) {
+                self.run.publish_copy(delivered.state, state_pub)?;
+            }
+            for command in network.deliver_commands(now) {
+                let (accepted, answer) = self.deliver(network, &command, k)?;
+                accepted_any |= accepted;
+                accepted_answer |= answer;
+            }
+            if Instant::now() >= until {
+                return Ok((accepted_any, accepted_answer));
+            }
+        }
+    }
+}
+
 /// The loop: one SYNC per period (on the clock, or on the answer in
 /// lockstep).
 #[allow(clippy::too_many_arguments)]
@@ -494,6 +703,12 @@ fn run_loop(
     let started = Instant::now();
     let mut k: u64 = 0;
     let mut missed_last = false;
+    // `[impairment]`: the network at the gateway's Zenoh edge.
+    let mut network = config
+        .impairment
+        .as_ref()
+        .filter(|l| !l.is_perfect())
+        .map(ImpairedNetwork::new);
     // The loop itself feeds the systemd watchdog: a hung loop is restarted
     // (and, while it hangs, the drives' RPDO timeout has stopped them).
     let mut watchdog = net::systemd::Watchdog::from_env();
@@ -584,59 +799,82 @@ fn run_loop(
         report(health, events, faults);
         let published = sample.is_some();
         let latched_at_sample = !cycle.latched().is_empty();
-        if let Some(mut sample) = sample {
+        let sample = sample.map(|mut sample| {
             sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
             if args.lockstep {
                 sample.status = sample.status | StatusBits::LOCKSTEP;
             }
-            run.publish(sample, state_pub)?;
-        }
-        // Commands: in lockstep until the one answering this sample, else
-        // until the next SYNC is due.
-        let latest = k;
-        let wait_until = if args.lockstep {
-            Instant::now() + Duration::from_millis(args.deadline_ms)
+            sample
+        });
+        // The network's clock: the SYNC count in lockstep (so that a run
+        // repeats), the wall clock since the loop's start in real time.
+        let net_now_ns = if args.lockstep {
+            k * config.period_ns()
         } else {
-            started + period * (k as u32 + 1)
+            started.elapsed().as_nanos() as u64
         };
-        // Lockstep: a SYNC without a sample (its TPDOs incomplete) has no
-        // answer to wait for.
-        let mut answered = args.lockstep && !published;
-        let mut accepted_answer = false;
-        let mut repeat_at = Instant::now() + rpdo_timeout / 2;
-        while !(args.lockstep && answered) {
-            if args.lockstep && Instant::now() >= repeat_at {
-                for f in frames
-                    .iter()
-                    .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
-                {
-                    link.send(f)?;
-                    tally.rpdo_repeats += 1;
-                }
-                repeat_at = Instant::now() + rpdo_timeout / 2;
+        match (sample, network.as_mut()) {
+            (Some(sample), None) => run.publish(sample, state_pub)?,
+            (Some(mut sample), Some(network)) => {
+                // Recorded as taken (the replay needs every sample the
+                // cycle produced); published as the link delivers it.
+                sample.publish_unix_ns = protocol::unix_now_ns();
+                run.record_sample(&sample)?;
+                network.send_state(net_now_ns, sample);
             }
-            // Keep the bus drained and the heartbeat going while waiting.
-            own_heartbeat.send_if_due(link)?;
-            watchdog.feed();
-            let left = wait_until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            match rx.recv_timeout(left.min(Duration::from_millis(2))) {
-                Ok((bytes, received)) => {
-                    let answers =
-                        run.command(&bytes, received, health, |c| cycle.offer(c, latest))?;
-                    answered |= answers.answers() == Some(k);
-                    accepted_answer |= answers == Handled::Accepted { answers: k };
-                }
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
-            }
-            while let Some(r) = link.recv(Duration::ZERO)? {
-                let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
-                report(health, events, faults);
-            }
+            (None, _) => {}
         }
+        let mut wait = CommandWait {
+            link,
+            cycle,
+            rx,
+            run,
+            health,
+            faults,
+            heartbeat: &mut own_heartbeat,
+            watchdog: &mut watchdog,
+            repeat: args.lockstep.then(|| RpdoRepeat {
+                frames: &frames,
+                every: rpdo_timeout / 2,
+                at: Instant::now() + rpdo_timeout / 2,
+                count: &mut tally.rpdo_repeats,
+            }),
+            drain_pending: false,
+        };
+        // Commands: in lockstep until the one answering this sample, else
+        // until the next SYNC is due. `missed`: the sample's deadline was
+        // missed and is still to be counted.
+        let (missed, accepted_answer) = match network.as_mut() {
+            None => {
+                let until = if args.lockstep {
+                    Instant::now() + Duration::from_millis(args.deadline_ms)
+                } else {
+                    started + period * (k as u32 + 1)
+                };
+                let (answered, accepted_answer) =
+                    wait.direct(args.lockstep, k, published, until)?;
+                (published && !answered, accepted_answer)
+            }
+            Some(network) if args.lockstep => {
+                let accepted_answer = wait.impaired_lockstep(
+                    network,
+                    state_pub,
+                    k,
+                    config.period_ns(),
+                    Duration::from_millis(args.deadline_ms),
+                    args.give_up_after_s,
+                )?;
+                // Each fresh state's deadline was counted where it was due.
+                (false, accepted_answer)
+            }
+            Some(network) => {
+                let until = started + period * (k as u32 + 1);
+                let (accepted_any, accepted_answer) =
+                    wait.impaired_realtime(network, state_pub, started, k, until)?;
+                (published && !accepted_any, accepted_answer)
+            }
+        };
+        wait.finish()?;
         // Lockstep runs as fast as the chain answers; with no node left to
         // answer, at the crane's period, or its SYNCs would pile up faster
         // than the bus carries them. (After the sample, as the wait for a
@@ -661,7 +899,6 @@ fn run_loop(
         // are refused then), and decided from what the run record keeps,
         // so that a replay sets it alike.
         missed_last = published && !accepted_answer && !latched_at_sample;
-        let missed = published && !answered;
         if missed && args.lockstep {
             run.missed(k, args.give_up_after_s, health)?;
         } else if missed {
@@ -690,5 +927,6 @@ fn run_loop(
         k += 1;
     }
     run.summary.loop_wall_s = started.elapsed().as_secs_f64();
+    run.summary.impairment = network.map(|n| n.report());
     Ok(())
 }

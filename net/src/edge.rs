@@ -217,13 +217,36 @@ impl Accounting {
         publisher: &Publisher<'_>,
     ) -> anyhow::Result<()> {
         sample.publish_unix_ns = protocol::unix_now_ns();
-        let bytes = encode(&sample);
+        self.record_sample(&sample)?;
+        self.put_sample(sample, publisher)
+    }
+
+    /// Records a sample without publishing it: under `[impairment]` the
+    /// gateway records each sample it takes (its replay needs all of them)
+    /// and publishes the copies its state link delivers
+    /// ([`Accounting::publish_copy`]).
+    pub fn record_sample(&mut self, sample: &StateSample) -> anyhow::Result<()> {
         if let Some(r) = self.record.as_mut() {
-            r.append(sample.publish_unix_ns, &bytes)?;
+            r.append(sample.publish_unix_ns, &encode(sample))?;
         }
+        Ok(())
+    }
+
+    /// Publishes a copy of a recorded sample, stamped now, without
+    /// recording it again.
+    pub fn publish_copy(
+        &mut self,
+        mut sample: StateSample,
+        publisher: &Publisher<'_>,
+    ) -> anyhow::Result<()> {
+        sample.publish_unix_ns = protocol::unix_now_ns();
+        self.put_sample(sample, publisher)
+    }
+
+    fn put_sample(&mut self, sample: StateSample, publisher: &Publisher<'_>) -> anyhow::Result<()> {
         self.published[(sample.seq % 8) as usize] = (sample.seq, Some(Instant::now()));
         publisher
-            .put(bytes)
+            .put(encode(&sample))
             .wait()
             .map_err(|e| anyhow::anyhow!("publishing state {}: {e}", sample.seq))?;
         self.summary.samples += 1;
@@ -237,25 +260,53 @@ impl Accounting {
         bytes: &[u8],
         received_unix_ns: u64,
         health: &mut Health<'_>,
-        offer: impl FnOnce(
-            &ActuatorCommand,
-        )
-            -> Result<protocol::acceptance::Accepted, protocol::acceptance::Rejection>,
+        offer: impl FnOnce(&ActuatorCommand) -> protocol::acceptance::Verdict,
     ) -> anyhow::Result<Handled> {
-        let cmd = match decode::<ActuatorCommand>(bytes) {
-            Ok(cmd) => cmd,
+        match self.decode_command(bytes) {
+            Some(cmd) => self.judge(&cmd, bytes, received_unix_ns, health, offer),
+            None => Ok(Handled::Malformed),
+        }
+    }
+
+    /// A command an impaired link delivers to the gate now: offered,
+    /// counted and recorded as [`Accounting::command`] does a payload that
+    /// just arrived (the record keeps it at the time the gate judged it).
+    pub fn delivered(
+        &mut self,
+        cmd: &ActuatorCommand,
+        health: &mut Health<'_>,
+        offer: impl FnOnce(&ActuatorCommand) -> protocol::acceptance::Verdict,
+    ) -> anyhow::Result<Handled> {
+        self.judge(cmd, &encode(cmd), protocol::unix_now_ns(), health, offer)
+    }
+
+    /// Decodes a payload from the command key; one that is not a command
+    /// is counted as malformed.
+    pub fn decode_command(&mut self, bytes: &[u8]) -> Option<ActuatorCommand> {
+        match decode::<ActuatorCommand>(bytes) {
+            Ok(cmd) => Some(cmd),
             Err(e) => {
                 self.summary.commands_malformed += 1;
                 self.window.3 += 1;
                 tracing::debug!(error = %e, "malformed command ignored");
-                return Ok(Handled::Malformed);
+                None
             }
-        };
-        match offer(&cmd) {
+        }
+    }
+
+    fn judge(
+        &mut self,
+        cmd: &ActuatorCommand,
+        bytes: &[u8],
+        received_unix_ns: u64,
+        health: &mut Health<'_>,
+        offer: impl FnOnce(&ActuatorCommand) -> protocol::acceptance::Verdict,
+    ) -> anyhow::Result<Handled> {
+        match offer(cmd) {
             Ok(accepted) => {
                 self.summary.commands_accepted += 1;
                 self.summary.commands_clamped += u64::from(accepted.clamped);
-                self.answered(&cmd, bytes, received_unix_ns)?;
+                self.answered(cmd, bytes, received_unix_ns)?;
                 if accepted.resumed {
                     health.publish(
                         NodeState::Running,
@@ -297,18 +348,11 @@ impl Accounting {
         bytes: &[u8],
         received_unix_ns: u64,
     ) -> anyhow::Result<Option<ActuatorCommand>> {
-        match decode::<ActuatorCommand>(bytes) {
-            Ok(cmd) => {
-                self.answered(&cmd, bytes, received_unix_ns)?;
-                Ok(Some(cmd))
-            }
-            Err(e) => {
-                self.summary.commands_malformed += 1;
-                self.window.3 += 1;
-                tracing::debug!(error = %e, "malformed command ignored");
-                Ok(None)
-            }
-        }
+        let Some(cmd) = self.decode_command(bytes) else {
+            return Ok(None);
+        };
+        self.answered(&cmd, bytes, received_unix_ns)?;
+        Ok(Some(cmd))
     }
 
     /// A command that answers the loop: recorded, its round trip and the

@@ -113,6 +113,9 @@ impl Rejection {
     }
 }
 
+/// The gate's verdict on one command.
+pub type Verdict = Result<Accepted, Rejection>;
+
 /// What an accepted command did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Accepted {

@@ -211,10 +211,7 @@ pub struct ImpairmentReport {
 impl ImpairmentReport {
     /// Counts the gate's verdict on a command the link delivered; true if
     /// it was accepted.
-    pub fn count_offer(
-        &mut self,
-        verdict: Result<crate::acceptance::Accepted, crate::acceptance::Rejection>,
-    ) -> bool {
+    pub fn count_offer(&mut self, verdict: crate::acceptance::Verdict) -> bool {
         match verdict {
             Ok(accepted) => {
                 self.accepted += 1;
@@ -439,10 +436,7 @@ impl ImpairedNetwork {
     }
 
     /// Counts the gate's verdict on a delivered command; true if accepted.
-    pub fn count_offer(
-        &mut self,
-        verdict: Result<crate::acceptance::Accepted, crate::acceptance::Rejection>,
-    ) -> bool {
+    pub fn count_offer(&mut self, verdict: crate::acceptance::Verdict) -> bool {
         self.report.count_offer(verdict)
     }
 

@@ -120,7 +120,14 @@ fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) -> 
     let replayed = replay_of(spec);
     let r = &replayed.summary;
     assert!(r.exact(), "{r:?}");
-    assert_eq!(r.identical, g.edge.samples, "{r:?}");
+    // Under `[impairment]` the record keeps every sample taken, the
+    // summary counts the copies published.
+    let taken = g
+        .edge
+        .impairment
+        .as_ref()
+        .map_or(g.edge.samples, |i| i.states.sent);
+    assert_eq!(r.identical, taken, "{r:?}");
     assert_eq!(r.lines, g.candump_lines, "{r:?}");
     assert_eq!(
         r.bring_up_frames
@@ -760,5 +767,175 @@ fn hil_a_restarted_gateway_waits_for_an_acknowledge_before_resetting_a_faulted_d
         summary.faults.iter().all(|f| f.contains("CommandTimeout")),
         "{summary:?}"
     );
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+/// The network at the gateway's Zenoh edge for the impaired HIL runs: a
+/// few ms of delay and jitter at a 10 ms period (so answers arrive one or
+/// two SYNCs late), random and burst loss, duplicates and reordering (the
+/// gate refuses the commands overtaken).
+const GATEWAY_IMPAIRMENT: &str = "
+[impairment]
+seed = 11
+delay_ms = 2.0
+jitter_ms = 6.0
+loss = 0.03
+burst_enter = 0.01
+burst_exit = 0.3
+burst_loss = 0.7
+duplicate = 0.03
+reorder = 0.03
+reorder_ms = 8.0
+";
+
+/// `spec` with `impairment` appended to a copy of its crane file.
+fn impaired(mut spec: HilSpec, impairment: &str) -> HilSpec {
+    std::fs::create_dir_all(&spec.work_dir).unwrap();
+    let file = spec.work_dir.join("crane-impaired.toml");
+    let text = std::fs::read_to_string(&spec.can_config).unwrap() + impairment;
+    std::fs::write(&file, text).unwrap();
+    spec.can_config = file;
+    spec
+}
+
+/// `[impairment]` in the gateway's own crane file, in lockstep: the run
+/// repeats exactly (the links run on the SYNC count), the replay
+/// reproduces it from the record (which keeps every sample the cycle took
+/// and every command its gate judged, when it judged it), every state and
+/// command is accounted for by the links' report, the gateway's counts
+/// agree with it, and no trolley passes its limit.
+#[test]
+fn hil_an_impaired_network_at_the_gateway_repeats_exactly_and_accounts_for_every_message() {
+    let run = |name: &str| {
+        let spec = impaired(
+            spec(name, "lab-rig", "lab-rig", LawName::Irl, &[]),
+            GATEWAY_IMPAIRMENT,
+        );
+        let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+        let g = outcome.gateway.clone().unwrap();
+        (spec, g)
+    };
+    let (spec, g) = run("impaired-a");
+    let (spec_b, g_b) = run("impaired-b");
+    let r = g
+        .edge
+        .impairment
+        .clone()
+        .expect("the gateway reports its links");
+    eprintln!("gateway's links: {r:?}; edge: {:?}", g.edge);
+
+    // Every sample the cycle took went into the state link; each copy is
+    // lost, delivered or still in flight; each delivered one was answered
+    // or not (stale, or its answer missed the deadline).
+    let taken = spec.periods + 1;
+    let s = r.states;
+    assert_eq!(s.sent, taken, "{r:?}");
+    let in_flight_states = s.sent + s.duplicated - s.lost_random - s.lost_burst - s.delivered;
+    assert!(in_flight_states <= 2, "{r:?}");
+    assert_eq!(r.answered + r.unanswered, s.delivered, "{r:?}");
+    assert_eq!(
+        g.edge.samples, s.delivered,
+        "a copy is published per delivery"
+    );
+    // Every command that crossed Zenoh entered the command link; each
+    // delivered one was judged by the gate, counted by reason.
+    let c = r.commands;
+    assert_eq!(c.sent, r.answered, "no stray commands in this run: {r:?}");
+    let in_flight_commands = c.sent + c.duplicated - c.lost_random - c.lost_burst - c.delivered;
+    assert!(in_flight_commands <= 2, "{r:?}");
+    let rejected: u64 = r.rejected.values().sum();
+    assert_eq!(c.delivered, r.accepted + rejected, "{r:?}");
+    assert_eq!(g.edge.commands_accepted, r.accepted);
+    assert_eq!(g.edge.commands_rejected, rejected);
+    assert_eq!(g.edge.commands_rejected_by_reason, r.rejected);
+    // The impairment acted, in every way configured.
+    assert!(s.lost_random > 0 && s.lost_burst > 0 && c.lost_random + c.lost_burst > 0);
+    assert!(
+        s.duplicated > 0 && s.reordered > 0 && r.unanswered > 0,
+        "{r:?}"
+    );
+    assert!(
+        r.rejected.get("out_of_order").copied().unwrap_or(0) > 0,
+        "{r:?}"
+    );
+    // The bursts are longer than the watchdog's k periods: the gateway's
+    // own safety stopped the trolleys (and the next command resumed).
+    assert!(g.edge.watchdog_trips > 0, "{g:?}");
+    assert!(g.edge.deterministic, "no deadline missed: {g:?}");
+
+    // The same links, the same run.
+    assert_eq!(g_b.edge.impairment.as_ref(), Some(&r));
+    let samples = |spec: &HilSpec| {
+        let (states, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+        let states: Vec<_> = states
+            .into_iter()
+            .map(|s| protocol::StateSample {
+                publish_unix_ns: 0,
+                ..s
+            })
+            .collect();
+        let commands: Vec<_> = commands
+            .into_iter()
+            .map(|c| (c.answers_state_seq, c.skew_displacement_m))
+            .collect();
+        (states, commands)
+    };
+    assert_eq!(samples(&spec), samples(&spec_b), "the run repeats exactly");
+    assert_eq!(
+        samples(&spec).0.len() as u64,
+        taken,
+        "every sample taken is recorded"
+    );
+
+    assert_replay_exact(&spec, &g);
+    let limit = spec_limit(&spec);
+    for s in &samples(&spec).0 {
+        for x in [s.skew_position_1_m, s.skew_position_2_m] {
+            assert!(x.abs() <= limit + 1e-6, "trolley at {x} m past {limit} m");
+        }
+    }
+    for spec in [spec, spec_b] {
+        let _ = std::fs::remove_dir_all(&spec.work_dir);
+    }
+}
+
+/// `[impairment]` at the gateway in real time: the links run on the wall
+/// clock, states and commands delivered at their due instants. What the
+/// network does is not repeatable here, but the accounting is: every
+/// sample taken is recorded and reproduced by the replay, every command
+/// that crossed Zenoh is lost, judged by the gate (by reason) or in flight.
+#[test]
+fn hil_an_impaired_network_at_the_gateway_in_real_time_accounts_for_every_message() {
+    let spec = impaired(
+        realtime_spec("impaired-realtime"),
+        "\n[impairment]\nseed = 4\ndelay_ms = 1.0\njitter_ms = 3.0\nloss = 0.05\nduplicate = 0.02\n",
+    );
+    let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
+    let g = outcome.gateway.clone().unwrap();
+    let r = g
+        .edge
+        .impairment
+        .clone()
+        .expect("the gateway reports its links");
+    eprintln!("gateway's links in real time: {r:?}");
+    let (states, _) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    assert_eq!(r.states.sent, states.len() as u64, "{r:?}");
+    assert!(r.states.sent >= spec.periods - 1, "{r:?}");
+    assert_eq!(g.edge.samples, r.states.delivered);
+    let c = r.commands;
+    let in_flight = c.sent + c.duplicated - c.lost_random - c.lost_burst - c.delivered;
+    assert!(in_flight <= 2, "{r:?}");
+    let rejected: u64 = r.rejected.values().sum();
+    assert_eq!(c.delivered, r.accepted + rejected, "{r:?}");
+    assert_eq!(g.edge.commands_accepted, r.accepted);
+    assert!(r.states.lost_random > 0 && c.lost_random > 0, "{r:?}");
+    assert!(r.accepted > spec.periods / 2, "the loop ran: {r:?}");
+    assert_replay_exact(&spec, &g);
+    let limit = spec_limit(&spec);
+    for s in &states {
+        for x in [s.skew_position_1_m, s.skew_position_2_m] {
+            assert!(x.abs() <= limit + 1e-6, "trolley at {x} m past {limit} m");
+        }
+    }
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }

@@ -94,10 +94,11 @@ fn mapping(
     PdoMapping::new(objects).map_err(|e| ConfigError::new(key, e.to_string()))
 }
 
-/// The sections a crane's CAN file may hold: `[can]` (this), and
-/// `[gateway]` (the gateway's own settings, which the emulated crane
-/// ignores).
-pub const CRANE_FILE_SECTIONS: [&str; 2] = ["can", "gateway"];
+/// The sections a crane's CAN file may hold: `[can]` (this), `[gateway]`
+/// (the gateway's own settings) and, optionally, `[impairment]` (the
+/// network at the gateway's Zenoh edge, see [`crate::impairment`]); the
+/// emulated crane ignores the last two.
+pub const CRANE_FILE_SECTIONS: [&str; 3] = ["can", "gateway", "impairment"];
 
 impl CraneBus {
     /// The `[can]` section of a crane's file (deploy/can/), checked; an
@@ -111,7 +112,7 @@ impl CraneBus {
         {
             return Err(ConfigError::new(
                 name.as_str(),
-                "unknown section; a crane's CAN file has [can] and [gateway]",
+                "unknown section; a crane's CAN file has [can], [gateway] and [impairment]",
             ));
         }
         let can = table
