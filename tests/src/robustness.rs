@@ -283,6 +283,8 @@ pub struct Cell {
     pub commands_refused: u64,
     /// Commands the travel clamp changed.
     pub commands_clamped: u64,
+    /// Faults the gateway latched (HIL cells only; the plant edge has none).
+    pub faults_latched: u64,
     /// The run failed (e.g. the simulation diverged), with why.
     pub error: Option<String>,
 }
@@ -290,23 +292,32 @@ pub struct Cell {
 impl Cell {
     /// Whether the plant's safety had to act.
     pub fn safety_acted(&self) -> bool {
-        self.watchdog_trips > 0 || self.commands_refused > 0 || self.commands_clamped > 0
+        self.watchdog_trips > 0
+            || self.commands_refused > 0
+            || self.commands_clamped > 0
+            || self.faults_latched > 0
+    }
+
+    /// A cell whose run could not be made.
+    fn failed(travel_limit_m: f64, error: String) -> Cell {
+        Cell {
+            settling_time_s: None,
+            max_abs_command_m: 0.0,
+            max_abs_applied_m: 0.0,
+            travel_limit_m,
+            watchdog_trips: 0,
+            commands_refused: 0,
+            commands_clamped: 0,
+            faults_latched: 0,
+            error: Some(error),
+        }
     }
 }
 
 /// Runs one cell.
 pub fn run_cell(base: &Scenario, law: LawName, perturbation: &Perturbation) -> Cell {
     let travel_limit_m = base.plant.plant.actuator.travel_limit_m;
-    let failed = |e: String| Cell {
-        settling_time_s: None,
-        max_abs_command_m: 0.0,
-        max_abs_applied_m: 0.0,
-        travel_limit_m,
-        watchdog_trips: 0,
-        commands_refused: 0,
-        commands_clamped: 0,
-        error: Some(e),
-    };
+    let failed = |e: String| Cell::failed(travel_limit_m, e);
     let scenario = match perturbed(base, perturbation) {
         Ok(s) => s,
         Err(e) => return failed(e.to_string()),
@@ -322,6 +333,7 @@ pub fn run_cell(base: &Scenario, law: LawName, perturbation: &Perturbation) -> C
                 watchdog_trips: run.watchdog_trips,
                 commands_refused: report.rejected.values().sum(),
                 commands_clamped: report.clamped,
+                faults_latched: 0,
                 error: None,
             }
         }
@@ -334,6 +346,9 @@ pub fn run_cell(base: &Scenario, law: LawName, perturbation: &Perturbation) -> C
 pub struct Matrix {
     /// The scenario's name.
     pub scenario: String,
+    /// Whose safety the marks are: "the plant's" (in-process) or "the
+    /// gateway's" (the HIL chain).
+    pub safety_of: String,
     /// The band, degrees.
     pub settle_band_deg: f64,
     /// Each law's nominal settling time, s.
@@ -361,11 +376,33 @@ pub fn run_matrix(
     threads: usize,
     progress: &(dyn Fn() + Sync),
 ) -> Matrix {
+    matrix_of(
+        base,
+        "the plant's",
+        families,
+        &LAWS,
+        threads,
+        progress,
+        &|law, p| run_cell(base, law, p),
+    )
+}
+
+/// Every law's cell of every family's level, and each law's nominal run,
+/// by `run_cell` on `threads` threads.
+fn matrix_of(
+    base: &Scenario,
+    safety_of: &str,
+    families: &[Family],
+    laws: &[LawName],
+    threads: usize,
+    progress: &(dyn Fn() + Sync),
+    run_cell: &(dyn Fn(LawName, &Perturbation) -> Cell + Sync),
+) -> Matrix {
     let mut jobs = Vec::new();
     for (f, family) in families.iter().enumerate() {
-        for (l, law) in LAWS.iter().enumerate() {
-            for (v, (_, p)) in family.levels.iter().enumerate() {
-                jobs.push((f, l, v, *law, p.clone()));
+        for (l, law) in laws.iter().enumerate() {
+            for (_, p) in &family.levels {
+                jobs.push((f, l, *law, p.clone()));
             }
         }
     }
@@ -375,10 +412,10 @@ pub fn run_matrix(
         for _ in 0..threads.max(1) {
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((_, _, _, law, p)) = jobs.get(i) else {
+                let Some((_, _, law, p)) = jobs.get(i) else {
                     break;
                 };
-                let cell = run_cell(base, *law, p);
+                let cell = run_cell(*law, p);
                 results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(cell);
                 progress();
             });
@@ -390,35 +427,224 @@ pub fn run_matrix(
         .map(|f| FamilyCells {
             title: f.title.to_owned(),
             levels: f.levels.iter().map(|(l, _)| l.clone()).collect(),
-            laws: LAWS
+            laws: laws
                 .iter()
                 .map(|l| (l.key().to_owned(), Vec::new()))
                 .collect(),
         })
         .collect();
-    for ((f, l, _, _, _), cell) in jobs.iter().zip(results) {
+    for ((f, l, _, _), cell) in jobs.iter().zip(results) {
         out[*f].laws[*l].1.push(cell.expect("every job ran"));
     }
-    let nominal_s = LAWS
+    let nominal_s = laws
         .iter()
         .map(|l| {
             (
                 l.key().to_owned(),
-                run_cell(base, *l, &Perturbation::None).settling_time_s,
+                run_cell(*l, &Perturbation::None).settling_time_s,
             )
         })
         .collect();
     Matrix {
         scenario: base.name.clone(),
+        safety_of: safety_of.to_owned(),
         settle_band_deg: base.evaluation.settle_band_deg,
         nominal_s,
         families: out,
     }
 }
 
+/// The network families only: what the HIL chain's matrix runs.
+pub fn network_families() -> Vec<Family> {
+    families()
+        .into_iter()
+        .filter(|f| {
+            f.levels
+                .iter()
+                .all(|(_, p)| matches!(p, Perturbation::Network { .. }))
+        })
+        .collect()
+}
+
+/// A scenario and a crane's CAN file for the HIL chain's matrix: the
+/// network rows through controller, gateway, virtual CAN bus and the
+/// emulated drives and encoder (three processes, lockstep), the links at
+/// the gateway's Zenoh edge (`[impairment]` of its crane file, the
+/// acceptance age its `command_max_age_samples`). The marks are then the
+/// gateway's safety: its watchdog (W), its gate (R), its clamp (C), a
+/// latched fault (F).
+#[derive(Debug, Clone)]
+pub struct HilBase {
+    /// The scenario, parsed (its name, band and length).
+    pub scenario: Scenario,
+    /// The scenario as the processes read it (overrides applied).
+    pub scenario_toml: toml::Table,
+    /// The crane's CAN file.
+    pub can_toml: toml::Table,
+}
+
+impl HilBase {
+    /// A scenario file with its overrides, and a crane's CAN file.
+    pub fn load(
+        scenario: &std::path::Path,
+        overrides: &[String],
+        can: &std::path::Path,
+    ) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let read = |p: &std::path::Path| {
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
+        };
+        let mut parsed = Scenario::load(scenario, overrides)?;
+        if !overrides.is_empty() {
+            parsed.name = format!("{} with {}", parsed.name, overrides.join(", "));
+        }
+        let can_text = read(can)?;
+        gateway::config::GatewayConfig::from_toml_str(&can_text)
+            .with_context(|| format!("checking {}", can.display()))?;
+        Ok(HilBase {
+            scenario_toml: crate::scenario::overridden(&read(scenario)?, overrides)?,
+            can_toml: can_text.parse().context("parsing the CAN file")?,
+            scenario: parsed,
+        })
+    }
+}
+
+/// Runs one cell through the HIL chain, in `work_dir` (made and removed
+/// here).
+pub fn run_hil_cell(
+    launcher: &crate::hil::HilLauncher,
+    base: &HilBase,
+    law: LawName,
+    perturbation: &Perturbation,
+    work_dir: &std::path::Path,
+) -> Cell {
+    let mut can = base.can_toml.clone();
+    let travel_limit_m = can
+        .get("can")
+        .and_then(|c| c.get("drive_limit_m"))
+        .and_then(toml::Value::as_float)
+        .unwrap_or(f64::NAN);
+    match perturbation {
+        Perturbation::None => {}
+        Perturbation::Network { link, wide_age } => {
+            match toml::Value::try_from(link) {
+                Ok(v) => can.insert("impairment".into(), v),
+                Err(e) => return Cell::failed(travel_limit_m, e.to_string()),
+            };
+            if let (true, Some(g)) = (*wide_age, can.get_mut("gateway")) {
+                if let Some(g) = g.as_table_mut() {
+                    g.insert(
+                        "command_max_age_samples".into(),
+                        toml::Value::Integer(WIDE_MAX_AGE as i64),
+                    );
+                }
+            }
+        }
+        other => {
+            return Cell::failed(
+                travel_limit_m,
+                format!("the HIL matrix runs network cells only, not {other:?}"),
+            )
+        }
+    }
+    let cell = hil_cell(launcher, base, law, &can, work_dir)
+        .unwrap_or_else(|e| Cell::failed(travel_limit_m, format!("{e:#}")));
+    let _ = std::fs::remove_dir_all(work_dir);
+    cell
+}
+
+fn hil_cell(
+    launcher: &crate::hil::HilLauncher,
+    base: &HilBase,
+    law: LawName,
+    can: &toml::Table,
+    work_dir: &std::path::Path,
+) -> anyhow::Result<Cell> {
+    std::fs::create_dir_all(work_dir)?;
+    let scenario = work_dir.join("scenario.toml");
+    let can_config = work_dir.join("crane.toml");
+    std::fs::write(&scenario, toml::to_string(&base.scenario_toml)?)?;
+    std::fs::write(&can_config, toml::to_string(can)?)?;
+    let travel_limit_m = gateway::config::GatewayConfig::from_toml_str(&toml::to_string(can)?)?
+        .can
+        .drive_limit_m;
+    let spec = crate::hil::HilSpec {
+        scenario,
+        can_config,
+        law,
+        periods: base.scenario.plant.sample_count(),
+        work_dir: work_dir.to_owned(),
+        inject: Vec::new(),
+        deadline_ms: 1000,
+        realtime: false,
+    };
+    let outcome = crate::hil::run_hil(launcher, &spec, std::time::Duration::from_secs(600))?;
+    let g = outcome
+        .gateway
+        .ok_or_else(|| anyhow::anyhow!("the gateway gave no summary"))?;
+    let run = crate::distributed::run_from_records(
+        law,
+        &spec.gateway_record(),
+        &spec.controller_record(g.edge.crane_id),
+        base.scenario.evaluation.settle_band_deg,
+    )?;
+    // The drives' measured positions: the HIL chain's applied couple; the
+    // controller's own record: what it commanded (the gateway's keeps only
+    // what its gate accepted).
+    let (states, _) = crate::distributed::read_record(&spec.gateway_record())?;
+    let (_, commanded) = crate::distributed::read_record(&spec.controller_record(g.edge.crane_id))?;
+    let max_abs_command_m = commanded
+        .iter()
+        .fold(0.0f64, |m, c| m.max(c.skew_displacement_m.abs()));
+    let max_abs_applied_m = states.iter().fold(0.0f64, |m, s| {
+        m.max(s.skew_position_1_m.abs())
+            .max(s.skew_position_2_m.abs())
+    });
+    Ok(Cell {
+        settling_time_s: run.metrics.settling_time_s,
+        max_abs_command_m,
+        max_abs_applied_m,
+        travel_limit_m,
+        watchdog_trips: g.edge.watchdog_trips,
+        commands_refused: g.edge.commands_rejected,
+        commands_clamped: g.edge.commands_clamped,
+        faults_latched: g.faults.len() as u64,
+        error: None,
+    })
+}
+
+/// The HIL chain's matrix of `base` over `families` (network ones) for
+/// `laws`, one cell at a time (each is three processes).
+pub fn run_hil_matrix(
+    launcher: &crate::hil::HilLauncher,
+    base: &HilBase,
+    families: &[Family],
+    laws: &[LawName],
+    progress: &(dyn Fn() + Sync),
+) -> Matrix {
+    let n = std::sync::atomic::AtomicU64::new(0);
+    let root = std::env::temp_dir().join(format!("rtg-robustness-hil-{}", std::process::id()));
+    let mut m = matrix_of(
+        &base.scenario,
+        "the gateway's",
+        families,
+        laws,
+        1,
+        progress,
+        &|law, p| {
+            let i = n.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            run_hil_cell(launcher, base, law, p, &root.join(i.to_string()))
+        },
+    );
+    m.scenario = format!("{}, HIL chain", m.scenario);
+    let _ = std::fs::remove_dir_all(&root);
+    m
+}
+
 /// One cell as the report shows it: settling time and max |u|, "did not
 /// settle" as "—", marks for the safety acting (W: watchdog trips, R:
-/// commands refused, C: clamped), "!" past 1.5x the nominal time.
+/// commands refused, C: clamped, F: a fault latched), "!" past 1.5x the
+/// nominal time.
 pub fn cell_text(cell: &Cell, nominal_s: Option<f64>) -> String {
     if let Some(e) = &cell.error {
         let short: String = e.chars().take(40).collect();
@@ -433,6 +659,9 @@ pub fn cell_text(cell: &Cell, nominal_s: Option<f64>) -> String {
     }
     if cell.commands_clamped > 0 {
         marks.push('C');
+    }
+    if cell.faults_latched > 0 {
+        marks.push('F');
     }
     let time = match (cell.settling_time_s, nominal_s) {
         (Some(t), Some(n)) if t > 1.5 * n => format!("{t:.2} s !"),
@@ -489,7 +718,8 @@ pub fn summary(m: &Matrix) -> String {
     let acted = cells.iter().filter(|c| c.safety_acted()).count();
     let worst_applied = cells.iter().fold(0.0f64, |w, c| w.max(c.max_abs_applied_m));
     lines.push(format!(
-        "- the plant's safety acted in {acted} of {} cells; the largest |u| applied in any cell is {worst_applied:.3} m, the travel limit {:.3} m",
+        "- {} safety acted in {acted} of {} cells; the largest |u| applied in any cell is {worst_applied:.3} m, the travel limit {:.3} m",
+        m.safety_of,
         cells.len(),
         cells.first().map_or(0.0, |c| c.travel_limit_m)
     ));

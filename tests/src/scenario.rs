@@ -77,12 +77,7 @@ impl Scenario {
         text: &str,
         overrides: &[String],
     ) -> Result<Self, ScenarioLoadError> {
-        let mut table: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| plant_sim::ScenarioError::Toml(e.to_string()))?;
-        for o in overrides {
-            apply_override(&mut table, o)?;
-        }
+        let table = overridden(text, overrides)?;
         let plant = PlantScenario::from_table(&table)?;
         let controller = ControllerConfig::from_table(&table)?;
         let evaluation: EvaluationConfig = parse_section(
@@ -100,6 +95,19 @@ impl Scenario {
             evaluation,
         })
     }
+}
+
+/// A TOML document (a scenario, a crane's CAN file) with `section.key=value`
+/// overrides applied: what a run of separate processes is given as a file
+/// (write it with `toml::to_string`).
+pub fn overridden(text: &str, overrides: &[String]) -> Result<toml::Table, ScenarioLoadError> {
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| plant_sim::ScenarioError::Toml(e.to_string()))?;
+    for o in overrides {
+        apply_override(&mut table, o)?;
+    }
+    Ok(table)
 }
 
 /// Sets `a.b.c = value` in the document; the value is read as TOML (a

@@ -109,3 +109,61 @@ fn no_cell_applies_a_setpoint_past_the_travel_limit() {
     let report = robustness::report(&matrix);
     assert!(report.contains("### encoder noise"), "{report}");
 }
+
+/// The HIL chain's cells: the same link at the gateway's Zenoh edge. A
+/// perfect one leaves the gateway's safety idle; one slower than the
+/// gateway's acceptance age (2 samples on the rig) makes its gate refuse
+/// every command; widened, the loop settles again.
+#[test]
+fn the_hil_cells_mark_the_gateways_safety() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let base = robustness::HilBase::load(
+        &root.join("scenarios/lab-rig.toml"),
+        &["simulation.duration_s=4".to_owned()],
+        &root.join("deploy/can/lab-rig.toml"),
+    )
+    .unwrap();
+    let launcher = bench::hil::HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-demo")));
+    let dir = |name: &str| {
+        std::env::temp_dir().join(format!("rtg-hil-cell-{}-{name}", std::process::id()))
+    };
+    let cell = |name: &str, p: &Perturbation| {
+        let c = robustness::run_hil_cell(&launcher, &base, LawName::Lqr, p, &dir(name));
+        eprintln!("{name}: {c:?}");
+        assert_eq!(c.error, None);
+        assert!(c.max_abs_applied_m <= c.travel_limit_m + 1e-6, "{c:?}");
+        c
+    };
+    let nominal = cell("nominal", &Perturbation::None);
+    assert!(
+        !nominal.safety_acted() && nominal.settling_time_s.is_some(),
+        "{nominal:?}"
+    );
+    let slow = LinkImpairment {
+        delay_ms: 20.0,
+        ..LinkImpairment::default()
+    };
+    let refused = cell(
+        "slow",
+        &Perturbation::Network {
+            link: slow.clone(),
+            wide_age: false,
+        },
+    );
+    // Every answer is stale: the gate refuses them all, and the trolleys
+    // never move (the watchdog has nothing to stop).
+    assert!(refused.commands_refused > 0, "{refused:?}");
+    assert!(
+        refused.max_abs_command_m > 0.0 && refused.max_abs_applied_m == 0.0,
+        "{refused:?}"
+    );
+    let widened = cell(
+        "widened",
+        &Perturbation::Network {
+            link: slow,
+            wide_age: true,
+        },
+    );
+    assert_eq!(widened.commands_refused, 0, "{widened:?}");
+    assert!(widened.settling_time_s.is_some(), "{widened:?}");
+}

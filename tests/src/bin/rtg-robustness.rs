@@ -17,7 +17,7 @@ use indicatif::ProgressBar;
 struct Args {
     /// Scenario files (each gets its own matrix); `PATH@section.key=value,...`
     /// applies overrides to that one (checked like the file).
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "hil")]
     scenario: Vec<String>,
     /// Write the Markdown report here (default: stdout).
     #[arg(long)]
@@ -28,17 +28,67 @@ struct Args {
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Also run the network rows through the HIL chain (controller,
+    /// gateway, virtual CAN bus, emulated drives and encoder: three
+    /// processes in lockstep), the links at the gateway's edge:
+    /// `CAN_FILE:SCENARIO[@section.key=value,...]`.
+    #[arg(long, value_name = "CAN_FILE:SCENARIO")]
+    hil: Vec<String>,
+    /// The laws of the HIL rows (their keys: lqr, adaptive, irl, irl_pi).
+    #[arg(long = "hil-law", default_value = "irl", value_parser = law)]
+    hil_laws: Vec<controller::LawName>,
+    /// The `rtg-demo` executable that runs the chain's services (default:
+    /// the one beside this executable: `cargo build --release --bin
+    /// rtg-demo` first).
+    #[arg(long)]
+    demo: Option<PathBuf>,
+}
+
+fn law(key: &str) -> Result<controller::LawName, String> {
+    controller::LawName::from_key(key).ok_or_else(|| format!("no law {key:?}"))
+}
+
+/// `PATH@key=value,...` as a path and its overrides.
+fn scenario_spec(spec: &str) -> (PathBuf, Vec<String>) {
+    match spec.split_once('@') {
+        Some((p, o)) => (PathBuf::from(p), o.split(',').map(str::to_owned).collect()),
+        None => (PathBuf::from(spec), Vec::new()),
+    }
+}
+
+/// Fails if any cell applied a setpoint past the travel limit.
+fn check_limits(matrix: &bench::robustness::Matrix) -> anyhow::Result<()> {
+    for family in &matrix.families {
+        let title = &family.title;
+        for (law, cells) in &family.laws {
+            for (level, cell) in family.levels.iter().zip(cells) {
+                if cell.max_abs_applied_m > cell.travel_limit_m + 1e-6 {
+                    bail!(
+                        "{}: {law}, {title}, {level}: applied {} m past the travel limit {} m",
+                        matrix.scenario,
+                        cell.max_abs_applied_m,
+                        cell.travel_limit_m
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 const HEADER: &str = "# Robustness matrix
 
 Generated in simulated time (the in-process loop, which the lockstep loop
 over Zenoh reproduces bit for bit, impairment included; see
-tests/src/robustness.rs for the levels and why they were chosen) by
+tests/src/robustness.rs for the levels and why they were chosen), and the
+network rows once more through the HIL chain (last section), by
 
 ```sh
-cargo run --release --bin rtg-robustness -- --scenario scenarios/paper-digital.toml \
+cargo build --release --bin rtg-demo --bin rtg-robustness
+target/release/rtg-robustness --scenario scenarios/paper-digital.toml \
   --scenario scenarios/lab-rig.toml --scenario scenarios/lab-rig.toml@controller.adaptation_gain_f=0.1 \
+  --hil deploy/can/full-size.toml:scenarios/paper-digital.toml@simulation.duration_s=10 \
+  --hil deploy/can/lab-rig.toml:scenarios/lab-rig.toml@controller.adaptation_gain_f=0.1 \
   --markdown docs/robustness.md
 ```
 
@@ -60,42 +110,81 @@ configured acceptance age), a settling time is the crane's own decay, not the la
 
 ";
 
+const HIL_HEADER: &str = "# The network rows through the HIL chain
+
+The same links, now at the gateway's Zenoh edge (`[impairment]` in its
+crane file, the acceptance age its `command_max_age_samples`: 2 samples in
+deploy/can/, widened to 10), through the three processes in lockstep:
+controller, gateway (CANopen master and safety), and plant-sim's emulated
+drives and encoder on the virtual CAN bus, whose SYNC steps the physics.
+Here the marks are the gateway's safety: `W` its watchdog, `R` its gate,
+`C` its clamp, `F` a fault it latched (a drive or the encoder). The max
+|u| is what the controller commanded (its own record); the applied couple
+is the drives' measured position, checked against the drives' limit. The
+CiA 402 latch makes every command act one SYNC later than in-process, so
+nominal times differ from the sections above. The paper's crane runs 10 s
+of its 45 here (it settles in under 2 s), to keep the HIL rows to minutes.
+
+";
+
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let families = bench::robustness::families();
-    let per: usize =
-        families.iter().map(|f| f.levels.len()).sum::<usize>() * bench::robustness::LAWS.len();
-    let bar = ProgressBar::new((per * args.scenario.len()) as u64);
+    let network = bench::robustness::network_families();
+    let cells = |f: &[bench::robustness::Family], laws: usize| {
+        f.iter().map(|f| f.levels.len()).sum::<usize>() * laws
+    };
+    let total = cells(&families, bench::robustness::LAWS.len()) * args.scenario.len()
+        + cells(&network, args.hil_laws.len()) * args.hil.len();
+    let bar = ProgressBar::new(total as u64);
     let mut markdown = HEADER.to_owned();
     let mut matrices = Vec::new();
     for spec in &args.scenario {
-        let (path, overrides) = match spec.split_once('@') {
-            Some((p, o)) => (PathBuf::from(p), o.split(',').map(str::to_owned).collect()),
-            None => (PathBuf::from(spec), Vec::new()),
-        };
+        let (path, overrides) = scenario_spec(spec);
         let mut base = bench::scenario::Scenario::load(&path, &overrides)
             .with_context(|| format!("loading {}", path.display()))?;
         if !overrides.is_empty() {
             base.name = format!("{} with {}", base.name, overrides.join(", "));
         }
         let matrix = bench::robustness::run_matrix(&base, &families, args.threads, &|| bar.inc(1));
-        for family in &matrix.families {
-            let title = &family.title;
-            for (law, cells) in &family.laws {
-                for (level, cell) in family.levels.iter().zip(cells) {
-                    if cell.max_abs_applied_m > cell.travel_limit_m + 1e-12 {
-                        bail!(
-                            "{}: {law}, {title}, {level}: applied {} m past the travel limit {} m",
-                            matrix.scenario,
-                            cell.max_abs_applied_m,
-                            cell.travel_limit_m
-                        );
-                    }
-                }
-            }
-        }
+        check_limits(&matrix)?;
         markdown += &bench::robustness::report(&matrix);
         matrices.push(matrix);
+    }
+    if !args.hil.is_empty() {
+        let demo = match &args.demo {
+            Some(p) => p.clone(),
+            None => std::env::current_exe()
+                .context("locating this executable")?
+                .with_file_name("rtg-demo"),
+        };
+        if !demo.exists() {
+            bail!(
+                "{} does not exist: build it (cargo build --release --bin rtg-demo) or name it with --demo",
+                demo.display()
+            );
+        }
+        let launcher = bench::hil::HilLauncher::demo(&demo);
+        markdown += HIL_HEADER;
+        for spec in &args.hil {
+            let (can, scenario) = spec
+                .split_once(':')
+                .with_context(|| format!("--hil {spec:?} is not CAN_FILE:SCENARIO"))?;
+            let (path, overrides) = scenario_spec(scenario);
+            let base = bench::robustness::HilBase::load(&path, &overrides, can.as_ref())
+                .with_context(|| format!("loading --hil {spec}"))?;
+            let matrix = bench::robustness::run_hil_matrix(
+                &launcher,
+                &base,
+                &network,
+                &args.hil_laws,
+                &|| bar.inc(1),
+            );
+            check_limits(&matrix)?;
+            markdown += &format!("Crane file: {can}.\n\n");
+            markdown += &bench::robustness::report(&matrix);
+            matrices.push(matrix);
+        }
     }
     bar.finish_and_clear();
     match &args.markdown {
