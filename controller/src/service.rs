@@ -116,6 +116,8 @@ struct Counters {
     alive_ns: AtomicU64,
     /// When the last sample was taken, ns since the service's start.
     sample_ns: AtomicU64,
+    /// Samples the controller refused since it last used one.
+    refused_in_a_row: AtomicU64,
 }
 
 /// Nominal periods without a sample after which the controller reports its
@@ -124,6 +126,16 @@ struct Counters {
 /// 5 ms polling the report leaves within 3 periods of the first missing
 /// sample's due time.
 const PLANT_LOST_PERIODS: f64 = 2.5;
+
+/// Samples refused in a row after which the controller reports that it
+/// cannot use its plant's state (an active StateRefused fault). 3: one
+/// sample refused is a glitch the loop rides through (the plant holds the
+/// last command, its watchdog allows k = 3 periods); three in a row, and
+/// the plant's watchdog is stopping the trolleys, so the operator must
+/// learn why. Found by the million-payload run: a rogue's commands pumped
+/// the paper model's twist past pi/2, and the controller, refusing every
+/// real sample from then on, was blind without saying so.
+const REFUSED_FAULT_SAMPLES: u64 = 3;
 
 /// How long a control loop may go without a round before the service
 /// stops feeding the systemd watchdog. A loop waits at most 100 ms for a
@@ -320,6 +332,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     // stopped commanding already); its return clears the fault.
     let plant_lost_ns = (PLANT_LOST_PERIODS * config.nominal_period_s * 1e9) as u64;
     let mut plant_lost = vec![false; all_counters.len()];
+    let mut state_refused = vec![false; all_counters.len()];
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(5));
         let now_ns = epoch.elapsed().as_nanos() as u64;
@@ -342,6 +355,26 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                         code: FaultCode::NodeLost,
                         latched: false,
                         active: lost,
+                    }),
+                );
+            }
+            let refusing = c.refused_in_a_row.load(Ordering::Relaxed) >= REFUSED_FAULT_SAMPLES;
+            if refusing != state_refused[i] {
+                state_refused[i] = refusing;
+                if refusing {
+                    tracing::error!(
+                        crane,
+                        "every sample of the last {REFUSED_FAULT_SAMPLES} refused: not commanding"
+                    );
+                } else {
+                    tracing::info!(crane, "the plant's samples are used again");
+                }
+                h.publish(
+                    NodeState::Running,
+                    Some(Fault {
+                        code: FaultCode::StateRefused,
+                        latched: false,
+                        active: refusing,
                     }),
                 );
             }
@@ -598,9 +631,11 @@ fn control_loop(
             Err(refused) => {
                 tracing::debug!(crane, %refused, "sample refused");
                 counters.rejected.fetch_add(1, Ordering::Relaxed);
+                counters.refused_in_a_row.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
         };
+        counters.refused_in_a_row.store(0, Ordering::Relaxed);
         let step_ns = started.elapsed().as_nanos() as u32;
         let mut command = step.command;
         command.publish_unix_ns = protocol::unix_now_ns();

@@ -219,6 +219,27 @@ impl Observer {
         }
     }
 
+    /// Records every message on `keys` from now on, with its receive time.
+    fn record(&self, keys: &[String]) -> Recording {
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let subs = keys
+            .iter()
+            .map(|key| {
+                let seen = seen.clone();
+                self.session
+                    .declare_subscriber(key.clone())
+                    .callback(move |s| {
+                        if let Ok(m) = protocol::Message::decode_any(&s.payload().to_bytes()) {
+                            seen.lock().unwrap().push((protocol::unix_now_ns(), m));
+                        }
+                    })
+                    .wait()
+                    .unwrap()
+            })
+            .collect();
+        Recording { seen, _subs: subs }
+    }
+
     fn wait_for_seq(&self, seq: u64, children: &mut Children) {
         let deadline = Instant::now() + Duration::from_secs(60);
         while self.latest.load(Ordering::SeqCst) < seq {
@@ -229,6 +250,22 @@ impl Observer {
             );
             std::thread::sleep(Duration::from_millis(2));
         }
+    }
+}
+
+/// What an [`Observer`] saw on some keys.
+struct Recording {
+    seen: Arc<Mutex<Vec<(u64, protocol::Message)>>>,
+    _subs: Vec<net::zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Recording {
+    /// Everything seen, in order of arrival; the recording stops.
+    fn finish(self) -> Vec<(u64, protocol::Message)> {
+        let seen = self.seen.clone();
+        drop(self);
+        let out = seen.lock().unwrap().clone();
+        out
     }
 }
 
@@ -867,23 +904,7 @@ fn a_killed_plant_is_reported_lost_and_no_longer_commanded() {
     let mut children = Children::default();
     let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
     let observer = Observer::new(&[spec.plant_endpoint(c)], &[observer_endpoint], c);
-    let seen = Arc::new(Mutex::new(Vec::<(u64, protocol::Message)>::new()));
-    let mut subs = Vec::new();
-    for key in [keys::state(c), keys::command(c), keys::health(c)] {
-        let seen = seen.clone();
-        subs.push(
-            observer
-                .session
-                .declare_subscriber(key)
-                .callback(move |s| {
-                    if let Ok(m) = protocol::Message::decode_any(&s.payload().to_bytes()) {
-                        seen.lock().unwrap().push((protocol::unix_now_ns(), m));
-                    }
-                })
-                .wait()
-                .unwrap(),
-        );
-    }
+    let recording = observer.record(&[keys::state(c), keys::command(c), keys::health(c)]);
     let controller = children.push(
         "controller",
         distributed::start_controller(&l, &spec).unwrap(),
@@ -895,8 +916,7 @@ fn a_killed_plant_is_reported_lost_and_no_longer_commanded() {
     children
         .wait_output(controller, Duration::from_secs(30))
         .unwrap();
-    drop(subs);
-    let seen = seen.lock().unwrap().clone();
+    let seen = recording.finish();
     let last_state = seen
         .iter()
         .filter_map(|(_, m)| match m {
@@ -939,6 +959,107 @@ fn a_killed_plant_is_reported_lost_and_no_longer_commanded() {
             );
         }
     }
+    drop(observer);
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
+
+/// The crane's own state leaves what the controller accepts as possible
+/// (a gust of some 40 times the skew couple's torque twists the paper's
+/// almost undamped container past a quarter turn): the controller refuses
+/// every sample from then on, commands nothing, and says so within 3
+/// periods of the third refused sample (a health event with an active
+/// StateRefused fault); the plant's watchdog holds the trolleys.
+#[test]
+fn a_state_past_the_plausible_range_is_reported_and_not_commanded() {
+    let _serial = serial();
+    let c = crane(90);
+    let dir = work_dir("state-refused");
+    let path = dir.join("gust.toml");
+    let text = std::fs::read_to_string(scenario_path("ci-short")).unwrap()
+        + "\n[[disturbance.gusts]]\nstart_s = 1.0\nduration_s = 1.0\npeak_torque_nm = 2.0e6\n";
+    std::fs::write(&path, text).unwrap();
+    let observer_endpoint = format!("unixsock-stream/{}", dir.join("observer.sock").display());
+    let spec = LoopSpec {
+        scenario: path,
+        law: LawName::Lqr,
+        cranes: vec![c],
+        deadline_ms: 1000,
+        work_dir: dir,
+        realtime: true,
+        spin_us: 0,
+        controller_connect: vec![observer_endpoint.clone()],
+        via_router: None,
+    };
+    let l = launcher();
+    let mut children = Children::default();
+    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    let observer = Observer::new(&[spec.plant_endpoint(c)], &[observer_endpoint], c);
+    let recording = observer.record(&[keys::state(c), keys::command(c), keys::health(c)]);
+    let controller = children.push(
+        "controller",
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    let plant: plant_sim::service::ServeSummary = serde_json::from_str(
+        children
+            .wait_output(plants[0], Duration::from_secs(60))
+            .unwrap()
+            .trim(),
+    )
+    .unwrap();
+    children
+        .wait_output(controller, Duration::from_secs(30))
+        .unwrap();
+    let seen = recording.finish();
+    let implausible: Vec<StateSample> = seen
+        .iter()
+        .filter_map(|(_, m)| match m {
+            protocol::Message::State(s)
+                if s.twist_angle_rad.abs() > controller::crane::MAX_TWIST_RAD =>
+            {
+                Some(*s)
+            }
+            _ => None,
+        })
+        .collect();
+    assert!(
+        implausible.len() > 100,
+        "the gust twists the container past a quarter turn for good"
+    );
+    let refused_at = seen
+        .iter()
+        .find_map(|(_, m)| match m {
+            protocol::Message::Health(h)
+                if h.fault
+                    .is_some_and(|f| f.code == protocol::FaultCode::StateRefused && f.active) =>
+            {
+                Some(h.time_unix_ns)
+            }
+            _ => None,
+        })
+        .expect("the controller reported that it refuses its plant's state");
+    let period_ns = 10_000_000;
+    let detectable = implausible[2].publish_unix_ns;
+    let reaction = refused_at.saturating_sub(detectable);
+    eprintln!(
+        "twist past pi/2 from sample {}: StateRefused {:.1} ms after the third refused sample; plant: {} watchdog trips",
+        implausible[0].seq,
+        reaction as f64 / 1e6,
+        plant.watchdog_trips
+    );
+    assert!(
+        refused_at > implausible[0].publish_unix_ns && reaction <= 3 * period_ns,
+        "reported {reaction} ns after it was detectable"
+    );
+    let refused: std::collections::HashSet<u64> = implausible.iter().map(|s| s.seq).collect();
+    for (_, m) in &seen {
+        if let protocol::Message::Command(cmd) = m {
+            assert!(
+                !refused.contains(&cmd.answers_state_seq),
+                "a command answers an impossible state: {cmd:?}"
+            );
+        }
+    }
+    assert!(plant.watchdog_trips > 0, "{plant:?}");
     drop(observer);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }

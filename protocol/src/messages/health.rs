@@ -76,6 +76,12 @@ pub enum FaultCode {
     TravelExceeded,
     /// A control-loop deadline was missed.
     DeadlineMissed,
+    /// The controller refuses every sample its plant sends (a twist or
+    /// position no crane can have, time not increasing): it cannot control
+    /// the crane and has stopped commanding it, and the plant edge's
+    /// watchdog holds the trolleys. Raised by the controller; clears when a
+    /// sample is used again.
+    StateRefused,
 }
 
 /// A fault attached to a health event.
