@@ -879,6 +879,51 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
 
+/// A real-time LQR loop of one crane with an [`Observer`] between plant
+/// and controller, recording the state, command and health keys.
+struct ObservedLoop {
+    spec: LoopSpec,
+    children: Children,
+    plant: usize,
+    controller: usize,
+    observer: Observer,
+    recording: Recording,
+}
+
+impl ObservedLoop {
+    fn start(c: CraneId, scenario: PathBuf, dir: PathBuf) -> Self {
+        let observer_endpoint = format!("unixsock-stream/{}", dir.join("observer.sock").display());
+        let spec = LoopSpec {
+            scenario,
+            law: LawName::Lqr,
+            cranes: vec![c],
+            deadline_ms: 1000,
+            work_dir: dir,
+            realtime: true,
+            spin_us: 0,
+            controller_connect: vec![observer_endpoint.clone()],
+            via_router: None,
+        };
+        let l = launcher();
+        let mut children = Children::default();
+        let plant = distributed::start_plants(&l, &spec, &mut children).unwrap()[0];
+        let observer = Observer::new(&[spec.plant_endpoint(c)], &[observer_endpoint], c);
+        let recording = observer.record(&[keys::state(c), keys::command(c), keys::health(c)]);
+        let controller = children.push(
+            "controller",
+            distributed::start_controller(&l, &spec).unwrap(),
+        );
+        ObservedLoop {
+            spec,
+            children,
+            plant,
+            controller,
+            observer,
+            recording,
+        }
+    }
+}
+
 /// A plant killed in the middle of a real-time run: the controller
 /// reports it lost (a health event with an active NodeLost fault) within
 /// 3 periods of the first missing sample's due time, and sends no command
@@ -888,29 +933,16 @@ fn a_killed_plant_is_reported_lost_and_no_longer_commanded() {
     let _serial = serial();
     let c = crane(80);
     let dir = work_dir("plant-killed");
-    let observer_endpoint = format!("unixsock-stream/{}", dir.join("observer.sock").display());
-    let spec = LoopSpec {
-        scenario: scenario_path("ci-short"),
-        law: LawName::Lqr,
-        cranes: vec![c],
-        deadline_ms: 1000,
-        work_dir: dir,
-        realtime: true,
-        spin_us: 0,
-        controller_connect: vec![observer_endpoint.clone()],
-        via_router: None,
-    };
-    let l = launcher();
-    let mut children = Children::default();
-    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
-    let observer = Observer::new(&[spec.plant_endpoint(c)], &[observer_endpoint], c);
-    let recording = observer.record(&[keys::state(c), keys::command(c), keys::health(c)]);
-    let controller = children.push(
-        "controller",
-        distributed::start_controller(&l, &spec).unwrap(),
-    );
+    let ObservedLoop {
+        spec,
+        mut children,
+        plant,
+        controller,
+        observer,
+        recording,
+    } = ObservedLoop::start(c, scenario_path("ci-short"), dir);
     observer.wait_for_seq(200, &mut children);
-    children.kill(plants[0]);
+    children.kill(plant);
     // The controller leaves by itself once the plant is gone
     // (--until-plants-leave): 1 s of silence and no liveliness token.
     children
@@ -978,30 +1010,17 @@ fn a_state_past_the_plausible_range_is_reported_and_not_commanded() {
     let text = std::fs::read_to_string(scenario_path("ci-short")).unwrap()
         + "\n[[disturbance.gusts]]\nstart_s = 1.0\nduration_s = 1.0\npeak_torque_nm = 2.0e6\n";
     std::fs::write(&path, text).unwrap();
-    let observer_endpoint = format!("unixsock-stream/{}", dir.join("observer.sock").display());
-    let spec = LoopSpec {
-        scenario: path,
-        law: LawName::Lqr,
-        cranes: vec![c],
-        deadline_ms: 1000,
-        work_dir: dir,
-        realtime: true,
-        spin_us: 0,
-        controller_connect: vec![observer_endpoint.clone()],
-        via_router: None,
-    };
-    let l = launcher();
-    let mut children = Children::default();
-    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
-    let observer = Observer::new(&[spec.plant_endpoint(c)], &[observer_endpoint], c);
-    let recording = observer.record(&[keys::state(c), keys::command(c), keys::health(c)]);
-    let controller = children.push(
-        "controller",
-        distributed::start_controller(&l, &spec).unwrap(),
-    );
+    let ObservedLoop {
+        spec,
+        mut children,
+        plant,
+        controller,
+        observer,
+        recording,
+    } = ObservedLoop::start(c, path, dir);
     let plant: plant_sim::service::ServeSummary = serde_json::from_str(
         children
-            .wait_output(plants[0], Duration::from_secs(60))
+            .wait_output(plant, Duration::from_secs(60))
             .unwrap()
             .trim(),
     )
