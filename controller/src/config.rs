@@ -144,6 +144,11 @@ pub struct ControllerConfig {
     /// `[controller.irl]`.
     #[serde(default)]
     pub irl: IrlConfig,
+    /// The loop delay to compensate, s: the law sees the state this far
+    /// ahead of each sample ([`crate::predictor`]); 0 (the default): none,
+    /// as in the paper.
+    #[serde(default)]
+    pub prediction_delay_s: f64,
     /// `[controller.model]`.
     pub model: NominalModel,
     /// The cranes a deployed controller serves (its deployment config
@@ -266,6 +271,13 @@ impl ControllerConfig {
         }
         require_positive("controller.adaptation_gain_f", self.adaptation_gain_f)?;
         require_positive("controller.adaptation_gain_g", self.adaptation_gain_g)?;
+        if !(self.prediction_delay_s.is_finite() && (0.0..=1.0).contains(&self.prediction_delay_s))
+        {
+            return Err(ConfigError::new(
+                "controller.prediction_delay_s",
+                format!("must be between 0 and 1 s, got {}", self.prediction_delay_s),
+            ));
+        }
         let irl = &self.irl;
         if let Some(t) = irl.interval_s {
             require_positive("controller.irl.interval_s", t)?;

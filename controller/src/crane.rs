@@ -8,9 +8,13 @@ use protocol::{
 };
 use thiserror::Error;
 
+use nalgebra::Vector2;
+
 use crate::config::ControllerConfig;
+use crate::design::TwistModel;
 use crate::laws::{ControlLaw, Law, LawInput, LawOutput, LawState};
 use crate::linalg::SolveError;
+use crate::predictor::DelayPredictor;
 
 /// Why a state sample was not used. Each is counted by the caller.
 #[derive(Debug, Clone, Copy, PartialEq, Error)]
@@ -107,6 +111,7 @@ pub struct CraneController {
     last_output: Option<LawOutput>,
     last_state_seq: u64,
     last_sample_time_ns: u64,
+    predictor: Option<DelayPredictor>,
 }
 
 impl CraneController {
@@ -138,6 +143,10 @@ impl CraneController {
             last_output: None,
             last_state_seq: 0,
             last_sample_time_ns: 0,
+            predictor: DelayPredictor::new(
+                TwistModel::new(&config.model),
+                config.prediction_delay_s,
+            ),
         })
     }
 
@@ -199,6 +208,10 @@ impl CraneController {
             }
             self.resyncs += 1;
             self.last = None;
+            // The commands in flight belong to the stream left behind.
+            if let Some(p) = self.predictor.as_mut() {
+                p.clear();
+            }
         }
         self.behind_in_a_row = 0;
         let dt_ns = match self.last {
@@ -220,10 +233,20 @@ impl CraneController {
         }
         self.last = Some((sample.seq, sample.sample_time_ns));
         let dt_s = dt_ns as f64 * 1e-9;
+        let measured = Vector2::new(sample.twist_angle_rad, sample.twist_rate_rad_s);
+        let state = match self.predictor.as_mut() {
+            Some(p) => p.predict(
+                sample.sample_time_ns,
+                measured,
+                sample.skew_position_1_m,
+                sample.rope_length_m,
+            ),
+            None => measured,
+        };
         let output = self.law.update(&LawInput {
             dt_s,
-            twist_angle_rad: sample.twist_angle_rad,
-            twist_rate_rad_s: sample.twist_rate_rad_s,
+            twist_angle_rad: state[0],
+            twist_rate_rad_s: state[1],
             rope_length_m: sample.rope_length_m,
             command_overridden: sample.status.contains(StatusBits::RATE_LIMITED)
                 || sample.status.contains(StatusBits::TRAVEL_CLAMPED)
@@ -237,6 +260,9 @@ impl CraneController {
                 self.law = law;
             }
             return Err(SampleRejection::LawDiverged);
+        }
+        if let Some(p) = self.predictor.as_mut() {
+            p.sent(sample.sample_time_ns, output.skew_displacement_m);
         }
         self.last_output = Some(output);
         self.last_state_seq = sample.seq;

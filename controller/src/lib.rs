@@ -18,6 +18,7 @@ pub mod crane;
 pub mod design;
 pub mod laws;
 pub mod linalg;
+pub mod predictor;
 #[cfg(feature = "service")]
 pub mod service;
 

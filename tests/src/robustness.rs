@@ -56,12 +56,16 @@ pub enum Perturbation {
     /// Nothing: the nominal run.
     None,
     /// A network link in both directions; `wide_age` widens the
-    /// acceptance age to [`WIDE_MAX_AGE`].
+    /// acceptance age to [`WIDE_MAX_AGE`], `predict` sets the controller's
+    /// delay compensation to the link's mean round trip
+    /// ([`mean_round_trip_s`]).
     Network {
         /// The link.
         link: LinkImpairment,
         /// Widen the acceptance age.
         wide_age: bool,
+        /// Compensate the link's mean round trip.
+        predict: bool,
     },
     /// One plant parameter scaled (the controller's model unchanged).
     Parameter {
@@ -83,6 +87,19 @@ pub struct Family {
     pub title: &'static str,
     /// (column label, perturbation).
     pub levels: Vec<(String, Perturbation)>,
+}
+
+/// A link's mean round trip, s: twice its mean one-way delay (the fixed
+/// delay, the mean jitter, the reordering's mean hold), what a deployment
+/// would measure and configure as `controller.prediction_delay_s`.
+pub fn mean_round_trip_s(link: &LinkImpairment) -> f64 {
+    let jitter_ms = match link.jitter {
+        Jitter::Uniform => link.jitter_ms / 2.0,
+        // The Lomax mean (finite for a shape above 1), ignoring the cap.
+        Jitter::Pareto if link.pareto_shape > 1.0 => link.jitter_ms / (link.pareto_shape - 1.0),
+        Jitter::Pareto => link.jitter_cap_ms,
+    };
+    2.0 * (link.delay_ms + jitter_ms + link.reorder * link.reorder_ms) * 1e-3
 }
 
 fn link(delay_ms: f64, jitter_ms: f64, loss: f64) -> LinkImpairment {
@@ -112,11 +129,20 @@ fn bursts(mean: f64, burst: f64) -> LinkImpairment {
 
 /// The families, in the report's order.
 pub fn families() -> Vec<Family> {
-    let network = |title, levels: Vec<(String, LinkImpairment)>, wide_age| Family {
+    let network = |title, levels: Vec<(String, LinkImpairment)>, wide_age, predict| Family {
         title,
         levels: levels
             .into_iter()
-            .map(|(l, link)| (l, Perturbation::Network { link, wide_age }))
+            .map(|(l, link)| {
+                (
+                    l,
+                    Perturbation::Network {
+                        link,
+                        wide_age,
+                        predict,
+                    },
+                )
+            })
             .collect(),
     };
     let delays = || {
@@ -140,20 +166,36 @@ pub fn families() -> Vec<Family> {
             "delay d each way, jitter d/2 (acceptance age as configured)",
             delays(),
             false,
+            false,
         ),
         network(
             "delay d each way, jitter d/2 (acceptance age widened to 10 samples)",
             delays(),
+            true,
+            false,
+        ),
+        network(
+            "delay d each way, jitter d/2 (widened, and the controller predicting the mean round trip 2.5 d)",
+            delays(),
+            true,
             true,
         ),
         network(
             "loss per message and direction (acceptance age as configured)",
             losses(),
             false,
+            false,
         ),
         network(
             "loss per message and direction (acceptance age widened to 10 samples)",
             losses(),
+            true,
+            false,
+        ),
+        network(
+            "loss per message and direction (widened, and the controller predicting the mean round trip)",
+            losses(),
+            true,
             true,
         ),
     ];
@@ -237,10 +279,17 @@ pub fn perturbed(base: &Scenario, perturbation: &Perturbation) -> Result<Scenari
     let plant = &mut s.plant;
     match perturbation {
         Perturbation::None => {}
-        Perturbation::Network { link, wide_age } => {
+        Perturbation::Network {
+            link,
+            wide_age,
+            predict,
+        } => {
             plant.impairment = Some(link.clone());
             if *wide_age {
                 plant.simulation.command_max_age_samples = WIDE_MAX_AGE;
+            }
+            if *predict {
+                s.controller.prediction_delay_s = mean_round_trip_s(link);
             }
         }
         Perturbation::Parameter { name, factor } => match *name {
@@ -519,6 +568,7 @@ pub fn run_hil_cell(
     work_dir: &std::path::Path,
 ) -> Cell {
     let mut can = base.can_toml.clone();
+    let mut scenario = base.scenario_toml.clone();
     let travel_limit_m = can
         .get("can")
         .and_then(|c| c.get("drive_limit_m"))
@@ -526,7 +576,21 @@ pub fn run_hil_cell(
         .unwrap_or(f64::NAN);
     match perturbation {
         Perturbation::None => {}
-        Perturbation::Network { link, wide_age } => {
+        Perturbation::Network {
+            link,
+            wide_age,
+            predict,
+        } => {
+            if *predict {
+                let delay = toml::Value::Float(mean_round_trip_s(link));
+                match scenario
+                    .get_mut("controller")
+                    .and_then(|c| c.as_table_mut())
+                {
+                    Some(c) => c.insert("prediction_delay_s".into(), delay),
+                    None => return Cell::failed(travel_limit_m, "no [controller]".into()),
+                };
+            }
             match toml::Value::try_from(link) {
                 Ok(v) => can.insert("impairment".into(), v),
                 Err(e) => return Cell::failed(travel_limit_m, e.to_string()),
@@ -547,7 +611,7 @@ pub fn run_hil_cell(
             )
         }
     }
-    let cell = hil_cell(launcher, base, law, &can, work_dir)
+    let cell = hil_cell(launcher, base, law, &scenario, &can, work_dir)
         .unwrap_or_else(|e| Cell::failed(travel_limit_m, format!("{e:#}")));
     let _ = std::fs::remove_dir_all(work_dir);
     cell
@@ -557,13 +621,14 @@ fn hil_cell(
     launcher: &crate::hil::HilLauncher,
     base: &HilBase,
     law: LawName,
+    scenario_toml: &toml::Table,
     can: &toml::Table,
     work_dir: &std::path::Path,
 ) -> anyhow::Result<Cell> {
     std::fs::create_dir_all(work_dir)?;
     let scenario = work_dir.join("scenario.toml");
     let can_config = work_dir.join("crane.toml");
-    std::fs::write(&scenario, toml::to_string(&base.scenario_toml)?)?;
+    std::fs::write(&scenario, toml::to_string(scenario_toml)?)?;
     std::fs::write(&can_config, toml::to_string(can)?)?;
     let travel_limit_m = gateway::config::GatewayConfig::from_toml_str(&toml::to_string(can)?)?
         .can

@@ -29,6 +29,7 @@ fn a_perfect_network_changes_nothing_and_a_slow_one_makes_the_safety_act() {
         &Perturbation::Network {
             link: LinkImpairment::default(),
             wide_age: false,
+            predict: false,
         },
     );
     assert_eq!(perfect, nominal);
@@ -46,6 +47,7 @@ fn a_perfect_network_changes_nothing_and_a_slow_one_makes_the_safety_act() {
                 ..LinkImpairment::default()
             },
             wide_age: false,
+            predict: false,
         },
     );
     assert!(
@@ -80,6 +82,52 @@ fn the_target_cell_holds_on_the_paper_crane() {
         "{settled} s against {nominal} s nominal"
     );
     assert!(cell.safety_acted(), "the link loses commands: {cell:?}");
+}
+
+/// The lab rig, whose closed loop is some 3x faster than the paper's
+/// crane, misses the target cell by its phase lag: widened, IRL settles
+/// past 1.5x its nominal time; with the controller predicting the link's
+/// mean round trip (20 ms here) it settles within it.
+#[test]
+fn delay_compensation_brings_the_rigs_target_cell_within_the_target() {
+    let base = Scenario::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/lab-rig.toml"),
+        &["controller.adaptation_gain_f=0.1".to_owned()],
+    )
+    .unwrap();
+    let link = robustness::families()
+        .into_iter()
+        .flat_map(|f| f.levels)
+        .find_map(|(label, p)| match p {
+            Perturbation::Network { link, .. } if label == robustness::TARGET_LEVEL => Some(link),
+            _ => None,
+        })
+        .unwrap();
+    assert!((robustness::mean_round_trip_s(&link) - 0.02).abs() < 1e-12);
+    let nominal = robustness::run_cell(&base, LawName::Irl, &Perturbation::None)
+        .settling_time_s
+        .unwrap();
+    let settle = |predict| {
+        let p = Perturbation::Network {
+            link: link.clone(),
+            wide_age: true,
+            predict,
+        };
+        robustness::run_cell(&base, LawName::Irl, &p)
+            .settling_time_s
+            .unwrap()
+    };
+    let (plain, predicted) = (settle(false), settle(true));
+    eprintln!(
+        "rig, IRL, 10 % + 20 ms jitter: {:.2}x nominal, {:.2}x predicting",
+        plain / nominal,
+        predicted / nominal
+    );
+    assert!(plain > 1.5 * nominal, "{plain} s against {nominal} s");
+    assert!(
+        predicted <= 1.5 * nominal,
+        "{predicted} s against {nominal} s"
+    );
 }
 
 #[test]
@@ -148,6 +196,7 @@ fn the_hil_cells_mark_the_gateways_safety() {
         &Perturbation::Network {
             link: slow.clone(),
             wide_age: false,
+            predict: false,
         },
     );
     // Every answer is stale: the gate refuses them all, and the trolleys
@@ -162,6 +211,7 @@ fn the_hil_cells_mark_the_gateways_safety() {
         &Perturbation::Network {
             link: slow,
             wide_age: true,
+            predict: false,
         },
     );
     assert_eq!(widened.commands_refused, 0, "{widened:?}");
