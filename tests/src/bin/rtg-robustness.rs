@@ -108,6 +108,14 @@ band), so the rig's matrix is repeated with P_F = 0.1, where they settle.
 Where the watchdog stops the control for good (the delay rows with the
 configured acceptance age), a settling time is the crane's own decay, not the law's.
 
+The network rows come three times: with the acceptance age as the
+scenario configures it (1 sample), widened to 10 samples, and widened with
+the controller's delay compensation (`controller.prediction_delay_s`, a
+Smith-type predictor on the nominal model: controller/src/predictor.rs)
+set to the link's mean round trip, 2.5 d in the delay rows, 20 ms in the
+target cell. Off by default, as in the paper; the rows show what a
+deployment gains by measuring its round trip and configuring it.
+
 ";
 
 const HIL_HEADER: &str = "# The network rows through the HIL chain
