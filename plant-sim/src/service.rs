@@ -416,9 +416,10 @@ fn impaired_lockstep_loop(
 /// Real time behind `[impairment]`: the links run on the plant's simulated
 /// clock, which the wall clock paces (sample k at t_k, physics step i at
 /// t_k + i h). Each sample enters the state link when taken and is
-/// published when the link delivers it; each command that arrives enters
-/// the command link at the step it arrived in and meets the gate when the
-/// link delivers it. A period whose gate accepted no command is a missed
+/// published at the instant the link delivers it; each command that
+/// arrives enters the command link at the instant it arrived and meets the
+/// gate at the first physics step at or after its delivery (the gate, like
+/// the physics, is stepped). A period whose gate accepted no command is a missed
 /// deadline. Seeded like the lockstep path, but the arrival times are the
 /// network's, so a real-time run does not repeat exactly. Which delivered
 /// state a command answers is the gate's business here, so the report's
@@ -449,10 +450,17 @@ fn realtime_impaired_loop(
     for k in 0..=samples {
         let due = start + period * (k as u32);
         let t0 = edge.simulation().sample().sample_time_ns;
-        // What arrived since the last step enters the link at this instant.
+        // The simulated instant of a wall-clock one (t0 at `due`): a command
+        // enters the link when it arrived, a state is published when due,
+        // not at the next physics step (which only the gate waits for).
+        let sim_ns = |at: Instant| match at.checked_duration_since(due) {
+            Some(after) => t0 + after.as_nanos() as u64,
+            None => t0.saturating_sub(due.duration_since(at).as_nanos() as u64),
+        };
+        let wall = |ns: u64| due + Duration::from_nanos(ns.saturating_sub(t0));
         wait_handling(due, spin, rx, |bytes, received| {
             if let Some(cmd) = run.arrived(&bytes, received)? {
-                net.send_command(t0, cmd);
+                net.send_command(sim_ns(Instant::now()).min(t0), cmd);
             }
             Ok(())
         })?;
@@ -474,20 +482,29 @@ fn realtime_impaired_loop(
             }
             let now = t0 + u64::from(i) * step_ns;
             if i > 0 {
-                let at = due + step * i;
-                if let Err(e) = wait_handling(at, Duration::ZERO, rx, |bytes, received| {
-                    if let Some(cmd) = run.arrived(&bytes, received)? {
-                        net.send_command(now, cmd);
-                    }
-                    Ok(())
-                }) {
-                    failure = Some(e);
-                    return;
-                }
-                for delivered in net.deliver_states(now) {
-                    if let Err(e) = run.publish(delivered.state, state_pub) {
+                // Each state due before this step at its instant, then the
+                // step itself; what arrives meanwhile enters the link.
+                loop {
+                    let next = net.next_state_due_ns().filter(|d| *d < now).unwrap_or(now);
+                    let waited =
+                        wait_handling(wall(next), Duration::ZERO, rx, |bytes, received| {
+                            if let Some(cmd) = run.arrived(&bytes, received)? {
+                                net.send_command(sim_ns(Instant::now()).min(next), cmd);
+                            }
+                            Ok(())
+                        })
+                        .and_then(|()| {
+                            for delivered in net.deliver_states(next) {
+                                run.publish(delivered.state, state_pub)?;
+                            }
+                            Ok(())
+                        });
+                    if let Err(e) = waited {
                         failure = Some(e);
                         return;
+                    }
+                    if next == now {
+                        break;
                     }
                 }
             }

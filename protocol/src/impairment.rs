@@ -440,6 +440,11 @@ impl ImpairedNetwork {
         self.report.count_offer(verdict)
     }
 
+    /// When the next state is due, ns.
+    pub fn next_state_due_ns(&self) -> Option<u64> {
+        self.states.next_due_ns()
+    }
+
     /// When the next message (either way) is due, ns; `None` if none is in
     /// flight. An edge whose clock is not stepped waits until then.
     pub fn next_due_ns(&self) -> Option<u64> {
