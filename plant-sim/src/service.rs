@@ -219,54 +219,23 @@ fn serve_crane(
     }
     let mut run = Accounting::new(crane, record);
     let impairment = scenario.impairment.as_ref().filter(|l| !l.is_perfect());
+    let cx = LoopContext {
+        args,
+        scenario,
+        rx: &rx,
+        state_pub: &state_pub,
+        loop_pub: &loop_pub,
+        health: &mut health,
+        run: &mut run,
+    };
     let outcome = if let (Some(link), true) = (impairment, args.realtime) {
-        realtime_impaired_loop(
-            args,
-            scenario,
-            &mut edge,
-            link,
-            &rx,
-            &state_pub,
-            &loop_pub,
-            &mut health,
-            &mut run,
-        )
-        .map(|report| take_report(&mut run, report))
+        realtime_impaired_loop(cx, &mut edge, link).map(|report| take_report(&mut run, report))
     } else if let Some(link) = impairment {
-        impaired_lockstep_loop(
-            args,
-            scenario,
-            edge.clone(),
-            link,
-            &rx,
-            &state_pub,
-            &loop_pub,
-            &mut health,
-            &mut run,
-        )
-        .map(|report| take_report(&mut run, report))
+        impaired_lockstep_loop(cx, edge.clone(), link).map(|report| take_report(&mut run, report))
     } else if args.realtime {
-        realtime_loop(
-            args,
-            scenario,
-            &mut edge,
-            &rx,
-            &state_pub,
-            &loop_pub,
-            &mut health,
-            &mut run,
-        )
+        realtime_loop(cx, &mut edge)
     } else {
-        lockstep_loop(
-            args,
-            scenario,
-            &mut edge,
-            &rx,
-            &state_pub,
-            &loop_pub,
-            &mut health,
-            &mut run,
-        )
+        lockstep_loop(cx, &mut edge)
     };
     if outcome.is_err() {
         health.publish(NodeState::Stopping, None);
@@ -284,6 +253,18 @@ fn serve_crane(
     Ok(summary)
 }
 
+/// What every serve loop works with: its flags and scenario, the command
+/// channel, the publishers, the health reporter and the run's accounting.
+struct LoopContext<'a, 'z> {
+    args: &'a ServeArgs,
+    scenario: &'a PlantScenario,
+    rx: &'a Receiver<(Vec<u8>, u64)>,
+    state_pub: &'a Publisher<'z>,
+    loop_pub: &'a Publisher<'z>,
+    health: &'a mut Health<'z>,
+    run: &'a mut Accounting,
+}
+
 /// The edge's current sample, flagged when the last deadline was missed.
 fn sample_of(edge: &DirectEdge, missed_last: bool) -> protocol::StateSample {
     let mut sample = edge.state_sample(0);
@@ -293,17 +274,16 @@ fn sample_of(edge: &DirectEdge, missed_last: bool) -> protocol::StateSample {
 
 /// Lockstep: publish sample k, wait for the command answering it (up to the
 /// deadline), then one period of physics.
-#[allow(clippy::too_many_arguments)]
-fn lockstep_loop(
-    args: &ServeArgs,
-    scenario: &PlantScenario,
-    edge: &mut DirectEdge,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    state_pub: &Publisher<'_>,
-    loop_pub: &Publisher<'_>,
-    health: &mut Health<'_>,
-    run: &mut Accounting,
-) -> anyhow::Result<()> {
+fn lockstep_loop(cx: LoopContext<'_, '_>, edge: &mut DirectEdge) -> anyhow::Result<()> {
+    let LoopContext {
+        args,
+        scenario,
+        rx,
+        state_pub,
+        loop_pub,
+        health,
+        run,
+    } = cx;
     let deadline = Duration::from_millis(args.deadline_ms);
     let samples = scenario.sample_count();
     let started = Instant::now();
@@ -357,18 +337,20 @@ fn take_report(run: &mut Accounting, report: protocol::impairment::ImpairmentRep
 /// command link and meets the gate when simulated time says. The
 /// controller sees the states the in-process run's controller sees, at the
 /// same instants, so the two runs agree bit for bit.
-#[allow(clippy::too_many_arguments)]
 fn impaired_lockstep_loop(
-    args: &ServeArgs,
-    scenario: &PlantScenario,
+    cx: LoopContext<'_, '_>,
     edge: DirectEdge,
     link: &protocol::impairment::LinkImpairment,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    state_pub: &Publisher<'_>,
-    loop_pub: &Publisher<'_>,
-    health: &mut Health<'_>,
-    run: &mut Accounting,
 ) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
+    let LoopContext {
+        args,
+        scenario,
+        rx,
+        state_pub,
+        loop_pub,
+        health,
+        run,
+    } = cx;
     let deadline = Duration::from_millis(args.deadline_ms);
     let samples = scenario.sample_count();
     let mut edge = ImpairedEdge::new(edge, link);
@@ -426,18 +408,20 @@ fn impaired_lockstep_loop(
 /// answered count stays 0; its unanswered count is the stale copies
 /// (duplicates, overtaken states), published all the same, that the
 /// controller's seq filter drops.
-#[allow(clippy::too_many_arguments)]
 fn realtime_impaired_loop(
-    args: &ServeArgs,
-    scenario: &PlantScenario,
+    cx: LoopContext<'_, '_>,
     edge: &mut DirectEdge,
     link: &protocol::impairment::LinkImpairment,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    state_pub: &Publisher<'_>,
-    loop_pub: &Publisher<'_>,
-    health: &mut Health<'_>,
-    run: &mut Accounting,
 ) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
+    let LoopContext {
+        args,
+        scenario,
+        rx,
+        state_pub,
+        loop_pub,
+        health,
+        run,
+    } = cx;
     use protocol::impairment::ImpairedNetwork;
     let samples = scenario.sample_count();
     let period = Duration::from_nanos(edge.simulation().period_ns());
@@ -532,17 +516,16 @@ fn realtime_impaired_loop(
 /// on the wall clock too, each command taking effect at the first physics
 /// step after it arrives; a command not arrived when the next sample is due
 /// is a missed deadline, and the plant holds the last accepted command.
-#[allow(clippy::too_many_arguments)]
-fn realtime_loop(
-    args: &ServeArgs,
-    scenario: &PlantScenario,
-    edge: &mut DirectEdge,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    state_pub: &Publisher<'_>,
-    loop_pub: &Publisher<'_>,
-    health: &mut Health<'_>,
-    run: &mut Accounting,
-) -> anyhow::Result<()> {
+fn realtime_loop(cx: LoopContext<'_, '_>, edge: &mut DirectEdge) -> anyhow::Result<()> {
+    let LoopContext {
+        args,
+        scenario,
+        rx,
+        state_pub,
+        loop_pub,
+        health,
+        run,
+    } = cx;
     let samples = scenario.sample_count();
     let period = Duration::from_nanos(edge.simulation().period_ns());
     let substeps = edge.simulation().substeps();
