@@ -321,17 +321,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     }
     let mut tally = Tally::default();
     let outcome = run_loop(
-        args,
+        LoopContext {
+            args,
+            rx: &rx,
+            op_rx: &op_rx,
+            state_pub: &state_pub,
+            loop_pub: &loop_pub,
+            health: &mut health,
+            run: &mut run,
+            tally: &mut tally,
+            status: &status,
+        },
         &mut link,
         &mut cycle,
-        &rx,
-        &op_rx,
-        &state_pub,
-        &loop_pub,
-        &mut health,
-        &mut run,
-        &mut tally,
-        &status,
     );
     link.flush()?;
     net::systemd::stopping();
@@ -678,22 +680,35 @@ impl CommandWait<'_, '_> {
     }
 }
 
+/// What the loop works with besides the bus and the cycle: its flags, the
+/// command and operator channels, the publishers, the health reporter,
+/// the run's accounting and tally, and the status `rtg-ctl` reads.
+struct LoopContext<'a, 'z> {
+    args: &'a RunArgs,
+    rx: &'a Receiver<(Vec<u8>, u64)>,
+    op_rx: &'a Receiver<Vec<u8>>,
+    state_pub: &'a net::zenoh::pubsub::Publisher<'z>,
+    loop_pub: &'a net::zenoh::pubsub::Publisher<'z>,
+    health: &'a mut Health<'z>,
+    run: &'a mut Accounting,
+    tally: &'a mut Tally,
+    status: &'a std::sync::Mutex<GatewayStatus>,
+}
+
 /// The loop: one SYNC per period (on the clock, or on the answer in
 /// lockstep).
-#[allow(clippy::too_many_arguments)]
-fn run_loop(
-    args: &RunArgs,
-    link: &mut Link,
-    cycle: &mut Cycle,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    op_rx: &Receiver<Vec<u8>>,
-    state_pub: &net::zenoh::pubsub::Publisher<'_>,
-    loop_pub: &net::zenoh::pubsub::Publisher<'_>,
-    health: &mut Health<'_>,
-    run: &mut Accounting,
-    tally: &mut Tally,
-    status: &std::sync::Mutex<GatewayStatus>,
-) -> anyhow::Result<()> {
+fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyhow::Result<()> {
+    let LoopContext {
+        args,
+        rx,
+        op_rx,
+        state_pub,
+        loop_pub,
+        health,
+        run,
+        tally,
+        status,
+    } = cx;
     let faults = &mut tally.faults;
     let config = cycle.config().clone();
     let crane = config.gateway.crane;

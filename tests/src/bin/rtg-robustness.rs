@@ -85,10 +85,11 @@ network rows once more through the HIL chain (last section), by
 
 ```sh
 cargo build --release --bin rtg-demo --bin rtg-robustness
-target/release/rtg-robustness --scenario scenarios/paper-digital.toml \
-  --scenario scenarios/lab-rig.toml --scenario scenarios/lab-rig.toml@controller.adaptation_gain_f=0.1 \
-  --hil deploy/can/full-size.toml:scenarios/paper-digital.toml@simulation.duration_s=10 \
-  --hil deploy/can/lab-rig.toml:scenarios/lab-rig.toml@controller.adaptation_gain_f=0.1 \
+target/release/rtg-robustness --scenario scenarios/paper-digital.toml \\
+  --scenario scenarios/paper-physical.toml --scenario scenarios/lab-rig.toml \\
+  --scenario scenarios/lab-rig.toml@controller.adaptation_gain_f=0.1 \\
+  --hil deploy/can/full-size.toml:scenarios/paper-digital.toml@simulation.duration_s=10 \\
+  --hil deploy/can/lab-rig.toml:scenarios/lab-rig.toml@controller.adaptation_gain_f=0.1 \\
   --markdown docs/robustness.md
 ```
 
