@@ -173,7 +173,12 @@ mod tests {
     #[test]
     fn the_deploy_files_load_and_bad_values_are_named() {
         for name in ["lab-rig", "full-size"] {
-            GatewayConfig::from_toml_str(&file(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let c =
+                GatewayConfig::from_toml_str(&file(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(
+                c.impairment, None,
+                "{name}: a crane's file has no impairment"
+            );
         }
         let text = file("lab-rig");
         let e = GatewayConfig::from_toml_str(&text.replace("node_id = 1 ", "node_id = 5 "))

@@ -724,6 +724,14 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         .as_ref()
         .filter(|l| !l.is_perfect())
         .map(ImpairedNetwork::new);
+    if let Some(link) = config.impairment.as_ref().filter(|l| !l.is_perfect()) {
+        // A test's section left in a crane's file would degrade its loop on
+        // purpose: say so where the operator looks.
+        tracing::warn!(
+            ?link,
+            "[impairment] is on: states and commands cross a simulated bad network (for tests, not a crane)"
+        );
+    }
     // The loop itself feeds the systemd watchdog: a hung loop is restarted
     // (and, while it hangs, the drives' RPDO timeout has stopped them).
     let mut watchdog = net::systemd::Watchdog::from_env();
