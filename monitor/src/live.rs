@@ -36,8 +36,10 @@ pub struct CraneView {
     pub telemetry: Option<ControllerTelemetry>,
     /// The newest loop telemetry (the plant edge's latency window).
     pub loop_window: Option<LoopTelemetry>,
-    /// Active faults, by node.
-    pub faults: BTreeMap<String, FaultCode>,
+    /// Active faults, by node and kind ([`FaultCode::kind`]): a node can
+    /// have several at once (the controller's plant lost while its state
+    /// was refused), and clearing one leaves the others.
+    pub faults: BTreeMap<(String, &'static str), FaultCode>,
     /// Services alive (liveliness), by role name.
     pub alive: BTreeSet<String>,
     /// Each reporting service's identity, by role.
@@ -107,11 +109,11 @@ impl CraneView {
                     );
                 }
                 if let Some(f) = h.fault {
-                    let node = node_name(&h.node);
+                    let key = (node_name(&h.node), f.code.kind());
                     if f.active {
-                        self.faults.insert(node, f.code);
+                        self.faults.insert(key, f.code);
                     } else {
-                        self.faults.remove(&node);
+                        self.faults.remove(&key);
                     }
                 }
             }
@@ -199,6 +201,35 @@ mod tests {
         assert_eq!(view.twist_deg.len(), TRACE_LEN);
         assert_eq!(view.command_m.back(), Some(&(10.05, 0.1)));
         assert_eq!(model.malformed, 1);
+        // Two faults of one node: clearing one leaves the other.
+        let health = |code, active| protocol::HealthEvent {
+            crane_id: 7,
+            seq: 0,
+            time_unix_ns: 0,
+            node: protocol::NodeRef {
+                role: protocol::Role::Controller,
+                canopen_node_id: None,
+            },
+            state: protocol::NodeState::Running,
+            fault: Some(protocol::Fault {
+                code,
+                latched: false,
+                active,
+            }),
+            version: String::new(),
+            config_hash: 0,
+        };
+        for (code, active) in [
+            (FaultCode::StateRefused, true),
+            (FaultCode::NodeLost, true),
+            (FaultCode::NodeLost, false),
+        ] {
+            model.on_payload(&protocol::encode(&health(code, active)));
+        }
+        assert_eq!(
+            model.cranes[&7].faults.values().collect::<Vec<_>>(),
+            [&FaultCode::StateRefused]
+        );
         model.on_alive("rtg/7/alive/controller", true);
         model.on_alive("rtg/7/alive/plant", true);
         model.on_alive("rtg/7/alive/plant", false);

@@ -172,7 +172,7 @@ fn details(view: &CraneView) -> Vec<Line<'static>> {
     } else {
         view.faults
             .iter()
-            .map(|(node, code)| format!("{node}: {code:?}"))
+            .map(|((node, _), code)| format!("{node}: {code:?}"))
             .collect::<Vec<_>>()
             .join(", ")
     };

@@ -86,7 +86,7 @@ impl CraneSummary {
             faults: view
                 .faults
                 .iter()
-                .map(|(node, code)| format!("{node}: {code:?}"))
+                .map(|((node, _), code)| format!("{node}: {code:?}"))
                 .collect(),
             services: view
                 .services

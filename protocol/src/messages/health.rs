@@ -84,6 +84,25 @@ pub enum FaultCode {
     StateRefused,
 }
 
+impl FaultCode {
+    /// The fault's kind, without its data: what a raise and its clear have
+    /// in common (an EMCY's clear carries another error code than its
+    /// raise), so that a view can track each node's faults one kind each.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            FaultCode::CommandTimeout => "CommandTimeout",
+            FaultCode::DriveFault => "DriveFault",
+            FaultCode::NodeLost => "NodeLost",
+            FaultCode::EncoderSilent => "EncoderSilent",
+            FaultCode::Emergency { .. } => "Emergency",
+            FaultCode::BringUpFailed => "BringUpFailed",
+            FaultCode::TravelExceeded => "TravelExceeded",
+            FaultCode::DeadlineMissed => "DeadlineMissed",
+            FaultCode::StateRefused => "StateRefused",
+        }
+    }
+}
+
 /// A fault attached to a health event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
