@@ -613,11 +613,14 @@ fn control_loop(
         let Some((sample, received_unix_ns)) = next else {
             continue;
         };
-        last_received = Some(Instant::now());
-        counters
-            .sample_ns
-            .store(out.epoch.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        // One clock reading for the loop's pacing, the plant-lost rule and
+        // the residence time.
         let received = Instant::now();
+        last_received = Some(received);
+        counters.sample_ns.store(
+            received.duration_since(out.epoch).as_nanos() as u64,
+            Ordering::Relaxed,
+        );
         if !ready {
             // The plant's command subscriber must be known before the first
             // command, or Zenoh drops it at the source.

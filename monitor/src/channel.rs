@@ -12,8 +12,8 @@ use serde_json::Value;
 pub struct ChannelId {
     /// The crane.
     pub crane: CraneId,
-    /// The kind, by its wire tag (the kinds' order).
-    pub kind: u8,
+    /// The kind.
+    pub kind: MessageKind,
 }
 
 impl ChannelId {
@@ -21,23 +21,18 @@ impl ChannelId {
     pub fn of(message: &Message) -> Self {
         ChannelId {
             crane: message.crane_id(),
-            kind: message.kind() as u8,
+            kind: message.kind(),
         }
-    }
-
-    /// The kind.
-    pub fn kind(self) -> MessageKind {
-        MessageKind::from_tag(self.kind).unwrap_or(MessageKind::State)
     }
 
     /// The MCAP topic, `/rtg/<crane>/<kind>`, as the Zenoh key reads.
     pub fn topic(self) -> String {
-        format!("/rtg/{}/{}", self.crane, self.kind().name())
+        format!("/rtg/{}/{}", self.crane, self.kind.name())
     }
 
     /// A file-name stem, `crane41-state`.
     pub fn stem(self) -> String {
-        format!("crane{}-{}", self.crane, self.kind().name())
+        format!("crane{}-{}", self.crane, self.kind.name())
     }
 }
 

@@ -239,7 +239,7 @@ impl Recording {
             let channel_id = match segment.mcap_channels.get(&id) {
                 Some(c) => *c,
                 None => {
-                    let (name, schema) = channel::schema(id.kind());
+                    let (name, schema) = channel::schema(id.kind);
                     let schema_id = writer
                         .add_schema(name, "jsonschema", schema.as_bytes())
                         .map_err(mcap_err(path))?;

@@ -26,8 +26,9 @@ pub const WIRE_VERSION: u8 = 2;
 /// Bytes taken by the envelope header (version and kind).
 pub const HEADER_LEN: usize = 2;
 
-/// Which message follows the header. The discriminants are wire values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Which message follows the header. The discriminants are wire values,
+/// and their order is the kinds' order (recordings sort channels by it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[repr(u8)]
 pub enum MessageKind {
     /// [`crate::StateSample`], plant -> controller.
