@@ -15,6 +15,8 @@
 pub mod channel;
 pub mod cli;
 pub mod export;
+#[cfg(test)]
+mod fixtures;
 pub mod live;
 pub mod recording;
 pub mod subscribe;

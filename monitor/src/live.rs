@@ -172,18 +172,7 @@ mod tests {
     fn traces_are_bounded_and_commands_sit_at_their_sample_time() {
         let mut model = LiveModel::default();
         for seq in 0..(TRACE_LEN as u64 + 10) {
-            let state = StateSample {
-                crane_id: 7,
-                seq,
-                sample_time_ns: seq * 10_000_000,
-                publish_unix_ns: 0,
-                twist_angle_rad: 0.01,
-                twist_rate_rad_s: 0.0,
-                rope_length_m: 20.0,
-                skew_position_1_m: 0.0,
-                skew_position_2_m: 0.0,
-                status: protocol::StatusBits::empty(),
-            };
+            let state = crate::fixtures::state(7, seq, 0.01);
             model.on_payload(&protocol::encode(&state));
         }
         let cmd = protocol::ActuatorCommand {

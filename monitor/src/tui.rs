@@ -261,18 +261,8 @@ mod tests {
     fn the_view_shows_the_crane_its_traces_faults_and_versions() {
         let mut model = LiveModel::default();
         for seq in 0..200u64 {
-            let state = protocol::StateSample {
-                crane_id: 41,
-                seq,
-                sample_time_ns: seq * 10_000_000,
-                publish_unix_ns: 0,
-                twist_angle_rad: (2.5f64 * (-(seq as f64) / 50.0).exp()).to_radians(),
-                twist_rate_rad_s: 0.0,
-                rope_length_m: 20.0,
-                skew_position_1_m: 0.0,
-                skew_position_2_m: 0.0,
-                status: protocol::StatusBits::empty(),
-            };
+            let angle = (2.5f64 * (-(seq as f64) / 50.0).exp()).to_radians();
+            let state = crate::fixtures::state(41, seq, angle);
             model.on_payload(&protocol::encode(&state));
         }
         let health = protocol::HealthEvent {

@@ -359,21 +359,14 @@ pub fn serve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::{ActuatorCommand, CommandMode, StateSample, StatusBits};
+    use protocol::{ActuatorCommand, CommandMode};
 
     fn state(crane: CraneId, seq: u64) -> Vec<u8> {
-        protocol::encode(&StateSample {
-            crane_id: crane,
+        protocol::encode(&crate::fixtures::state(
+            crane,
             seq,
-            sample_time_ns: seq * 10_000_000,
-            publish_unix_ns: 0,
-            twist_angle_rad: (seq as f64 * 0.01).to_radians(),
-            twist_rate_rad_s: 0.0,
-            rope_length_m: 20.0,
-            skew_position_1_m: 0.0,
-            skew_position_2_m: 0.0,
-            status: StatusBits::empty(),
-        })
+            (seq as f64 * 0.01).to_radians(),
+        ))
     }
 
     fn command(crane: CraneId, answers: u64) -> Vec<u8> {

@@ -7,9 +7,9 @@ use std::time::Instant;
 use anyhow::{anyhow, Context};
 use controller::{CraneController, LawName, LawState};
 use plant_sim::config::ModelKind;
-use plant_sim::DirectEdge;
+use plant_sim::{DirectEdge, PlantSample};
 use protocol::record::RecordWriter;
-use protocol::{encode, CraneId};
+use protocol::{encode, ActuatorCommand, CraneId, StateSample};
 
 use crate::metrics::{self, Metrics};
 use crate::scenario::Scenario;
@@ -61,7 +61,7 @@ pub fn run<W: std::io::Write>(
     scenario: &Scenario,
     law: LawName,
     mut progress: impl FnMut(),
-    mut record: Option<&mut RecordWriter<W>>,
+    record: Option<&mut RecordWriter<W>>,
 ) -> anyhow::Result<Run> {
     let mut config = scenario.controller.clone();
     config.law = law;
@@ -77,58 +77,27 @@ pub fn run<W: std::io::Write>(
     }
     let mut edge = DirectEdge::new(&scenario.plant, CRANE);
     let samples = scenario.plant.sample_count();
-    let mut points = Vec::with_capacity(samples as usize + 1);
-    let mut step_times_ns = Vec::with_capacity(samples as usize);
-    let mut states = Vec::with_capacity(samples as usize + 1);
-    let mut commands = Vec::with_capacity(samples as usize);
+    let mut trace = Trace::new(samples, record);
     for k in 0..=samples {
         progress();
         let sample = edge.state_sample(0);
-        states.push(sample);
         let truth = *edge.plant_sample();
-        let time_s = truth.sample_time_ns as f64 * 1e-9;
-        let mut point = Point {
-            time_s,
-            twist_angle_deg: truth.true_twist_angle_rad.to_degrees(),
-            rope_length_m: truth.rope_length_m,
-            command_m: 0.0,
-            applied_m: edge.gate().applied_m(),
-            law: controller.law_state(),
-        };
-        if let Some(r) = record.as_deref_mut() {
-            r.append(truth.sample_time_ns, &encode(&sample))?;
-        }
+        trace.published(truth.sample_time_ns, sample)?;
+        let mut point = Point::of(&truth, 0.0, edge.gate().applied_m(), &controller);
         if k == samples {
-            points.push(point);
+            trace.points.push(point);
             break;
         }
-        let started = Instant::now();
-        let step = controller
-            .on_sample(&sample, 0)
-            .map_err(|e| anyhow!("sample {k} refused by the controller: {e}"))?;
-        step_times_ns.push(started.elapsed().as_nanos() as u64);
-        point.command_m = step.command.skew_displacement_m;
-        commands.push(step.command);
+        let command = trace.answer(&mut controller, &sample, truth.sample_time_ns)?;
+        point.command_m = command.skew_displacement_m;
         point.law = controller.law_state();
-        points.push(point);
-        if let Some(r) = record.as_deref_mut() {
-            r.append(truth.sample_time_ns, &encode(&step.command))?;
-            let telemetry = controller.telemetry(0, 0, 0);
-            r.append(truth.sample_time_ns, &encode(&telemetry))?;
-        }
-        edge.offer(&step.command)
+        trace.points.push(point);
+        edge.offer(&command)
             .map_err(|e| anyhow!("command {k} refused by the plant: {e}"))?;
         edge.advance()
             .with_context(|| format!("{} run", law.key()))?;
     }
-    let mut run = Run::new(
-        law,
-        points,
-        step_times_ns,
-        states,
-        commands,
-        scenario.evaluation.settle_band_deg,
-    );
+    let mut run = trace.finish(law, scenario.evaluation.settle_band_deg);
     run.watchdog_trips = edge.watchdog_trips();
     Ok(run)
 }
@@ -143,68 +112,124 @@ fn run_impaired<W: std::io::Write>(
     mut controller: CraneController,
     link: &protocol::impairment::LinkImpairment,
     mut progress: impl FnMut(),
-    mut record: Option<&mut RecordWriter<W>>,
+    record: Option<&mut RecordWriter<W>>,
 ) -> anyhow::Result<Run> {
     let mut edge = plant_sim::ImpairedEdge::new(DirectEdge::new(&scenario.plant, CRANE), link);
     let samples = scenario.plant.sample_count();
-    let mut points = Vec::with_capacity(samples as usize + 1);
-    let mut step_times_ns = Vec::with_capacity(samples as usize);
-    let mut states = Vec::with_capacity(samples as usize + 1);
-    let mut commands = Vec::with_capacity(samples as usize);
+    let mut trace = Trace::new(samples, record);
     let mut command_m = 0.0;
     for k in 0..=samples {
         progress();
         let sample = edge.edge().state_sample(0);
-        states.push(sample);
         let truth = *edge.edge().plant_sample();
-        if let Some(r) = record.as_deref_mut() {
-            r.append(truth.sample_time_ns, &encode(&sample))?;
-        }
-        let mut point = Point {
-            time_s: truth.sample_time_ns as f64 * 1e-9,
-            twist_angle_deg: truth.true_twist_angle_rad.to_degrees(),
-            rope_length_m: truth.rope_length_m,
+        trace.published(truth.sample_time_ns, sample)?;
+        let mut point = Point::of(
+            &truth,
             command_m,
-            applied_m: edge.edge().gate().applied_m(),
-            law: controller.law_state(),
-        };
+            edge.edge().gate().applied_m(),
+            &controller,
+        );
         if k == samples {
-            points.push(point);
+            trace.points.push(point);
             break;
         }
         edge.period(|state| -> anyhow::Result<_> {
-            let started = Instant::now();
-            let step = controller
-                .on_sample(state, 0)
-                .map_err(|e| anyhow!("sample {} refused by the controller: {e}", state.seq))?;
-            step_times_ns.push(started.elapsed().as_nanos() as u64);
-            command_m = step.command.skew_displacement_m;
-            commands.push(step.command);
-            if let Some(r) = record.as_deref_mut() {
-                r.append(truth.sample_time_ns, &encode(&step.command))?;
-                r.append(
-                    truth.sample_time_ns,
-                    &encode(&controller.telemetry(0, 0, 0)),
-                )?;
-            }
-            Ok(Some(step.command))
+            let command = trace.answer(&mut controller, state, truth.sample_time_ns)?;
+            command_m = command.skew_displacement_m;
+            Ok(Some(command))
         })
         .with_context(|| format!("{} run, period {k}", law.key()))?;
         point.command_m = command_m;
         point.law = controller.law_state();
-        points.push(point);
+        trace.points.push(point);
     }
-    let mut run = Run::new(
-        law,
-        points,
-        step_times_ns,
-        states,
-        commands,
-        scenario.evaluation.settle_band_deg,
-    );
+    let mut run = trace.finish(law, scenario.evaluation.settle_band_deg);
     run.watchdog_trips = edge.edge().watchdog_trips();
     run.impairment = Some(edge.report());
     Ok(run)
+}
+
+impl Point {
+    /// The point of the plant's truth at a sample, before the controller
+    /// answers it.
+    fn of(
+        truth: &PlantSample,
+        command_m: f64,
+        applied_m: f64,
+        controller: &CraneController,
+    ) -> Self {
+        Point {
+            time_s: truth.sample_time_ns as f64 * 1e-9,
+            twist_angle_deg: truth.true_twist_angle_rad.to_degrees(),
+            rope_length_m: truth.rope_length_m,
+            command_m,
+            applied_m,
+            law: controller.law_state(),
+        }
+    }
+}
+
+/// What a run collects sample by sample, on either edge, and the record
+/// it writes as it goes.
+struct Trace<'r, W: std::io::Write> {
+    points: Vec<Point>,
+    step_times_ns: Vec<u64>,
+    states: Vec<StateSample>,
+    commands: Vec<ActuatorCommand>,
+    record: Option<&'r mut RecordWriter<W>>,
+}
+
+impl<'r, W: std::io::Write> Trace<'r, W> {
+    fn new(samples: u64, record: Option<&'r mut RecordWriter<W>>) -> Self {
+        Trace {
+            points: Vec::with_capacity(samples as usize + 1),
+            step_times_ns: Vec::with_capacity(samples as usize),
+            states: Vec::with_capacity(samples as usize + 1),
+            commands: Vec::with_capacity(samples as usize),
+            record,
+        }
+    }
+
+    /// A state as the plant published it at `time_ns`.
+    fn published(&mut self, time_ns: u64, sample: StateSample) -> anyhow::Result<()> {
+        self.states.push(sample);
+        if let Some(r) = self.record.as_deref_mut() {
+            r.append(time_ns, &encode(&sample))?;
+        }
+        Ok(())
+    }
+
+    /// The controller's answer to `sample`, its step timed, the command and
+    /// the telemetry after it recorded at `time_ns`.
+    fn answer(
+        &mut self,
+        controller: &mut CraneController,
+        sample: &StateSample,
+        time_ns: u64,
+    ) -> anyhow::Result<ActuatorCommand> {
+        let started = Instant::now();
+        let step = controller
+            .on_sample(sample, 0)
+            .map_err(|e| anyhow!("sample {} refused by the controller: {e}", sample.seq))?;
+        self.step_times_ns.push(started.elapsed().as_nanos() as u64);
+        self.commands.push(step.command);
+        if let Some(r) = self.record.as_deref_mut() {
+            r.append(time_ns, &encode(&step.command))?;
+            r.append(time_ns, &encode(&controller.telemetry(0, 0, 0)))?;
+        }
+        Ok(step.command)
+    }
+
+    fn finish(self, law: LawName, settle_band_deg: f64) -> Run {
+        Run::new(
+            law,
+            self.points,
+            self.step_times_ns,
+            self.states,
+            self.commands,
+            settle_band_deg,
+        )
+    }
 }
 
 impl Run {

@@ -7,6 +7,8 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+use anyhow::Context;
+use monitor::recording::RecordingSummary;
 use router::site::{make_site, Site, SiteSpec};
 
 use crate::distributed::Children;
@@ -89,6 +91,26 @@ impl TestSite {
         Ok((index, pid))
     }
 
+    /// Stops a recorder started by [`TestSite::start_recorder`] as systemd
+    /// does (SIGTERM) and reads the summary it prints.
+    pub fn stop_recorder(
+        &self,
+        children: &mut Children,
+        (index, pid): (usize, u32),
+    ) -> anyhow::Result<RecorderSummary> {
+        terminate(pid)?;
+        let printed = children.wait_output(index, Duration::from_secs(20))?;
+        let printed: serde_json::Value = serde_json::from_str(printed.trim())
+            .with_context(|| format!("the recorder's summary: {printed}"))?;
+        Ok(RecorderSummary {
+            recording: serde_json::from_value(printed["recording"].clone())
+                .context("the recorder's summary has no recording")?,
+            dropped: printed["dropped"]
+                .as_u64()
+                .context("the recorder's summary has no dropped count")?,
+        })
+    }
+
     /// Starts `program monitor web ARGS --bind 127.0.0.1:0` with the
     /// monitor's credentials and waits until it listens; returns its index
     /// and the page's address (`http://127.0.0.1:PORT/`).
@@ -139,6 +161,15 @@ impl TestSite {
     pub fn client(&self, role: &str) -> std::path::PathBuf {
         self.site.client_config(role)
     }
+}
+
+/// What `rtg-monitor record` prints when it stops.
+#[derive(Debug)]
+pub struct RecorderSummary {
+    /// The recording's channels and counts.
+    pub recording: RecordingSummary,
+    /// Messages the full queue dropped before the writer saw them.
+    pub dropped: u64,
 }
 
 /// Asks a process to stop as systemd does (SIGTERM).

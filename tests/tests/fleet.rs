@@ -9,9 +9,8 @@ use std::path::Path;
 use std::time::Duration;
 
 use bench::distributed::{self, read_record, Children, Launcher, LoopSpec, RouterClients};
-use bench::site::{terminate, TestSite};
+use bench::site::TestSite;
 use controller::LawName;
-use monitor::recording::RecordingSummary;
 
 fn demo() -> &'static str {
     env!("CARGO_BIN_EXE_rtg-demo")
@@ -35,7 +34,7 @@ fn ten_cranes_through_one_router(plants_in_one_process: bool) {
     let mut children = Children::default();
     site.start_router(&mut children, Path::new(demo())).unwrap();
     let recording = work.path().join("recording");
-    let (recorder, recorder_pid) = site
+    let recorder = site
         .start_recorder(
             &mut children,
             Path::new(demo()),
@@ -116,12 +115,8 @@ fn ten_cranes_through_one_router(plants_in_one_process: bool) {
     }
 
     std::thread::sleep(Duration::from_millis(300));
-    terminate(recorder_pid).unwrap();
-    let printed = children
-        .wait_output(recorder, Duration::from_secs(20))
-        .unwrap();
-    let printed: serde_json::Value = serde_json::from_str(printed.trim()).unwrap();
-    let summary: RecordingSummary = serde_json::from_value(printed["recording"].clone()).unwrap();
+    let printed = site.stop_recorder(&mut children, recorder).unwrap();
+    let summary = &printed.recording;
     assert_eq!(summary.crossed, 0, "{summary:?}");
     let mut monitor_missed = 0;
     for crane in &cranes {
@@ -144,6 +139,6 @@ fn ten_cranes_through_one_router(plants_in_one_process: bool) {
         alone.metrics.settling_time_s,
         summary.channels.iter().map(|c| c.messages).sum::<u64>(),
         summary.channels.len(),
-        printed["dropped"]
+        printed.dropped
     );
 }

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use bench::distributed::{read_record, Children};
-use bench::site::{terminate, TestSite};
+use bench::site::TestSite;
 use monitor::recording::RecordingSummary;
 
 fn demo() -> &'static str {
@@ -50,7 +50,7 @@ fn a_live_recording_holds_every_message_of_the_run() {
     let out = dir.path().join("rec");
     let mut children = Children::default();
     site.start_router(&mut children, Path::new(demo())).unwrap();
-    let (recorder, recorder_pid) = site
+    let recorder = site
         .start_recorder(&mut children, Path::new(demo()), &["--crane", "51"], &out)
         .unwrap();
     let path = |p: &Path| p.to_str().unwrap().to_owned();
@@ -101,13 +101,9 @@ fn a_live_recording_holds_every_message_of_the_run() {
         .wait_output(controller, Duration::from_secs(30))
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    terminate(recorder_pid).unwrap();
-    let printed = children
-        .wait_output(recorder, Duration::from_secs(20))
-        .unwrap();
-    let printed: serde_json::Value = serde_json::from_str(printed.trim()).unwrap();
-    let summary: RecordingSummary = serde_json::from_value(printed["recording"].clone()).unwrap();
-    assert_eq!(printed["dropped"], 0);
+    let printed = site.stop_recorder(&mut children, recorder).unwrap();
+    let summary = &printed.recording;
+    assert_eq!(printed.dropped, 0);
 
     // The plant's record: every sample published. The controller's: every
     // command published (the plant's holds the ones it accepted, all but
