@@ -6,10 +6,11 @@
 //! Building zenohd costs about six minutes; this costs nothing extra.
 //!
 //! A site is a directory with the site's CA, the router's TLS certificate,
-//! one password per role, the router's user dictionary, and a Zenoh config
-//! for the router and for each role's client, rendered from the commented
-//! templates in deploy/zenoh/. Nothing secret is committed: every site
-//! makes its own.
+//! a password per user (a gateway and a controller user per crane, an
+//! operator and a monitor), the router's user dictionary, and a Zenoh
+//! config for the router and for each user's client, rendered from the
+//! commented templates in deploy/zenoh/. Nothing secret is committed:
+//! every site makes its own.
 
 pub mod site;
 
@@ -30,8 +31,8 @@ pub enum Command {
         #[arg(long)]
         config: std::path::PathBuf,
     },
-    /// Make a site: CA, the router's certificate, one password per role,
-    /// and the Zenoh configs of the router and of each role's client.
+    /// Make a site: CA, the router's certificate, a password per user, and
+    /// the Zenoh configs of the router and of each user's client.
     MakeSite {
         /// The site's directory (created, mode 0700).
         #[arg(long)]
@@ -48,6 +49,22 @@ pub enum Command {
         /// Replace an existing site's files (new passwords and keys).
         #[arg(long)]
         force: bool,
+        /// A crane the site serves (repeat for each): it gets a gateway and
+        /// a controller user of its own, allowed on its keys only. Without
+        /// any, one user per role serves every crane.
+        #[arg(long = "crane")]
+        cranes: Vec<protocol::CraneId>,
+    },
+    /// Add a crane to a site made with --crane: its users, configs and
+    /// the router's rules for it; every other password stays. Restart the
+    /// router for it to take the new dictionary and rules.
+    AddCrane {
+        /// The site's directory.
+        #[arg(long)]
+        dir: std::path::PathBuf,
+        /// The crane.
+        #[arg(long)]
+        crane: protocol::CraneId,
     },
 }
 
@@ -61,6 +78,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             port,
             listen_address,
             force,
+            cranes,
         } => {
             let site = site::make_site(&site::SiteSpec {
                 dir,
@@ -68,17 +86,35 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 port,
                 listen_address,
                 force,
+                cranes,
             })?;
             println!(
                 "site in {}: router at {} and {} (router.json5); clients: {}",
                 site.dir.display(),
                 site.endpoint,
                 site.local_endpoint,
-                site::ROLES.map(|r| format!("{r}.json5")).join(", ")
+                clients(&site)
+            );
+            Ok(())
+        }
+        Command::AddCrane { dir, crane } => {
+            let site = site::add_crane(&dir, crane)?;
+            println!(
+                "crane {crane} added to the site in {}: clients {}; restart the router (systemctl restart rtg-router) for its new rules",
+                site.dir.display(),
+                site::CRANE_ROLES.map(|r| format!("{}.json5", site::crane_user(r, crane))).join(", ")
             );
             Ok(())
         }
     }
+}
+
+fn clients(site: &site::Site) -> String {
+    site.users()
+        .iter()
+        .map(|u| format!("{u}.json5"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Runs the router from `config` until SIGINT or SIGTERM.

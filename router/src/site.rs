@@ -7,17 +7,27 @@
 //! - `ca.crt`, `ca.key`: the site's certificate authority;
 //! - `router.crt`, `router.key`: the router's TLS identity, naming `host`;
 //! - `users.txt`: the router's user dictionary, one `user:password` per
-//!   role (0600);
-//! - `router.json5` and one client config per role (`gateway.json5`,
-//!   `controller.json5`, `operator.json5`, `monitor.json5`, each 0600 since
-//!   it holds its password), rendered from deploy/zenoh/.
+//!   user (0600);
+//! - `router.json5` and one client config per user (`gateway-41.json5`,
+//!   `controller-41.json5`, `operator.json5`, `monitor.json5`, each 0600
+//!   since it holds its password), rendered from deploy/zenoh/;
+//! - `site.toml`: what the configs were rendered from (0600: it holds the
+//!   router's own password), so that a crane can be added later.
+//!
+//! A site made for its cranes (`--crane`, the deployment) has a gateway
+//! and a controller user per crane, each allowed on its own crane's keys
+//! only: a crane's credentials, copied or leaked, command no other crane.
+//! A site made without cranes has one user per role for every crane (test
+//! benches, and one controller serving a fleet).
 
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use protocol::CraneId;
 use rand::Rng;
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair, KeyUsagePurpose};
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// The router's template (deploy/zenoh/router.json5).
@@ -28,9 +38,16 @@ pub const CLIENT_TEMPLATE: &str = include_str!("../../deploy/zenoh/client.json5"
 /// The roles the router's access control knows, each a user of its own.
 pub const ROLES: [&str; 4] = ["gateway", "controller", "operator", "monitor"];
 
-/// The roles that run on the crane's IPC beside the router, and reach it
-/// by its Unix socket; the others come over TLS.
-pub const LOCAL_ROLES: [&str; 2] = ["gateway", "controller"];
+/// The roles that run on the crane's IPC beside the router: they reach it
+/// by its Unix socket (the others come over TLS), and on a site made for
+/// its cranes each has a user per crane.
+pub const CRANE_ROLES: [&str; 2] = ["gateway", "controller"];
+
+/// The user of a crane role for one crane on a site made for its cranes:
+/// `gateway-41`.
+pub fn crane_user(role: &str, crane: CraneId) -> String {
+    format!("{role}-{crane}")
+}
 
 /// What a site is made for.
 #[derive(Debug, Clone)]
@@ -46,6 +63,9 @@ pub struct SiteSpec {
     pub listen_address: String,
     /// Replace the files of an existing site.
     pub force: bool,
+    /// The cranes the site serves, a gateway and a controller user each;
+    /// none: one user per role for every crane.
+    pub cranes: Vec<CraneId>,
 }
 
 /// Why a site cannot be made.
@@ -67,6 +87,21 @@ pub enum SiteError {
         /// Why.
         source: rcgen::Error,
     },
+    /// The site's record of what its configs were rendered from is
+    /// unreadable (a site made by an older version, or edited by hand).
+    #[error("{path}: {reason}")]
+    Params {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// A crane added to a site whose users serve every crane.
+    #[error("{0} was made without --crane: its gateway and controller users serve every crane; make it again with --crane for each crane")]
+    NotPerCrane(PathBuf),
+    /// A crane named twice.
+    #[error("crane {0} is named twice, or is in the site already")]
+    CraneTwice(CraneId),
     /// The site exists already.
     #[error("{0} already holds a site (its router.json5 exists): pass --force to replace it")]
     Exists(PathBuf),
@@ -91,6 +126,8 @@ pub struct Site {
     /// The endpoint the IPC's own services connect to: a Unix socket in
     /// the site's directory.
     pub local_endpoint: String,
+    /// The cranes it was made for (none: role users for every crane).
+    pub cranes: Vec<CraneId>,
 }
 
 impl Site {
@@ -99,10 +136,148 @@ impl Site {
         self.dir.join("router.json5")
     }
 
-    /// A role's client config.
-    pub fn client_config(&self, role: &str) -> PathBuf {
-        self.dir.join(format!("{role}.json5"))
+    /// A user's client config: a role's (`monitor`), or on a site made
+    /// for its cranes a crane role's per-crane user (`gateway-41`).
+    pub fn client_config(&self, user: &str) -> PathBuf {
+        self.dir.join(format!("{user}.json5"))
     }
+
+    /// The config a role's service for `crane` uses: its per-crane user's
+    /// on a site made for its cranes, else the role's.
+    pub fn crane_client_config(&self, role: &str, crane: CraneId) -> PathBuf {
+        if self.cranes.is_empty() || !CRANE_ROLES.contains(&role) {
+            self.client_config(role)
+        } else {
+            self.client_config(&crane_user(role, crane))
+        }
+    }
+
+    /// Every user of the site, in the dictionary's order.
+    pub fn users(&self) -> Vec<String> {
+        users_of(&self.cranes)
+    }
+}
+
+/// The users a site has: per crane its crane roles', then the other roles.
+fn users_of(cranes: &[CraneId]) -> Vec<String> {
+    if cranes.is_empty() {
+        return ROLES.iter().map(|r| r.to_string()).collect();
+    }
+    let per_crane = cranes
+        .iter()
+        .flat_map(|c| CRANE_ROLES.iter().map(move |r| crane_user(r, *c)));
+    let site_wide = ROLES
+        .iter()
+        .filter(|r| !CRANE_ROLES.contains(r))
+        .map(|r| r.to_string());
+    per_crane.chain(site_wide).collect()
+}
+
+/// What a site's configs are rendered from, kept beside them (site.toml).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct SiteParams {
+    host: String,
+    port: u16,
+    listen_address: String,
+    router_password: String,
+    cranes: Vec<CraneId>,
+}
+
+const PARAMS_FILE: &str = "site.toml";
+
+/// Writes the site's dictionary, its router's and every user's config and
+/// its params, from `params` and each user's password.
+fn write_configs(
+    dir: &Path,
+    params: &SiteParams,
+    passwords: &[(String, String)],
+) -> Result<Site, SiteError> {
+    let site_dir = dir.display().to_string();
+    let endpoint = format!("tls/{}:{}", params.host, params.port);
+    let listen = format!("tls/{}:{}", params.listen_address, params.port);
+    let local_endpoint = format!("unixsock-stream/{site_dir}/router.sock");
+    let users: String = passwords
+        .iter()
+        .map(|(user, pw)| format!("{user}:{pw}\n"))
+        .collect();
+    write(&dir.join("users.txt"), &users, 0o600)?;
+    let router_text = render(
+        "router",
+        &expand_scopes(ROUTER_TEMPLATE, &params.cranes),
+        &[
+            ("ROUTER_ENDPOINT", &listen),
+            ("LOCAL_ENDPOINT", &local_endpoint),
+            ("SITE_DIR", &site_dir),
+            ("ROUTER_PASSWORD", &params.router_password),
+        ],
+    )?;
+    write(&dir.join("router.json5"), &router_text, 0o600)?;
+    for (user, pw) in passwords {
+        let role = user.split('-').next().unwrap_or(user);
+        let reach = if CRANE_ROLES.contains(&role) {
+            &local_endpoint
+        } else {
+            &endpoint
+        };
+        let text = render(
+            "client",
+            CLIENT_TEMPLATE,
+            &[
+                ("ROUTER_ENDPOINT", reach),
+                ("SITE_DIR", &site_dir),
+                ("USER", user),
+                ("PASSWORD", pw),
+            ],
+        )?;
+        write(&dir.join(format!("{user}.json5")), &text, 0o600)?;
+    }
+    let params_text = toml::to_string(params).map_err(|e| SiteError::Params {
+        path: dir.join(PARAMS_FILE),
+        reason: e.to_string(),
+    })?;
+    write(&dir.join(PARAMS_FILE), &params_text, 0o600)?;
+    Ok(Site {
+        dir: dir.to_owned(),
+        endpoint,
+        local_endpoint,
+        cranes: params.cranes.clone(),
+    })
+}
+
+/// The template with each `@EACH_SCOPE@` ... `@END_EACH_SCOPE@` block
+/// written once per crane scope: `rtg/N/` with users suffixed `-N` per
+/// crane, or `rtg/*/` with the roles' own users when there are no cranes.
+fn expand_scopes(template: &str, cranes: &[CraneId]) -> String {
+    let scopes: Vec<(String, String)> = if cranes.is_empty() {
+        vec![("*".into(), String::new())]
+    } else {
+        cranes
+            .iter()
+            .map(|c| (c.to_string(), format!("-{c}")))
+            .collect()
+    };
+    let mut out = String::with_capacity(template.len() * (scopes.len() + 1));
+    let mut block: Option<Vec<&str>> = None;
+    for line in template.lines() {
+        match (line.trim(), block.as_mut()) {
+            ("// @EACH_SCOPE@", None) => block = Some(Vec::new()),
+            ("// @END_EACH_SCOPE@", Some(lines)) => {
+                for (scope, suffix) in &scopes {
+                    for l in lines.iter() {
+                        out.push_str(&l.replace("@SCOPE@", scope).replace("@SUFFIX@", suffix));
+                        out.push('\n');
+                    }
+                }
+                block = None;
+            }
+            (_, Some(lines)) => lines.push(line),
+            (_, None) => {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+    }
+    out
 }
 
 fn write(path: &Path, text: &str, mode: u32) -> Result<(), SiteError> {
@@ -138,10 +313,16 @@ fn render(
     for (k, v) in fields {
         out = out.replace(&format!("@{k}@"), v);
     }
-    // Comments may mention "@...@" fields; only string values must be filled.
-    if let Some(at) = out.find("\"@") {
-        let field = out[at + 1..].split('"').next().unwrap_or("").to_owned();
-        return Err(SiteError::Unfilled { template, field });
+    // Comments may mention "@...@" fields; every other line must be filled.
+    let code = out.lines().filter(|l| !l.trim_start().starts_with("//"));
+    if let Some(field) = code
+        .flat_map(|l| l.split('@').skip(1).step_by(2))
+        .find(|f| !f.is_empty() && f.chars().all(|c| c.is_ascii_uppercase() || c == '_'))
+    {
+        return Err(SiteError::Unfilled {
+            template,
+            field: format!("@{field}@"),
+        });
     }
     Ok(out)
 }
@@ -153,6 +334,14 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         path: spec.dir.clone(),
         source,
     };
+    if let Some(twice) = spec
+        .cranes
+        .iter()
+        .enumerate()
+        .find_map(|(i, c)| spec.cranes[..i].contains(c).then_some(*c))
+    {
+        return Err(SiteError::CraneTwice(twice));
+    }
     if spec.dir.join("router.json5").exists() && !spec.force {
         return Err(SiteError::Exists(spec.dir.clone()));
     }
@@ -187,67 +376,81 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     write(&dir.join("router.crt"), &router_cert.pem(), 0o644)?;
     write(&dir.join("router.key"), &router_key.serialize_pem(), 0o600)?;
 
-    let site_dir = dir.display().to_string();
-    let endpoint = format!("tls/{}:{}", spec.host, spec.port);
-    let listen = format!("tls/{}:{}", spec.listen_address, spec.port);
-    let local_endpoint = format!("unixsock-stream/{site_dir}/router.sock");
-    let passwords: Vec<(&str, String)> = ROLES.iter().map(|r| (*r, password())).collect();
-    let users: String = passwords
-        .iter()
-        .map(|(user, pw)| format!("{user}:{pw}\n"))
+    let params = SiteParams {
+        host: spec.host.clone(),
+        port: spec.port,
+        listen_address: spec.listen_address.clone(),
+        router_password: password(),
+        cranes: spec.cranes.clone(),
+    };
+    let passwords: Vec<(String, String)> = users_of(&params.cranes)
+        .into_iter()
+        .map(|u| (u, password()))
         .collect();
-    write(&dir.join("users.txt"), &users, 0o600)?;
-    let router_password = password();
-    let router_text = render(
-        "router",
-        ROUTER_TEMPLATE,
-        &[
-            ("ROUTER_ENDPOINT", &listen),
-            ("LOCAL_ENDPOINT", &local_endpoint),
-            ("SITE_DIR", &site_dir),
-            ("ROUTER_PASSWORD", &router_password),
-        ],
-    )?;
-    write(&dir.join("router.json5"), &router_text, 0o600)?;
-    for (user, pw) in &passwords {
-        let reach = if LOCAL_ROLES.contains(user) {
-            &local_endpoint
-        } else {
-            &endpoint
-        };
-        let text = render(
-            "client",
-            CLIENT_TEMPLATE,
-            &[
-                ("ROUTER_ENDPOINT", reach),
-                ("SITE_DIR", &site_dir),
-                ("USER", user),
-                ("PASSWORD", pw),
-            ],
-        )?;
-        write(&dir.join(format!("{user}.json5")), &text, 0o600)?;
+    write_configs(&dir, &params, &passwords)
+}
+
+/// Adds a crane to a site made for its cranes: its gateway and controller
+/// users and configs, and the router's rules for them. Every other user
+/// keeps its password, so no remote console needs a new config; the
+/// router reads the new dictionary and rules when it restarts.
+pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
+    let dir = dir.canonicalize().map_err(|source| SiteError::Io {
+        path: dir.to_owned(),
+        source,
+    })?;
+    let read = |name: &str| {
+        let path = dir.join(name);
+        fs::read_to_string(&path).map_err(|source| SiteError::Io { path, source })
+    };
+    let params_path = dir.join(PARAMS_FILE);
+    let mut params: SiteParams =
+        toml::from_str(&read(PARAMS_FILE)?).map_err(|e| SiteError::Params {
+            path: params_path.clone(),
+            reason: e.to_string(),
+        })?;
+    if params.cranes.is_empty() {
+        return Err(SiteError::NotPerCrane(dir));
     }
-    Ok(Site {
-        dir,
-        endpoint,
-        local_endpoint,
-    })
+    if params.cranes.contains(&crane) {
+        return Err(SiteError::CraneTwice(crane));
+    }
+    let mut passwords = Vec::new();
+    for line in read("users.txt")?.lines().filter(|l| !l.is_empty()) {
+        let (user, pw) = line.split_once(':').ok_or_else(|| SiteError::Params {
+            path: dir.join("users.txt"),
+            reason: format!("a line is not user:password: {line:?}"),
+        })?;
+        passwords.push((user.to_owned(), pw.to_owned()));
+    }
+    params.cranes.push(crane);
+    for user in users_of(&params.cranes) {
+        if !passwords.iter().any(|(u, _)| *u == user) {
+            passwords.push((user, password()));
+        }
+    }
+    write_configs(&dir, &params, &passwords)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_site_has_every_file_its_configs_load_and_no_field_is_left() {
-        let tmp = tempfile::tempdir().unwrap();
-        let spec = SiteSpec {
+    fn spec(tmp: &tempfile::TempDir, cranes: Vec<CraneId>) -> SiteSpec {
+        SiteSpec {
             dir: tmp.path().join("site"),
             host: "127.0.0.1".into(),
             port: 7447,
             listen_address: "127.0.0.1".into(),
             force: false,
-        };
+            cranes,
+        }
+    }
+
+    #[test]
+    fn a_site_has_every_file_its_configs_load_and_no_field_is_left() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spec = spec(&tmp, Vec::new());
         let site = make_site(&spec).unwrap();
         for f in ["ca.crt", "ca.key", "router.crt", "router.key", "users.txt"] {
             assert!(site.dir.join(f).exists(), "{f}");
@@ -264,11 +467,89 @@ mod tests {
             .permissions()
             .mode();
         assert_eq!(mode & 0o077, 0, "the dictionary is private");
+        assert!(!fs::read_to_string(site.router_config())
+            .unwrap()
+            .contains("-41"));
         assert!(matches!(make_site(&spec), Err(SiteError::Exists(_))));
+        assert!(matches!(
+            add_crane(&site.dir, 41),
+            Err(SiteError::NotPerCrane(_))
+        ));
         make_site(&SiteSpec {
             force: true,
             ..spec
         })
         .unwrap();
+    }
+
+    #[test]
+    fn a_site_for_its_cranes_has_users_per_crane_and_takes_one_more() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spec = spec(&tmp, vec![41, 42]);
+        let site = make_site(&spec).unwrap();
+        let users = |site: &Site| fs::read_to_string(site.dir.join("users.txt")).unwrap();
+        let names = |text: &str| -> Vec<String> {
+            text.lines()
+                .map(|l| l.split(':').next().unwrap().to_owned())
+                .collect()
+        };
+        assert_eq!(
+            names(&users(&site)),
+            [
+                "gateway-41",
+                "controller-41",
+                "gateway-42",
+                "controller-42",
+                "operator",
+                "monitor"
+            ]
+        );
+        let router = fs::read_to_string(site.router_config()).unwrap();
+        assert!(
+            router.contains(r#"key_exprs: ["rtg/42/cmd", "rtg/42/telemetry", "rtg/42/health"]"#)
+        );
+        assert!(
+            !router.contains("rtg/*/cmd\", \"rtg/*/telemetry"),
+            "no controller rule for every crane"
+        );
+        net::zenoh::Config::from_file(site.router_config()).unwrap();
+        for user in site.users() {
+            net::zenoh::Config::from_file(site.client_config(&user)).unwrap();
+        }
+        assert_eq!(
+            site.crane_client_config("gateway", 42),
+            site.client_config("gateway-42")
+        );
+        assert_eq!(
+            site.crane_client_config("monitor", 42),
+            site.client_config("monitor")
+        );
+
+        let before = users(&site);
+        let grown = add_crane(&site.dir, 43).unwrap();
+        let after = users(&grown);
+        assert!(after.starts_with(&before), "every other password stays");
+        assert_eq!(names(&after).len(), 8);
+        assert!(fs::read_to_string(grown.router_config())
+            .unwrap()
+            .contains("\"rtg/43/state\""));
+        net::zenoh::Config::from_file(grown.router_config()).unwrap();
+        net::zenoh::Config::from_file(grown.client_config("controller-43")).unwrap();
+        assert!(matches!(
+            add_crane(&site.dir, 43),
+            Err(SiteError::CraneTwice(43))
+        ));
+        assert!(matches!(
+            make_site(&SiteSpec {
+                cranes: vec![7, 7],
+                dir: tmp.path().join("other"),
+                ..spec
+            }),
+            Err(SiteError::CraneTwice(7))
+        ));
+        assert!(
+            !tmp.path().join("other").exists(),
+            "nothing is made for a bad list"
+        );
     }
 }

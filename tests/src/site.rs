@@ -29,8 +29,15 @@ fn free_port() -> std::io::Result<u16> {
 }
 
 impl TestSite {
-    /// Makes a site named after the test.
+    /// Makes a site named after the test, one user per role for every
+    /// crane.
     pub fn new(name: &str) -> anyhow::Result<Self> {
+        Self::for_cranes(name, &[])
+    }
+
+    /// Makes a site named after the test for `cranes`, as deployed: a
+    /// gateway and a controller user per crane.
+    pub fn for_cranes(name: &str, cranes: &[protocol::CraneId]) -> anyhow::Result<Self> {
         let dir = tempfile::Builder::new()
             .prefix(&format!("rtg-site-{name}-"))
             .tempdir()?;
@@ -40,6 +47,7 @@ impl TestSite {
             port: free_port()?,
             listen_address: "127.0.0.1".into(),
             force: false,
+            cranes: cranes.to_vec(),
         })?;
         Ok(TestSite { site, _dir: dir })
     }

@@ -50,13 +50,31 @@ fn open(config: &Path) -> Result<net::zenoh::Session, String> {
 /// none of them, and the router's log holds the denial.
 #[test]
 fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
-    let (test_site, site) = site("loop");
+    loop_with_a_rogue(&TestSite::new("loop").unwrap(), 41, "monitor");
+}
+
+/// On a site made for its cranes (as deployed), crane 48's services run
+/// the loop with their own users, and crane 49's controller, authenticated
+/// and allowed to command crane 49, cannot command crane 48.
+#[test]
+fn on_a_site_of_per_crane_users_another_cranes_controller_cannot_command() {
+    let site = TestSite::for_cranes("crane-users", &[48, 49]).unwrap();
+    loop_with_a_rogue(&site, 48, "controller-49");
+}
+
+/// The loop for `crane` through the router, its services with their
+/// site's credentials for it, while `rogue_user` forges commands on the
+/// crane's command key: none reaches the plant, and the router logs the
+/// denial.
+fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_user: &str) {
+    let site = &test_site.site;
     let mut children = Children::default();
     let router = test_site
         .start_router(&mut children, Path::new(demo()))
         .unwrap();
     let scenario = root().join("scenarios/ci-short.toml");
-    let crane = "41";
+    let crane = crane_id.to_string();
+    let crane = crane.as_str();
     let record = site.dir.join("plant.rtgrun");
     let plant = Command::new(demo())
         .args(["plant-sim", "serve", "--crane", crane, "--scenario"])
@@ -64,16 +82,16 @@ fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
         .arg("--record")
         .arg(&record)
         .arg("--zenoh-config")
-        .arg(site.client_config("gateway"))
+        .arg(site.crane_client_config("gateway", crane_id))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let plant = children.push("plant-sim", plant);
-    // The rogue: authenticated, but as a monitor.
-    let rogue = open(&site.client_config("monitor")).unwrap();
+    // The rogue: authenticated, but not as the crane's controller.
+    let rogue = open(&site.client_config(rogue_user)).unwrap();
     let publisher = rogue
-        .declare_publisher(protocol::keys::command(41))
+        .declare_publisher(protocol::keys::command(crane_id))
         .wait()
         .unwrap();
     let controller = Command::new(demo())
@@ -88,7 +106,7 @@ fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
         .arg("--config")
         .arg(&scenario)
         .arg("--zenoh-config")
-        .arg(site.client_config("controller"))
+        .arg(site.crane_client_config("controller", crane_id))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -101,7 +119,7 @@ fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
     let mut seq = 1_000_000;
     let out = loop {
         let cmd = protocol::ActuatorCommand {
-            crane_id: 41,
+            crane_id,
             seq,
             answers_state_seq: seq,
             state_receive_unix_ns: 0,
@@ -138,10 +156,11 @@ fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
     drop(rogue);
     children.kill(router);
     let log = children.stderr_of(router);
+    let denial = format!("is unauthorized to Put (ingress) on rtg/{crane}/cmd");
     assert!(
-        log.lines().any(|l| l.contains("Username(monitor)")
-            && l.contains("is unauthorized to Put (ingress) on rtg/41/cmd")),
-        "no denial in the router's log"
+        log.lines()
+            .any(|l| l.contains(&format!("Username({rogue_user})")) && l.contains(&denial)),
+        "no denial of {rogue_user} in the router's log"
     );
 }
 
@@ -418,38 +437,95 @@ fn configuration_errors_are_named_and_nothing_starts() {
 /// monitor.
 #[test]
 fn each_role_may_put_only_on_its_own_keys() {
-    use std::collections::BTreeSet;
+    let test_site = TestSite::new("matrix").unwrap();
+    let roles = router::site::ROLES.map(String::from);
+    let seen = who_puts_where(&test_site, &roles, &[43]);
+    let allowed = |role: &str, key: &str| match role {
+        "controller" => {
+            key.ends_with("/cmd") || key.ends_with("/telemetry") || key.ends_with("/health")
+        }
+        "gateway" => key.ends_with("/state") || key.ends_with("/health"),
+        "operator" => key.ends_with("/operator"),
+        _ => false,
+    };
+    assert_matrix(&seen, allowed);
+}
+
+/// The same on a site made for cranes 44 and 45: each crane's gateway and
+/// controller may put on its own crane's keys only.
+#[test]
+fn each_cranes_users_may_put_only_on_their_cranes_keys() {
+    let test_site = TestSite::for_cranes("crane-matrix", &[44, 45]).unwrap();
+    let seen = who_puts_where(&test_site, &test_site.site.users(), &[44, 45]);
+    let allowed = |user: &str, key: &str| {
+        let own = |crane: &str| key.starts_with(&format!("rtg/{crane}/"));
+        match user.split_once('-') {
+            Some(("controller", crane)) => {
+                own(crane)
+                    && (key.ends_with("/cmd")
+                        || key.ends_with("/telemetry")
+                        || key.ends_with("/health"))
+            }
+            Some(("gateway", crane)) => {
+                own(crane) && (key.ends_with("/state") || key.ends_with("/health"))
+            }
+            _ => user == "operator" && key.ends_with("/operator"),
+        }
+    };
+    assert_matrix(&seen, allowed);
+}
+
+/// What a key-by-key put test saw: for every key of every crane, whether
+/// each user's put arrived.
+struct Matrix {
+    users: Vec<String>,
+    keys: Vec<String>,
+    arrived: std::collections::BTreeSet<(String, String)>,
+}
+
+/// Every user of the site puts its name on each of the cranes' keys, with
+/// the services' QoS, while a monitor subscribed to the cranes' keys notes
+/// what arrives.
+fn who_puts_where(test_site: &TestSite, users: &[String], cranes: &[protocol::CraneId]) -> Matrix {
     use std::sync::{Arc, Mutex};
-    let (test_site, site) = site("matrix");
+    let site = &test_site.site;
     let mut children = Children::default();
     test_site
         .start_router(&mut children, Path::new(demo()))
         .unwrap();
-    let crane = 43;
-    let keys = [
-        protocol::keys::command(crane),
-        protocol::keys::state(crane),
-        protocol::keys::operator(crane),
-        protocol::keys::telemetry(crane),
-        protocol::keys::health(crane),
-    ];
-    let seen = Arc::new(Mutex::new(BTreeSet::new()));
-    let watcher = open(&site.client_config("monitor")).unwrap();
-    let into = seen.clone();
-    let _sub = watcher
-        .declare_subscriber(format!("rtg/{crane}/**"))
-        .callback(move |s| {
-            let from = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
-            into.lock()
-                .unwrap()
-                .insert((s.key_expr().as_str().to_owned(), from));
-        })
-        .wait()
-        .unwrap();
-    let roles = router::site::ROLES;
-    let sessions: Vec<_> = roles
+    let keys: Vec<String> = cranes
         .iter()
-        .map(|r| open(&site.client_config(r)).unwrap())
+        .flat_map(|&crane| {
+            [
+                protocol::keys::command(crane),
+                protocol::keys::state(crane),
+                protocol::keys::operator(crane),
+                protocol::keys::telemetry(crane),
+                protocol::keys::health(crane),
+            ]
+        })
+        .collect();
+    let seen = Arc::new(Mutex::new(std::collections::BTreeSet::new()));
+    let watcher = open(&site.client_config("monitor")).unwrap();
+    let _subs: Vec<_> = cranes
+        .iter()
+        .map(|crane| {
+            let into = seen.clone();
+            watcher
+                .declare_subscriber(format!("rtg/{crane}/**"))
+                .callback(move |s| {
+                    let from = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+                    into.lock()
+                        .unwrap()
+                        .insert((s.key_expr().as_str().to_owned(), from));
+                })
+                .wait()
+                .unwrap()
+        })
+        .collect();
+    let sessions: Vec<_> = users
+        .iter()
+        .map(|u| open(&site.client_config(u)).unwrap())
         .collect();
     // Declared publishers with the services' QoS, as the services declare
     // them: a publisher that is not told of a subscriber (the router's
@@ -470,30 +546,31 @@ fn each_role_may_put_only_on_its_own_keys() {
     // Repeated for a while: declarations take time to reach the router.
     let until = Instant::now() + Duration::from_secs(2);
     while Instant::now() < until {
-        for (role, publishers) in roles.iter().zip(&publishers) {
+        for (user, publishers) in users.iter().zip(&publishers) {
             for publisher in publishers {
-                publisher.put(*role).wait().unwrap();
+                publisher.put(user.as_str()).wait().unwrap();
             }
         }
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(300));
-    let seen = seen.lock().unwrap().clone();
-    let allowed = |role: &str, key: &str| match role {
-        "controller" => {
-            key.ends_with("/cmd") || key.ends_with("/telemetry") || key.ends_with("/health")
-        }
-        "gateway" => key.ends_with("/state") || key.ends_with("/health"),
-        "operator" => key.ends_with("/operator"),
-        _ => false,
-    };
-    for role in roles {
-        for key in &keys {
-            let arrived = seen.contains(&(key.clone(), role.to_owned()));
+    let arrived = seen.lock().unwrap().clone();
+    Matrix {
+        users: users.to_vec(),
+        keys,
+        arrived,
+    }
+}
+
+/// Each user's put arrived exactly where `allowed` says it may.
+fn assert_matrix(m: &Matrix, allowed: impl Fn(&str, &str) -> bool) {
+    for user in &m.users {
+        for key in &m.keys {
+            let arrived = m.arrived.contains(&(key.clone(), user.clone()));
             assert_eq!(
                 arrived,
-                allowed(role, key),
-                "{role} on {key}: {}",
+                allowed(user, key),
+                "{user} on {key}: {}",
                 if arrived { "arrived" } else { "denied" }
             );
         }
