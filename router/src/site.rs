@@ -280,20 +280,28 @@ fn expand_scopes(template: &str, cranes: &[CraneId]) -> String {
     out
 }
 
+/// Writes a file whole or not at all (a new file renamed over the old), so
+/// a site interrupted while it changes keeps each file as it was or as it
+/// becomes, created with `mode` so a secret is never readable by others.
 fn write(path: &Path, text: &str, mode: u32) -> Result<(), SiteError> {
     use std::os::unix::fs::OpenOptionsExt;
     let io = |source| SiteError::Io {
         path: path.to_owned(),
         source,
     };
-    let _ = fs::remove_file(path);
+    let mut staged = path.as_os_str().to_owned();
+    staged.push(".new");
+    let staged = PathBuf::from(staged);
+    let _ = fs::remove_file(&staged);
     let mut f = fs::OpenOptions::new()
         .write(true)
         .create_new(true)
         .mode(mode)
-        .open(path)
+        .open(&staged)
         .map_err(io)?;
-    f.write_all(text.as_bytes()).map_err(io)
+    f.write_all(text.as_bytes()).map_err(io)?;
+    f.sync_all().map_err(io)?;
+    fs::rename(&staged, path).map_err(io)
 }
 
 fn password() -> String {
@@ -416,10 +424,14 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
         return Err(SiteError::CraneTwice(crane));
     }
     let mut passwords = Vec::new();
-    for line in read("users.txt")?.lines().filter(|l| !l.is_empty()) {
+    for (number, line) in read("users.txt")?.lines().enumerate() {
+        if line.is_empty() {
+            continue;
+        }
+        // The line holds a password: the error names its number only.
         let (user, pw) = line.split_once(':').ok_or_else(|| SiteError::Params {
             path: dir.join("users.txt"),
-            reason: format!("a line is not user:password: {line:?}"),
+            reason: format!("line {} is not user:password", number + 1),
         })?;
         passwords.push((user.to_owned(), pw.to_owned()));
     }
