@@ -71,8 +71,9 @@ pub struct ControllerArgs {
     /// (its liveliness token), as at the end of a simulated run.
     #[arg(long)]
     pub until_plants_leave: bool,
-    /// Run each control thread under SCHED_FIFO at this priority (1-99)
-    /// where the kernel allows it; refused, it runs with a warning.
+    /// Run each control thread under SCHED_FIFO at this priority (1-99),
+    /// and lock the process's memory (mlockall), where the kernel allows
+    /// it; refused, it runs with a warning.
     #[arg(long, value_name = "PRIORITY")]
     pub realtime_priority: Option<i32>,
     /// Testing the systemd watchdog: each control loop hangs after this
@@ -191,6 +192,8 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let text = std::fs::read(&args.config)?;
     let config_hash = protocol::config_hash(&text);
     let zenoh_config = args.zenoh.to_config().context("the Zenoh config")?;
+    // Before the session, so its runtime's threads are locked as they start.
+    net::systemd::lock_memory_or_warn(args.realtime_priority.is_some(), "the controller");
     let epoch = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     {

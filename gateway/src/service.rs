@@ -78,8 +78,9 @@ pub struct RunArgs {
     /// config's `crane` must be this one, or nothing starts.
     #[arg(long)]
     pub crane: Option<protocol::CraneId>,
-    /// Run the loop under SCHED_FIFO at this priority (1-99) where the
-    /// kernel allows it; refused, the loop runs with a warning.
+    /// Run the loop under SCHED_FIFO at this priority (1-99), and lock
+    /// the process's memory (mlockall), where the kernel allows it;
+    /// refused, the loop runs with a warning.
     #[arg(long, value_name = "PRIORITY")]
     pub realtime_priority: Option<i32>,
     /// Testing the systemd watchdog: the loop hangs at this period.
@@ -163,6 +164,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     // config that points nowhere or lacks a certificate leaves the drives
     // as they are (not enabled) and says why.
     let zenoh_config = args.zenoh.to_config().context("the Zenoh config")?;
+    // Before the session, so its runtime's threads are locked as they start.
+    net::systemd::lock_memory_or_warn(args.realtime_priority.is_some(), "the gateway");
     let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
     let mut link = Link::new(open_bus(&args.bus)?);
     if let Some(path) = &args.candump {

@@ -155,9 +155,67 @@ pub fn realtime_thread_or_warn(priority: Option<i32>, what: &str) {
     }
 }
 
+/// The kernel refused to lock the process's memory.
+#[derive(Debug, thiserror::Error)]
+#[error("the kernel refused to lock the process's memory: {source} (the unit needs LimitMEMLOCK=infinity, or CAP_IPC_LOCK)")]
+pub struct MemoryLockRefused {
+    /// The kernel's answer.
+    pub source: std::io::Error,
+}
+
+/// Locks every page the process has mapped and will map into RAM
+/// (mlockall MCL_CURRENT | MCL_FUTURE): a control loop that touches a page
+/// the kernel paged out, or a code page it dropped under memory pressure,
+/// waits milliseconds for the disk, which no scheduling policy prevents.
+/// The price is resident memory: every thread's stack and every mapping
+/// is in RAM from the start (measured in BENCHMARKS.md).
+pub fn lock_memory() -> Result<(), MemoryLockRefused> {
+    // SAFETY: a plain syscall with valid flags; it changes no memory.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc != 0 {
+        return Err(MemoryLockRefused {
+            source: std::io::Error::last_os_error(),
+        });
+    }
+    Ok(())
+}
+
+/// [`lock_memory`] when a service runs real-time; a refusal is a warning,
+/// as for SCHED_FIFO: the service runs, exposed to page faults.
+pub fn lock_memory_or_warn(realtime: bool, what: &str) {
+    if !realtime {
+        return;
+    }
+    match lock_memory() {
+        Ok(()) => tracing::info!("{what}: memory locked"),
+        Err(e) => tracing::warn!("{what}: memory not locked: {e}"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn memory_is_locked_where_the_limit_allows_and_a_refusal_names_the_fix() {
+        let locked_kib = || {
+            std::fs::read_to_string("/proc/self/status")
+                .unwrap()
+                .lines()
+                .find_map(|l| l.strip_prefix("VmLck:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+                .unwrap()
+        };
+        match lock_memory() {
+            Ok(()) => {
+                let kib = locked_kib();
+                // SAFETY: undoes the lock for the rest of the test binary.
+                unsafe { libc::munlockall() };
+                assert!(kib > 0, "mlockall succeeded but nothing is locked");
+            }
+            Err(e) => assert!(e.to_string().contains("LimitMEMLOCK"), "{e}"),
+        }
+    }
 
     #[test]
     fn a_feeder_without_a_period_never_kicks_and_one_with_kicks_at_its_rate() {
