@@ -53,22 +53,32 @@ impl Launcher {
     }
 
     /// The workspace's real binaries, `rtg-plant-sim` and `rtg-controller`,
-    /// next to the given executable's directory (a test's `deps/` parent).
-    pub fn workspace_binaries(test_exe: &Path) -> anyhow::Result<Self> {
+    /// next to the given executable's directory (a test's `deps/` parent),
+    /// if they are built and no older than `fresh` (the test's own
+    /// `CARGO_BIN_EXE_rtg-demo`, which cargo rebuilds whenever the service
+    /// code changes): `cargo test -p rtg-tests` alone does not rebuild the
+    /// other packages' binaries, and a stale one would test old code.
+    pub fn workspace_binaries(test_exe: &Path, fresh: &Path) -> anyhow::Result<Self> {
         let dir = test_exe
             .parent()
             .and_then(Path::parent)
             .ok_or_else(|| anyhow!("no target directory above {}", test_exe.display()))?;
+        let modified = |path: &Path| -> anyhow::Result<std::time::SystemTime> {
+            Ok(std::fs::metadata(path)
+                .with_context(|| format!("{} is not built", path.display()))?
+                .modified()?)
+        };
+        let fresh_since = modified(fresh)?;
         let find = |name: &str| -> anyhow::Result<PathBuf> {
             let path = dir.join(name);
-            if path.exists() {
-                Ok(path)
-            } else {
+            if modified(&path)? < fresh_since {
                 bail!(
-                    "{} is not built: run `cargo test --workspace`",
-                    path.display()
-                )
+                    "{} is older than {}: run `cargo build --workspace --bins`",
+                    path.display(),
+                    fresh.display()
+                );
             }
+            Ok(path)
         };
         Ok(Launcher {
             plant: (find("rtg-plant-sim")?, vec!["serve".into()]),

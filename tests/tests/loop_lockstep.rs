@@ -26,10 +26,10 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 fn launcher() -> Launcher {
     let exe = std::env::current_exe().unwrap();
-    Launcher::workspace_binaries(&exe).unwrap_or_else(|_| {
-        // `cargo test -p rtg-tests` alone does not build the other packages'
-        // binaries; rtg-demo runs the very same service code.
-        let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    Launcher::workspace_binaries(&exe, &demo).unwrap_or_else(|why| {
+        // Not built, or stale: rtg-demo runs the very same service code.
+        eprintln!("the services run as rtg-demo: {why}");
         Launcher {
             plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
             controller: (demo, vec!["controller".into()]),
