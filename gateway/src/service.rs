@@ -803,28 +803,46 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             link.send_at(f, now)?;
         }
         // Collect this SYNC's TPDOs until all are in or the window ends.
+        // The window is judged by each frame's logged time, as the replay
+        // judges it: a frame received before the window's end counts even
+        // if the loop reads it after its wait timed out, and one received
+        // after it goes to the cycle after the sample, or a replay would
+        // put it on the other side of the sample (a real-time run on a
+        // loaded machine once diverged there).
         let rpdo_timeout = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms));
         let window = collection_window(args.lockstep, &config);
+        let window_end_ns = log_time_ns(now) + window.as_nanos() as u64;
         let collect_until = Instant::now() + window;
+        let mut after_window = None;
         loop {
             own_heartbeat.send_if_due(link)?;
             if cycle.complete() {
                 break;
             }
             let left = collect_until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
+            let Some(r) = link.recv(left.min(heartbeat))? else {
+                if left.is_zero() {
+                    break;
+                }
+                continue;
+            };
+            let received_ns = log_time_ns(r.time);
+            if received_ns >= window_end_ns {
+                after_window = Some((r.frame, received_ns));
                 break;
             }
-            if let Some(r) = link.recv(left.min(heartbeat))? {
-                let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
-                report(health, events, faults);
-            }
+            let events = cycle.on_frame(&r.frame, received_ns);
+            report(health, events, faults);
         }
         let end = cycle.collection_end_ns(window.as_nanos() as u64);
         let (sample, events) = cycle.sample(end);
         report(health, events, faults);
         let published = sample.is_some();
         let latched_at_sample = !cycle.latched().is_empty();
+        if let Some((frame, received_ns)) = after_window {
+            let events = cycle.on_frame(&frame, received_ns);
+            report(health, events, faults);
+        }
         let sample = sample.map(|mut sample| {
             sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
             if args.lockstep {
