@@ -152,7 +152,8 @@ impl Site {
         }
     }
 
-    /// Every user of the site, in the dictionary's order.
+    /// Every user of the site (the dictionary may list them in another
+    /// order: add-crane appends).
     pub fn users(&self) -> Vec<String> {
         users_of(&self.cranes)
     }
@@ -411,10 +412,9 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
         let path = dir.join(name);
         fs::read_to_string(&path).map_err(|source| SiteError::Io { path, source })
     };
-    let params_path = dir.join(PARAMS_FILE);
     let mut params: SiteParams =
         toml::from_str(&read(PARAMS_FILE)?).map_err(|e| SiteError::Params {
-            path: params_path.clone(),
+            path: dir.join(PARAMS_FILE),
             reason: e.to_string(),
         })?;
     if params.cranes.is_empty() {
