@@ -51,6 +51,9 @@ pub struct CraneView {
     pub command_total: u64,
     /// Messages received.
     pub messages: u64,
+    /// State samples received since the last command (or since the
+    /// start): how long the controller's side has been invisible.
+    pub states_since_command: u64,
     /// State sample time of each sample's seq, to place commands.
     sample_time_of: VecDeque<(u64, f64)>,
 }
@@ -79,8 +82,10 @@ impl CraneView {
                 self.twist_total += 1;
                 push(&mut self.sample_time_of, (s.seq, t));
                 self.last_state = Some(*s);
+                self.states_since_command += 1;
             }
             Message::Command(c) => {
+                self.states_since_command = 0;
                 let t = self
                     .sample_time_of
                     .iter()
@@ -119,6 +124,37 @@ impl CraneView {
             }
             Message::Operator(_) | Message::Status(_) => {}
         }
+    }
+}
+
+/// State samples without a command after which a view says it may not
+/// see the controller: 2 s at the paper's 100 Hz (a lockstep or live loop
+/// answers every sample within a period).
+pub const BLIND_AFTER_STATES: u64 = 200;
+
+impl CraneView {
+    /// What this view cannot see and why, in words for the operator.
+    ///
+    /// Zenoh peers do not forward each other's messages: a monitor
+    /// connected to the plant's endpoint alone receives the plant's states
+    /// but not the controller's commands, telemetry or liveliness, which
+    /// go from the controller's session to the plant's only. Such a view
+    /// would otherwise show an empty command chart and "law -" as though
+    /// no controller ran. States arriving with no command and no controller
+    /// seen is that case or a crane without a controller; both are said.
+    pub fn blind_spots(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let controller_seen = self.alive.contains("controller") || self.telemetry.is_some();
+        if self.states_since_command >= BLIND_AFTER_STATES && !controller_seen {
+            out.push(format!(
+                "no command and no controller seen in the last {} states: either no controller runs, \
+                 or this monitor cannot see it (Zenoh peers do not forward each other's traffic: \
+                 connect the monitor to the controller's endpoint as well, or run the services \
+                 through a router)",
+                self.states_since_command
+            ));
+        }
+        out
     }
 }
 
@@ -226,5 +262,32 @@ mod tests {
             model.cranes[&7].alive.iter().collect::<Vec<_>>(),
             ["controller"]
         );
+    }
+
+    #[test]
+    fn a_view_that_sees_only_the_plant_says_so() {
+        let mut model = LiveModel::default();
+        for seq in 0..BLIND_AFTER_STATES {
+            model.on_payload(&protocol::encode(&crate::fixtures::state(8, seq, 0.01)));
+        }
+        let blind = model.cranes[&8].blind_spots();
+        assert_eq!(blind.len(), 1, "{blind:?}");
+        assert!(blind[0].contains("Zenoh peers do not forward"), "{blind:?}");
+        // A controller's liveliness alone (it may be waiting) clears it.
+        model.on_alive("rtg/8/alive/controller", true);
+        assert!(model.cranes[&8].blind_spots().is_empty());
+        model.on_alive("rtg/8/alive/controller", false);
+        // So does a command.
+        let cmd = protocol::ActuatorCommand {
+            crane_id: 8,
+            seq: 0,
+            answers_state_seq: BLIND_AFTER_STATES - 1,
+            state_receive_unix_ns: 0,
+            publish_unix_ns: 0,
+            skew_displacement_m: 0.0,
+            mode: protocol::CommandMode::Track,
+        };
+        model.on_payload(&protocol::encode(&cmd));
+        assert!(model.cranes[&8].blind_spots().is_empty());
     }
 }

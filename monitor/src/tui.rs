@@ -191,6 +191,12 @@ fn details(view: &CraneView) -> Vec<Line<'static>> {
         "alive: {}",
         view.alive.iter().cloned().collect::<Vec<_>>().join(", ")
     )));
+    for blind in view.blind_spots() {
+        lines.push(Line::from(Span::styled(
+            format!("cannot see: {blind}"),
+            Style::default().fg(Color::Yellow),
+        )));
+    }
     for (role, s) in &view.services {
         lines.push(Line::from(format!(
             "{role}: {} config {:016x}",

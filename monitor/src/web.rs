@@ -69,6 +69,9 @@ pub struct CraneSummary {
     pub faults: Vec<String>,
     /// Each reporting service's "role version config-hash".
     pub services: Vec<String>,
+    /// What this monitor cannot see of the crane, and why
+    /// ([`CraneView::blind_spots`]).
+    pub blind_spots: Vec<String>,
 }
 
 impl CraneSummary {
@@ -93,6 +96,7 @@ impl CraneSummary {
                 .iter()
                 .map(|(role, s)| format!("{role} {} {:016x}", s.version, s.config_hash))
                 .collect(),
+            blind_spots: view.blind_spots(),
         }
     }
 }

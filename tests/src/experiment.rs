@@ -53,6 +53,9 @@ pub struct Run {
     pub watchdog_trips: u64,
     /// Under `[impairment]`: what became of every state and command.
     pub impairment: Option<plant_sim::ImpairmentReport>,
+    /// Why the run stopped before the scenario's end, if it did: its
+    /// points and metrics cover the part that ran.
+    pub aborted: Option<String>,
 }
 
 /// Runs `law` on the scenario. `progress` is called once per sample;
@@ -78,26 +81,29 @@ pub fn run<W: std::io::Write>(
     let mut edge = DirectEdge::new(&scenario.plant, CRANE);
     let samples = scenario.plant.sample_count();
     let mut trace = Trace::new(samples, record);
-    for k in 0..=samples {
-        progress();
-        let sample = edge.state_sample(0);
-        let truth = *edge.plant_sample();
-        trace.published(truth.sample_time_ns, sample)?;
-        let mut point = Point::of(&truth, 0.0, edge.gate().applied_m(), &controller);
-        if k == samples {
+    let outcome = (|| -> anyhow::Result<()> {
+        for k in 0..=samples {
+            progress();
+            let sample = edge.state_sample(0);
+            let truth = *edge.plant_sample();
+            trace.published(truth.sample_time_ns, sample)?;
+            let mut point = Point::of(&truth, 0.0, edge.gate().applied_m(), &controller);
+            if k == samples {
+                trace.points.push(point);
+                break;
+            }
+            let command = trace.answer(&mut controller, &sample, truth.sample_time_ns)?;
+            point.command_m = command.skew_displacement_m;
+            point.law = controller.law_state();
             trace.points.push(point);
-            break;
+            edge.offer(&command)
+                .map_err(|e| anyhow!("command {k} refused by the plant: {e}"))?;
+            edge.advance()
+                .with_context(|| format!("{} run", law.key()))?;
         }
-        let command = trace.answer(&mut controller, &sample, truth.sample_time_ns)?;
-        point.command_m = command.skew_displacement_m;
-        point.law = controller.law_state();
-        trace.points.push(point);
-        edge.offer(&command)
-            .map_err(|e| anyhow!("command {k} refused by the plant: {e}"))?;
-        edge.advance()
-            .with_context(|| format!("{} run", law.key()))?;
-    }
-    let mut run = trace.finish(law, scenario.evaluation.settle_band_deg);
+        Ok(())
+    })();
+    let mut run = trace.finish(law, scenario.evaluation.settle_band_deg, outcome)?;
     run.watchdog_trips = edge.watchdog_trips();
     Ok(run)
 }
@@ -118,32 +124,35 @@ fn run_impaired<W: std::io::Write>(
     let samples = scenario.plant.sample_count();
     let mut trace = Trace::new(samples, record);
     let mut command_m = 0.0;
-    for k in 0..=samples {
-        progress();
-        let sample = edge.edge().state_sample(0);
-        let truth = *edge.edge().plant_sample();
-        trace.published(truth.sample_time_ns, sample)?;
-        let mut point = Point::of(
-            &truth,
-            command_m,
-            edge.edge().gate().applied_m(),
-            &controller,
-        );
-        if k == samples {
+    let outcome = (|| -> anyhow::Result<()> {
+        for k in 0..=samples {
+            progress();
+            let sample = edge.edge().state_sample(0);
+            let truth = *edge.edge().plant_sample();
+            trace.published(truth.sample_time_ns, sample)?;
+            let mut point = Point::of(
+                &truth,
+                command_m,
+                edge.edge().gate().applied_m(),
+                &controller,
+            );
+            if k == samples {
+                trace.points.push(point);
+                break;
+            }
+            edge.period(|state| -> anyhow::Result<_> {
+                let command = trace.answer(&mut controller, state, truth.sample_time_ns)?;
+                command_m = command.skew_displacement_m;
+                Ok(Some(command))
+            })
+            .with_context(|| format!("{} run, period {k}", law.key()))?;
+            point.command_m = command_m;
+            point.law = controller.law_state();
             trace.points.push(point);
-            break;
         }
-        edge.period(|state| -> anyhow::Result<_> {
-            let command = trace.answer(&mut controller, state, truth.sample_time_ns)?;
-            command_m = command.skew_displacement_m;
-            Ok(Some(command))
-        })
-        .with_context(|| format!("{} run, period {k}", law.key()))?;
-        point.command_m = command_m;
-        point.law = controller.law_state();
-        trace.points.push(point);
-    }
-    let mut run = trace.finish(law, scenario.evaluation.settle_band_deg);
+        Ok(())
+    })();
+    let mut run = trace.finish(law, scenario.evaluation.settle_band_deg, outcome)?;
     run.watchdog_trips = edge.edge().watchdog_trips();
     run.impairment = Some(edge.report());
     Ok(run)
@@ -220,19 +229,45 @@ impl<'r, W: std::io::Write> Trace<'r, W> {
         Ok(step.command)
     }
 
-    fn finish(self, law: LawName, settle_band_deg: f64) -> Run {
-        Run::new(
+    /// The run, from what was traced until the loop ended. A loop that
+    /// stopped early (a sample or a command refused, the physics failing:
+    /// an uncontrolled crane twisted past a quarter turn) is still a run,
+    /// marked [`Run::aborted`] with the reason, so a comparison keeps every
+    /// law's row; only a record that cannot be written is an error.
+    fn finish(
+        self,
+        law: LawName,
+        settle_band_deg: f64,
+        outcome: anyhow::Result<()>,
+    ) -> anyhow::Result<Run> {
+        let aborted = match outcome {
+            Ok(()) => None,
+            Err(e) if e.is::<std::io::Error>() => return Err(e),
+            Err(e) => Some(format!("{e:#}")),
+        };
+        let mut run = Run::new(
             law,
             self.points,
             self.step_times_ns,
             self.states,
             self.commands,
             settle_band_deg,
-        )
+        );
+        run.aborted = aborted;
+        Ok(run)
     }
 }
 
 impl Run {
+    /// The run if it reached the scenario's end, else the reason it
+    /// stopped as an error: for callers that only use whole runs.
+    pub fn completed(self) -> anyhow::Result<Self> {
+        match self.aborted {
+            Some(reason) => Err(anyhow!("the {} run aborted: {reason}", self.law.key())),
+            None => Ok(self),
+        }
+    }
+
     /// A run from its points, with its metrics computed.
     pub fn new(
         law: LawName,
@@ -255,6 +290,7 @@ impl Run {
             metrics,
             watchdog_trips: 0,
             impairment: None,
+            aborted: None,
         }
     }
 }

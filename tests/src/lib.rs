@@ -11,10 +11,12 @@
 
 pub mod distributed;
 pub mod experiment;
+pub mod external;
 pub mod floor;
 pub mod hil;
 pub mod metrics;
 pub mod plot;
+pub mod presets;
 pub mod proxy;
 pub mod robustness;
 pub mod scenario;

@@ -34,7 +34,7 @@ use plant_sim::config::ProfileConfig;
 use protocol::impairment::{Jitter, LinkImpairment};
 use serde::Serialize;
 
-use crate::experiment;
+use crate::experiment::{self, Run};
 use crate::scenario::Scenario;
 
 /// The laws of the matrix.
@@ -372,6 +372,10 @@ pub fn run_cell(base: &Scenario, law: LawName, perturbation: &Perturbation) -> C
         Err(e) => return failed(e.to_string()),
     };
     match experiment::run::<std::io::Sink>(&scenario, law, || {}, None) {
+        Ok(Run {
+            aborted: Some(reason),
+            ..
+        }) => failed(reason),
         Ok(run) => {
             let report = run.impairment.clone().unwrap_or_default();
             Cell {

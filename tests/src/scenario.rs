@@ -49,6 +49,9 @@ pub enum ScenarioLoadError {
     /// An override names a table that does not exist, or a value as a table.
     #[error("override {0:?}: {1}")]
     OverridePath(String, String),
+    /// `--scenario` names neither a file nor a preset.
+    #[error(transparent)]
+    Unknown(#[from] crate::presets::UnknownSource),
     /// plant-sim refused its sections.
     #[error(transparent)]
     Plant(#[from] plant_sim::ScenarioError),
@@ -69,6 +72,31 @@ impl Scenario {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         Self::from_str(&name, &text, overrides)
+    }
+
+    /// Loads a preset or a file ([`crate::presets::Source`]) and applies
+    /// overrides.
+    pub fn from_source(
+        source: &crate::presets::Source,
+        overrides: &[String],
+    ) -> Result<Self, ScenarioLoadError> {
+        let text = source
+            .text()
+            .map_err(|source_error| ScenarioLoadError::Read {
+                path: source.to_string(),
+                source: source_error,
+            })?;
+        Self::from_str(&source.name(), &text, overrides)
+    }
+
+    /// Resolves a command-line value (a file, else a preset's name) and
+    /// loads it: the scenario and where it came from.
+    pub fn resolve(
+        value: &str,
+        overrides: &[String],
+    ) -> Result<(Self, crate::presets::Source), ScenarioLoadError> {
+        let source = crate::presets::Source::resolve(crate::presets::Kind::Scenario, value)?;
+        Ok((Self::from_source(&source, overrides)?, source))
     }
 
     /// Parses a scenario from text.

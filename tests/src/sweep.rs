@@ -119,9 +119,9 @@ pub fn factors(short: bool) -> Vec<Factor> {
     all
 }
 
-/// Runs the grid on a scenario file with base overrides.
+/// Runs the grid on a scenario (a file or a preset) with base overrides.
 pub fn sweep(
-    path: &std::path::Path,
+    source: &crate::presets::Source,
     base: &[String],
     factors: &[Factor],
     mut progress: impl FnMut(),
@@ -139,10 +139,11 @@ pub fn sweep(
             levels.push(level);
             overrides.extend(f.levels[level].1.iter().cloned());
         }
-        let scenario =
-            Scenario::load(path, &overrides).map_err(|e: ScenarioLoadError| anyhow::anyhow!(e))?;
-        let adaptive = run::<std::io::Sink>(&scenario, LawName::Adaptive, || {}, None)?;
-        let irl = run::<std::io::Sink>(&scenario, LawName::Irl, || {}, None)?;
+        let scenario = Scenario::from_source(source, &overrides)
+            .map_err(|e: ScenarioLoadError| anyhow::anyhow!(e))?;
+        let adaptive =
+            run::<std::io::Sink>(&scenario, LawName::Adaptive, || {}, None)?.completed()?;
+        let irl = run::<std::io::Sink>(&scenario, LawName::Irl, || {}, None)?.completed()?;
         progress();
         points.push(Point {
             levels,

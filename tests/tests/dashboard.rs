@@ -4,8 +4,8 @@
 //! of received points grows, its fleet table lists the crane, and a
 //! screenshot shows the twist trace drawn.
 //!
-//! Needs `chromium` and `chromium-driver` (.ci/run installs them); without
-//! them the test fails saying so.
+//! Needs `chromium` and `chromium-driver` (./test.sh installs them): plain
+//! `cargo test` lists it as ignored; run without them it fails saying so.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -40,12 +40,13 @@ impl Browser {
             .local_addr()
             .unwrap()
             .port();
-        let driver = Command::new("chromedriver")
+        bench::external::program("chromium", "chromium");
+        let driver = Command::new(bench::external::program("chromedriver", "chromium-driver"))
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .expect("chromedriver (apt install chromium chromium-driver)");
+            .expect("chromedriver starts");
         let base = format!("http://127.0.0.1:{port}");
         let deadline = Instant::now() + Duration::from_secs(20);
         while ureq::get(&format!("{base}/status")).call().is_err() {
@@ -120,6 +121,7 @@ fn points_on_page(browser: &Browser) -> u64 {
 }
 
 #[test]
+#[ignore = "needs chromium and chromium-driver (Debian): ./test.sh sets them up"]
 fn the_dashboard_charts_a_running_crane_in_a_real_browser() {
     let site = TestSite::new("dashboard").unwrap();
     let mut children = Children::default();

@@ -1,5 +1,6 @@
-//! `rtg-experiment` end to end: the table, the JSON and the figure, as a new
-//! user gets them, and clear errors for bad input.
+//! `rtg-experiment` and `rtg-demo` end to end as a new user gets them: the
+//! table, the JSON and the figure, presets by name from any directory, a
+//! run that aborts, and clear errors for bad input.
 
 use std::process::Command;
 
@@ -162,4 +163,129 @@ fn a_report_is_a_png_with_the_latency_panel() {
     let height = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
     assert_eq!((width, height), (1200, 1750), "five panels");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// From a directory that is not the repository, the presets are chosen by
+/// name and `--help` lists them; a name that is neither a file nor a
+/// preset is refused naming the presets.
+#[test]
+fn presets_by_name_from_any_directory() {
+    let elsewhere = tempfile::tempdir().unwrap();
+    let help = experiment()
+        .arg("--help")
+        .current_dir(elsewhere.path())
+        .output()
+        .unwrap();
+    let help = String::from_utf8(help.stdout).unwrap();
+    for preset in bench::presets::SCENARIOS {
+        assert!(help.contains(preset.name), "{} not in\n{help}", preset.name);
+    }
+    let out = experiment()
+        .args(["--scenario", "ci-short", "--controller", "lqr"])
+        .current_dir(elsewhere.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8(out.stdout)
+        .unwrap()
+        .starts_with("ci-short: "));
+    let out = experiment()
+        .args(["--scenario", "scenarios/ci-short.toml"])
+        .current_dir(elsewhere.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("is neither a scenario file nor a preset (the presets: paper-digital,"),
+        "{stderr}"
+    );
+}
+
+/// A gust beyond the skew couple's authority twists every crane past a
+/// quarter turn, where the controller refuses the samples: every law's
+/// row is still printed, marked with where and why it stopped, and the
+/// JSON says so too.
+#[test]
+fn a_run_that_aborts_keeps_every_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("m.json");
+    let out = experiment()
+        .args([
+            "--scenario",
+            "ci-short",
+            "--set",
+            "disturbance.gusts=[{start_s=1.0,duration_s=2.0,peak_torque_nm=2e6}]",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for law in ["none", "lqr", "adaptive", "irl", "irl_pi"] {
+        let row = table
+            .lines()
+            .find(|l| l.starts_with(law))
+            .unwrap_or_else(|| panic!("no {law} row in\n{table}"));
+        assert!(
+            row.contains("aborted") && row.contains("refused by the controller"),
+            "{row}"
+        );
+        let reason = doc["controllers"][law]["aborted"].as_str().unwrap();
+        assert!(reason.contains("twist_angle_rad"), "{reason}");
+    }
+}
+
+/// `rtg-demo` as an installed user runs it: from a directory with no
+/// scenarios or CAN files, the distributed loop and the HIL chain on
+/// presets by name, and `--help` listing both kinds of preset.
+#[test]
+fn the_demo_runs_presets_from_any_directory() {
+    let elsewhere = tempfile::tempdir().unwrap();
+    let demo = || {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_rtg-demo"));
+        c.env("RUST_BACKTRACE", "0").current_dir(elsewhere.path());
+        c
+    };
+    let help = String::from_utf8(demo().arg("--help").output().unwrap().stdout).unwrap();
+    for preset in bench::presets::SCENARIOS
+        .iter()
+        .chain(bench::presets::CAN_FILES)
+    {
+        assert!(help.contains(preset.name), "{} not in\n{help}", preset.name);
+    }
+    for args in [
+        &["--scenario", "ci-short", "--controller", "lqr"][..],
+        &[
+            "--scenario",
+            "lab-rig",
+            "--hil",
+            "lab-rig",
+            "--controller",
+            "lqr",
+        ][..],
+    ] {
+        let out = demo().args(args).output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{args:?}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            stdout.lines().any(|l| l.starts_with("lqr ")),
+            "{args:?}: {stdout}"
+        );
+    }
 }

@@ -75,6 +75,7 @@ fn ten_cranes_through_one_router(plants_in_one_process: bool) {
         || {},
         None::<&mut protocol::record::RecordWriter<std::io::Sink>>,
     )
+    .and_then(bench::experiment::Run::completed)
     .unwrap();
     let (mut missed, mut worst_settle) = (0, 0.0f64);
     for (crane, plant) in cranes.iter().zip(&outcome.plants) {

@@ -88,6 +88,7 @@ fn matches_the_direct_chain(name: &str, scenario: &str, can: &str, law: LawName,
             || {},
             None::<&mut protocol::record::RecordWriter<Vec<u8>>>,
         )
+        .and_then(experiment::Run::completed)
         .unwrap()
         .metrics
         .settling_time_s

@@ -175,7 +175,7 @@ fn a_link_cut_for_1_s_stops_the_trolleys_safely_and_the_loop_resumes() {
 }
 
 #[test]
-#[ignore = "20 s of wall time: cargo test --test link -- --ignored"]
+#[ignore = "20 s of wall time: ./test.sh runs it, or cargo test --test link -- --ignored"]
 fn a_link_cut_for_10_s_stops_the_trolleys_safely_and_the_loop_resumes() {
     check(Duration::from_secs(10), 70_003);
 }

@@ -58,7 +58,9 @@ fn work_dir(name: &str) -> PathBuf {
 
 fn in_process(path: &Path, law: LawName) -> experiment::Run {
     let scenario = Scenario::load(path, &[]).unwrap();
-    experiment::run::<std::io::Sink>(&scenario, law, || {}, None).unwrap()
+    experiment::run::<std::io::Sink>(&scenario, law, || {}, None)
+        .and_then(experiment::Run::completed)
+        .unwrap()
 }
 
 /// The lockstep run's states equal the in-process run's, bit for bit, wall

@@ -22,12 +22,12 @@ fn root() -> PathBuf {
 
 /// What read_mcap.py says of a file.
 fn read_mcap(file: &Path, fields: &[&str]) -> serde_json::Value {
-    let out = Command::new("python3")
+    let out = Command::new(bench::external::python(&["mcap"]))
         .arg(root().join("tests/python/read_mcap.py"))
         .arg(file)
         .args(fields)
         .output()
-        .expect("python3 with the mcap package (pip install mcap)");
+        .expect("the test bench's python runs");
     assert!(
         out.status.success(),
         "read_mcap.py: {}",
@@ -42,6 +42,7 @@ fn read_mcap(file: &Path, fields: &[&str]) -> serde_json::Value {
 /// plant's own record, value for value, as read by the PyPI reader; the
 /// CSV has a row per sample; the summary counts no gap.
 #[test]
+#[ignore = "needs the mcap reader (PyPI): ./test.sh sets it up"]
 fn a_live_recording_holds_every_message_of_the_run() {
     let site = TestSite::new("monitor").unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -201,6 +202,7 @@ fn a_live_recording_holds_every_message_of_the_run() {
 /// size: every segment is a complete MCAP file, and together they hold
 /// the record's every message.
 #[test]
+#[ignore = "needs the mcap reader (PyPI): ./test.sh sets it up"]
 fn an_export_of_a_run_record_rotates_and_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let records = dir.path().join("runs");

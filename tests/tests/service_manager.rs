@@ -218,6 +218,7 @@ fn the_gateway_feeds_the_watchdog_from_its_loop_and_starves_it_when_the_loop_han
 /// (verify exits 0 on an unknown key, and says so on stderr); a broken
 /// unit shows the check can fail.
 #[test]
+#[ignore = "needs systemd-analyze (Debian's systemd): ./test.sh sets it up"]
 fn the_units_pass_systemd_analyze_verify() {
     let dir = tempfile::tempdir().unwrap();
     let bin = dir.path().join("bin");
@@ -242,11 +243,11 @@ fn the_units_pass_systemd_analyze_verify() {
     }
     assert_eq!(instances.len(), 4, "router, gateway, controller, plant-sim");
     let verify = |units: &[PathBuf]| {
-        Command::new("systemd-analyze")
+        Command::new(bench::external::program("systemd-analyze", "systemd"))
             .arg("verify")
             .args(units)
             .output()
-            .expect("systemd-analyze (Debian's systemd package) is needed")
+            .expect("systemd-analyze runs")
     };
     let out = verify(&instances);
     let stderr = String::from_utf8_lossy(&out.stderr);

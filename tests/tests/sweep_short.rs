@@ -4,12 +4,10 @@
 
 #[test]
 fn short_sweep_runs_every_grid_point() {
-    let path = std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scenarios/ci-short.toml"
-    ));
+    let source =
+        bench::presets::Source::resolve(bench::presets::Kind::Scenario, "ci-short").unwrap();
     let factors = bench::sweep::factors(true);
-    let points = bench::sweep::sweep(path, &[], &factors, || {}).unwrap();
+    let points = bench::sweep::sweep(&source, &[], &factors, || {}).unwrap();
     assert_eq!(points.len(), 4);
     assert!(points
         .iter()

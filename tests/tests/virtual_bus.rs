@@ -90,6 +90,7 @@ fn frames_reach_the_others_in_arbitration_order_at_the_bitrate() {
 /// python-can (PyPI) joins the bus through its socketcand interface, sees a
 /// frame our client sends, and sends one our client sees.
 #[test]
+#[ignore = "needs python-can (PyPI): ./test.sh sets it up"]
 fn python_can_joins_sees_and_sends() {
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     let mut ours = client(&bus);
@@ -103,7 +104,7 @@ print("got %03X %s" % (msg.arbitration_id, msg.data.hex()), flush=True)
 bus.send(can.Message(arbitration_id=0x702, data=[0x05], is_extended_id=False))
 bus.shutdown()
 "#;
-    let child = std::process::Command::new("python3")
+    let child = std::process::Command::new(bench::external::python(&["can"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -130,7 +131,7 @@ bus.shutdown()
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "python-can client failed (is python-can installed? .ci/run installs it):\n{}\n{}",
+        "python-can client failed:\n{}\n{}",
         stdout,
         String::from_utf8_lossy(&out.stderr)
     );
@@ -142,6 +143,7 @@ bus.shutdown()
 /// following the standard (SDO mode 8, NMT start, shutdown, switch on,
 /// enable operation, each taken on a SYNC) and moves it.
 #[test]
+#[ignore = "needs python-can (PyPI): ./test.sh sets it up"]
 fn python_can_brings_a_drive_to_operation_enabled_and_moves_it() {
     use plant_sim::devices::cia402_drive::Cia402Drive;
     use protocol::can::canopen::NodeId;
@@ -180,14 +182,14 @@ assert sw & 0x6F == 0x27, "not Operation enabled: %04X" % sw
 assert pos == 20000, "did not move to the target: %d" % pos
 bus.shutdown()
 "#;
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(bench::external::python(&["can"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .output()
         .expect("python3 runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "python-can bring-up failed (is python-can installed? .ci/run installs it):\n{stdout}\n{}",
+        "python-can bring-up failed:\n{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
     // Switch on disabled -> Ready to switch on -> Switched on -> Operation
@@ -203,6 +205,7 @@ bus.shutdown()
 /// its SDO client and NMT against our SDO server and NMT handling, so that
 /// our codecs cannot simply agree with their own mistakes.
 #[test]
+#[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
 fn python_canopen_configures_the_emulated_drive() {
     use plant_sim::devices::cia402_drive::Cia402Drive;
     use protocol::can::canopen::NodeId;
@@ -254,14 +257,14 @@ print("sw %04X mode %d hb %d abort %08X nmt %s" % (sw, mode, hb, aborted, node.n
 print("refused %08X tpdo %s" % (refused, tpdos[0].hex() if tpdos else None), flush=True)
 network.disconnect()
 "#;
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(bench::external::python(&["can", "canopen"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .output()
         .expect("python3 runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "python canopen failed (is canopen installed? .ci/run installs it):\n{stdout}\n{}",
+        "python canopen failed:\n{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
@@ -361,6 +364,7 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
 /// candump -l recording holds every frame it carried, readable by an
 /// independent tool (python-can's log reader).
 #[test]
+#[ignore = "needs python-can (PyPI): ./test.sh sets it up"]
 fn bus_faults_reach_clients_and_the_candump_log_holds_every_frame() {
     use plant_sim::devices::crane::EmulatedCrane;
     use plant_sim::Simulation;
@@ -415,7 +419,7 @@ import sys, can
 frames = list(can.CanutilsLogReader(sys.argv[1]))
 print("frames %d errors %d extended %d" % (len(frames), sum(f.is_error_frame for f in frames), sum(f.is_extended_id and not f.is_error_frame for f in frames)))
 "#;
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(bench::external::python(&["can"]))
         .args(["-c", script, log.to_str().unwrap()])
         .output()
         .expect("python3 runs");

@@ -73,7 +73,8 @@ function drawTable() {
       [c.crane, ""], [fmt(c.twist_angle_deg, 3), ""], [fmt(c.command_m, 4), ""],
       [c.law ?? "–", "text"], [c.irl_updates ?? "–", ""], [fmt(c.round_trip_p99_us, 0), ""],
       [c.missed_deadlines ?? "–", ""], [c.messages, ""],
-      [c.alive.join(", "), "text"], [c.faults.length ? c.faults.join(", ") : "none", "text"],
+      [c.alive.join(", ") + (c.blind_spots.length ? " (cannot see the controller)" : ""), "text"],
+      [c.faults.length ? c.faults.join(", ") : "none", "text"],
     ];
     for (const [text, cls] of cells) {
       const td = document.createElement("td");
@@ -133,6 +134,8 @@ function draw() {
       drawChart(document.getElementById("command-chart"), s.command, "skew command", "m", "#c0392b", tEnd);
     }
     document.getElementById("services").textContent = summary ? summary.services.join(" · ") : "";
+    document.getElementById("blind-spots").textContent =
+      summary && summary.blind_spots.length ? "cannot see: " + summary.blind_spots.join("; ") : "";
   }
   requestAnimationFrame(draw);
 }

@@ -11,8 +11,9 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use bench::distributed::{self, Launcher, LoopSpec, INTERRUPTED};
+use bench::presets::{describe_in, Kind, Source};
 use bench::scenario::Scenario;
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use controller::LawName;
 
 #[derive(Parser)]
@@ -30,9 +31,10 @@ struct Cli {
 
 #[derive(clap::Args)]
 struct DemoArgs {
-    /// Scenario file (TOML).
-    #[arg(long, default_value = "scenarios/paper-digital.toml")]
-    scenario: PathBuf,
+    /// A scenario file (TOML), or a built-in preset by name (the list is
+    /// filled in from the presets at start).
+    #[arg(long, default_value = "paper-digital")]
+    scenario: String,
     /// Run only this controller: none, lqr, adaptive, irl, irl_pi.
     #[arg(long)]
     controller: Option<String>,
@@ -61,8 +63,8 @@ struct DemoArgs {
     /// Hardware in the loop: each controller through the gateway and the
     /// emulated CAN bus (three processes: plant-sim serve-can, the gateway,
     /// the controller), in lockstep, with this crane CAN file.
-    #[arg(long, value_name = "CAN_FILE", num_args = 0..=1, default_missing_value = "deploy/can/full-size.toml")]
-    hil: Option<PathBuf>,
+    #[arg(long, value_name = "CAN_FILE", num_args = 0..=1, default_missing_value = "full-size")]
+    hil: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -132,7 +134,7 @@ fn main() -> anyhow::Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    let cli = Cli::from_arg_matches(&describe_in(Cli::command()).get_matches())?;
     match cli.service {
         Some(Service::PlantSim {
             command: PlantCommand::Serve(args),
@@ -185,8 +187,8 @@ fn main() -> anyhow::Result<()> {
 fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst))
         .context("installing the Ctrl-C handler")?;
-    let scenario = Scenario::load(&args.scenario, &[])
-        .with_context(|| format!("in scenario {}", args.scenario.display()))?;
+    let (scenario, source) = Scenario::resolve(&args.scenario, &[])
+        .with_context(|| format!("in scenario {}", args.scenario))?;
     let laws = LawName::selection(args.controller.as_deref()).map_err(anyhow::Error::msg)?;
     let (work_dir, temporary) = match &args.keep {
         Some(dir) => (dir.clone(), false),
@@ -196,7 +198,11 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         ),
     };
     let launcher = Launcher::this_executable()?;
-    let scenario_path = std::fs::canonicalize(&args.scenario)?;
+    // The services take files: a preset is written into the run's directory.
+    let presets_dir = work_dir.join("presets");
+    let scenario_path = source
+        .to_file(&presets_dir)
+        .with_context(|| format!("writing {source} into {}", presets_dir.display()))?;
     if args.realtime {
         let law = match args.controller {
             Some(_) => laws[0],
@@ -220,7 +226,14 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         return result;
     }
     if let Some(can_file) = &args.hil {
-        let result = hil(&scenario, &scenario_path, can_file, &laws, &work_dir);
+        let result = Source::resolve(Kind::CanFile, can_file)
+            .map_err(anyhow::Error::from)
+            .and_then(|can| {
+                let path = can
+                    .to_file(&presets_dir)
+                    .with_context(|| format!("writing {can} into {}", presets_dir.display()))?;
+                hil(&scenario, &scenario_path, &path, &laws, &work_dir)
+            });
         if temporary {
             let _ = std::fs::remove_dir_all(&work_dir);
         }
@@ -463,13 +476,11 @@ fn hil(
     work_dir: &std::path::Path,
 ) -> anyhow::Result<()> {
     let launcher = bench::hil::HilLauncher::this_executable()?;
-    let can_file = std::fs::canonicalize(can_file)
-        .with_context(|| format!("the CAN file {}", can_file.display()))?;
     println!(
         "{}: {} controllers, each through the gateway and the emulated CAN bus ({}), in lockstep",
         scenario.name,
         laws.len(),
-        can_file.display()
+        can_file.file_stem().unwrap_or_default().to_string_lossy()
     );
     println!(
         "{:<10} {:>12} {:>11} {:>10} {:>8} {:>10} {:>11} {:>13}",
@@ -485,7 +496,7 @@ fn hil(
     for law in laws {
         let spec = bench::hil::HilSpec {
             scenario: scenario_path.to_owned(),
-            can_config: can_file.clone(),
+            can_config: can_file.to_owned(),
             law: *law,
             periods: scenario.plant.sample_count(),
             work_dir: work_dir.join(format!("hil-{}", law.key())),

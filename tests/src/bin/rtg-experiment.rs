@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use bench::experiment::{self, Run};
 use bench::scenario::Scenario;
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches, Parser};
 use controller::LawName;
 use indicatif::{ProgressBar, ProgressStyle};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
@@ -20,9 +20,10 @@ use protocol::record::{RecordClock, RecordWriter, RunHeader};
     about = "Reproduce the paper's Table 1 and Figures 6-7 on a scenario"
 )]
 struct Args {
-    /// Scenario file (TOML).
+    /// A scenario file (TOML), or a built-in preset by name (the list is
+    /// filled in from the presets at start).
     #[arg(long)]
-    scenario: PathBuf,
+    scenario: String,
     /// Run only this controller: none, lqr, adaptive, irl, irl_pi.
     #[arg(long)]
     controller: Option<String>,
@@ -49,9 +50,9 @@ fn main() -> anyhow::Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    let args = Args::parse();
-    let scenario = Scenario::load(&args.scenario, &args.overrides)
-        .with_context(|| format!("in scenario {}", args.scenario.display()))?;
+    let args = Args::from_arg_matches(&bench::presets::describe_in(Args::command()).get_matches())?;
+    let (scenario, _) = Scenario::resolve(&args.scenario, &args.overrides)
+        .with_context(|| format!("in scenario {}", args.scenario))?;
     let laws = LawName::selection(args.controller.as_deref()).map_err(anyhow::Error::msg)?;
     if let Some(dir) = &args.record {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -91,6 +92,15 @@ fn main() -> anyhow::Result<()> {
         runs.push(run);
     }
     bar.finish_and_clear();
+    for run in &runs {
+        if let Some(reason) = &run.aborted {
+            eprintln!(
+                "warning: the {} run stopped at t = {:.2} s: {reason}",
+                run.law.key(),
+                run.points.last().map_or(0.0, |p| p.time_s)
+            );
+        }
+    }
 
     let bound = experiment::time_optimal_bound_s(&scenario);
     print_table(&scenario, bound, &runs);
@@ -110,6 +120,9 @@ fn main() -> anyhow::Result<()> {
                             "irl_updates_rejected": s.irl_updates_rejected,
                         }),
                     );
+                }
+                if let Some(obj) = value.as_object_mut() {
+                    obj.insert("aborted".into(), serde_json::json!(r.aborted));
                 }
                 Ok((r.law.key().to_owned(), value))
             })
@@ -168,16 +181,26 @@ fn print_table(scenario: &Scenario, bound: Option<f64>, runs: &[Run]) {
     );
     for r in runs {
         let m = &r.metrics;
+        // An aborted run's figures cover only the part that ran: its
+        // settling time is meaningless, the rest is marked as a bound.
+        let settling = match (&r.aborted, m.settling_time_s) {
+            (Some(_), _) => "aborted".to_owned(),
+            (None, Some(t)) => format!("{t:.2}"),
+            (None, None) => "never".to_owned(),
+        };
         println!(
-            "{:<10} {:>12.3} {:>14} {:>12} {:>12.3} {:>14.3} {:>12.3}",
+            "{:<10} {:>12.3} {:>14} {:>12} {:>12.3} {:>14.3} {:>12.3}{}",
             r.law.key(),
             m.max_abs_phi_deg,
-            m.settling_time_s
-                .map_or("never".to_owned(), |t| format!("{t:.2}")),
+            settling,
             m.step_time_ns_median,
             m.max_abs_u_m,
             m.overshoot_deg,
             m.iae_deg_s,
+            r.aborted.as_ref().map_or(String::new(), |reason| format!(
+                "  (stopped at {:.2} s: {reason})",
+                r.points.last().map_or(0.0, |p| p.time_s)
+            )),
         );
     }
 }

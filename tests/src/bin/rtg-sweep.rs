@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches, Parser};
 use indicatif::ProgressBar;
 
 #[derive(Parser)]
@@ -14,9 +14,9 @@ use indicatif::ProgressBar;
     about = "Sweep the paper's open choices: IRL vs classical adaptive control"
 )]
 struct Args {
-    /// Scenario files (each gets its own report).
+    /// Scenario files or presets by name (each gets its own report).
     #[arg(long, required = true)]
-    scenario: Vec<PathBuf>,
+    scenario: Vec<String>,
     /// Base overrides for every run: section.key=value.
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     overrides: Vec<String>,
@@ -29,15 +29,16 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
+    let args = Args::from_arg_matches(&bench::presets::describe_in(Args::command()).get_matches())?;
     let factors = bench::sweep::factors(args.short);
     let per_scenario: usize = factors.iter().map(|f| f.levels.len()).product();
     let bar = ProgressBar::new((per_scenario * args.scenario.len()) as u64);
     let mut report = String::new();
-    for path in &args.scenario {
-        let points = bench::sweep::sweep(path, &args.overrides, &factors, || bar.inc(1))
-            .with_context(|| format!("sweeping {}", path.display()))?;
-        report += &bench::sweep::report(&path.display().to_string(), &factors, &points);
+    for value in &args.scenario {
+        let source = bench::presets::Source::resolve(bench::presets::Kind::Scenario, value)?;
+        let points = bench::sweep::sweep(&source, &args.overrides, &factors, || bar.inc(1))
+            .with_context(|| format!("sweeping {source}"))?;
+        report += &bench::sweep::report(value, &factors, &points);
         report += "\n";
     }
     bar.finish_and_clear();

@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The project's test command (the README's): sets up what the tests need
+# beside Rust on a fresh machine, then runs every test of the workspace,
+# the ones that need that set-up included, without stopping at the first
+# failing test binary.
+#
+#   ./test.sh                 # everything
+#   ./test.sh --test hil      # extra arguments go to cargo test
+#
+# Set-up, each step only when missing:
+# - Debian packages: systemd (systemd-analyze checks the units), chromium
+#   and chromium-driver (the dashboard in a real browser); with sudo when
+#   not root;
+# - a Python venv of the project's own, .venv/, with
+#   tests/python/requirements.txt (python-can, canopen, mcap: the
+#   independent implementations the tests check ours against).
+# Plain `cargo test` needs none of it: it lists those tests as ignored,
+# with what each needs.
+set -euo pipefail
+root="$(cd "$(dirname "$0")" && pwd)"
+cd "$root"
+
+if ! command -v cargo >/dev/null 2>&1; then
+  echo "cargo not found: this project needs a Rust toolchain (rustup, stable >= 1.85)" >&2
+  exit 1
+fi
+
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then
+  SUDO="sudo"
+fi
+need_debian=()
+command -v systemd-analyze >/dev/null 2>&1 || need_debian+=(systemd)
+command -v chromium >/dev/null 2>&1 || need_debian+=(chromium)
+command -v chromedriver >/dev/null 2>&1 || need_debian+=(chromium-driver)
+python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_debian+=(python3-venv)
+if [ ${#need_debian[@]} -gt 0 ]; then
+  echo "test.sh: installing Debian packages: ${need_debian[*]}" >&2
+  if ! command -v apt-get >/dev/null 2>&1; then
+    echo "test.sh: no apt-get here: install ${need_debian[*]} by hand" >&2
+    exit 1
+  fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need_debian[@]}"
+fi
+
+venv="$root/.venv"
+requirements="$root/tests/python/requirements.txt"
+stamp="$venv/.requirements"
+if [ ! -x "$venv/bin/python" ] || ! cmp -s "$requirements" "$stamp"; then
+  echo "test.sh: setting up the Python venv $venv" >&2
+  python3 -m venv "$venv"
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
+  cp "$requirements" "$stamp"
+fi
+export RTG_PYTHON="$venv/bin/python"
+
+export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-auto}"
+exec cargo test --workspace --locked --no-fail-fast "$@" -- --include-ignored
