@@ -254,6 +254,14 @@ fn describe(s: &GatewayStatus, alive: &[String]) -> String {
             node.canopen_node_id.unwrap_or(0)
         );
     }
+    if let Some(o) = &s.last_operator_outcome {
+        out += &format!(
+            "  last operator command: {:?} {}: {}\n",
+            o.action,
+            if o.taken { "taken" } else { "REFUSED" },
+            o.detail
+        );
+    }
     if !alive.is_empty() {
         out += &format!("  alive: {}\n", alive.join(", "));
     }
@@ -311,26 +319,83 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
         .put(encode(&cmd))
         .wait()
         .map_err(|e| anyhow::anyhow!("publishing the operator command: {e}"))?;
+    // Delivered: the gateway's count of operator commands moves. Then
+    // done: the outcome it reports, and for an acknowledge or an enable,
+    // the drives back in Operation enabled.
     let deadline = Instant::now() + timeout;
+    let mut taken: Option<GatewayStatus> = None;
     loop {
         std::thread::sleep(Duration::from_millis(20));
-        let now = query_status(&session, v.crane, timeout)?;
-        let done = now.syncs > before.syncs
-            && match action {
-                OperatorAction::AcknowledgeFault => now.latched.is_empty(),
-                OperatorAction::Enable => !now.disabled,
+        let left = deadline.saturating_duration_since(Instant::now());
+        let now = match query_status(&session, v.crane, left.max(Duration::from_millis(200))) {
+            Ok(now) => now,
+            Err(e) if Instant::now() > deadline => {
+                bail!(
+                    "{action:?} published to a gateway that subscribes, but {}: it may have been \
+                     taken; run `rtg-ctl status` to see ({e})",
+                    if taken.is_some() {
+                        "its outcome is unknown"
+                    } else {
+                        "no status answered since"
+                    }
+                )
+            }
+            Err(_) => continue,
+        };
+        if now.operator_commands > before.operator_commands {
+            let outcome = now.last_operator_outcome.clone();
+            let detail = outcome.as_ref().map_or(String::new(), |o| o.detail.clone());
+            if outcome.as_ref().is_some_and(|o| !o.taken) {
+                bail!(
+                    "{action:?} delivered and refused by the gateway: {detail}\n{}",
+                    describe(&now, &[])
+                );
+            }
+            let done = match action {
+                OperatorAction::AcknowledgeFault => {
+                    now.latched.is_empty() && drives_enabled(&now) && !now.disabled
+                }
+                OperatorAction::Enable => !now.disabled && drives_enabled(&now),
                 OperatorAction::Disable => now.disabled,
             };
-        if done {
-            return Ok(describe(&now, &[]));
+            if done {
+                return Ok(format!(
+                    "{action:?} delivered: {detail}\n{}",
+                    describe(&now, &[])
+                ));
+            }
+            taken = Some(now);
         }
         if Instant::now() > deadline {
-            bail!(
-                "{action:?} sent, but the gateway's status does not show it after {timeout:?}:\n{}",
-                describe(&now, &[])
-            );
+            match taken {
+                Some(now) => {
+                    bail!(
+                    "{action:?} delivered ({}), but after {timeout:?} the drives are not all in \
+                     Operation enabled:\n{}",
+                    now.last_operator_outcome.as_ref().map_or("", |o| o.detail.as_str()),
+                    describe(&now, &[])
+                )
+                }
+                None => bail!(
+                    "{action:?} published, but the gateway has not counted it after {timeout:?} \
+                     (delivered, no status yet, or lost on the way):\n{}",
+                    describe(&before, &[])
+                ),
+            }
         }
     }
+}
+
+/// Whether every drive's last statusword says Operation enabled.
+fn drives_enabled(s: &GatewayStatus) -> bool {
+    s.nodes
+        .iter()
+        .filter(|n| n.node.role == protocol::Role::Drive)
+        .all(|n| {
+            n.statusword
+                .and_then(protocol::can::cia402::State::from_statusword)
+                == Some(protocol::can::cia402::State::OperationEnabled)
+        })
 }
 
 fn sdo_frame(node: u8, request: &Request) -> anyhow::Result<CanFrame> {

@@ -15,13 +15,26 @@
 //! 4. [`Cycle::offer`]: commands through protocol's acceptance gate.
 //!
 //! Safety (ARCHITECTURE.md, "Safety"): a drive not in Operation enabled,
-//! an EMCY, a node lost (no heartbeat and no TPDO for `node_loss_ms`, or a
-//! restarted node), a silent or frozen encoder latch a fault naming the
+//! an EMCY, a node lost (no heartbeat and no TPDO for `node_loss_ms`), a
+//! node that rebooted, a silent or frozen encoder latch a fault naming the
 //! node; the setpoint ramps to zero skew at the rate limit and no command
 //! is accepted until an operator acknowledges ([`Cycle::acknowledge`]),
 //! which resets the drives' faults and re-enables them over the next SYNCs.
 //! The command watchdog (k periods without a valid fresh command) is not
 //! latched: a fresh valid stream resumes, bumpless.
+//!
+//! The targets sent to the drives obey two rules whatever happens (docs/
+//! safety.md; a property test holds them over random fault sequences):
+//! - no target steps by more than the rate limit times the period (rounded
+//!   up to a whole count) from the one before it, and none leaves the
+//!   travel: a per-drive limiter after the gate, so that a drive re-enabled
+//!   where it stands, apart from its partner, ramps to the couple instead of
+//!   jumping to it;
+//! - a drive that is not in Operation enabled is told to stay at its own
+//!   position actual (0x6064) from this period's TPDO, never at a position
+//!   from before a fault, and is told to enable only toward such a fresh
+//!   target. Commands are refused ([`Rejection::Enabling`]) until both
+//!   drives follow the couple again.
 
 use protocol::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection};
 use protocol::can::canopen::{self, Message, NmtState, PdoMapping};
@@ -76,6 +89,33 @@ pub struct FrameCounts {
     pub incomplete_syncs: u64,
     /// Commands refused because a fault is latched.
     pub refused_while_faulted: u64,
+    /// Operator acknowledges refused (a node still missing).
+    pub acknowledges_refused: u64,
+}
+
+/// Why an acknowledge was refused: it touched no drive and cleared nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum AckRefused {
+    /// A node sent no TPDO at the last SYNC: re-enabling now would enable
+    /// toward positions nobody reported, and its loss would latch again at
+    /// once.
+    #[error("{role:?} node {node_id} is still missing (no TPDO at the last SYNC): nothing was reset; acknowledge once it is back")]
+    NodeMissing {
+        /// The node's role.
+        role: Role,
+        /// Its CANopen node id.
+        node_id: u8,
+    },
+    /// A node rebooted and has not been configured and started again (the
+    /// gateway's service does that on an acknowledge, before it asks the
+    /// cycle).
+    #[error("{role:?} node {node_id} rebooted and is not configured again: nothing was reset")]
+    NotReconfigured {
+        /// The node's role.
+        role: Role,
+        /// Its CANopen node id.
+        node_id: u8,
+    },
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -116,7 +156,22 @@ pub struct Cycle {
     last_statuswords: [Option<u16>; 2],
     frozen: (Option<u32>, u32),
     latched: Vec<SafetyEvent>,
-    reenable_step: Option<usize>,
+    /// Each drive's position actual from its newest TPDO, counts, with the
+    /// SYNC count it answered (fresh: the latest SYNC's).
+    positions: [(i32, u64); 2],
+    /// The target last sent to each drive, counts.
+    targets: [i32; 2],
+    /// The most a target may move in one period, counts per drive: the
+    /// rate limit times the period, rounded up.
+    step_counts: [i64; 2],
+    /// Each drive's step in [`REENABLE`], while it is being enabled again;
+    /// a drive already in Operation enabled is left alone.
+    reenable: [Option<usize>; 2],
+    /// Each drive's target follows the couple (after a re-enable, once its
+    /// ramp from where it stood met the couple).
+    joined: [bool; 2],
+    /// Nodes that rebooted and are not configured again.
+    rebooted: [bool; NODES],
     /// An operator disabled the drives.
     disabled: bool,
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
@@ -139,6 +194,8 @@ impl Cycle {
             watchdog_periods: g.watchdog_periods,
         });
         gate.hold_at(config.can.drive_metres(0, positions[0]));
+        let step_m = g.skew_rate_limit_m_s * period_ns as f64 * 1e-9;
+        let step_counts = (step_m * config.can.drive_counts_per_m).ceil().max(1.0) as i64;
         Cycle {
             rpdo: config.can.rpdo_mapping().expect("validated mapping"),
             tpdo: config.can.tpdo_mapping().expect("validated mapping"),
@@ -163,7 +220,12 @@ impl Cycle {
             last_statuswords: [None; 2],
             frozen: (None, 0),
             latched: Vec::new(),
-            reenable_step: None,
+            positions: [(positions[0], 0), (positions[1], 0)],
+            targets: positions,
+            step_counts: [step_counts; 2],
+            reenable: [None; 2],
+            joined: [false; 2],
+            rebooted: [false; NODES],
             disabled: false,
             lockstep: false,
             last_sample: None,
@@ -248,7 +310,7 @@ impl Cycle {
         };
         self.latched.push(event);
         self.gate.safe_stop();
-        self.reenable_step = None;
+        self.reenable = [None; 2];
         events.push(event);
     }
 
@@ -290,28 +352,17 @@ impl Cycle {
                 });
             }
         }
-        let controlword = match self.reenable_step {
-            Some(step) => {
-                let cw = REENABLE[step];
-                self.reenable_step = (step + 1 < REENABLE.len()).then_some(step + 1);
-                cw
-            }
-            // Disabled: ramp to zero enabled, then "disable operation"
-            // (Switched on: powered, holding no position).
-            None if self.disabled && self.gate.applied_m() == 0.0 => 0x0007,
-            None => 0x000F,
+        // Disabled: ramp to zero enabled, then "disable operation"
+        // (Switched on: powered, holding no position).
+        let base = if self.disabled && self.gate.applied_m() == 0.0 {
+            0x0007
+        } else {
+            0x000F
         };
         let u = self.gate.applied_m();
         let mut frames = Vec::with_capacity(3);
         for (i, x) in [u, -u].into_iter().enumerate() {
-            // A drive not enabled is told to stay where it is, so that its
-            // enable is bumpless.
-            let enabled = self.last_sample.is_none() || self.drive_enabled(i);
-            let target = if enabled {
-                self.config.can.drive_counts(i, x)
-            } else {
-                self.last_positions()[i]
-            };
+            let (controlword, target) = self.drive_output(i, x, base);
             frames.push(self.rpdo_frame(i, controlword, target));
         }
         frames.push(canopen::sync(None));
@@ -338,12 +389,45 @@ impl Cycle {
         }
     }
 
-    fn last_positions(&self) -> [i32; 2] {
-        let s = self.last_sample.as_ref();
-        [
-            s.map_or(0, |s| self.config.can.drive_counts(0, s.skew_position_1_m)),
-            s.map_or(0, |s| self.config.can.drive_counts(1, s.skew_position_2_m)),
-        ]
+    /// Drive `i`'s position actual if its TPDO answered the latest SYNC.
+    fn fresh_position(&self, i: usize) -> Option<i32> {
+        let (counts, sync) = self.positions[i];
+        (sync == self.syncs).then_some(counts)
+    }
+
+    /// Drive `i`'s controlword and target for the next SYNC, toward
+    /// `couple_m` (its side of the couple), by the two rules of the module
+    /// doc: the target limiter, and a drive not enabled held at its fresh
+    /// position and enabled only toward it.
+    fn drive_output(&mut self, i: usize, couple_m: f64, base_controlword: u16) -> (u16, i32) {
+        let fresh = self.fresh_position(i);
+        let controlword = match self.reenable[i] {
+            // The enable itself waits for a position read this period:
+            // the drive is held in Switched on until then.
+            Some(step) if REENABLE[step] == 0x000F && fresh.is_none() => 0x0007,
+            Some(step) => {
+                self.reenable[i] = (step + 1 < REENABLE.len()).then_some(step + 1);
+                REENABLE[step]
+            }
+            None => base_controlword,
+        };
+        let (low, high) = self.config.can.drive_limits_counts(i);
+        let following = self.drive_enabled(i) && self.reenable[i].is_none();
+        let target = if following {
+            let desired = i64::from(self.config.can.drive_counts(i, couple_m));
+            let previous = i64::from(self.targets[i]);
+            let step = self.step_counts[i];
+            let target = previous + (desired - previous).clamp(-step, step);
+            self.joined[i] |= target == desired;
+            target.clamp(i64::from(low), i64::from(high)) as i32
+        } else {
+            // Not enabled: stay where it stands (a drive keeps its target
+            // for its enable; without a fresh reading, the last target).
+            self.joined[i] = false;
+            fresh.unwrap_or(self.targets[i]).clamp(low, high)
+        };
+        self.targets[i] = target;
+        (controlword, target)
     }
 
     fn drive_enabled(&self, i: usize) -> bool {
@@ -383,6 +467,7 @@ impl Cycle {
                             }
                             if let (Some(sw), Some(pos)) = (sw, pos) {
                                 self.collected.drives[i] = Some((sw, pos));
+                                self.positions[i] = (pos, self.syncs);
                                 self.last_heard_ns[i] = t_ns;
                             }
                         }
@@ -412,9 +497,20 @@ impl Cycle {
                 Some(n) => {
                     self.counts.heartbeats += 1;
                     self.last_heard_ns[n] = t_ns;
-                    if state != NmtState::Operational {
-                        // A node that rebooted or left Operational mid-run.
-                        self.latch(n, FaultCode::NodeLost, &mut events);
+                    match state {
+                        NmtState::Operational => {}
+                        // Boot-up, or back in pre-operational: it rebooted
+                        // (power glitch, watchdog) with its defaults, so it
+                        // must be configured again before it is used.
+                        NmtState::BootUp | NmtState::PreOperational => {
+                            self.rebooted[n] = true;
+                            if n < 2 {
+                                self.last_states[n] = None;
+                                self.joined[n] = false;
+                            }
+                            self.latch(n, FaultCode::NodeRebooted, &mut events);
+                        }
+                        NmtState::Stopped => self.latch(n, FaultCode::NodeLost, &mut events),
                     }
                 }
                 None => self.counts.unknown += 1,
@@ -521,7 +617,7 @@ impl Cycle {
             if let Some((sw, _)) = c.drives[i] {
                 self.last_states[i] = State::from_statusword(sw);
                 self.last_statuswords[i] = Some(sw);
-                let enabling = self.reenable_step.is_some();
+                let enabling = self.reenable[i].is_some();
                 let expected = if self.disabled && self.gate.applied_m() == 0.0 {
                     // Either, while "disable operation" takes effect.
                     [State::SwitchedOn, State::OperationEnabled]
@@ -581,7 +677,8 @@ impl Cycle {
     }
 
     /// Offers a command received while sample `latest_seq` is the newest
-    /// published; refused while a fault is latched.
+    /// published; refused while a fault is latched, while disabled, and
+    /// while the drives are being re-enabled.
     pub fn offer(&mut self, cmd: &ActuatorCommand, latest_seq: u64) -> Result<Accepted, Rejection> {
         if !self.latched.is_empty() {
             self.counts.refused_while_faulted += 1;
@@ -590,7 +687,36 @@ impl Cycle {
         if self.disabled {
             return Err(Rejection::Disabled);
         }
+        // Counted by reason in the edge's summary, as every refusal is.
+        if self.enabling() {
+            return Err(Rejection::Enabling);
+        }
         self.gate.offer(cmd, latest_seq)
+    }
+
+    /// Whether a drive is being enabled again or has not met the couple yet.
+    pub fn enabling(&self) -> bool {
+        self.reenable.iter().any(Option::is_some) || !self.joined.iter().all(|j| *j)
+    }
+
+    /// Nodes that rebooted and wait to be configured again, by index
+    /// (drive 1, drive 2, encoder, hoist) with their CANopen ids.
+    pub fn rebooted_nodes(&self) -> Vec<u8> {
+        (0..NODES)
+            .filter(|n| self.rebooted[*n])
+            .filter_map(|n| self.node_ref(n).canopen_node_id)
+            .collect()
+    }
+
+    /// The service configured and started a rebooted node again (its SDO
+    /// configuration and NMT start, as at bring-up): an acknowledge may now
+    /// clear its fault.
+    pub fn reconfigured(&mut self, node_id: u8) {
+        if let Some(n) = self.node_index(node_id) {
+            self.rebooted[n] = false;
+            // Its loss is timed from now: its TPDOs resume at the next SYNC.
+            self.missed_tpdos[n] = 0;
+        }
     }
 
     /// The operator's disable: the couple ramps to zero at the rate limit,
@@ -620,16 +746,39 @@ impl Cycle {
         self.disabled
     }
 
+    /// Starts the re-enable of every drive not in Operation enabled; a drive
+    /// that is enabled keeps following (its controlword stays "enable
+    /// operation", so a healthy drive is never switched off by the
+    /// acknowledge of its partner's fault).
     fn restart_from_rest(&mut self) {
-        let at = self.last_sample.map_or(0.0, |s| s.skew_position_1_m);
-        self.gate.hold_at(at);
-        self.reenable_step = Some(0);
+        for i in 0..2 {
+            if !self.drive_enabled(i) {
+                self.reenable[i] = Some(0);
+                self.joined[i] = false;
+            }
+        }
     }
 
     /// The operator's acknowledge: clears the latched faults and re-enables
-    /// the drives over the next SYNCs (fault reset, shutdown, switch on,
-    /// enable), from where they stand. Returns the cleared faults.
-    pub fn acknowledge(&mut self) -> Vec<SafetyEvent> {
+    /// the drives that are not enabled over the next SYNCs (fault reset,
+    /// shutdown, switch on, enable), each from where it stands. Refused,
+    /// touching nothing, while a node is missing or a rebooted node is not
+    /// configured again. Returns the cleared faults.
+    pub fn acknowledge(&mut self) -> Result<Vec<SafetyEvent>, AckRefused> {
+        if self.syncs > 0 {
+            for n in 0..NODES {
+                let node = self.node_ref(n);
+                let (role, node_id) = (node.role, node.canopen_node_id.unwrap_or(0));
+                if self.rebooted[n] {
+                    self.counts.acknowledges_refused += 1;
+                    return Err(AckRefused::NotReconfigured { role, node_id });
+                }
+                if self.missed_tpdos[n] > 0 {
+                    self.counts.acknowledges_refused += 1;
+                    return Err(AckRefused::NodeMissing { role, node_id });
+                }
+            }
+        }
         let cleared: Vec<SafetyEvent> = self
             .latched
             .drain(..)
@@ -640,6 +789,6 @@ impl Cycle {
         self.frozen = (None, 0);
         self.disabled = false;
         self.restart_from_rest();
-        cleared
+        Ok(cleared)
     }
 }

@@ -380,8 +380,10 @@ pub fn replay(
         for action in &operator[p] {
             match action {
                 OperatorAction::AcknowledgeFault => {
-                    let cleared = cycle.acknowledge();
-                    events.extend(cleared.into_iter().map(|e| (p as u64, e)));
+                    // A refused acknowledge touched nothing live, and here.
+                    if let Ok(cleared) = cycle.acknowledge() {
+                        events.extend(cleared.into_iter().map(|e| (p as u64, e)));
+                    }
                     summary.acknowledges += 1;
                 }
                 OperatorAction::Disable => cycle.disable(),

@@ -219,6 +219,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         nodes: Vec::new(),
         version: net::VERSION.to_owned(),
         config_hash: protocol::config_hash(text.as_bytes()),
+        operator_commands: 0,
+        last_operator_outcome: None,
     }));
     let answer = status.clone();
     let _status = session
@@ -274,7 +276,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
                 net::systemd::status(&format!(
                     "crane {crane}: drive {node} in Fault at start-up, waiting for an operator acknowledge"
                 ));
-                wait_for_acknowledge(&op_rx, crane, &mut link)?;
+                wait_for_acknowledge(&op_rx, crane, &mut link, &status)?;
                 reset_fault = true;
                 status
                     .lock()
@@ -403,7 +405,17 @@ fn wait_for_acknowledge(
     op_rx: &Receiver<Vec<u8>>,
     crane: protocol::CraneId,
     link: &mut Link,
+    status: &std::sync::Mutex<GatewayStatus>,
 ) -> anyhow::Result<()> {
+    let taken = |action, taken, detail: String| {
+        let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+        s.operator_commands += 1;
+        s.last_operator_outcome = Some(protocol::OperatorOutcome {
+            action,
+            taken,
+            detail,
+        });
+    };
     let mut watchdog = net::systemd::Watchdog::from_env();
     loop {
         watchdog.feed();
@@ -412,10 +424,20 @@ fn wait_for_acknowledge(
             Ok(bytes) => match decode::<OperatorCommand>(&bytes) {
                 Ok(op) if op.crane_id == crane && op.action == OperatorAction::AcknowledgeFault => {
                     tracing::info!(operator = op.operator, "fault acknowledged before bring-up");
+                    taken(
+                        op.action,
+                        true,
+                        "the bring-up resets the drive in Fault".to_owned(),
+                    );
                     return Ok(());
                 }
                 Ok(op) => {
-                    tracing::warn!(action = ?op.action, "ignored before the bring-up: acknowledge the fault first")
+                    tracing::warn!(action = ?op.action, "ignored before the bring-up: acknowledge the fault first");
+                    taken(
+                        op.action,
+                        false,
+                        "a drive was in Fault at start-up: acknowledge it first".to_owned(),
+                    );
                 }
                 Err(e) => tracing::warn!(error = %e, "malformed operator command ignored"),
             },
@@ -775,21 +797,53 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
                 r.append(protocol::unix_now_ns(), &bytes)?;
             }
             tracing::info!(operator = op.operator, action = ?op.action, "operator command");
-            match op.action {
+            let (taken, detail) = match op.action {
                 OperatorAction::AcknowledgeFault => {
                     tally.acknowledges += 1;
-                    let cleared = cycle.acknowledge();
-                    report(health, cleared, faults);
+                    match cycle.acknowledge() {
+                        Ok(cleared) => {
+                            let n = cleared.len();
+                            report(health, cleared, faults);
+                            (
+                                true,
+                                format!(
+                                    "{n} faults cleared, drives re-enabled from where they stand"
+                                ),
+                            )
+                        }
+                        Err(refused) => {
+                            tracing::warn!(operator = op.operator, %refused, "acknowledge refused");
+                            (false, refused.to_string())
+                        }
+                    }
                 }
                 OperatorAction::Disable => {
                     cycle.disable();
                     health.publish(NodeState::SafeStop, None);
+                    (
+                        true,
+                        "the couple ramps to zero, then the drives switch off".to_owned(),
+                    )
                 }
                 OperatorAction::Enable => match cycle.enable() {
-                    Ok(()) => health.publish(NodeState::Running, None),
-                    Err(e) => tracing::warn!(error = %e, "enable refused"),
+                    Ok(()) => {
+                        health.publish(NodeState::Running, None);
+                        (true, "drives re-enabled from where they stand".to_owned())
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "enable refused");
+                        (false, e.to_string())
+                    }
                 },
-            }
+            };
+            let outcome = protocol::OperatorOutcome {
+                action: op.action,
+                taken,
+                detail,
+            };
+            let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+            s.operator_commands += 1;
+            s.last_operator_outcome = Some(outcome);
         }
         let now = SystemTime::now();
         let (frames, events) = cycle.next_sync(log_time_ns(now));

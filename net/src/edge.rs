@@ -167,7 +167,7 @@ impl Handled {
             Handled::Accepted { answers } => Some(answers),
             Handled::Refused {
                 answers,
-                rejection: Rejection::FaultLatched | Rejection::Disabled,
+                rejection: Rejection::FaultLatched | Rejection::Disabled | Rejection::Enabling,
             } => Some(answers),
             _ => None,
         }

@@ -96,6 +96,11 @@ pub enum Rejection {
     /// them again.
     #[error("the drives are disabled by an operator; commands are refused until enabled")]
     Disabled,
+    /// The drives are being enabled again (after an acknowledge or an
+    /// enable): each ramps from where it stands to the couple at the rate
+    /// limit, and commands are taken once both follow it.
+    #[error("the drives are being re-enabled; commands are refused until both follow the couple")]
+    Enabling,
 }
 
 impl Rejection {
@@ -109,6 +114,7 @@ impl Rejection {
             Rejection::NotFinite(_) => "not_finite",
             Rejection::FaultLatched => "fault_latched",
             Rejection::Disabled => "disabled",
+            Rejection::Enabling => "enabling",
         }
     }
 }

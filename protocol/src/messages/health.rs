@@ -82,6 +82,10 @@ pub enum FaultCode {
     /// watchdog holds the trolleys. Raised by the controller; clears when a
     /// sample is used again.
     StateRefused,
+    /// A node rebooted mid-run (its boot-up message, or a heartbeat back in
+    /// pre-operational): it is back with its defaults, unconfigured and not
+    /// started. Latched; the acknowledge configures and starts it again.
+    NodeRebooted,
 }
 
 impl FaultCode {
@@ -99,6 +103,7 @@ impl FaultCode {
             FaultCode::TravelExceeded => "TravelExceeded",
             FaultCode::DeadlineMissed => "DeadlineMissed",
             FaultCode::StateRefused => "StateRefused",
+            FaultCode::NodeRebooted => "NodeRebooted",
         }
     }
 }
@@ -214,6 +219,24 @@ pub struct GatewayStatus {
     pub version: String,
     /// Hash of the gateway's configuration file.
     pub config_hash: u64,
+    /// Operator commands the gateway has taken (decoded, for this crane):
+    /// an operator tool learns from it that its command was delivered,
+    /// whatever its outcome.
+    pub operator_commands: u64,
+    /// What the last operator command did.
+    pub last_operator_outcome: Option<OperatorOutcome>,
+}
+
+/// What the gateway did with an operator command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct OperatorOutcome {
+    /// The command's action.
+    pub action: OperatorAction,
+    /// Taken (`true`), or refused touching nothing.
+    pub taken: bool,
+    /// In words: "2 faults cleared", or why it was refused.
+    pub detail: String,
 }
 
 impl WireMessage for GatewayStatus {
