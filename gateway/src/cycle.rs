@@ -409,6 +409,12 @@ impl Cycle {
                 self.reenable[i] = (step + 1 < REENABLE.len()).then_some(step + 1);
                 REENABLE[step]
             }
+            // A drive that is not enabled is never told "enable
+            // operation" outside the re-enable (a drive in Switched on
+            // would enable toward whatever target it was last given):
+            // "shutdown" keeps it from enabling, and a drive in Fault
+            // ignores it.
+            None if !self.drive_enabled(i) && base_controlword == 0x000F => 0x0006,
             None => base_controlword,
         };
         let (low, high) = self.config.can.drive_limits_counts(i);

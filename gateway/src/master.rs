@@ -402,6 +402,30 @@ impl<'a> Master<'a> {
         Ok(actual)
     }
 
+    /// A node that rebooted mid-run, configured and started again as at the
+    /// bring-up (a drive's heartbeats, consumer heartbeat, PDO mappings,
+    /// limits and mode; a position node's heartbeat), without enabling a
+    /// drive: the cycle's re-enable does that toward the drive's fresh
+    /// position. Every other node is left as it is.
+    pub fn reconfigure_node(&mut self, node_id: u8) -> Result<(), MasterError> {
+        let can = self.config.can.clone();
+        let node = NodeId::new(node_id).ok_or(MasterError::Timeout {
+            node: node_id,
+            what: "reconfiguration (not a CANopen node id)".into(),
+            timeout: Duration::ZERO,
+        })?;
+        match can.drive_node_ids.iter().position(|id| *id == node_id) {
+            Some(i) => self.configure_drive(i)?,
+            None => {
+                let hb = self.config.gateway.node_heartbeat_ms;
+                self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes())?;
+            }
+        }
+        self.link
+            .send(&canopen::nmt(NmtCommand::Start, Some(node)))?;
+        Ok(())
+    }
+
     /// The whole start-up (the module's steps 1-5); a drive in Fault is
     /// refused ([`MasterError::DriveInFault`]).
     pub fn bring_up(&mut self) -> Result<BringUpReport, MasterError> {

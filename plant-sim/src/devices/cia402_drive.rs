@@ -228,7 +228,10 @@ impl Cia402Drive {
         }
     }
 
-    fn reboot(&mut self, now_ns: u64) -> Vec<CanFrame> {
+    /// A reset of the node (NMT reset node, or a power glitch): its
+    /// boot-up message, pre-operational, its communication and CiA 402
+    /// objects back to their defaults.
+    pub fn reboot(&mut self, now_ns: u64) -> Vec<CanFrame> {
         // What survives a reset: the hardware (position, limits, speed) and
         // an injected silence; the communication objects return to their
         // defaults, as CiA 301 says of a reset.
@@ -250,6 +253,10 @@ impl Cia402Drive {
         self.booted = true;
         self.nmt = NmtState::PreOperational;
         let _ = now_ns;
+        if self.silent {
+            // A silenced node reboots unheard.
+            return Vec::new();
+        }
         vec![canopen::heartbeat(self.node, NmtState::BootUp)]
     }
 

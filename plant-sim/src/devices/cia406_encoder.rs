@@ -56,6 +56,21 @@ impl PositionNode {
     }
 }
 
+impl PositionNode {
+    /// A reset of the node (NMT reset, or a power glitch): its boot-up
+    /// message, pre-operational, its heartbeat back to the default of 0. A
+    /// silent node reboots silently (its boot-up is not heard).
+    pub fn reboot(&mut self) -> Vec<CanFrame> {
+        self.heartbeat_ms = 0;
+        self.next_heartbeat_ns = None;
+        self.nmt = NmtState::PreOperational;
+        if self.silent {
+            return Vec::new();
+        }
+        vec![canopen::heartbeat(self.node, NmtState::BootUp)]
+    }
+}
+
 impl BusDevice for PositionNode {
     fn on_frame(&mut self, frame: &CanFrame, _now_ns: u64) -> Vec<CanFrame> {
         if !self.booted || self.silent {
@@ -68,9 +83,7 @@ impl BusDevice for PositionNode {
                     NmtCommand::Stop => NmtState::Stopped,
                     NmtCommand::PreOperational => NmtState::PreOperational,
                     NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
-                        self.heartbeat_ms = 0;
-                        self.nmt = NmtState::PreOperational;
-                        return vec![canopen::heartbeat(self.node, NmtState::BootUp)];
+                        return self.reboot();
                     }
                 };
                 Vec::new()

@@ -131,7 +131,7 @@ impl EmulatedCrane {
 
     /// Applies the faults due at this SYNC; returns the frames they put on
     /// the bus.
-    fn apply_faults(&mut self) -> Vec<CanFrame> {
+    fn apply_faults(&mut self, now_ns: u64) -> Vec<CanFrame> {
         let sync = self.syncs + 1;
         let mut due = std::mem::take(&mut self.queued);
         while self.schedule.last().is_some_and(|i| i.at_sync <= sync) {
@@ -154,6 +154,11 @@ impl EmulatedCrane {
                         Node::Hoist => self.hoist.silence(silent),
                     }
                 }
+                Fault::Reboot(n) => out.extend(match n {
+                    Node::Drive(i) => self.drives[i.min(1)].reboot(now_ns),
+                    Node::Encoder => self.encoder.reboot(),
+                    Node::Hoist => self.hoist.reboot(),
+                }),
                 Fault::DriveFault(i) => self.drives[i.min(1)].inject_fault(),
                 Fault::Freeze => self.encoder.freeze(true),
                 Fault::Thaw => self.encoder.freeze(false),
@@ -172,7 +177,7 @@ impl BusDevice for EmulatedCrane {
         let is_sync = frame.id() == protocol::can::canopen::SYNC_COB && !frame.is_extended();
         let mut out = Vec::new();
         if is_sync {
-            out.extend(self.apply_faults());
+            out.extend(self.apply_faults(now_ns));
             self.measure();
         }
         for d in &mut self.drives {

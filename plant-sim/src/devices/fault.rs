@@ -30,6 +30,10 @@ pub enum Fault {
     Silence(Node),
     /// A silenced node speaks again.
     Restore(Node),
+    /// The node reboots (a power glitch): its boot-up message, then
+    /// pre-operational with its defaults (no heartbeat, PDO mappings and
+    /// modes as shipped) until a master configures and starts it again.
+    Reboot(Node),
     /// The drive trips (CiA 402 Fault, EMCY 0x5000).
     DriveFault(usize),
     /// The encoder's value stops changing (its PDOs keep coming).
@@ -58,7 +62,7 @@ const CAN_ERR_PROT_FORM: u8 = 0x02;
 
 /// Why a fault's text does not parse.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown fault {0:?}: expected silence|restore NODE, fault drive1|drive2, freeze|thaw encoder, bus-error, malformed, flood N (NODE: drive1, drive2, encoder, hoist)")]
+#[error("unknown fault {0:?}: expected silence|restore|reboot NODE, fault drive1|drive2, freeze|thaw encoder, bus-error, malformed, flood N (NODE: drive1, drive2, encoder, hoist)")]
 pub struct FaultParseError(pub String);
 
 impl FromStr for Node {
@@ -92,6 +96,7 @@ impl FromStr for Fault {
         Ok(match words.as_slice() {
             ["silence", node] => Fault::Silence(node.parse().map_err(|_| bad())?),
             ["restore", node] => Fault::Restore(node.parse().map_err(|_| bad())?),
+            ["reboot", node] => Fault::Reboot(node.parse().map_err(|_| bad())?),
             ["fault", node] => match node.parse().map_err(|_| bad())? {
                 Node::Drive(i) => Fault::DriveFault(i),
                 _ => return Err(bad()),
@@ -111,6 +116,7 @@ impl fmt::Display for Fault {
         match self {
             Fault::Silence(n) => write!(f, "silence {n}"),
             Fault::Restore(n) => write!(f, "restore {n}"),
+            Fault::Reboot(n) => write!(f, "reboot {n}"),
             Fault::DriveFault(i) => write!(f, "fault drive{}", i + 1),
             Fault::Freeze => f.write_str("freeze encoder"),
             Fault::Thaw => f.write_str("thaw encoder"),
