@@ -268,7 +268,7 @@ impl Bench {
     fn check_rpdos(&mut self, frames: &[CanFrame], drives: &[Cia402Drive; 2]) {
         let mapping = self.config.can.rpdo_mapping().unwrap();
         let objects = mapping.objects().to_vec();
-        for i in 0..2 {
+        for (i, d) in drives.iter().enumerate() {
             let cob = self.config.can.drive_rpdo_cob(i);
             let frame = frames
                 .iter()
@@ -288,7 +288,6 @@ impl Bench {
             // A drive acts on its target while enabled: there its target
             // must never step (a drive not enabled is told where it
             // stands, which may be far from the last target it ignored).
-            let d = &drives[i];
             if d.state() == State::OperationEnabled {
                 let step = (i64::from(target) - i64::from(self.last_targets[i])).abs();
                 self.findings.largest_step_counts = self.findings.largest_step_counts.max(step);
