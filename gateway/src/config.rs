@@ -131,6 +131,22 @@ impl GatewayConfig {
                 "must be at most half of drive_consumer_heartbeat_ms",
             ));
         }
+        // The period: at least 1 ms (no CANopen drive takes SYNC faster),
+        // and at least the bus time of one cycle's frames at the bitrate,
+        // or SYNCs queue up faster than the bus carries them and every
+        // node is lost.
+        let cycle_ms = cycle_bus_time_ms(&can, g);
+        if g.period_ms < 1.0 || g.period_ms < cycle_ms {
+            return Err(ConfigError::new(
+                "gateway.period_ms",
+                format!(
+                    "{} ms is below {}: one cycle's frames take {cycle_ms:.3} ms at {} bit/s (can.bitrate_bit_s), and no period is below 1 ms",
+                    g.period_ms,
+                    if cycle_ms > 1.0 { format!("{cycle_ms:.3} ms") } else { "1 ms".to_owned() },
+                    can.bitrate_bit_s
+                ),
+            ));
+        }
         if f64::from(g.drive_rpdo_timeout_ms) < 2.0 * g.period_ms {
             return Err(ConfigError::new(
                 "gateway.drive_rpdo_timeout_ms",
@@ -156,6 +172,33 @@ impl GatewayConfig {
     pub fn period_ns(&self) -> u64 {
         (self.gateway.period_ms * 1e6).round() as u64
     }
+}
+
+/// The bus time of one period's frames at the configured bitrate, ms,
+/// with worst-case bit stuffing: each drive's RPDO, the SYNC, each node's
+/// TPDO, and the heartbeats that fall in a period (the gateway's and the
+/// four nodes'), rounded up.
+fn cycle_bus_time_ms(can: &CraneBus, g: &GatewaySettings) -> f64 {
+    use protocol::can::CanFrame;
+    let bits = |len: usize| {
+        CanFrame::new(0x100, &[0u8; 8][..len.min(8)])
+            .map(|f| f.worst_case_bits())
+            .unwrap_or(160)
+    };
+    let pdo_bytes = |entries: &[u32]| {
+        entries
+            .iter()
+            .map(|e| (e & 0xFF) as usize / 8)
+            .sum::<usize>()
+    };
+    let heartbeats = |every_ms: u16| (g.period_ms / f64::from(every_ms.max(1))).ceil() as u32;
+    let total = 2 * bits(pdo_bytes(&can.drive_rpdo_mapping))
+        + bits(0)
+        + 2 * bits(pdo_bytes(&can.drive_tpdo_mapping))
+        + 2 * bits(4)
+        + heartbeats(g.heartbeat_ms) * bits(1)
+        + 4 * heartbeats(g.node_heartbeat_ms) * bits(1);
+    f64::from(total) / f64::from(can.bitrate_bit_s) * 1e3
 }
 
 #[cfg(test)]
@@ -188,6 +231,20 @@ mod tests {
             GatewayConfig::from_toml_str(&text.replace("node_loss_ms = 100", "node_loss_ms = 30"))
                 .unwrap_err();
         assert_eq!(e.key, "gateway.node_heartbeat_ms");
+        // Issue 17: a period no bus or drive can keep is refused before
+        // anything moves, naming the bus time.
+        let e = GatewayConfig::from_toml_str(&text.replace("period_ms = 10.0", "period_ms = 1e-7"))
+            .unwrap_err();
+        assert_eq!(e.key, "gateway.period_ms", "{e}");
+        assert!(e.to_string().contains("at 500000 bit/s"), "{e}");
+        let slow = text.replace("\n[can]\n", "\n[can]\nbitrate_bit_s = 125000\n");
+        let e = GatewayConfig::from_toml_str(&slow.replace("period_ms = 10.0", "period_ms = 5.0"))
+            .unwrap_err();
+        assert!(e.to_string().contains("one cycle's frames take"), "{e}");
+        assert!(
+            GatewayConfig::from_toml_str(&slow).is_ok(),
+            "10 ms at 125 kbit/s"
+        );
         let e = GatewayConfig::from_toml_str(&text.replace("period_ms", "periodms")).unwrap_err();
         assert!(e.key.starts_with("gateway"), "{e}");
         let e = GatewayConfig::from_toml_str(&text.replace("[gateway]", "[gateways]")).unwrap_err();

@@ -72,6 +72,14 @@ pub struct CraneBus {
     pub hoist_node_id: u8,
     /// Hoist scaling, counts per metre of rope.
     pub hoist_counts_per_m: f64,
+    /// The bus bitrate, bit/s (CiA 301's usual 500 kbit/s when absent): the
+    /// gateway refuses a period shorter than one cycle's frames take at it.
+    #[serde(default = "default_bitrate")]
+    pub bitrate_bit_s: u32,
+}
+
+fn default_bitrate() -> u32 {
+    500_000
 }
 
 fn mapping(
@@ -158,6 +166,15 @@ impl CraneBus {
         require_positive("can.drive_counts_per_m", self.drive_counts_per_m)?;
         require_positive("can.drive_limit_m", self.drive_limit_m)?;
         require_positive("can.hoist_counts_per_m", self.hoist_counts_per_m)?;
+        if !(10_000..=1_000_000).contains(&self.bitrate_bit_s) {
+            return Err(ConfigError::new(
+                "can.bitrate_bit_s",
+                format!(
+                    "{} bit/s is not a CAN bitrate (10 kbit/s to 1 Mbit/s)",
+                    self.bitrate_bit_s
+                ),
+            ));
+        }
         if self.encoder_counts_per_revolution < 2 {
             return Err(ConfigError::new(
                 "can.encoder_counts_per_revolution",
