@@ -33,6 +33,9 @@ pub struct Link {
     pub received: u64,
     /// Lines written to the log.
     pub logged: u64,
+    /// While capturing, every frame received, for the cycle to see later
+    /// (what another reader, the master in a transfer, took from the bus).
+    captured: Option<Vec<Received>>,
 }
 
 impl Link {
@@ -44,6 +47,7 @@ impl Link {
             sent: 0,
             received: 0,
             logged: 0,
+            captured: None,
         }
     }
 
@@ -85,10 +89,25 @@ impl Link {
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
         let got = self.bus.recv(timeout)?;
         if let Some(r) = &got {
+            if let Some(c) = self.captured.as_mut() {
+                c.push(*r);
+            }
             self.received += 1;
             self.write(&r.frame, r.time, "R")?;
         }
         Ok(got)
+    }
+
+    /// Keeps a copy of every frame received from now on, until
+    /// [`Link::take_captured`].
+    pub fn capture(&mut self) {
+        self.captured = Some(Vec::new());
+    }
+
+    /// The frames received since [`Link::capture`], in order; capturing
+    /// stops.
+    pub fn take_captured(&mut self) -> Vec<Received> {
+        self.captured.take().unwrap_or_default()
     }
 
     /// Flushes the log.

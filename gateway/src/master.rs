@@ -113,6 +113,11 @@ pub struct Master<'a> {
     link: &'a mut Link,
     config: &'a GatewayConfig,
     next_heartbeat: Instant,
+    /// Frames sent again while the master works mid-run (the loop's last
+    /// RPDOs, so that the drives' RPDO timeout does not trip a healthy
+    /// drive during another node's reconfiguration), how often, and when
+    /// next.
+    keepalive: Option<(Vec<CanFrame>, Duration, Instant)>,
     /// Frames that were not the answer waited for (heartbeats, EMCY):
     /// the caller's safety sees them.
     pub other: Vec<Received>,
@@ -134,8 +139,16 @@ impl<'a> Master<'a> {
             link,
             config,
             next_heartbeat: Instant::now(),
+            keepalive: None,
             other: Vec::new(),
         }
+    }
+
+    /// Sends `frames` again every `every` while it waits (mid-run work:
+    /// the loop's last RPDOs).
+    pub fn with_keepalive(mut self, frames: Vec<CanFrame>, every: Duration) -> Self {
+        self.keepalive = Some((frames, every, Instant::now() + every));
+        self
     }
 
     fn own_node(&self) -> NodeId {
@@ -150,6 +163,14 @@ impl<'a> Master<'a> {
                 .send(&canopen::heartbeat(self.own_node(), NmtState::Operational))?;
             self.next_heartbeat =
                 now + Duration::from_millis(u64::from(self.config.gateway.heartbeat_ms));
+        }
+        if let Some((frames, every, next)) = self.keepalive.as_mut() {
+            if now >= *next {
+                for f in frames.iter() {
+                    self.link.send(f)?;
+                }
+                *next = now + *every;
+            }
         }
         Ok(())
     }
@@ -423,6 +444,25 @@ impl<'a> Master<'a> {
         }
         self.link
             .send(&canopen::nmt(NmtCommand::Start, Some(node)))?;
+        // Started when its heartbeat says so (0x1017 was written above):
+        // any heartbeat it sent in pre-operational is on the bus before
+        // that one, so the caller's cycle, which sees every frame after
+        // this, never takes a stale one for a new reboot.
+        let timeout = Duration::from_millis(u64::from(self.config.gateway.node_heartbeat_ms) * 3)
+            .max(self.sdo_timeout());
+        let started = self.wait_for(timeout, |f| {
+            matches!(
+                Message::decode(f),
+                Ok(Message::Heartbeat { node: n, state: NmtState::Operational }) if n == node
+            )
+        })?;
+        if started.is_none() {
+            return Err(MasterError::Timeout {
+                node: node_id,
+                what: "NMT start (no heartbeat in Operational)".into(),
+                timeout,
+            });
+        }
         Ok(())
     }
 

@@ -127,6 +127,9 @@ pub struct ReplaySummary {
     pub repeated_rpdos: u64,
     /// The gateway's own heartbeats.
     pub own_heartbeats: u64,
+    /// Frames the gateway sent to configure a rebooted node again mid-run
+    /// (SDO requests, its NMT start), before an acknowledge.
+    pub reconfiguration_sent: u64,
     /// Other frames the gateway sent after the bring-up.
     pub other_sent: u64,
     /// Periods (SYNCs) replayed.
@@ -306,8 +309,11 @@ pub fn replay(
     let starts: Vec<usize> = syncs
         .iter()
         .map(|&s| {
+            // Exactly the cycle's two RPDOs: RPDOs sent again before
+            // them (kept going during a node's reconfiguration) belong to
+            // the period before.
             let mut i = s;
-            while i > 0 && lines[i - 1].sent && is_rpdo(&lines[i - 1].frame) {
+            while i > 0 && s - i < 2 && lines[i - 1].sent && is_rpdo(&lines[i - 1].frame) {
                 i -= 1;
             }
             i
@@ -376,10 +382,20 @@ pub fn replay(
     }
     let mut samples = Vec::new();
     let mut missed_last = false;
+    // Nodes started one by one since the last acknowledge (rebooted nodes
+    // configured again).
+    let mut started: Vec<u8> = Vec::new();
+    let mut starting: Vec<u8> = Vec::new();
     for p in 0..periods {
         for action in &operator[p] {
             match action {
                 OperatorAction::AcknowledgeFault => {
+                    // The live gateway configured these rebooted nodes
+                    // again just before the acknowledge: its NMT start to
+                    // each is in the log.
+                    for node in started.drain(..) {
+                        cycle.reconfigured(node);
+                    }
                     // A refused acknowledge touched nothing live, and here.
                     if let Ok(cleared) = cycle.acknowledge() {
                         events.extend(cleared.into_iter().map(|e| (p as u64, e)));
@@ -431,11 +447,34 @@ pub fn replay(
                 }
             }
             if !line.sent {
+                // A started node's heartbeat in Operational: the live
+                // master's reconfiguration of it succeeded.
+                if let Ok(CanMessage::Heartbeat {
+                    node,
+                    state: canopen::NmtState::Operational,
+                }) = CanMessage::decode(&line.frame)
+                {
+                    if let Some(i) = starting.iter().position(|n| *n == node.get()) {
+                        started.push(starting.remove(i));
+                    }
+                }
                 summary.received_frames += 1;
                 let raised = cycle.on_frame(&line.frame, line.time_ns);
                 events.extend(raised.into_iter().map(|e| (p as u64, e)));
             } else if line.frame.id() == own_heartbeat && !line.frame.is_extended() {
                 summary.own_heartbeats += 1;
+            } else if let Ok(CanMessage::Nmt {
+                command: canopen::NmtCommand::Start,
+                node: Some(node),
+            }) = CanMessage::decode(&line.frame)
+            {
+                summary.reconfiguration_sent += 1;
+                starting.push(node.get());
+            } else if !line.frame.is_extended()
+                && (canopen::SDO_RX_BASE + 1..canopen::SDO_RX_BASE + 0x80)
+                    .contains(&line.frame.id())
+            {
+                summary.reconfiguration_sent += 1;
             } else if is_rpdo(&line.frame) {
                 summary.repeated_rpdos += 1;
                 if !rpdos.contains(&line.frame) {

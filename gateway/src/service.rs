@@ -481,6 +481,47 @@ pub fn collection_window(lockstep: bool, config: &GatewayConfig) -> Duration {
     }
 }
 
+/// Before an acknowledge: each node that rebooted is configured and started
+/// again by the master (as at the bring-up, without enabling a drive: the
+/// cycle's re-enable does that toward its fresh position), the loop's last
+/// RPDOs repeated meanwhile so that the other drive's RPDO timeout holds
+/// off. Every frame received meanwhile goes to the cycle afterwards, in
+/// order, so that the cycle (and a replay of the CAN log) sees the whole
+/// bus. A node that cannot be configured stays rebooted, and the
+/// acknowledge is refused naming it.
+fn reconfigure_rebooted(
+    link: &mut Link,
+    cycle: &mut Cycle,
+    keepalive: &[protocol::can::CanFrame],
+    health: &mut Health<'_>,
+    faults: &mut Vec<String>,
+) {
+    let config = cycle.config().clone();
+    let every = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms)) / 2;
+    for node in cycle.rebooted_nodes() {
+        link.capture();
+        let started = Instant::now();
+        let result = Master::new(link, &config)
+            .with_keepalive(keepalive.to_vec(), every)
+            .reconfigure_node(node);
+        for r in link.take_captured() {
+            let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
+            report(health, events, faults);
+        }
+        match result {
+            Ok(()) => {
+                tracing::info!(
+                    node,
+                    took_ms = started.elapsed().as_secs_f64() * 1e3,
+                    "rebooted node configured and started again"
+                );
+                cycle.reconfigured(node);
+            }
+            Err(e) => tracing::warn!(node, error = %e, "configuring a rebooted node failed"),
+        }
+    }
+}
+
 /// Publishes safety events on the health key and lists the faults raised.
 fn report(health: &mut Health<'_>, events: Vec<SafetyEvent>, faults: &mut Vec<String>) {
     for e in events {
@@ -761,6 +802,9 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
     // (and, while it hangs, the drives' RPDO timeout has stopped them).
     let mut watchdog = net::systemd::Watchdog::from_env();
     net::systemd::realtime_thread_or_warn(args.realtime_priority, "the gateway's loop");
+    // The latest period's RPDOs, kept going while a rebooted node is
+    // configured again between periods.
+    let mut last_rpdos: Vec<protocol::can::CanFrame> = Vec::new();
     loop {
         if args.periods.is_some_and(|n| k > n) {
             break;
@@ -800,6 +844,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             let (taken, detail) = match op.action {
                 OperatorAction::AcknowledgeFault => {
                     tally.acknowledges += 1;
+                    reconfigure_rebooted(link, cycle, &last_rpdos, health, faults);
                     match cycle.acknowledge() {
                         Ok(cleared) => {
                             let n = cleared.len();
@@ -847,6 +892,11 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         }
         let now = SystemTime::now();
         let (frames, events) = cycle.next_sync(log_time_ns(now));
+        last_rpdos = frames
+            .iter()
+            .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
+            .copied()
+            .collect();
         let tripped = events
             .iter()
             .any(|e| e.code == protocol::FaultCode::CommandTimeout);

@@ -136,6 +136,7 @@ fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) -> 
             + r.period_frames
             + r.repeated_rpdos
             + r.own_heartbeats
+            + r.reconfiguration_sent
             + r.other_sent,
         r.lines,
         "every line of the log is accounted for: {r:?}"
@@ -663,6 +664,80 @@ fn hil_operator_acknowledge_disable_and_enable_through_rtg_ctl() {
         commands.last().unwrap().answers_state_seq,
         spec.periods,
         "the last sample's command was accepted"
+    );
+}
+
+/// A drive reboots mid-run (a power glitch: boot-up, pre-operational, its
+/// defaults): the gateway latches it as a reboot naming the node; `rtg-ctl
+/// ack` has the gateway configure and start that drive again (its SDO
+/// configuration, NMT start) and re-enable it toward where it stands, and
+/// the loop resumes without restarting the gateway. The replay of the CAN
+/// log, the reconfiguration in the middle of it, is exact.
+#[test]
+fn hil_a_rebooted_drive_is_latched_and_recovered_by_an_acknowledge() {
+    let spec = spec(
+        "reboot",
+        "paper-digital",
+        "full-size",
+        LawName::Lqr,
+        &["100:reboot drive2"],
+    );
+    let mut seen = Vec::new();
+    let outcome = run_hil_with(&launcher(), &spec, Duration::from_secs(300), |running| {
+        let crane = running.crane.to_string();
+        let endpoint = running.endpoint.clone();
+        let zenoh = ["--crane", &crane, "--connect", &endpoint];
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            running.check_running()?;
+            let status = ctl(&[&["status"][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
+            if status.contains("NodeRebooted") {
+                seen.push(status);
+                break;
+            }
+            anyhow::ensure!(
+                std::time::Instant::now() < deadline,
+                "no reboot shown: {status}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let out = ctl(&[&["ack"][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
+        seen.push(out);
+        Ok(())
+    })
+    .unwrap();
+    assert!(
+        seen[0].contains("FAULT Drive node 3: NodeRebooted"),
+        "{}",
+        seen[0]
+    );
+    assert!(
+        seen[1].contains("AcknowledgeFault delivered")
+            && seen[1].contains("node   3 Drive    ok    OperationEnabled"),
+        "after ack: {}",
+        seen[1]
+    );
+    let g = outcome.gateway.clone().unwrap();
+    let r = assert_replay_exact(&spec, &g);
+    let latched = r
+        .events
+        .iter()
+        .find(|(_, e)| e.active && e.code == protocol::FaultCode::NodeRebooted)
+        .map(|(p, _)| *p)
+        .expect("the reboot is latched");
+    assert_eq!(
+        latched, 99,
+        "latched in the period of the boot-up (SYNC 100)"
+    );
+    assert_eq!(
+        outcome.emulated_crane.drive_states,
+        ["OperationEnabled", "OperationEnabled"]
+    );
+    let (_, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    assert_eq!(
+        commands.last().unwrap().answers_state_seq,
+        spec.periods,
+        "the loop resumed: the last sample's command was accepted"
     );
 }
 

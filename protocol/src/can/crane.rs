@@ -301,6 +301,7 @@ mod tests {
             encoder_inverted: false,
             hoist_node_id: 6,
             hoist_counts_per_m: 1e4,
+            bitrate_bit_s: 500_000,
         }
     }
 
@@ -327,5 +328,8 @@ mod tests {
         let mut bad = rig();
         bad.drive_polarity = [1, 2];
         assert_eq!(bad.validate().unwrap_err().key, "can.drive_polarity");
+        let mut bad = rig();
+        bad.bitrate_bit_s = 5_000_000;
+        assert_eq!(bad.validate().unwrap_err().key, "can.bitrate_bit_s");
     }
 }
