@@ -237,7 +237,7 @@ mod tests {
             .unwrap_err();
         assert_eq!(e.key, "gateway.period_ms", "{e}");
         assert!(e.to_string().contains("at 500000 bit/s"), "{e}");
-        let slow = text.replace("\n[can]\n", "\n[can]\nbitrate_bit_s = 125000\n");
+        let slow = text.replace("bitrate_bit_s = 500000", "bitrate_bit_s = 125000");
         let e = GatewayConfig::from_toml_str(&slow.replace("period_ms = 10.0", "period_ms = 5.0"))
             .unwrap_err();
         assert!(e.to_string().contains("one cycle's frames take"), "{e}");

@@ -76,6 +76,9 @@ pub struct FrameCounts {
     pub tpdos: u64,
     /// Heartbeats.
     pub heartbeats: u64,
+    /// The gateway's own heartbeats, as the bus delivered them (they are
+    /// produced on a connection of their own).
+    pub own_heartbeats: u64,
     /// EMCY frames.
     pub emergencies: u64,
     /// Error frames (bus errors).
@@ -500,6 +503,9 @@ impl Cycle {
         }
         match Message::decode(frame) {
             Ok(Message::Heartbeat { node, state }) => match self.node_index(node.get()) {
+                None if node.get() == self.config.gateway.node_id => {
+                    self.counts.own_heartbeats += 1;
+                }
                 Some(n) => {
                     self.counts.heartbeats += 1;
                     self.last_heard_ns[n] = t_ns;

@@ -8,13 +8,19 @@
 //! - [`config`]: the crane's CAN file (devices, loop, safety limits);
 //! - [`link`]: the one path to the bus, recording every frame (candump -l);
 //! - [`master`]: the CANopen master's start-up (NMT, SDO configuration, the
-//!   CiA 402 state machine to Operation enabled).
+//!   CiA 402 state machine to Operation enabled);
+//! - [`cycle`]: the pure SYNC cycle with its safety latches;
+//! - [`heartbeat`]: the gateway's own heartbeat on a thread of its own,
+//!   withheld when the loop stalls;
+//! - `service`, `replay`, `ctl` (with the `service` feature): `rtg-gateway
+//!   run`, the replay of its CAN log, and `rtg-ctl`.
 
 pub mod bus;
 pub mod config;
 #[cfg(feature = "service")]
 pub mod ctl;
 pub mod cycle;
+pub mod heartbeat;
 pub mod link;
 pub mod master;
 #[cfg(feature = "service")]

@@ -118,6 +118,10 @@ pub struct Master<'a> {
     /// drive during another node's reconfiguration), how often, and when
     /// next.
     keepalive: Option<(Vec<CanFrame>, Duration, Instant)>,
+    /// Where the gateway's heartbeat comes from: produced here while the
+    /// master waits (`None`, commissioning tools), or by the service's
+    /// heartbeat thread, which this master then tells it is alive.
+    progress: Option<std::sync::Arc<crate::heartbeat::Progress>>,
     /// Frames that were not the answer waited for (heartbeats, EMCY):
     /// the caller's safety sees them.
     pub other: Vec<Received>,
@@ -140,8 +144,16 @@ impl<'a> Master<'a> {
             config,
             next_heartbeat: Instant::now(),
             keepalive: None,
+            progress: None,
             other: Vec::new(),
         }
+    }
+
+    /// The heartbeat is produced elsewhere ([`crate::heartbeat`]): the
+    /// master marks `progress` while it waits instead of sending one.
+    pub fn with_progress(mut self, progress: std::sync::Arc<crate::heartbeat::Progress>) -> Self {
+        self.progress = Some(progress);
+        self
     }
 
     /// Sends `frames` again every `every` while it waits (mid-run work:
@@ -158,7 +170,9 @@ impl<'a> Master<'a> {
     /// Sends the gateway's heartbeat when due.
     pub fn service_heartbeat(&mut self) -> Result<(), MasterError> {
         let now = Instant::now();
-        if now >= self.next_heartbeat {
+        if let Some(p) = &self.progress {
+            p.mark();
+        } else if now >= self.next_heartbeat {
             self.link
                 .send(&canopen::heartbeat(self.own_node(), NmtState::Operational))?;
             self.next_heartbeat =

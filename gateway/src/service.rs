@@ -36,6 +36,7 @@ use serde::Serialize;
 use crate::bus::{socketcan::SocketCanBus, socketcand::SocketcandBus, CanBus};
 use crate::config::GatewayConfig;
 use crate::cycle::{Cycle, FrameCounts, SafetyEvent};
+use crate::heartbeat::{HeartbeatProducer, Progress};
 use crate::link::{log_time_ns, Link};
 use crate::master::Master;
 
@@ -168,6 +169,21 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     net::systemd::lock_memory_or_warn(args.realtime_priority.is_some(), "the gateway");
     let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
     let mut link = Link::new(open_bus(&args.bus)?);
+    // The gateway's heartbeat on a thread and a connection of its own: it
+    // never waits on an SDO transfer, and stops when the loop stops.
+    let progress = Progress::new();
+    progress.mark();
+    let own = protocol::can::canopen::NodeId::new(config.gateway.node_id).expect("validated");
+    let heartbeat = HeartbeatProducer::spawn(
+        open_bus(&args.bus)
+            .context("a second connection to the bus, for the gateway's heartbeat")?,
+        protocol::can::canopen::heartbeat(own, protocol::can::canopen::NmtState::Operational),
+        Duration::from_millis(u64::from(config.gateway.heartbeat_ms)),
+        Duration::from_millis(u64::from(config.gateway.drive_consumer_heartbeat_ms)),
+        progress.clone(),
+    )
+    .context("starting the heartbeat thread")?;
+    let consumer = Duration::from_millis(u64::from(config.gateway.drive_consumer_heartbeat_ms));
     if let Some(path) = &args.candump {
         let file = File::create(path)
             .with_context(|| format!("creating candump log {}", path.display()))?;
@@ -250,14 +266,36 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     // waits for an acknowledge, then brings the drives up resetting it.
     let mut reset_fault = false;
     let report = loop {
-        let attempt = Master::new(&mut link, &config).bring_up_resetting(reset_fault);
+        let attempt = Master::new(&mut link, &config)
+            .with_progress(progress.clone())
+            .bring_up_resetting(reset_fault);
         match attempt {
             Ok(r) => break r,
             Err(crate::master::MasterError::DriveInFault { node }) => {
-                tracing::warn!(
-                    node,
-                    "a drive is in Fault at start-up: waiting for an operator acknowledge"
-                );
+                match heartbeat.late_beyond(consumer) {
+                    // The gateway's own heartbeat was late during this
+                    // bring-up: the drive's consumer heartbeat tripped on
+                    // it, and the fault is the gateway's, not the drive's.
+                    Some(gap_ms) => {
+                        tracing::error!(
+                            node,
+                            gap_ms,
+                            "a drive went to Fault during the bring-up because the gateway's own heartbeat was late (its loop stalled): waiting for an operator acknowledge"
+                        );
+                        health.publish(
+                            NodeState::SafeStop,
+                            Some(Fault {
+                                code: protocol::FaultCode::GatewayHeartbeatLate,
+                                latched: false,
+                                active: true,
+                            }),
+                        );
+                    }
+                    None => tracing::warn!(
+                        node,
+                        "a drive is in Fault at start-up: waiting for an operator acknowledge"
+                    ),
+                }
                 let faulted = protocol::NodeRef {
                     role: Role::Drive,
                     canopen_node_id: Some(node),
@@ -276,7 +314,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
                 net::systemd::status(&format!(
                     "crane {crane}: drive {node} in Fault at start-up, waiting for an operator acknowledge"
                 ));
-                wait_for_acknowledge(&op_rx, crane, &mut link, &status)?;
+                wait_for_acknowledge(&op_rx, crane, &mut link, &status, &progress)?;
                 reset_fault = true;
                 status
                     .lock()
@@ -336,6 +374,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
             run: &mut run,
             tally: &mut tally,
             status: &status,
+            progress: &progress,
+            heartbeat: &heartbeat,
         },
         &mut link,
         &mut cycle,
@@ -368,36 +408,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
     })
 }
 
-/// The gateway's own heartbeat (the drives' consumer heartbeat watches
-/// it), sent from wherever the loop is waiting.
-struct OwnHeartbeat {
-    frame: protocol::can::CanFrame,
-    every: Duration,
-    next: Instant,
-}
-
-impl OwnHeartbeat {
-    fn new(config: &GatewayConfig) -> Self {
-        let own = protocol::can::canopen::NodeId::new(config.gateway.node_id).expect("validated");
-        OwnHeartbeat {
-            frame: protocol::can::canopen::heartbeat(
-                own,
-                protocol::can::canopen::NmtState::Operational,
-            ),
-            every: Duration::from_millis(u64::from(config.gateway.heartbeat_ms)),
-            next: Instant::now(),
-        }
-    }
-
-    fn send_if_due(&mut self, link: &mut Link) -> anyhow::Result<()> {
-        if Instant::now() >= self.next {
-            link.send(&self.frame)?;
-            self.next = Instant::now() + self.every;
-        }
-        Ok(())
-    }
-}
-
 /// Blocks until an operator acknowledges (other operator commands are
 /// answered in the log: nothing else can be done before the bring-up),
 /// draining the bus meanwhile.
@@ -406,6 +416,7 @@ fn wait_for_acknowledge(
     crane: protocol::CraneId,
     link: &mut Link,
     status: &std::sync::Mutex<GatewayStatus>,
+    progress: &Progress,
 ) -> anyhow::Result<()> {
     let taken = |action, taken, detail: String| {
         let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
@@ -419,6 +430,7 @@ fn wait_for_acknowledge(
     let mut watchdog = net::systemd::Watchdog::from_env();
     loop {
         watchdog.feed();
+        progress.mark();
         while link.recv(Duration::ZERO)?.is_some() {}
         match op_rx.recv_timeout(Duration::from_millis(20)) {
             Ok(bytes) => match decode::<OperatorCommand>(&bytes) {
@@ -493,6 +505,7 @@ fn reconfigure_rebooted(
     link: &mut Link,
     cycle: &mut Cycle,
     keepalive: &[protocol::can::CanFrame],
+    progress: &std::sync::Arc<Progress>,
     health: &mut Health<'_>,
     faults: &mut Vec<String>,
 ) {
@@ -502,6 +515,7 @@ fn reconfigure_rebooted(
         link.capture();
         let started = Instant::now();
         let result = Master::new(link, &config)
+            .with_progress(progress.clone())
             .with_keepalive(keepalive.to_vec(), every)
             .reconfigure_node(node);
         for r in link.take_captured() {
@@ -558,7 +572,7 @@ struct CommandWait<'a, 'h> {
     run: &'a mut Accounting,
     health: &'a mut Health<'h>,
     faults: &'a mut Vec<String>,
-    heartbeat: &'a mut OwnHeartbeat,
+    progress: &'a Progress,
     watchdog: &'a mut net::systemd::Watchdog,
     repeat: Option<RpdoRepeat<'a>>,
     drain_pending: bool,
@@ -585,7 +599,7 @@ impl CommandWait<'_, '_> {
                     r.at = Instant::now() + r.every;
                 }
             }
-            self.heartbeat.send_if_due(self.link)?;
+            self.progress.mark();
             self.watchdog.feed();
             let left = until.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -759,6 +773,8 @@ struct LoopContext<'a, 'z> {
     run: &'a mut Accounting,
     tally: &'a mut Tally,
     status: &'a std::sync::Mutex<GatewayStatus>,
+    progress: &'a std::sync::Arc<Progress>,
+    heartbeat: &'a HeartbeatProducer,
 }
 
 /// The loop: one SYNC per period (on the clock, or on the answer in
@@ -774,13 +790,17 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         run,
         tally,
         status,
+        progress,
+        heartbeat: own_heartbeat,
     } = cx;
     let faults = &mut tally.faults;
     let config = cycle.config().clone();
     let crane = config.gateway.crane;
     let period = Duration::from_nanos(config.period_ns());
+    // How long a wait on the bus lasts before the loop marks its progress.
     let heartbeat = Duration::from_millis(u64::from(config.gateway.heartbeat_ms));
-    let mut own_heartbeat = OwnHeartbeat::new(&config);
+    let consumer = Duration::from_millis(u64::from(config.gateway.drive_consumer_heartbeat_ms));
+    let mut diagnosed_own_fault = false;
     let started = Instant::now();
     let mut k: u64 = 0;
     let mut missed_last = false;
@@ -844,7 +864,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             let (taken, detail) = match op.action {
                 OperatorAction::AcknowledgeFault => {
                     tally.acknowledges += 1;
-                    reconfigure_rebooted(link, cycle, &last_rpdos, health, faults);
+                    reconfigure_rebooted(link, cycle, &last_rpdos, progress, health, faults);
                     match cycle.acknowledge() {
                         Ok(cleared) => {
                             let n = cleared.len();
@@ -919,7 +939,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         let collect_until = Instant::now() + window;
         let mut after_window = None;
         loop {
-            own_heartbeat.send_if_due(link)?;
+            progress.mark();
             if cycle.complete() {
                 break;
             }
@@ -979,7 +999,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             run,
             health,
             faults,
-            heartbeat: &mut own_heartbeat,
+            progress,
             watchdog: &mut watchdog,
             repeat: args.lockstep.then(|| RpdoRepeat {
                 frames: &frames,
@@ -1039,7 +1059,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
                     let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
                     report(health, events, faults);
                 }
-                own_heartbeat.send_if_due(link)?;
+                progress.mark();
             }
         }
         // The status bit of the next sample: this one's answer was not
@@ -1052,6 +1072,37 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         } else if missed {
             run.summary.missed_deadlines += 1;
             run.summary.deterministic = false;
+        }
+        // A drive's heartbeat-error EMCY (CiA 301: 0x8130) while the
+        // gateway's own heartbeat was late: named as the gateway's doing.
+        let heartbeat_tripped = cycle.latched().iter().any(|e| {
+            matches!(
+                e.code,
+                protocol::FaultCode::Emergency {
+                    error_code: 0x8130,
+                    ..
+                }
+            )
+        });
+        if !heartbeat_tripped {
+            diagnosed_own_fault = false;
+        } else if !diagnosed_own_fault {
+            diagnosed_own_fault = true;
+            if let Some(gap_ms) = own_heartbeat.late_beyond(consumer) {
+                tracing::error!(
+                    gap_ms,
+                    "a drive's consumer heartbeat tripped because the gateway's own heartbeat was late (its loop stalled): the fault is the gateway's"
+                );
+                faults.push(format!("gateway heartbeat late by {gap_ms:.0} ms"));
+                health.publish(
+                    NodeState::SafeStop,
+                    Some(protocol::Fault {
+                        code: protocol::FaultCode::GatewayHeartbeatLate,
+                        latched: false,
+                        active: true,
+                    }),
+                );
+            }
         }
         {
             let mut s = status.lock().unwrap_or_else(|e| e.into_inner());

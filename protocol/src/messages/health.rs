@@ -86,6 +86,11 @@ pub enum FaultCode {
     /// pre-operational): it is back with its defaults, unconfigured and not
     /// started. Latched; the acknowledge configures and starts it again.
     NodeRebooted,
+    /// The gateway's own heartbeat was late or withheld (its loop
+    /// stalled) for longer than the drives' consumer heartbeat time: a
+    /// drive's heartbeat-error EMCY (0x8130) is then the gateway's own
+    /// doing, not the drive's.
+    GatewayHeartbeatLate,
 }
 
 impl FaultCode {
@@ -104,6 +109,7 @@ impl FaultCode {
             FaultCode::DeadlineMissed => "DeadlineMissed",
             FaultCode::StateRefused => "StateRefused",
             FaultCode::NodeRebooted => "NodeRebooted",
+            FaultCode::GatewayHeartbeatLate => "GatewayHeartbeatLate",
         }
     }
 }
