@@ -19,7 +19,7 @@
 //!    come back to Operation enabled without a restart;
 //! 4. every sample and every command is accounted for.
 //!
-//! `RTG_SAFETY_SEQUENCES=1000 cargo test --release --test gateway_safety
+//! `RTG_SAFETY_SEQUENCES=1000 cargo test -p rtg-tests --test gateway_safety
 //! -- --nocapture` is the long run (docs/safety.md); CI runs 60.
 
 use std::collections::{BTreeMap, VecDeque};
@@ -309,7 +309,11 @@ impl Bench {
             // the latest SYNC, one period old when the drive takes it, so
             // the enable moves it by no more than one period at the rate
             // limit (a trolley coasting while switched on moves that much).
-            if controlword & 0x000F == 0x000F && d.state() != State::OperationEnabled {
+            // "Enable operation" enables a drive from Switched on (and,
+            // on some drives, straight from Ready to switch on); in Fault
+            // or Switch on disabled it does nothing.
+            let can_enable = matches!(d.state(), State::SwitchedOn | State::ReadyToSwitchOn);
+            if controlword & 0x000F == 0x000F && can_enable {
                 assert!(
                     i64::from((target - d.position()).abs()) <= self.step_counts,
                     "drive {} told to enable toward {target} while it stands at {}",
