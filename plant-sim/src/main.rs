@@ -38,6 +38,9 @@ enum Command {
         #[arg(long, default_value_t = 500_000)]
         bitrate: u32,
         /// Attach an emulated CiA 402 drive at this node id (repeatable).
+        /// It boots into pre-operational with its heartbeat off (0x1017 =
+        /// 0, CiA 301's default): it sends no heartbeat until a master
+        /// writes 0x1017, and no PDO until an NMT start.
         #[arg(long = "drive", value_name = "NODE")]
         drives: Vec<u8>,
         /// Record every frame on the bus to this candump -l log.

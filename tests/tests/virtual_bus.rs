@@ -277,6 +277,116 @@ network.disconnect()
     );
 }
 
+/// The independent master's strictness checks on our emulated drive (issue
+/// 18): an SDO write of 0x6060 made between an RPDO that does not map it
+/// and the SYNC sticks (a PDO writes only the objects it maps); in cyclic
+/// synchronous position mode the statusword's bit 12 is set and the
+/// position actual follows a target ramp; a fault reset out of Fault is
+/// said with an EMCY of error code 0000 (CiA 301's error reset).
+#[test]
+#[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
+fn python_canopen_finds_the_emulated_drive_strict() {
+    use plant_sim::devices::cia402_drive::Cia402Drive;
+    use protocol::can::canopen::NodeId;
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    bus.attach(Box::new(Cia402Drive::new(
+        NodeId::new(2).unwrap(),
+        400_000,
+        10_000_000.0,
+    )));
+    wait_for_boot(&bus, 1);
+    let script = r#"
+import sys, time, canopen
+network = canopen.Network()
+network.connect(interface="socketcand", host="127.0.0.1", port=int(sys.argv[1]), channel="can0")
+node = canopen.RemoteNode(2, canopen.ObjectDictionary())
+network.add_node(node)
+u8 = lambda v: bytes([v & 0xFF])
+u16 = lambda v: (v & 0xFFFF).to_bytes(2, "little")
+i32 = lambda v: (v & 0xFFFFFFFF).to_bytes(4, "little")
+sw = lambda: int.from_bytes(node.sdo.upload(0x6041, 0), "little")
+emcys, tpdos = [], []
+network.subscribe(0x082, lambda cob, data, ts: emcys.append(bytes(data)))
+network.subscribe(0x182, lambda cob, data, ts: tpdos.append(bytes(data)))
+def rpdo(cw, target):
+    network.send_message(0x202, u16(cw) + i32(target))
+def sync_and_tpdo():
+    n = len(tpdos)
+    network.sync.transmit()
+    deadline = time.time() + 2.0
+    while len(tpdos) == n and time.time() < deadline:
+        time.sleep(0.002)
+    d = tpdos[-1]
+    return int.from_bytes(d[0:2], "little"), int.from_bytes(d[2:6], "little", signed=True)
+node.sdo.download(0x6060, 0, u8(8))
+node.nmt.state = "OPERATIONAL"
+time.sleep(0.05)
+for cw in (0x06, 0x07, 0x0F):
+    node.sdo.download(0x6040, 0, u16(cw))
+status, _ = sync_and_tpdo()
+print("csp sw %04X bit12 %d" % (status, (status >> 12) & 1), flush=True)
+# An RPDO without 0x6060, then an SDO write of 0x6060, then the SYNC.
+rpdo(0x0F, 0)
+node.sdo.download(0x6060, 0, u8(1))
+sync_and_tpdo()
+print("mode after sync %d" % node.sdo.upload(0x6061, 0)[0], flush=True)
+node.sdo.download(0x6060, 0, u8(8))
+# A target ramp in CSP: the position actual follows it.
+followed = []
+for k in range(1, 21):
+    rpdo(0x0F, 500 * k)
+    _, pos = sync_and_tpdo()
+    followed.append(pos)
+print("ramp %s" % ",".join(str(p) for p in followed), flush=True)
+# A fault (the RPDO timeout trips it), then a fault reset: EMCY 0000.
+node.sdo.download(0x1400, 5, u16(30))
+rpdo(0x0F, 10000)
+time.sleep(0.3)
+print("faulted sw %04X" % sw(), flush=True)
+n = len(emcys)
+node.sdo.download(0x6040, 0, u16(0x00))
+node.sdo.download(0x6040, 0, u16(0x80))
+deadline = time.time() + 2.0
+while len(emcys) == n and time.time() < deadline:
+    time.sleep(0.005)
+print("after reset sw %04X emcy %s" % (sw(), emcys[-1].hex() if len(emcys) > n else None), flush=True)
+network.disconnect()
+"#;
+    let out = std::process::Command::new(bench::external::python(&["can", "canopen"]))
+        .args(["-c", script, &bus.addr().port().to_string()])
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python canopen failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("bit12 1"), "CSP's bit 12: {stdout}");
+    assert!(
+        stdout.contains("mode after sync 1"),
+        "the SDO write of 0x6060 stuck: {stdout}"
+    );
+    let ramp: Vec<i64> = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("ramp "))
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let expected: Vec<i64> = (1..=20).map(|k| 500 * k).collect();
+    assert_eq!(ramp, expected, "the position follows the target ramp");
+    assert!(stdout.contains("faulted sw 0"), "{stdout}");
+    let reset = stdout
+        .lines()
+        .find(|l| l.starts_with("after reset"))
+        .unwrap();
+    assert!(
+        reset.contains("emcy 0000000000000000"),
+        "EMCY 0000 with a clear error register after the fault reset: {reset}"
+    );
+}
+
 /// The emulated crane on the virtual bus, driven by a CANopen master of our
 /// own (the gateway's socketcand client and protocol's codecs): after the
 /// bring-up, every SYNC advances the physics one period, and the encoder's

@@ -68,6 +68,14 @@ pub const MODES_DISPLAY: MappedObject = object(0x6061, 8);
 const RPDO_MAPPABLE: &[MappedObject] = &[CONTROLWORD, TARGET_POSITION, MODES_OF_OPERATION];
 const TPDO_MAPPABLE: &[MappedObject] = &[STATUSWORD, POSITION_ACTUAL, MODES_DISPLAY];
 
+/// The mapped objects of the RPDOs received since the last SYNC.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Pending {
+    controlword: Option<u16>,
+    target: Option<i32>,
+    mode: Option<i8>,
+}
+
 /// The emulated drive.
 #[derive(Debug, Clone)]
 pub struct Cia402Drive {
@@ -77,8 +85,10 @@ pub struct Cia402Drive {
     state: State,
     mode: i8,
     controlword: u16,
-    /// Controlword, target and mode from the last RPDO, for the next SYNC.
-    pending: Option<(u16, i32, i8)>,
+    /// What the RPDOs since the last SYNC carried, for the next SYNC: only
+    /// the objects they map (a PDO writes nothing it does not map, so an
+    /// SDO write of 0x6060 between an RPDO without it and the SYNC stays).
+    pending: Pending,
     rpdo1: PdoObjects,
     tpdo1: PdoObjects,
     syncs: u64,
@@ -108,7 +118,7 @@ impl Cia402Drive {
             state: State::SwitchOnDisabled,
             mode: 0,
             controlword: 0,
-            pending: None,
+            pending: Pending::default(),
             rpdo1: PdoObjects::new(
                 canopen::rpdo_cob(1, node).expect("RPDO1 exists"),
                 &[CONTROLWORD, TARGET_POSITION],
@@ -178,8 +188,12 @@ impl Cia402Drive {
     }
 
     fn statusword(&self) -> u16 {
-        // Bit 9 "remote": the drive is controlled over the bus.
-        self.state.statusword() | 0x0200
+        // Bit 9 "remote": the drive is controlled over the bus. Bit 12 in
+        // cyclic synchronous position mode (CiA 402, 8.4.2 for csp):
+        // "drive follows the command value", set while enabled in CSP.
+        let follows = self.state == State::OperationEnabled
+            && self.mode == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION;
+        self.state.statusword() | 0x0200 | if follows { 0x1000 } else { 0 }
     }
 
     /// Fault injection: the drive faults as on a hardware error (EMCY
@@ -268,6 +282,12 @@ impl Cia402Drive {
         if let Some(command) = Command::from_controlword(cw) {
             if command != Command::FaultReset || rising_reset {
                 if let Some(next) = cia402::transition(self.state, command) {
+                    if self.state == State::Fault && next != State::Fault {
+                        // CiA 301 7.2.7: the error is gone, said with an
+                        // EMCY of error code 0000 ("error reset or no
+                        // error") and a clear error register.
+                        self.emcy_pending.push(0x0000);
+                    }
                     self.state = next;
                 }
             }
@@ -387,18 +407,14 @@ impl Cia402Drive {
         let Ok(values) = self.rpdo1.mapping().unpack(data) else {
             return vec![canopen::emcy(self.node, EMCY_PDO_LENGTH, 0x11, [0; 5])];
         };
-        let mut pending = self
-            .pending
-            .unwrap_or((self.controlword, self.target, self.mode));
         for (o, v) in self.rpdo1.mapping().objects().iter().zip(values) {
             match o.index {
-                0x6040 => pending.0 = v as u16,
-                0x607a => pending.1 = v as i32,
-                0x6060 => pending.2 = v as u8 as i8,
+                0x6040 => self.pending.controlword = Some(v as u16),
+                0x607a => self.pending.target = Some(v as i32),
+                0x6060 => self.pending.mode = Some(v as u8 as i8),
                 _ => {}
             }
         }
-        self.pending = Some(pending);
         self.rpdo_last_ns = Some(now_ns);
         Vec::new()
     }
@@ -409,9 +425,14 @@ impl Cia402Drive {
             .map_or(0.0, |t| (now_ns.saturating_sub(t)) as f64 * 1e-9);
         self.last_sync_ns = Some(now_ns);
         self.syncs += 1;
-        if let Some((cw, target, mode)) = self.pending.take() {
+        let pending = std::mem::take(&mut self.pending);
+        if let Some(cw) = pending.controlword {
             self.apply_controlword(cw);
+        }
+        if let Some(target) = pending.target {
             self.target = target;
+        }
+        if let Some(mode) = pending.mode {
             self.mode = mode;
         }
         if self.state.is_enabled() && self.mode == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
@@ -548,7 +569,10 @@ impl Cia402Drive {
             }
         }
         for code in self.emcy_pending.drain(..) {
-            out.push(canopen::emcy(self.node, code, 0x01, [0; 5]));
+            // Error register 0x01 (generic error) with a fault, 0x00 with
+            // the error reset.
+            let register = if code == 0 { 0x00 } else { 0x01 };
+            out.push(canopen::emcy(self.node, code, register, [0; 5]));
         }
         out
     }
