@@ -254,6 +254,9 @@ fn describe(s: &GatewayStatus, alive: &[String]) -> String {
             node.canopen_node_id.unwrap_or(0)
         );
     }
+    for w in &s.warnings {
+        out += &format!("  WARNING {w}\n");
+    }
     if let Some(o) = &s.last_operator_outcome {
         out += &format!(
             "  last operator command: {:?} {}: {}\n",

@@ -4,10 +4,14 @@
 //!
 //! 1. NMT reset communication to all; every node's boot-up awaited;
 //! 2. each drive: heartbeat producer (0x1017), consumer heartbeat on the
-//!    gateway (0x1016:1), RPDO1 and TPDO1 remapped by CiA 301's procedure
-//!    (invalidate, clear, entries, count, validate) with SYNC transmission
-//!    and the RPDO timeout (0x1400:5), software limits (0x607D), CSP mode
-//!    (0x6060 = 8, checked on 0x6061);
+//!    gateway (0x1016:1), RPDO1 and TPDO1 read first and remapped by CiA
+//!    301's procedure (invalidate, clear, entries, count, validate) only
+//!    where they differ from the crane file's (a static, read-only mapping
+//!    that matches is used; one that does not is refused naming both), with
+//!    SYNC transmission, the RPDO timeout (0x1400:5), software limits
+//!    (0x607D), CSP mode (0x6060 = 8, checked on 0x6061). 0x1017, 0x1016,
+//!    0x1400:5 and 0x607D are optional: a drive without one is used, and
+//!    [`BringUpReport::missing`] says what it lacks and what follows;
 //! 3. the encoder and the hoist node: heartbeat producer;
 //! 4. NMT start all; the gateway's heartbeat from here on;
 //! 5. each drive: target = its actual position (no jump at enable), then
@@ -97,6 +101,21 @@ pub enum MasterError {
         /// The budget.
         budget: Duration,
     },
+    /// A PDO's mapping differs from the crane file's and the drive will not
+    /// take another (its mapping objects are read-only).
+    #[error("node {node}: {pdo} mapping {object:04X} is read-only and maps {has}, but the crane file wants {wants}: set the file's mapping to the drive's")]
+    StaticMapping {
+        /// The drive.
+        node: u8,
+        /// "RPDO1" or "TPDO1".
+        pdo: &'static str,
+        /// The mapping object (0x1600, 0x1A00).
+        object: u16,
+        /// The drive's mapping, as 0xIIIISSLL entries.
+        has: String,
+        /// The file's.
+        wants: String,
+    },
     /// A drive's mode of operation is not CSP.
     #[error("drive {node}: mode of operation is {got}, not 8 (CSP)")]
     WrongMode {
@@ -134,6 +153,62 @@ pub struct BringUpReport {
     pub drive_times: [Duration; 2],
     /// The drives' position actual values at enable, counts.
     pub drive_positions: [i32; 2],
+    /// The optional objects a drive does not have, by node id.
+    pub missing: Vec<(u8, Missing)>,
+}
+
+/// An optional object a drive does not have (CiA 301 and 402 allow each to
+/// be absent), and what the gateway does without it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Missing {
+    /// 0x1017, the heartbeat producer: the node's loss is detected from its
+    /// TPDOs alone.
+    ProducerHeartbeat,
+    /// 0x1016, the consumer heartbeat: the drive does not stop by itself
+    /// when the gateway's heartbeat stops.
+    ConsumerHeartbeat,
+    /// 0x1400:5, the RPDO event timer: the drive does not stop by itself
+    /// when the RPDOs stop.
+    RpdoTimeout,
+    /// 0x607D, the software position limits: only the gateway's own travel
+    /// limit holds the trolley.
+    SoftwareLimits,
+}
+
+impl Missing {
+    /// What the drive lacks and what that means, for the log and the status.
+    pub fn consequence(self) -> &'static str {
+        match self {
+            Missing::ProducerHeartbeat => {
+                "no heartbeat producer (0x1017): its loss is detected from its TPDOs alone"
+            }
+            Missing::ConsumerHeartbeat => {
+                "no consumer heartbeat (0x1016): it will not stop by itself if the gateway dies"
+            }
+            Missing::RpdoTimeout => {
+                "no RPDO timeout (0x1400:5): it will not stop by itself if the gateway's RPDOs stop"
+            }
+            Missing::SoftwareLimits => {
+                "no software position limits (0x607D): only the gateway's travel limit holds it"
+            }
+        }
+    }
+}
+
+/// The SDO abort codes that say an object is not there (CiA 301 table 22).
+fn absent(error: &MasterError) -> bool {
+    matches!(
+        error,
+        MasterError::Aborted {
+            code: 0x0602_0000 | 0x0609_0011,
+            ..
+        }
+    )
+}
+
+fn entries_text(entries: &[u32]) -> String {
+    let list: Vec<String> = entries.iter().map(|e| format!("{e:08X}")).collect();
+    format!("[{}]", list.join(", "))
 }
 
 impl<'a> Master<'a> {
@@ -349,24 +424,98 @@ impl<'a> Master<'a> {
         communication: u16,
         cob: u32,
         entries: &[u32],
-        timeout_ms: Option<u16>,
     ) -> Result<(), MasterError> {
         let mapping = communication + 0x200;
         self.sdo_write(node, communication, 1, &(cob | 0x8000_0000).to_le_bytes())?;
-        self.sdo_write(node, mapping, 0, &[0])?;
-        for (i, e) in entries.iter().enumerate() {
-            self.sdo_write(node, mapping, i as u8 + 1, &e.to_le_bytes())?;
-        }
-        self.sdo_write(node, mapping, 0, &[entries.len() as u8])?;
-        self.sdo_write(node, communication, 2, &[1])?;
-        if let Some(ms) = timeout_ms {
-            self.sdo_write(node, communication, 5, &ms.to_le_bytes())?;
-        }
-        self.sdo_write(node, communication, 1, &cob.to_le_bytes())
+        let remapped = (|| {
+            self.sdo_write(node, mapping, 0, &[0])?;
+            for (i, e) in entries.iter().enumerate() {
+                self.sdo_write(node, mapping, i as u8 + 1, &e.to_le_bytes())?;
+            }
+            self.sdo_write(node, mapping, 0, &[entries.len() as u8])
+        })();
+        // The PDO is made valid again whatever the remap did, so a refused
+        // mapping leaves the drive as it was.
+        let validated = self
+            .sdo_write(node, communication, 2, &[1])
+            .and_then(|()| self.sdo_write(node, communication, 1, &cob.to_le_bytes()));
+        remapped.and(validated)
     }
 
-    /// Configures drive `i` (steps 2 of the module's list).
-    fn configure_drive(&mut self, i: usize) -> Result<(), MasterError> {
+    /// A PDO's mapping as the drive has it (sub 0 the count, then the
+    /// entries).
+    fn read_mapping(&mut self, node: NodeId, mapping: u16) -> Result<Vec<u32>, MasterError> {
+        let count = self
+            .sdo_read(node, mapping, 0)?
+            .first()
+            .copied()
+            .unwrap_or(0);
+        (1..=count.min(8))
+            .map(|sub| self.read_u32(node, mapping, sub))
+            .collect()
+    }
+
+    /// Makes a PDO carry `entries` on `cob` at every SYNC, writing only what
+    /// differs: a mapping that matches is used as it is (read-only or
+    /// not), one that differs is remapped, and a read-only one that
+    /// differs is refused naming both.
+    fn ensure_pdo(
+        &mut self,
+        node: NodeId,
+        communication: u16,
+        cob: u32,
+        entries: &[u32],
+        pdo: &'static str,
+    ) -> Result<(), MasterError> {
+        let mapping = communication + 0x200;
+        let has = self.read_mapping(node, mapping)?;
+        if has == entries {
+            let cob_now = self.read_u32(node, communication, 1)?;
+            let transmission = self.sdo_read(node, communication, 2)?.first().copied();
+            if cob_now & 0x8000_07FF == cob && transmission == Some(1) {
+                return Ok(());
+            }
+            self.sdo_write(node, communication, 1, &(cob | 0x8000_0000).to_le_bytes())?;
+            self.sdo_write(node, communication, 2, &[1])?;
+            return self.sdo_write(node, communication, 1, &cob.to_le_bytes());
+        }
+        match self.map_pdo(node, communication, cob, entries) {
+            Err(MasterError::Aborted {
+                index,
+                code: 0x0601_0002 | 0x0601_0000,
+                ..
+            }) if index == mapping => Err(MasterError::StaticMapping {
+                node: node.get(),
+                pdo,
+                object: mapping,
+                has: entries_text(&has),
+                wants: entries_text(entries),
+            }),
+            other => other,
+        }
+    }
+
+    /// An optional object written: its absence is noted in `missing`, any
+    /// other failure is an error.
+    fn optional(
+        &mut self,
+        result: Result<(), MasterError>,
+        node: NodeId,
+        what: Missing,
+        missing: &mut Vec<(u8, Missing)>,
+    ) -> Result<(), MasterError> {
+        match result {
+            Err(e) if absent(&e) => {
+                missing.push((node.get(), what));
+                Ok(())
+            }
+            other => other,
+        }
+    }
+
+    /// Configures drive `i` (step 2 of the module's list); returns the
+    /// optional objects it lacks.
+    fn configure_drive(&mut self, i: usize) -> Result<Vec<(u8, Missing)>, MasterError> {
         let can = &self.config.can;
         let g = &self.config.gateway;
         let node = can.drive_node(i);
@@ -378,12 +527,19 @@ impl<'a> Master<'a> {
         let (min, max) = can.drive_limits_counts(i);
         let consumer = (u32::from(g.node_id) << 16) | u32::from(g.drive_consumer_heartbeat_ms);
         let (hb, rpdo_timeout) = (g.node_heartbeat_ms, g.drive_rpdo_timeout_ms);
-        self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes())?;
-        self.sdo_write(node, 0x1016, 1, &consumer.to_le_bytes())?;
-        self.map_pdo(node, 0x1400, rpdo_cob, &rpdo, Some(rpdo_timeout))?;
-        self.map_pdo(node, 0x1800, tpdo_cob, &tpdo, None)?;
-        self.sdo_write(node, 0x607D, 1, &min.to_le_bytes())?;
-        self.sdo_write(node, 0x607D, 2, &max.to_le_bytes())?;
+        let mut missing = Vec::new();
+        let r = self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes());
+        self.optional(r, node, Missing::ProducerHeartbeat, &mut missing)?;
+        let r = self.sdo_write(node, 0x1016, 1, &consumer.to_le_bytes());
+        self.optional(r, node, Missing::ConsumerHeartbeat, &mut missing)?;
+        self.ensure_pdo(node, 0x1400, rpdo_cob, &rpdo, "RPDO1")?;
+        let r = self.sdo_write(node, 0x1400, 5, &rpdo_timeout.to_le_bytes());
+        self.optional(r, node, Missing::RpdoTimeout, &mut missing)?;
+        self.ensure_pdo(node, 0x1800, tpdo_cob, &tpdo, "TPDO1")?;
+        let r = self
+            .sdo_write(node, 0x607D, 1, &min.to_le_bytes())
+            .and_then(|()| self.sdo_write(node, 0x607D, 2, &max.to_le_bytes()));
+        self.optional(r, node, Missing::SoftwareLimits, &mut missing)?;
         self.sdo_write(
             node,
             0x6060,
@@ -401,7 +557,7 @@ impl<'a> Master<'a> {
                 got: mode,
             });
         }
-        Ok(())
+        Ok(missing)
     }
 
     /// Brings drive `i` from its present state to Operation enabled (step
@@ -450,7 +606,9 @@ impl<'a> Master<'a> {
             timeout: Duration::ZERO,
         })?;
         match can.drive_node_ids.iter().position(|id| *id == node_id) {
-            Some(i) => self.configure_drive(i)?,
+            Some(i) => {
+                self.configure_drive(i)?;
+            }
             None => {
                 let hb = self.config.gateway.node_heartbeat_ms;
                 self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes())?;
@@ -499,14 +657,16 @@ impl<'a> Master<'a> {
         self.reset_and_await_boot(&nodes)?;
         let budget = Duration::from_millis(u64::from(self.config.gateway.bring_up_budget_ms));
         let mut drive_times = [Duration::ZERO; 2];
+        let mut missing = Vec::new();
         for (i, time) in drive_times.iter_mut().enumerate() {
             let started = Instant::now();
-            self.configure_drive(i)?;
+            missing.extend(self.configure_drive(i)?);
             *time = started.elapsed();
         }
         let hb = self.config.gateway.node_heartbeat_ms;
         for node in [can.encoder_node(), can.hoist_node()] {
-            self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes())?;
+            let r = self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes());
+            self.optional(r, node, Missing::ProducerHeartbeat, &mut missing)?;
         }
         self.link.send(&canopen::nmt(NmtCommand::Start, None))?;
         let mut drive_positions = [0; 2];
@@ -525,6 +685,7 @@ impl<'a> Master<'a> {
         Ok(BringUpReport {
             drive_times,
             drive_positions,
+            missing,
         })
     }
 }

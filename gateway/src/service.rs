@@ -237,6 +237,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         config_hash: protocol::config_hash(text.as_bytes()),
         operator_commands: 0,
         last_operator_outcome: None,
+        warnings: Vec::new(),
     }));
     let answer = status.clone();
     let _status = session
@@ -337,6 +338,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         }
     };
     tracing::info!(crane, times = ?report.drive_times, "drives in Operation enabled");
+    // What a node lacks is said at start and stays in the status.
+    let warnings: Vec<String> = report
+        .missing
+        .iter()
+        .map(|(node, what)| format!("node {node}: {}", what.consequence()))
+        .collect();
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
+    status.lock().unwrap_or_else(|e| e.into_inner()).warnings = warnings;
 
     health.publish(NodeState::Running, None);
     status.lock().unwrap_or_else(|e| e.into_inner()).state = NodeState::Running;

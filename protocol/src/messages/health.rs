@@ -231,6 +231,9 @@ pub struct GatewayStatus {
     pub operator_commands: u64,
     /// What the last operator command did.
     pub last_operator_outcome: Option<OperatorOutcome>,
+    /// What the bring-up found missing that a safe crane would have ("node
+    /// 2: no RPDO timeout (0x1400:5): it will not stop by itself ...").
+    pub warnings: Vec<String>,
 }
 
 /// What the gateway did with an operator command.
