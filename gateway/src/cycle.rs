@@ -99,10 +99,10 @@ pub struct FrameCounts {
 /// Why an acknowledge was refused: it touched no drive and cleared nothing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum AckRefused {
-    /// A node sent no TPDO at the last SYNC: re-enabling now would enable
-    /// toward positions nobody reported, and its loss would latch again at
-    /// once.
-    #[error("{role:?} node {node_id} is still missing (no TPDO at the last SYNC): nothing was reset; acknowledge once it is back")]
+    /// A node has sent no TPDO for the node loss time: re-enabling now
+    /// would enable toward positions nobody reported, and its loss would
+    /// latch again at once. (One late TPDO does not make a node missing.)
+    #[error("{role:?} node {node_id} is still missing (no TPDO for the node loss time): nothing was reset; acknowledge once it is back")]
     NodeMissing {
         /// The node's role.
         role: Role,
@@ -611,7 +611,7 @@ impl Cycle {
             c.hoist.is_some(),
         ];
         let loss_ns = u64::from(self.config.gateway.node_loss_ms) * 1_000_000;
-        let loss_syncs = loss_ns.div_ceil(self.period_ns.max(1)).max(1);
+        let loss_syncs = self.loss_syncs();
         for (n, present) in present.into_iter().enumerate() {
             self.missed_tpdos[n] = if present { 0 } else { self.missed_tpdos[n] + 1 };
             let silent = !self.lockstep && now_ns.saturating_sub(self.last_heard_ns[n]) > loss_ns;
@@ -753,6 +753,13 @@ impl Cycle {
         Ok(())
     }
 
+    /// SYNCs without a node's TPDO that make it lost: the node loss time
+    /// in periods.
+    fn loss_syncs(&self) -> u64 {
+        let loss_ns = u64::from(self.config.gateway.node_loss_ms) * 1_000_000;
+        loss_ns.div_ceil(self.period_ns.max(1)).max(1)
+    }
+
     /// Whether an operator disabled the drives.
     pub fn disabled(&self) -> bool {
         self.disabled
@@ -785,7 +792,7 @@ impl Cycle {
                     self.counts.acknowledges_refused += 1;
                     return Err(AckRefused::NotReconfigured { role, node_id });
                 }
-                if self.missed_tpdos[n] > 0 {
+                if u64::from(self.missed_tpdos[n]) >= self.loss_syncs() {
                     self.counts.acknowledges_refused += 1;
                     return Err(AckRefused::NodeMissing { role, node_id });
                 }

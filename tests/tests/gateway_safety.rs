@@ -558,7 +558,7 @@ fn regression_an_acknowledge_with_a_node_missing_is_refused_and_touches_no_drive
             let refused = bench.acknowledge().unwrap_err();
             assert_eq!(
                 refused.to_string(),
-                "Drive node 3 is still missing (no TPDO at the last SYNC): nothing was reset; acknowledge once it is back"
+                "Drive node 3 is still missing (no TPDO for the node loss time): nothing was reset; acknowledge once it is back"
             );
         }
         let command = controller.command(&mut rng, 0.02);

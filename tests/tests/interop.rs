@@ -1,0 +1,256 @@
+//! The gateway against CANopen devices written independently of this
+//! project (tests/python/independent_crane.py, on python canopen's
+//! LocalNode: CiA 402 drives and CiA 406 position nodes written from the
+//! standards), on our virtual bus over socketcand, in real time, with the
+//! controller closing the loop on a synthetic twist. Two personalities
+//! that CiA 301/402 allow and our emulator is not: read-only PDO mappings
+//! that match the crane file with no software limits (0x607D), and
+//! remappable ones with no RPDO timeout, no consumer heartbeat and the
+//! heartbeat off by default. Against each: the bring-up within its budget,
+//! the loop, a drive trip, a silent drive (with an acknowledge refused
+//! while it is missing), a silent encoder, and a reboot recovered by the
+//! acknowledge.
+
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bench::distributed::Children;
+use plant_sim::vbus::VirtualBus;
+
+fn demo() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rtg-demo"));
+    c.env("RUST_BACKTRACE", "0");
+    c
+}
+
+/// The independent devices, driven through their standard input.
+struct Devices {
+    child: Child,
+    stdin: ChildStdin,
+    lines: std::sync::mpsc::Receiver<String>,
+}
+
+impl Devices {
+    fn start(port: u16, personality: &str) -> Self {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/independent_crane.py");
+        let mut child = Command::new(bench::external::python(&["can", "canopen"]))
+            .args([
+                script,
+                "--port",
+                &port.to_string(),
+                "--personality",
+                personality,
+            ])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("python runs");
+        let stdin = child.stdin.take().unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        let devices = Devices {
+            child,
+            stdin,
+            lines,
+        };
+        devices.expect_line("ready", Duration::from_secs(30));
+        devices
+    }
+
+    fn expect_line(&self, prefix: &str, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) if line.starts_with(prefix) => return line,
+                Ok(_) => {}
+                Err(e) => panic!("the devices did not say {prefix:?}: {e}"),
+            }
+        }
+    }
+
+    fn command(&mut self, line: &str) {
+        writeln!(self.stdin, "{line}").unwrap();
+        self.expect_line(&format!("done {line}"), Duration::from_secs(5));
+    }
+
+    fn quit(mut self) -> Vec<serde_json::Value> {
+        writeln!(self.stdin, "quit").unwrap();
+        let mut nodes = Vec::new();
+        while nodes.len() < 4 {
+            let line = self.expect_line("{", Duration::from_secs(10));
+            nodes.push(serde_json::from_str(&line).unwrap());
+        }
+        let _ = self.child.wait();
+        nodes
+    }
+}
+
+fn ctl(verb: &str, endpoint: &str) -> Result<String, String> {
+    let out = demo()
+        .args(["ctl", verb, "--crane", "1", "--connect", endpoint])
+        .output()
+        .unwrap();
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+/// Polls `rtg-ctl status` until it contains `text`.
+fn status_shows(endpoint: &str, text: &str, children: &mut Children) -> String {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        children.check_running().unwrap();
+        if let Ok(s) = ctl("status", endpoint) {
+            if s.contains(text) {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "status never showed {text:?}:\n{s}"
+            );
+        }
+        assert!(Instant::now() < deadline, "no status showing {text:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// One personality at a time: each runs four Python devices, a gateway and
+/// a controller in real time, and two at once on two cores would starve
+/// the devices' answers to SYNC.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn the_gateway_runs_independent_devices(personality: &str, warning: &str) {
+    let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    let mut devices = Devices::start(bus.addr().port(), personality);
+    let can = bench::presets::Source::resolve(bench::presets::Kind::CanFile, "full-size")
+        .unwrap()
+        .to_file(dir.path())
+        .unwrap();
+    let scenario = bench::presets::Source::resolve(bench::presets::Kind::Scenario, "paper-digital")
+        .unwrap()
+        .to_file(dir.path())
+        .unwrap();
+    let socket = dir.path().join("gateway.sock");
+    let endpoint = format!("unixsock-stream/{}", socket.display());
+    let mut children = Children::default();
+    let gateway = demo()
+        .args(["gateway", "run", "--config"])
+        .arg(&can)
+        .args(["--bus", &format!("socketcand://{}/can0", bus.addr())])
+        .args(["--periods", "2000", "--listen", &endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let gateway = children.push("gateway", gateway);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !socket.exists() {
+        children.check_running().unwrap();
+        assert!(Instant::now() < deadline, "no gateway socket");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let controller = demo()
+        .args(["controller", "--config"])
+        .arg(&scenario)
+        .args(["--law", "lqr", "--crane", "1", "--connect", &endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    children.push("controller", controller);
+
+    // Bring-up, and what the drive lacks said in the status.
+    let running = status_shows(&endpoint, "(Running)", &mut children);
+    assert!(running.contains(warning), "{running}");
+
+    // A drive trips: latched, and the acknowledge brings it back.
+    devices.command("fault 3");
+    status_shows(&endpoint, "FAULT Drive node 3", &mut children);
+    let ack = ctl("ack", &endpoint).unwrap_or_else(|e| panic!("ack after a trip: {e}"));
+    assert!(
+        ack.contains("node   3 Drive    ok    OperationEnabled"),
+        "{ack}"
+    );
+
+    // A drive falls silent: lost; an acknowledge is refused while it is
+    // missing, and taken once it is back.
+    devices.command("silence 3");
+    status_shows(&endpoint, "NodeLost", &mut children);
+    let refused = ctl("ack", &endpoint).unwrap_err();
+    assert!(
+        refused.contains("Drive node 3 is still missing"),
+        "{refused}"
+    );
+    devices.command("restore 3");
+    std::thread::sleep(Duration::from_millis(200));
+    ctl("ack", &endpoint).unwrap_or_else(|e| panic!("ack after the return: {e}"));
+
+    // The encoder falls silent and comes back.
+    devices.command("silence 5");
+    status_shows(&endpoint, "EncoderSilent", &mut children);
+    devices.command("restore 5");
+    std::thread::sleep(Duration::from_millis(200));
+    ctl("ack", &endpoint).unwrap_or_else(|e| panic!("ack after the encoder: {e}"));
+
+    // A drive reboots (defaults restored): latched as such; the acknowledge
+    // configures and starts it again, and the drives come back.
+    devices.command("reboot 3");
+    status_shows(&endpoint, "NodeRebooted", &mut children);
+    let ack = ctl("ack", &endpoint).unwrap_or_else(|e| panic!("ack after the reboot: {e}"));
+    assert!(
+        ack.contains("node   3 Drive    ok    OperationEnabled"),
+        "{ack}"
+    );
+    assert!(ack.contains("no fault latched"), "{ack}");
+
+    let out = children
+        .wait_output(gateway, Duration::from_secs(60))
+        .unwrap();
+    let summary: gateway::service::GatewaySummary = serde_json::from_str(out.trim()).unwrap();
+    let nodes = devices.quit();
+    println!(
+        "interop {personality}: bring-up per drive {:.1} / {:.1} ms; {} samples, {} commands accepted, {} acknowledges; faults {:?}",
+        summary.bring_up_ms[0],
+        summary.bring_up_ms[1],
+        summary.edge.samples,
+        summary.edge.commands_accepted,
+        summary.acknowledges,
+        summary.faults
+    );
+    assert!(
+        summary.bring_up_ms.iter().all(|ms| *ms < 800.0),
+        "bring-up within full-size's 800 ms budget: {:?}",
+        summary.bring_up_ms
+    );
+    assert!(summary.edge.commands_accepted > 1000, "{:?}", summary.edge);
+    for n in nodes.iter().filter(|n| n["state"].is_string()) {
+        assert_eq!(n["state"], "operation_enabled", "{n}");
+    }
+}
+
+#[test]
+#[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
+fn static_mappings_without_software_limits() {
+    the_gateway_runs_independent_devices(
+        "static",
+        "WARNING node 2: no software position limits (0x607D)",
+    );
+}
+
+#[test]
+#[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
+fn remappable_without_rpdo_timeout_or_consumer_heartbeat() {
+    the_gateway_runs_independent_devices("minimal", "WARNING node 3: no RPDO timeout (0x1400:5)");
+}
