@@ -254,3 +254,40 @@ fn static_mappings_without_software_limits() {
 fn remappable_without_rpdo_timeout_or_consumer_heartbeat() {
     the_gateway_runs_independent_devices("minimal", "WARNING node 3: no RPDO timeout (0x1400:5)");
 }
+
+/// A read-only mapping that differs from the crane file's is refused at
+/// bring-up, naming the object and both mappings, and nothing is enabled:
+/// the lab rig's file wants TPDO1 as position then statusword, the static
+/// drives map statusword then position.
+#[test]
+#[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
+fn a_read_only_mapping_that_differs_is_refused_naming_both() {
+    let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    let devices = Devices::start(bus.addr().port(), "static");
+    let can = bench::presets::Source::resolve(bench::presets::Kind::CanFile, "lab-rig")
+        .unwrap()
+        .to_file(dir.path())
+        .unwrap();
+    let socket = dir.path().join("gateway.sock");
+    let out = demo()
+        .args(["gateway", "run", "--config"])
+        .arg(&can)
+        .args(["--bus", &format!("socketcand://{}/can0", bus.addr())])
+        .args(["--periods", "10"])
+        .args(["--listen", &format!("unixsock-stream/{}", socket.display())])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(
+            "node 2: TPDO1 mapping 1A00 is read-only and maps [60410010, 60640020], but the crane file wants [60640020, 60410010]"
+        ),
+        "{stderr}"
+    );
+    for n in devices.quit().iter().filter(|n| n["state"].is_string()) {
+        assert_eq!(n["state"], "switch_on_disabled", "nothing enabled: {n}");
+    }
+}
