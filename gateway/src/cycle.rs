@@ -135,6 +135,9 @@ struct Collected {
 /// before that SYNC's controlword took effect).
 const REENABLE: [u16; 6] = [0x0000, 0x0080, 0x0006, 0x0007, 0x000F, 0x000F];
 
+/// The step of [`REENABLE`] that first sends "enable operation".
+const ENABLE_STEP: usize = 4;
+
 /// The gateway's loop state.
 #[derive(Debug, Clone)]
 pub struct Cycle {
@@ -407,10 +410,18 @@ impl Cycle {
         let controlword = match self.reenable[i] {
             // The enable itself waits for a position read this period:
             // the drive is held in Switched on until then.
-            Some(step) if REENABLE[step] == 0x000F && fresh.is_none() => 0x0007,
+            Some(step) if REENABLE[step.min(REENABLE.len() - 1)] == 0x000F && fresh.is_none() => {
+                0x0007
+            }
+            // Past the sequence, "enable operation" is repeated until the
+            // drive's statusword confirms it ([`Cycle::sample`] ends the
+            // re-enable then), for at most the bring-up budget: a drive
+            // whose TPDO lags a period or two is not taken for a failed
+            // one.
             Some(step) => {
-                self.reenable[i] = (step + 1 < REENABLE.len()).then_some(step + 1);
-                REENABLE[step]
+                let budget = self.confirm_syncs();
+                self.reenable[i] = (step + 1 < REENABLE.len() + budget).then_some(step + 1);
+                REENABLE[step.min(REENABLE.len() - 1)]
             }
             // A drive that is not enabled is never told "enable
             // operation" outside the re-enable (a drive in Switched on
@@ -629,6 +640,12 @@ impl Cycle {
             if let Some((sw, _)) = c.drives[i] {
                 self.last_states[i] = State::from_statusword(sw);
                 self.last_statuswords[i] = Some(sw);
+                // Enabled after "enable operation" was sent: the re-enable
+                // is done.
+                let enable_sent = self.reenable[i].is_some_and(|step| step > ENABLE_STEP);
+                if enable_sent && self.last_states[i] == Some(State::OperationEnabled) {
+                    self.reenable[i] = None;
+                }
                 let enabling = self.reenable[i].is_some();
                 let expected = if self.disabled && self.gate.applied_m() == 0.0 {
                     // Either, while "disable operation" takes effect.
@@ -751,6 +768,13 @@ impl Cycle {
             self.restart_from_rest();
         }
         Ok(())
+    }
+
+    /// Periods a re-enabled drive is given to confirm Operation enabled
+    /// after the sequence: its bring-up budget.
+    fn confirm_syncs(&self) -> usize {
+        let budget_ns = u64::from(self.config.gateway.bring_up_budget_ms) * 1_000_000;
+        budget_ns.div_ceil(self.period_ns.max(1)) as usize
     }
 
     /// SYNCs without a node's TPDO that make it lost: the node loss time

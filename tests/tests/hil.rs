@@ -589,6 +589,27 @@ fn ctl(args: &[&str]) -> Result<String, String> {
     }
 }
 
+/// `rtg-ctl status` once it shows `text` (within 30 s).
+fn status_showing(
+    running: &mut bench::hil::HilRunning<'_>,
+    zenoh: &[&str],
+    text: &str,
+) -> anyhow::Result<String> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        running.check_running()?;
+        let status = ctl(&[&["status"][..], zenoh].concat()).map_err(anyhow::Error::msg)?;
+        if status.contains(text) {
+            return Ok(status);
+        }
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "status never showed {text:?}: {status}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// A drive trips; nothing re-enables by itself; `rtg-ctl status` names the
 /// fault, `rtg-ctl ack` clears it and the drive is brought back (fault
 /// reset, shutdown, switch on, enable) and the loop resumes; `rtg-ctl
@@ -608,20 +629,7 @@ fn hil_operator_acknowledge_disable_and_enable_through_rtg_ctl() {
         let crane = running.crane.to_string();
         let endpoint = running.endpoint.clone();
         let zenoh = ["--crane", &crane, "--connect", &endpoint];
-        let deadline = std::time::Instant::now() + Duration::from_secs(30);
-        loop {
-            running.check_running()?;
-            let status = ctl(&[&["status"][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
-            if status.contains("FAULT Drive node 3") {
-                seen.push(status);
-                break;
-            }
-            anyhow::ensure!(
-                std::time::Instant::now() < deadline,
-                "no fault shown: {status}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        seen.push(status_showing(running, &zenoh, "FAULT Drive node 3")?);
         for verb in ["ack", "disable", "enable"] {
             let out = ctl(&[&[verb][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
             seen.push(out);
@@ -687,20 +695,7 @@ fn hil_a_rebooted_drive_is_latched_and_recovered_by_an_acknowledge() {
         let crane = running.crane.to_string();
         let endpoint = running.endpoint.clone();
         let zenoh = ["--crane", &crane, "--connect", &endpoint];
-        let deadline = std::time::Instant::now() + Duration::from_secs(30);
-        loop {
-            running.check_running()?;
-            let status = ctl(&[&["status"][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
-            if status.contains("NodeRebooted") {
-                seen.push(status);
-                break;
-            }
-            anyhow::ensure!(
-                std::time::Instant::now() < deadline,
-                "no reboot shown: {status}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        seen.push(status_showing(running, &zenoh, "NodeRebooted")?);
         let out = ctl(&[&["ack"][..], &zenoh].concat()).map_err(anyhow::Error::msg)?;
         seen.push(out);
         Ok(())

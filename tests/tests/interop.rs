@@ -8,8 +8,9 @@
 //! remappable ones with no RPDO timeout, no consumer heartbeat and the
 //! heartbeat off by default. Against each: the bring-up within its budget,
 //! the loop, a drive trip, a silent drive (with an acknowledge refused
-//! while it is missing), a silent encoder, and a reboot recovered by the
-//! acknowledge.
+//! while it is missing), a silent encoder, a reboot recovered by the
+//! acknowledge, a dead controller (the watchdog holds) and a gateway that
+//! stops (the drives stop by themselves where they can).
 
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -129,7 +130,7 @@ fn status_shows(endpoint: &str, text: &str, children: &mut Children) -> String {
 /// the devices' answers to SYNC.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn the_gateway_runs_independent_devices(personality: &str, warning: &str) {
+fn the_gateway_runs_independent_devices(personality: &str, warning: &str, after_the_gateway: &str) {
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
@@ -169,7 +170,7 @@ fn the_gateway_runs_independent_devices(personality: &str, warning: &str) {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    children.push("controller", controller);
+    let controller = children.push("controller", controller);
 
     // Bring-up, and what the drive lacks said in the status.
     let running = status_shows(&endpoint, "(Running)", &mut children);
@@ -215,10 +216,21 @@ fn the_gateway_runs_independent_devices(personality: &str, warning: &str) {
     );
     assert!(ack.contains("no fault latched"), "{ack}");
 
+    // The loop runs on (2 s at 100 Hz), then the controller dies: the
+    // gateway's command watchdog trips and holds the trolleys (not
+    // latched).
+    std::thread::sleep(Duration::from_secs(2));
+    children.kill(controller);
+
+    // The gateway stops (its periods run out, as a dead gateway would):
+    // drives with a consumer heartbeat or an RPDO timeout fault by
+    // themselves; drives without either stay enabled, which is what the
+    // start-up warning said.
     let out = children
         .wait_output(gateway, Duration::from_secs(60))
         .unwrap();
     let summary: gateway::service::GatewaySummary = serde_json::from_str(out.trim()).unwrap();
+    std::thread::sleep(Duration::from_millis(400));
     let nodes = devices.quit();
     println!(
         "interop {personality}: bring-up per drive {:.1} / {:.1} ms; {} samples, {} commands accepted, {} acknowledges; faults {:?}",
@@ -234,9 +246,14 @@ fn the_gateway_runs_independent_devices(personality: &str, warning: &str) {
         "bring-up within full-size's 800 ms budget: {:?}",
         summary.bring_up_ms
     );
-    assert!(summary.edge.commands_accepted > 1000, "{:?}", summary.edge);
+    assert!(
+        summary.edge.commands_accepted > 50,
+        "the loop ran for the 2 s after the last acknowledge: {:?}",
+        summary.edge
+    );
+    assert!(summary.edge.watchdog_trips >= 1, "{:?}", summary.edge);
     for n in nodes.iter().filter(|n| n["state"].is_string()) {
-        assert_eq!(n["state"], "operation_enabled", "{n}");
+        assert_eq!(n["state"], after_the_gateway, "{n}");
     }
 }
 
@@ -246,13 +263,18 @@ fn static_mappings_without_software_limits() {
     the_gateway_runs_independent_devices(
         "static",
         "WARNING node 2: no software position limits (0x607D)",
+        "fault",
     );
 }
 
 #[test]
 #[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
 fn remappable_without_rpdo_timeout_or_consumer_heartbeat() {
-    the_gateway_runs_independent_devices("minimal", "WARNING node 3: no RPDO timeout (0x1400:5)");
+    the_gateway_runs_independent_devices(
+        "minimal",
+        "WARNING node 3: no RPDO timeout (0x1400:5)",
+        "operation_enabled",
+    );
 }
 
 /// A read-only mapping that differs from the crane file's is refused at

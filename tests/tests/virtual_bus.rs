@@ -193,9 +193,10 @@ bus.shutdown()
         String::from_utf8_lossy(&out.stderr)
     );
     // Switch on disabled -> Ready to switch on -> Switched on -> Operation
-    // enabled, with bit 9 (remote) set.
+    // enabled, with bit 9 (remote) set, and bit 12 once enabled in CSP
+    // ("drive follows the command value").
     assert!(
-        stdout.contains("statuswords 0221 0233 0237 0237"),
+        stdout.contains("statuswords 0221 0233 1237 1237"),
         "{stdout}"
     );
 }
