@@ -576,3 +576,64 @@ fn assert_matrix(m: &Matrix, allowed: impl Fn(&str, &str) -> bool) {
         }
     }
 }
+
+/// Liveliness cannot be forged: on a site made for cranes 46 and 47, each
+/// user declares a token on every service's key of both cranes, one user
+/// at a time, while a monitor asks who is alive. Only a crane's own
+/// gateway appears as its gateway and plant edge, only its own controller
+/// as its controller, and operators and monitors appear nowhere (before
+/// the fix a monitor made a crane show `alive: controller, gateway, ghost,
+/// plant`, which can hide a dead controller).
+#[test]
+fn each_role_may_declare_liveliness_only_on_its_own_key() {
+    let test_site = TestSite::for_cranes("liveliness", &[46, 47]).unwrap();
+    let site = &test_site.site;
+    let mut children = Children::default();
+    test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
+    let watcher = open(&site.client_config("monitor")).unwrap();
+    let alive_now = || {
+        let replies = watcher
+            .liveliness()
+            .get("rtg/*/alive/*")
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        let mut keys = std::collections::BTreeSet::new();
+        while let Ok(Some(reply)) = replies.recv_timeout(Duration::from_millis(700)) {
+            if let Ok(sample) = reply.result() {
+                keys.insert(sample.key_expr().as_str().to_owned());
+            }
+        }
+        keys
+    };
+    assert!(alive_now().is_empty());
+    let names = ["gateway", "plant", "controller", "ghost"];
+    for user in site.users() {
+        let session = open(&site.client_config(&user)).unwrap();
+        let _tokens: Vec<_> = [46, 47]
+            .iter()
+            .flat_map(|crane| names.map(|n| protocol::keys::alive(*crane, n)))
+            .map(|key| session.liveliness().declare_token(key).wait().unwrap())
+            .collect();
+        // Declarations take time to reach the router.
+        std::thread::sleep(Duration::from_millis(500));
+        let seen = alive_now();
+        let expected: std::collections::BTreeSet<String> = match user.split_once('-') {
+            Some(("gateway", crane)) => ["gateway", "plant"]
+                .iter()
+                .map(|n| format!("rtg/{crane}/alive/{n}"))
+                .collect(),
+            Some(("controller", crane)) => [format!("rtg/{crane}/alive/controller")].into(),
+            _ => Default::default(),
+        };
+        assert_eq!(seen, expected, "tokens of {user}");
+        drop(_tokens);
+        drop(session);
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !alive_now().is_empty() {
+            assert!(Instant::now() < deadline, "{user}'s tokens stayed");
+        }
+    }
+}
