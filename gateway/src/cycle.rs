@@ -178,6 +178,8 @@ pub struct Cycle {
     joined: [bool; 2],
     /// Nodes that rebooted and are not configured again.
     rebooted: [bool; NODES],
+    /// Samples in a row in which each drive was out of its expected state.
+    off_state: [u32; 2],
     /// An operator disabled the drives.
     disabled: bool,
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
@@ -232,6 +234,7 @@ impl Cycle {
             reenable: [None; 2],
             joined: [false; 2],
             rebooted: [false; NODES],
+            off_state: [0; 2],
             disabled: false,
             lockstep: false,
             last_sample: None,
@@ -410,9 +413,10 @@ impl Cycle {
         let controlword = match self.reenable[i] {
             // The enable itself waits for a position read this period:
             // the drive is held in Switched on until then.
-            Some(step) if REENABLE[step.min(REENABLE.len() - 1)] == 0x000F && fresh.is_none() => {
-                0x0007
-            }
+            // (Only the first "enable operation": once it is sent, the
+            // drive is enabling toward that target, and its repeats keep
+            // it so.)
+            Some(ENABLE_STEP) if fresh.is_none() => 0x0007,
             // Past the sequence, "enable operation" is repeated until the
             // drive's statusword confirms it ([`Cycle::sample`] ends the
             // re-enable then), for at most the bring-up budget: a drive
@@ -654,7 +658,19 @@ impl Cycle {
                     [State::OperationEnabled; 2]
                 };
                 let ok = self.last_states[i].is_some_and(|s| expected.contains(&s));
-                if !ok && !enabling {
+                // A TPDO carries no SYNC counter: one from a drive that
+                // answers a period late is taken for this SYNC's, and just
+                // after a re-enable it can show the state before the
+                // enable. So a drive out of its state is latched when its
+                // statusword says Fault, or when two samples in a row say
+                // so; a trip also raises its EMCY at once.
+                self.off_state[i] = if ok || enabling {
+                    0
+                } else {
+                    self.off_state[i] + 1
+                };
+                let faulted = self.last_states[i] == Some(State::Fault);
+                if !ok && !enabling && (faulted || self.off_state[i] >= 2) {
                     self.latch(i, FaultCode::DriveFault, &mut events);
                 }
             }
