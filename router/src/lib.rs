@@ -13,6 +13,7 @@
 //! every site makes its own.
 
 pub mod site;
+pub mod trust;
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,6 +31,11 @@ pub enum Command {
         /// The router's config (a site's router.json5).
         #[arg(long)]
         config: std::path::PathBuf,
+        /// Run a config without access control (every authenticated
+        /// session may put on any key, commands included): refused
+        /// unless this is given.
+        #[arg(long)]
+        allow_no_access_control: bool,
     },
     /// Make a site: CA, the router's certificate, a password per user, and
     /// the Zenoh configs of the router and of each user's client.
@@ -71,7 +77,10 @@ pub enum Command {
 /// Carries out a command.
 pub fn execute(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { config } => run(&config),
+        Command::Run {
+            config,
+            allow_no_access_control,
+        } => run(&config, allow_no_access_control),
         Command::MakeSite {
             dir,
             host,
@@ -117,10 +126,38 @@ fn clients(site: &site::Site) -> String {
         .join(", ")
 }
 
-/// Runs the router from `config` until SIGINT or SIGTERM.
-pub fn run(config: &Path) -> anyhow::Result<()> {
+/// Runs the router from `config` until SIGINT or SIGTERM. The config and
+/// its user dictionary must be writable by their owner only (crate::trust),
+/// and the config must enable access control unless
+/// `allow_no_access_control`.
+pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
+    let caller = trust::caller_uid();
+    trust::check_router_file(config, caller)?;
     let cfg = net::zenoh::Config::from_file(config)
         .map_err(|e| anyhow::anyhow!("{}: {e}", config.display()))?;
+    if let Ok(dictionary) = cfg.get_json("transport/auth/usrpwd/dictionary_file") {
+        // A JSON string ("/etc/rtg/site/users.txt"), or null when unset.
+        let dictionary = dictionary.trim();
+        if let Some(d) = dictionary
+            .strip_prefix('"')
+            .and_then(|d| d.strip_suffix('"'))
+        {
+            trust::check_router_file(Path::new(d), caller)?;
+        }
+    }
+    let access_control = cfg
+        .get_json("access_control/enabled")
+        .map(|v| v.trim() == "true")
+        .unwrap_or(false);
+    if !access_control && !allow_no_access_control {
+        bail!(
+            "{}: access control is off (access_control.enabled is not true): every authenticated session could command every crane; refused (pass --allow-no-access-control to run it anyway)",
+            config.display()
+        );
+    }
+    if !access_control {
+        tracing::warn!("access control is off: every authenticated session may put on any key");
+    }
     let mode = cfg
         .get_json("mode")
         .map_err(|e| anyhow::anyhow!("{}: {e}", config.display()))?;
@@ -155,4 +192,29 @@ pub fn run(config: &Path) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("closing the router: {e}"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    /// A router config without access control is refused unless asked for
+    /// explicitly, and so is one that others may write; both before
+    /// anything listens.
+    #[test]
+    fn a_config_without_access_control_or_writable_by_others_is_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let config = tmp.path().join("router.json5");
+        std::fs::write(
+            &config,
+            r#"{ mode: "router", listen: { endpoints: [] }, scouting: { multicast: { enabled: false } } }"#,
+        )
+        .unwrap();
+        std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let e = super::run(&config, false).unwrap_err().to_string();
+        assert!(e.contains("access control is off"), "{e}");
+        std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o666)).unwrap();
+        let e = super::run(&config, true).unwrap_err().to_string();
+        assert!(e.contains("may be written by others"), "{e}");
+    }
 }

@@ -102,6 +102,9 @@ pub enum SiteError {
     /// A crane named twice.
     #[error("crane {0} is named twice, or is in the site already")]
     CraneTwice(CraneId),
+    /// The site's directory, or a parent, is not safe to keep secrets in.
+    #[error(transparent)]
+    Untrusted(#[from] crate::trust::Untrusted),
     /// The site exists already.
     #[error("{0} already holds a site (its router.json5 exists): pass --force to replace it")]
     Exists(PathBuf),
@@ -351,14 +354,26 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     {
         return Err(SiteError::CraneTwice(twice));
     }
+    crate::trust::check_site_dir(&spec.dir, crate::trust::caller_uid())?;
     if spec.dir.join("router.json5").exists() && !spec.force {
         return Err(SiteError::Exists(spec.dir.clone()));
     }
-    fs::DirBuilder::new()
-        .recursive(true)
-        .mode(0o700)
-        .create(&spec.dir)
-        .map_err(io)?;
+    if let Some(parent) = spec.dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+        fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(parent)
+            .map_err(io)?;
+    }
+    if !spec.dir.exists() {
+        // Not recursive: a directory that appears meanwhile (someone
+        // racing to make it first) is an error, not a site.
+        fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&spec.dir)
+            .map_err(io)?;
+    }
+    crate::trust::check_site_dir(&spec.dir, crate::trust::caller_uid())?;
     let dir = spec.dir.canonicalize().map_err(io)?;
     let cert = |what| move |source| SiteError::Certificate { what, source };
 
@@ -408,6 +423,7 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
         path: dir.to_owned(),
         source,
     })?;
+    crate::trust::check_site_dir(&dir, crate::trust::caller_uid())?;
     let read = |name: &str| {
         let path = dir.join(name);
         fs::read_to_string(&path).map_err(|source| SiteError::Io { path, source })
