@@ -11,6 +11,12 @@
 //! connects (or falls behind the broadcast) gets a [`Snapshot`] first: the
 //! traces as the model holds them, with each series' running count, so
 //! the page can tell which points of a later update it already has.
+//!
+//! On loopback the server answers only requests whose Host header names
+//! the loopback address it listens on (127.0.0.1, localhost or [::1], with
+//! its port): a page from elsewhere that a DNS name rebinds to 127.0.0.1
+//! carries its own name in Host, and is refused (403), so it cannot read
+//! the site's live data through the operator's browser.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -344,8 +350,31 @@ pub fn serve(
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
         };
+        let app = if bound.ip().is_loopback() {
+            let port = bound.port();
+            routes(shared.clone()).layer(axum::middleware::from_fn(
+                move |request: axum::extract::Request, next: axum::middleware::Next| async move {
+                    let host = request
+                        .headers()
+                        .get(header::HOST)
+                        .and_then(|h| h.to_str().ok());
+                    if loopback_host_allowed(host, port) {
+                        next.run(request).await
+                    } else {
+                        tracing::warn!(?host, "dashboard request refused: Host is not this loopback address");
+                        (
+                            axum::http::StatusCode::FORBIDDEN,
+                            "this dashboard answers only as 127.0.0.1, localhost or [::1] with its port\n",
+                        )
+                            .into_response()
+                    }
+                },
+            ))
+        } else {
+            routes(shared.clone())
+        };
         tokio::select! {
-            served = axum::serve(listener, routes(shared.clone())) => {
+            served = axum::serve(listener, app) => {
                 served.map_err(|e| anyhow!("serving the dashboard: {e}"))
             }
             _ = ticker => Ok(()),
@@ -360,10 +389,43 @@ pub fn serve(
     result
 }
 
+/// Whether a request's Host header names the loopback dashboard on `port`
+/// (DNS rebinding: a rebound name carries its own name in Host).
+fn loopback_host_allowed(host: Option<&str>, port: u16) -> bool {
+    let Some(host) = host else {
+        return false;
+    };
+    ["127.0.0.1", "localhost", "[::1]"]
+        .iter()
+        .any(|name| host.eq_ignore_ascii_case(&format!("{name}:{port}")))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use protocol::{ActuatorCommand, CommandMode};
+
+    #[test]
+    fn only_the_loopback_names_with_the_port_are_answered() {
+        for ok in [
+            "127.0.0.1:8080",
+            "localhost:8080",
+            "LOCALHOST:8080",
+            "[::1]:8080",
+        ] {
+            assert!(loopback_host_allowed(Some(ok), 8080), "{ok}");
+        }
+        for refused in [
+            None,
+            Some("attacker.example:8080"),
+            Some("127.0.0.1.attacker.example:8080"),
+            Some("127.0.0.1:9090"),
+            Some("127.0.0.1"),
+            Some("10.0.0.5:8080"),
+        ] {
+            assert!(!loopback_host_allowed(refused, 8080), "{refused:?}");
+        }
+    }
 
     fn state(crane: CraneId, seq: u64) -> Vec<u8> {
         protocol::encode(&crate::fixtures::state(

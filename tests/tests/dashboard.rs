@@ -226,4 +226,13 @@ fn the_dashboard_charts_a_running_crane_in_a_real_browser() {
     assert_eq!(fleet[0]["crane"], 61, "{fleet}");
     assert!(fleet[0]["messages"].as_u64().unwrap() >= 600, "{fleet}");
     assert_eq!(fleet.as_array().unwrap().len(), 1);
+    // DNS rebinding: the same loopback address reached under another name
+    // (its Host header) is refused.
+    let forged = ureq::get(&format!("{url}api/fleet"))
+        .set("Host", "rebound.attacker.example")
+        .call();
+    assert!(
+        matches!(forged, Err(ureq::Error::Status(403, _))),
+        "a forged Host was answered: {forged:?}"
+    );
 }
