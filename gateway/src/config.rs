@@ -69,7 +69,7 @@ impl GatewayConfig {
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let can = CraneBus::from_crane_file(text)?;
         let table: toml::Table =
-            toml::from_str(text).map_err(|e| ConfigError::new("(file)", e.message()))?;
+            toml::from_str(text).map_err(|e| ConfigError::toml_syntax(text, &e))?;
         let section = table
             .get("gateway")
             .cloned()

@@ -66,6 +66,24 @@ impl ConfigError {
     }
 }
 
+impl ConfigError {
+    /// A file that is not valid TOML, with the line and column of the
+    /// error (toml's `message()` alone drops them): "(file): line 12,
+    /// column 7: expected ...".
+    pub fn toml_syntax(text: &str, e: &toml::de::Error) -> Self {
+        let location = e.span().map(|span| {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+            format!("line {line}, column {column}: ")
+        });
+        ConfigError::new(
+            "(file)",
+            format!("{}{}", location.unwrap_or_default(), e.message()),
+        )
+    }
+}
+
 /// Deserializes one section, naming the failing key in the error: an unknown
 /// key, a missing one or a value of the wrong type in `[plant.actuator]`
 /// comes back as `plant.actuator.<key>: <what serde said>`.
@@ -109,6 +127,18 @@ pub fn require_non_negative(key: &str, value: f64) -> Result<(), ConfigError> {
             key,
             format!("must be zero or positive, got {value}"),
         ))
+    }
+}
+
+#[cfg(test)]
+mod toml_syntax_tests {
+    #[test]
+    fn a_syntax_error_names_its_line_and_column() {
+        let text = "[can]\ndrive_node_ids = [2, 3]\nbitrate_bit_s = = 5\n";
+        let e = toml::from_str::<toml::Table>(text).unwrap_err();
+        let c = super::ConfigError::toml_syntax(text, &e);
+        assert_eq!(c.key, "(file)");
+        assert!(c.reason.starts_with("line 3, column "), "{}", c.reason);
     }
 }
 

@@ -113,7 +113,7 @@ impl CraneBus {
     /// unknown section or key is refused by name.
     pub fn from_crane_file(text: &str) -> Result<Self, ConfigError> {
         let table: toml::Table =
-            toml::from_str(text).map_err(|e| ConfigError::new("(file)", e.message()))?;
+            toml::from_str(text).map_err(|e| ConfigError::toml_syntax(text, &e))?;
         if let Some(name) = table
             .keys()
             .find(|k| !CRANE_FILE_SECTIONS.contains(&k.as_str()))
