@@ -61,6 +61,18 @@ pub enum Command {
         #[arg(long = "crane")]
         cranes: Vec<protocol::CraneId>,
     },
+    /// Renew the router's TLS certificate (two years from today) with the
+    /// site's CA: clients keep their ca.crt and configs; restart the
+    /// router for it to take the new one.
+    RenewCertificate {
+        /// The site's directory.
+        #[arg(long)]
+        dir: std::path::PathBuf,
+        /// The CA's key, where it is kept off the crane's PC (default: the
+        /// site's ca.key).
+        #[arg(long)]
+        ca_key: Option<std::path::PathBuf>,
+    },
     /// Add a crane to a site made with --crane: its users, configs and
     /// the router's rules for it; every other password stays. Restart the
     /// router for it to take the new dictionary and rules.
@@ -103,6 +115,14 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 site.endpoint,
                 site.local_endpoint,
                 clients(&site)
+            );
+            Ok(())
+        }
+        Command::RenewCertificate { dir, ca_key } => {
+            let until = site::renew_router_certificate(&dir, ca_key.as_deref())?;
+            println!(
+                "router certificate in {} renewed, valid until {until}; restart the router (systemctl restart rtg-router) for it to take it",
+                dir.display()
             );
             Ok(())
         }

@@ -339,6 +339,133 @@ fn render(
     Ok(out)
 }
 
+/// How long the site's CA is valid, days (ten years: it is renewed with
+/// the site, rarely).
+pub const CA_LIFETIME_DAYS: i64 = 3650;
+/// How long the router's certificate is valid, days (two years); renewed
+/// by `rtg-router renew-certificate` with the site's CA.
+pub const ROUTER_CERTIFICATE_LIFETIME_DAYS: i64 = 730;
+
+/// Today (UTC) plus `days`, as a certificate date.
+fn date_in(days: i64) -> time_date::Date {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs() as i64);
+    time_date::civil(now / 86_400 + days)
+}
+
+/// Civil dates from day numbers (Howard Hinnant's algorithm), so that no
+/// date crate is needed for two validity stamps.
+mod time_date {
+    /// A date.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Date {
+        pub year: i32,
+        pub month: u8,
+        pub day: u8,
+    }
+
+    /// The date of day `z` counted from 1970-01-01.
+    pub fn civil(z: i64) -> Date {
+        let z = z + 719_468;
+        let era = z.div_euclid(146_097);
+        let doe = z.rem_euclid(146_097);
+        let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+        let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+        let mp = (5 * doy + 2) / 153;
+        let day = (doy - (153 * mp + 2) / 5 + 1) as u8;
+        let month = if mp < 10 { mp + 3 } else { mp - 9 } as u8;
+        let year = (yoe + era * 400 + i64::from(month <= 2)) as i32;
+        Date { year, month, day }
+    }
+}
+
+/// A date as a certificate's validity bound.
+macro_rules! stamp {
+    ($d:expr) => {{
+        let d = $d;
+        rcgen::date_time_ymd(d.year, d.month, d.day)
+    }};
+}
+
+/// The site CA's parameters (the same each time, so that the CA rebuilt
+/// from its key signs certificates that chain to the ca.crt clients hold).
+fn ca_params() -> Result<CertificateParams, SiteError> {
+    let mut ca = CertificateParams::new(Vec::<String>::new())
+        .map_err(|source| SiteError::Certificate { what: "CA", source })?;
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.distinguished_name
+        .push(DnType::CommonName, "RTG anti-twist site CA");
+    ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+    ca.not_before = stamp!(date_in(-1));
+    ca.not_after = stamp!(date_in(CA_LIFETIME_DAYS));
+    Ok(ca)
+}
+
+/// A new router key and certificate for `host`, signed by the CA's key,
+/// valid [`ROUTER_CERTIFICATE_LIFETIME_DAYS`] from yesterday; returns its
+/// last day.
+fn issue_router_certificate(
+    dir: &Path,
+    host: &str,
+    ca_key: &KeyPair,
+) -> Result<time_date::Date, SiteError> {
+    let cert = |what| move |source| SiteError::Certificate { what, source };
+    let ca_cert = ca_params()?.self_signed(ca_key).map_err(cert("CA"))?;
+    let router_key = KeyPair::generate().map_err(cert("router key"))?;
+    let mut router =
+        CertificateParams::new(vec![host.to_owned()]).map_err(cert("router certificate"))?;
+    router
+        .distinguished_name
+        .push(DnType::CommonName, "rtg-router");
+    let until = date_in(ROUTER_CERTIFICATE_LIFETIME_DAYS);
+    router.not_before = stamp!(date_in(-1));
+    router.not_after = stamp!(until);
+    let router_cert = router
+        .signed_by(&router_key, &ca_cert, ca_key)
+        .map_err(cert("router certificate"))?;
+    write(&dir.join("router.crt"), &router_cert.pem(), 0o644)?;
+    write(&dir.join("router.key"), &router_key.serialize_pem(), 0o600)?;
+    Ok(until)
+}
+
+/// Renews the router's certificate with the site's CA (its key from
+/// `ca_key`, by default the site's ca.key): clients keep their ca.crt and
+/// configs; the router takes the new certificate when it restarts.
+/// Returns the new certificate's last day, as YYYY-MM-DD.
+pub fn renew_router_certificate(dir: &Path, ca_key: Option<&Path>) -> Result<String, SiteError> {
+    let dir = dir.canonicalize().map_err(|source| SiteError::Io {
+        path: dir.to_owned(),
+        source,
+    })?;
+    crate::trust::check_site_dir(&dir, crate::trust::caller_uid())?;
+    let params_path = dir.join(PARAMS_FILE);
+    let params: SiteParams = toml::from_str(&fs::read_to_string(&params_path).map_err(
+        |source| SiteError::Io {
+            path: params_path.clone(),
+            source,
+        },
+    )?)
+    .map_err(|e| SiteError::Params {
+        path: params_path.clone(),
+        reason: e.to_string(),
+    })?;
+    let key_path = ca_key.map_or_else(|| dir.join("ca.key"), Path::to_owned);
+    let pem = fs::read_to_string(&key_path).map_err(|source| SiteError::Io {
+        path: key_path.clone(),
+        source,
+    })?;
+    let key = KeyPair::from_pem(&pem).map_err(|source| SiteError::Certificate {
+        what: "CA key",
+        source,
+    })?;
+    let until = issue_router_certificate(&dir, &params.host, &key)?;
+    Ok(format!(
+        "{:04}-{:02}-{:02}",
+        until.year, until.month, until.day
+    ))
+}
+
 /// Makes a site.
 pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     use std::os::unix::fs::DirBuilderExt;
@@ -376,29 +503,11 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     crate::trust::check_site_dir(&spec.dir, crate::trust::caller_uid())?;
     let dir = spec.dir.canonicalize().map_err(io)?;
     let cert = |what| move |source| SiteError::Certificate { what, source };
-
     let ca_key = KeyPair::generate().map_err(cert("CA key"))?;
-    let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(cert("CA"))?;
-    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    ca.distinguished_name
-        .push(DnType::CommonName, "RTG anti-twist site CA");
-    ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-    let ca_cert = ca.self_signed(&ca_key).map_err(cert("CA"))?;
-
-    let router_key = KeyPair::generate().map_err(cert("router key"))?;
-    let mut router =
-        CertificateParams::new(vec![spec.host.clone()]).map_err(cert("router certificate"))?;
-    router
-        .distinguished_name
-        .push(DnType::CommonName, "rtg-router");
-    let router_cert = router
-        .signed_by(&router_key, &ca_cert, &ca_key)
-        .map_err(cert("router certificate"))?;
-
+    let ca_cert = ca_params()?.self_signed(&ca_key).map_err(cert("CA"))?;
     write(&dir.join("ca.crt"), &ca_cert.pem(), 0o644)?;
     write(&dir.join("ca.key"), &ca_key.serialize_pem(), 0o600)?;
-    write(&dir.join("router.crt"), &router_cert.pem(), 0o644)?;
-    write(&dir.join("router.key"), &router_key.serialize_pem(), 0o600)?;
+    issue_router_certificate(&dir, &spec.host, &ca_key)?;
 
     let params = SiteParams {
         host: spec.host.clone(),
@@ -508,6 +617,49 @@ mod tests {
             ..spec
         })
         .unwrap();
+    }
+
+    #[test]
+    fn civil_dates_and_a_renewal_that_keeps_the_ca() {
+        use super::time_date::{civil, Date};
+        assert_eq!(
+            civil(0),
+            Date {
+                year: 1970,
+                month: 1,
+                day: 1
+            }
+        );
+        assert_eq!(
+            civil(19_723),
+            Date {
+                year: 2024,
+                month: 1,
+                day: 1
+            }
+        );
+        assert_eq!(
+            civil(20_513),
+            Date {
+                year: 2026,
+                month: 3,
+                day: 1
+            }
+        );
+        let tmp = tempfile::tempdir().unwrap();
+        let site = make_site(&spec(&tmp, Vec::new())).unwrap();
+        let (ca, router) = (
+            fs::read_to_string(site.dir.join("ca.crt")).unwrap(),
+            fs::read_to_string(site.dir.join("router.crt")).unwrap(),
+        );
+        let until = renew_router_certificate(&site.dir, None).unwrap();
+        let d = date_in(ROUTER_CERTIFICATE_LIFETIME_DAYS);
+        assert_eq!(until, format!("{:04}-{:02}-{:02}", d.year, d.month, d.day));
+        assert_eq!(fs::read_to_string(site.dir.join("ca.crt")).unwrap(), ca);
+        assert_ne!(
+            fs::read_to_string(site.dir.join("router.crt")).unwrap(),
+            router
+        );
     }
 
     #[test]

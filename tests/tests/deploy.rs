@@ -637,3 +637,39 @@ fn each_role_may_declare_liveliness_only_on_its_own_key() {
         }
     }
 }
+
+/// The router's certificate is valid for two years, not until 4096, and
+/// `rtg-router renew-certificate` issues a new one from the site's CA that
+/// clients still trust with the ca.crt they hold: after a renewal, a
+/// client connects through TLS as before.
+#[test]
+fn the_router_certificate_lives_two_years_and_a_renewed_one_is_trusted() {
+    use base64::Engine;
+    let test_site = TestSite::new("renew").unwrap();
+    let site = &test_site.site;
+    let until = router::site::renew_router_certificate(&site.dir, None).unwrap();
+    let pem = std::fs::read_to_string(site.dir.join("router.crt")).unwrap();
+    let body: String = pem.lines().filter(|l| !l.starts_with("-----")).collect();
+    let der = base64::engine::general_purpose::STANDARD
+        .decode(body)
+        .unwrap();
+    // The validity's two UTCTimes (tag 0x17, 13 bytes: YYMMDDHHMMSSZ).
+    let times: Vec<String> = der
+        .windows(15)
+        .filter(|w| w[0] == 0x17 && w[1] == 13 && w[14] == b'Z')
+        .map(|w| String::from_utf8_lossy(&w[2..8]).into_owned())
+        .collect();
+    let yymmdd = format!("{}{}{}", &until[2..4], &until[5..7], &until[8..10]);
+    assert_eq!(times.len(), 2, "{times:?}");
+    assert_eq!(times[1], yymmdd, "valid until {until}");
+    let mut children = Children::default();
+    test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
+    let session = open(&site.client_config("operator"));
+    assert!(
+        session.is_ok(),
+        "a client trusts the renewed certificate: {:?}",
+        session.err()
+    );
+}
