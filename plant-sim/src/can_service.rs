@@ -34,9 +34,10 @@ pub struct ServeCanArgs {
     /// The bus's name.
     #[arg(long, default_value = "can0")]
     pub bus: String,
-    /// Bitrate, bit/s.
-    #[arg(long, default_value_t = 500_000)]
-    pub bitrate: u32,
+    /// Bitrate, bit/s (default: the CAN file's `can.bitrate_bit_s`, the
+    /// bitrate the gateway checks its period against).
+    #[arg(long)]
+    pub bitrate: Option<u32>,
     /// A fault at a SYNC, `SYNC:FAULT` (repeatable), e.g. `300:silence
     /// drive2`, `500:fault drive1`, `200:freeze encoder`, `100:flood 400`,
     /// `50:malformed`, `60:bus-error`. Faults can also be typed on standard
@@ -114,10 +115,11 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
         .with_context(|| format!("reading {}", args.can_config.display()))?;
     let config = CraneBusConfig::from_crane_file(&can_text)
         .with_context(|| format!("in {}", args.can_config.display()))?;
+    let bitrate = args.bitrate.unwrap_or(config.bitrate_bit_s);
     let mut emulated = EmulatedCrane::new(Simulation::new(&scenario), config);
     emulated.schedule(&args.inject);
     let crane = Arc::new(Mutex::new(emulated));
-    let bus = VirtualBus::start(&args.listen, &args.bus, args.bitrate)
+    let bus = VirtualBus::start(&args.listen, &args.bus, bitrate)
         .with_context(|| format!("listening on {}", args.listen))?;
     if let Some(path) = &args.candump {
         let file = std::fs::File::create(path)
