@@ -69,7 +69,7 @@ impl Kind {
     fn noun(self) -> &'static str {
         match self {
             Kind::Scenario => "scenario",
-            Kind::CanFile => "crane CAN file",
+            Kind::CanFile => "crane CAN",
         }
     }
 

@@ -537,23 +537,22 @@ pub struct HilBase {
 }
 
 impl HilBase {
-    /// A scenario file with its overrides, and a crane's CAN file.
+    /// A scenario (a file or a preset) with its overrides, and a crane's
+    /// CAN file (a file or a preset).
     pub fn load(
-        scenario: &std::path::Path,
+        scenario: &crate::presets::Source,
         overrides: &[String],
-        can: &std::path::Path,
+        can: &crate::presets::Source,
     ) -> anyhow::Result<Self> {
         use anyhow::Context;
-        let read = |p: &std::path::Path| {
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
-        };
-        let mut parsed = Scenario::load(scenario, overrides)?;
+        let read = |s: &crate::presets::Source| s.text().with_context(|| format!("reading {s}"));
+        let mut parsed = Scenario::from_source(scenario, overrides)?;
         if !overrides.is_empty() {
             parsed.name = format!("{} with {}", parsed.name, overrides.join(", "));
         }
         let can_text = read(can)?;
         gateway::config::GatewayConfig::from_toml_str(&can_text)
-            .with_context(|| format!("checking {}", can.display()))?;
+            .with_context(|| format!("checking {can}"))?;
         Ok(HilBase {
             scenario_toml: crate::scenario::overridden(&read(scenario)?, overrides)?,
             can_toml: can_text.parse().context("parsing the CAN file")?,

@@ -164,11 +164,11 @@ fn no_cell_applies_a_setpoint_past_the_travel_limit() {
 /// every command; widened, the loop settles again.
 #[test]
 fn the_hil_cells_mark_the_gateways_safety() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    use bench::presets::{Kind, Source};
     let base = robustness::HilBase::load(
-        &root.join("scenarios/lab-rig.toml"),
+        &Source::resolve(Kind::Scenario, "lab-rig").unwrap(),
         &["simulation.duration_s=4".to_owned()],
-        &root.join("deploy/can/lab-rig.toml"),
+        &Source::resolve(Kind::CanFile, "lab-rig").unwrap(),
     )
     .unwrap();
     let launcher = bench::hil::HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-demo")));

@@ -6,7 +6,8 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use clap::Parser;
+use bench::presets::{Kind, Source};
+use clap::{CommandFactory, FromArgMatches, Parser};
 use indicatif::ProgressBar;
 
 #[derive(Parser)]
@@ -15,8 +16,9 @@ use indicatif::ProgressBar;
     about = "The robustness matrix: each law against a bad network, an uncertain crane, wind and encoder noise"
 )]
 struct Args {
-    /// Scenario files (each gets its own matrix); `PATH@section.key=value,...`
-    /// applies overrides to that one (checked like the file).
+    /// Scenario files or presets by name (each gets its own matrix);
+    /// `SCENARIO@section.key=value,...` applies overrides to that one
+    /// (checked like the file).
     #[arg(long, required_unless_present = "hil")]
     scenario: Vec<String>,
     /// Write the Markdown report here (default: stdout).
@@ -48,12 +50,14 @@ fn law(key: &str) -> Result<controller::LawName, String> {
     controller::LawName::from_key(key).ok_or_else(|| format!("no law {key:?}"))
 }
 
-/// `PATH@key=value,...` as a path and its overrides.
-fn scenario_spec(spec: &str) -> (PathBuf, Vec<String>) {
-    match spec.split_once('@') {
-        Some((p, o)) => (PathBuf::from(p), o.split(',').map(str::to_owned).collect()),
-        None => (PathBuf::from(spec), Vec::new()),
-    }
+/// `SCENARIO@key=value,...` (a file or a preset) as its source and its
+/// overrides.
+fn scenario_spec(spec: &str) -> anyhow::Result<(Source, Vec<String>)> {
+    let (value, overrides) = match spec.split_once('@') {
+        Some((p, o)) => (p, o.split(',').map(str::to_owned).collect()),
+        None => (spec, Vec::new()),
+    };
+    Ok((Source::resolve(Kind::Scenario, value)?, overrides))
 }
 
 /// Fails if any cell applied a setpoint past the travel limit.
@@ -137,7 +141,21 @@ of its 45 here (it settles in under 2 s), to keep the HIL rows to minutes.
 ";
 
 fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
+    // The presets' names in --help, from the lists themselves.
+    let command = Args::command()
+        .mut_arg("scenario", |a| {
+            a.help(format!(
+                "Scenario files or presets ({}), each its own matrix; SCENARIO@section.key=value,... applies overrides to that one",
+                Kind::Scenario.names()
+            ))
+        })
+        .mut_arg("hil", |a| {
+            a.help(format!(
+                "Also the network rows through the HIL chain: CAN_FILE:SCENARIO[@section.key=value,...], each a file or a preset (CAN files: {})",
+                Kind::CanFile.names()
+            ))
+        });
+    let args = Args::from_arg_matches(&command.get_matches())?;
     let families = bench::robustness::families();
     let network = bench::robustness::network_families();
     let cells = |f: &[bench::robustness::Family], laws: usize| {
@@ -149,9 +167,9 @@ fn main() -> anyhow::Result<()> {
     let mut markdown = HEADER.to_owned();
     let mut matrices = Vec::new();
     for spec in &args.scenario {
-        let (path, overrides) = scenario_spec(spec);
-        let mut base = bench::scenario::Scenario::load(&path, &overrides)
-            .with_context(|| format!("loading {}", path.display()))?;
+        let (source, overrides) = scenario_spec(spec)?;
+        let mut base = bench::scenario::Scenario::from_source(&source, &overrides)
+            .with_context(|| format!("loading {source}"))?;
         if !overrides.is_empty() {
             base.name = format!("{} with {}", base.name, overrides.join(", "));
         }
@@ -179,8 +197,9 @@ fn main() -> anyhow::Result<()> {
             let (can, scenario) = spec
                 .split_once(':')
                 .with_context(|| format!("--hil {spec:?} is not CAN_FILE:SCENARIO"))?;
-            let (path, overrides) = scenario_spec(scenario);
-            let base = bench::robustness::HilBase::load(&path, &overrides, can.as_ref())
+            let (source, overrides) = scenario_spec(scenario)?;
+            let can_source = Source::resolve(Kind::CanFile, can)?;
+            let base = bench::robustness::HilBase::load(&source, &overrides, &can_source)
                 .with_context(|| format!("loading --hil {spec}"))?;
             let matrix = bench::robustness::run_hil_matrix(
                 &launcher,
