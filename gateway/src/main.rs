@@ -23,10 +23,7 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_writer(std::io::stderr)
-        .init();
+    net::init_logging();
     match Cli::parse().command {
         Command::Run(args) => {
             let summary = gateway::service::run(&args)?;

@@ -25,6 +25,17 @@ pub use timing::{latency_histogram, percentiles};
 
 pub use zenoh;
 
+/// Logging for every binary of the project, set up once: tracing's fmt
+/// subscriber on standard error (the journal, under systemd), filtered by
+/// `RUST_LOG` (tracing-subscriber's EnvFilter syntax: `RUST_LOG=info`,
+/// `RUST_LOG=gateway=debug`).
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+}
+
 /// This build's version: the workspace version and the commit it was built
 /// from (`0.1.0+a1b2c3d4e5`, `-dirty` for uncommitted changes), as health
 /// events and status answers carry it.

@@ -63,10 +63,7 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_writer(std::io::stderr)
-        .init();
+    net::init_logging();
     match Cli::parse().command {
         Command::ServeCan(args) => {
             let summary = plant_sim::can_service::serve_can(&args)?;

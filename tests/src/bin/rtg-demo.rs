@@ -130,10 +130,7 @@ enum GatewayCommand {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_writer(std::io::stderr)
-        .init();
+    net::init_logging();
     let cli = Cli::from_arg_matches(&describe_in(Cli::command()).get_matches())?;
     match cli.service {
         Some(Service::PlantSim {

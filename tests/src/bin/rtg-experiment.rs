@@ -46,10 +46,7 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_writer(std::io::stderr)
-        .init();
+    net::init_logging();
     let args = Args::from_arg_matches(&bench::presets::describe_in(Args::command()).get_matches())?;
     let (scenario, _) = Scenario::resolve(&args.scenario, &args.overrides)
         .with_context(|| format!("in scenario {}", args.scenario))?;
