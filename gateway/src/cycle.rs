@@ -167,9 +167,9 @@ pub struct Cycle {
     positions: [(i32, u64); 2],
     /// The target last sent to each drive, counts.
     targets: [i32; 2],
-    /// The most a target may move in one period, counts per drive: the
-    /// rate limit times the period, rounded up.
-    step_counts: [i64; 2],
+    /// The most a target may move in one period, counts: the rate limit
+    /// times the period, rounded up (both drives share the scaling).
+    step_counts: i64,
     /// Each drive's step in [`REENABLE`], while it is being enabled again;
     /// a drive already in Operation enabled is left alone.
     reenable: [Option<usize>; 2],
@@ -184,7 +184,6 @@ pub struct Cycle {
     disabled: bool,
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
     lockstep: bool,
-    last_sample: Option<StateSample>,
     counts: FrameCounts,
 }
 
@@ -230,14 +229,13 @@ impl Cycle {
             latched: Vec::new(),
             positions: [(positions[0], 0), (positions[1], 0)],
             targets: positions,
-            step_counts: [step_counts; 2],
+            step_counts,
             reenable: [None; 2],
             joined: [false; 2],
             rebooted: [false; NODES],
             off_state: [0; 2],
             disabled: false,
             lockstep: false,
-            last_sample: None,
             counts: FrameCounts::default(),
             config,
         }
@@ -440,7 +438,7 @@ impl Cycle {
         let target = if following {
             let desired = i64::from(self.config.can.drive_counts(i, couple_m));
             let previous = i64::from(self.targets[i]);
-            let step = self.step_counts[i];
+            let step = self.step_counts;
             let target = previous + (desired - previous).clamp(-step, step);
             self.joined[i] |= target == desired;
             target.clamp(i64::from(low), i64::from(high)) as i32
@@ -717,7 +715,6 @@ impl Cycle {
             skew_position_2_m: self.config.can.drive_metres(1, p2),
             status,
         };
-        self.last_sample = Some(sample);
         (Some(sample), events)
     }
 

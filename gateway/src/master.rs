@@ -206,6 +206,23 @@ fn absent(error: &MasterError) -> bool {
     )
 }
 
+/// An optional object written: its absence is noted in `missing`, any
+/// other failure is an error.
+fn optional(
+    result: Result<(), MasterError>,
+    node: NodeId,
+    what: Missing,
+    missing: &mut Vec<(u8, Missing)>,
+) -> Result<(), MasterError> {
+    match result {
+        Err(e) if absent(&e) => {
+            missing.push((node.get(), what));
+            Ok(())
+        }
+        other => other,
+    }
+}
+
 fn entries_text(entries: &[u32]) -> String {
     let list: Vec<String> = entries.iter().map(|e| format!("{e:08X}")).collect();
     format!("[{}]", list.join(", "))
@@ -495,24 +512,6 @@ impl<'a> Master<'a> {
         }
     }
 
-    /// An optional object written: its absence is noted in `missing`, any
-    /// other failure is an error.
-    fn optional(
-        &mut self,
-        result: Result<(), MasterError>,
-        node: NodeId,
-        what: Missing,
-        missing: &mut Vec<(u8, Missing)>,
-    ) -> Result<(), MasterError> {
-        match result {
-            Err(e) if absent(&e) => {
-                missing.push((node.get(), what));
-                Ok(())
-            }
-            other => other,
-        }
-    }
-
     /// Configures drive `i` (step 2 of the module's list); returns the
     /// optional objects it lacks.
     fn configure_drive(&mut self, i: usize) -> Result<Vec<(u8, Missing)>, MasterError> {
@@ -529,17 +528,17 @@ impl<'a> Master<'a> {
         let (hb, rpdo_timeout) = (g.node_heartbeat_ms, g.drive_rpdo_timeout_ms);
         let mut missing = Vec::new();
         let r = self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes());
-        self.optional(r, node, Missing::ProducerHeartbeat, &mut missing)?;
+        optional(r, node, Missing::ProducerHeartbeat, &mut missing)?;
         let r = self.sdo_write(node, 0x1016, 1, &consumer.to_le_bytes());
-        self.optional(r, node, Missing::ConsumerHeartbeat, &mut missing)?;
+        optional(r, node, Missing::ConsumerHeartbeat, &mut missing)?;
         self.ensure_pdo(node, 0x1400, rpdo_cob, &rpdo, "RPDO1")?;
         let r = self.sdo_write(node, 0x1400, 5, &rpdo_timeout.to_le_bytes());
-        self.optional(r, node, Missing::RpdoTimeout, &mut missing)?;
+        optional(r, node, Missing::RpdoTimeout, &mut missing)?;
         self.ensure_pdo(node, 0x1800, tpdo_cob, &tpdo, "TPDO1")?;
         let r = self
             .sdo_write(node, 0x607D, 1, &min.to_le_bytes())
             .and_then(|()| self.sdo_write(node, 0x607D, 2, &max.to_le_bytes()));
-        self.optional(r, node, Missing::SoftwareLimits, &mut missing)?;
+        optional(r, node, Missing::SoftwareLimits, &mut missing)?;
         self.sdo_write(
             node,
             0x6060,
@@ -666,7 +665,7 @@ impl<'a> Master<'a> {
         let hb = self.config.gateway.node_heartbeat_ms;
         for node in [can.encoder_node(), can.hoist_node()] {
             let r = self.sdo_write(node, 0x1017, 0, &hb.to_le_bytes());
-            self.optional(r, node, Missing::ProducerHeartbeat, &mut missing)?;
+            optional(r, node, Missing::ProducerHeartbeat, &mut missing)?;
         }
         self.link.send(&canopen::nmt(NmtCommand::Start, None))?;
         let mut drive_positions = [0; 2];

@@ -515,19 +515,25 @@ pub fn collection_window(lockstep: bool, config: &GatewayConfig) -> Duration {
 fn reconfigure_rebooted(
     link: &mut Link,
     cycle: &mut Cycle,
-    keepalive: &[protocol::can::CanFrame],
+    last_frames: &[protocol::can::CanFrame],
     progress: &std::sync::Arc<Progress>,
     health: &mut Health<'_>,
     faults: &mut Vec<String>,
 ) {
     let config = cycle.config().clone();
     let every = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms)) / 2;
+    // The RPDOs only: a SYNC sent meanwhile would step the crane.
+    let keepalive: Vec<protocol::can::CanFrame> = last_frames
+        .iter()
+        .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
+        .copied()
+        .collect();
     for node in cycle.rebooted_nodes() {
         link.capture();
         let started = Instant::now();
         let result = Master::new(link, &config)
             .with_progress(progress.clone())
-            .with_keepalive(keepalive.to_vec(), every)
+            .with_keepalive(keepalive.clone(), every)
             .reconfigure_node(node);
         for r in link.take_captured() {
             let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
@@ -833,9 +839,9 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
     // (and, while it hangs, the drives' RPDO timeout has stopped them).
     let mut watchdog = net::systemd::Watchdog::from_env();
     net::systemd::realtime_thread_or_warn(args.realtime_priority, "the gateway's loop");
-    // The latest period's RPDOs, kept going while a rebooted node is
-    // configured again between periods.
-    let mut last_rpdos: Vec<protocol::can::CanFrame> = Vec::new();
+    // The latest period's frames: its RPDOs are kept going while a rebooted
+    // node is configured again between periods.
+    let mut last_frames: Vec<protocol::can::CanFrame> = Vec::new();
     loop {
         if args.periods.is_some_and(|n| k > n) {
             break;
@@ -875,7 +881,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             let (taken, detail) = match op.action {
                 OperatorAction::AcknowledgeFault => {
                     tally.acknowledges += 1;
-                    reconfigure_rebooted(link, cycle, &last_rpdos, progress, health, faults);
+                    reconfigure_rebooted(link, cycle, &last_frames, progress, health, faults);
                     match cycle.acknowledge() {
                         Ok(cleared) => {
                             let n = cleared.len();
@@ -923,11 +929,6 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         }
         let now = SystemTime::now();
         let (frames, events) = cycle.next_sync(log_time_ns(now));
-        last_rpdos = frames
-            .iter()
-            .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
-            .copied()
-            .collect();
         let tripped = events
             .iter()
             .any(|e| e.code == protocol::FaultCode::CommandTimeout);
@@ -1134,6 +1135,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             r.flush()?;
         }
         run.maybe_report(k + 1, loop_pub);
+        last_frames = frames;
         k += 1;
     }
     run.summary.loop_wall_s = started.elapsed().as_secs_f64();
