@@ -144,6 +144,10 @@ pub struct ControllerConfig {
     /// `[controller.irl]`.
     #[serde(default)]
     pub irl: IrlConfig,
+    /// `[controller.margins]`: what the certified gain set must meet
+    /// ([`crate::certified`]).
+    #[serde(default)]
+    pub margins: MarginConfig,
     /// The loop delay to compensate, s: the law sees the state this far
     /// ahead of each sample ([`crate::predictor`]); 0 (the default): none,
     /// as in the paper.
@@ -175,6 +179,49 @@ pub struct IrlConfig {
     /// regression's normal matrix, divided by N; 0 disables the guard.
     #[serde(default = "default_min_excitation")]
     pub min_excitation: f64,
+    /// Which intervals each least-squares solve uses.
+    #[serde(default = "default_window")]
+    pub window: IrlWindow,
+}
+
+/// The data window of the IRL policy evaluation (the paper does not say
+/// which it means; docs/reproduction.md compares both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IrlWindow {
+    /// Separate batches of N intervals: one solve per N T.
+    Batches,
+    /// The last N intervals, solved again at the end of every interval
+    /// once N are in: one solve per T, each sharing N - 1 intervals with
+    /// the one before.
+    Sliding,
+}
+
+/// `[controller.margins]`: the stability margins the certified gain set
+/// must meet at every rope length of `[controller.model]`'s range.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarginConfig {
+    /// Least gain margin (a factor, >= 1).
+    #[serde(default = "default_gain_margin")]
+    pub gain_margin: f64,
+    /// Least phase margin, degrees.
+    #[serde(default = "default_phase_margin")]
+    pub phase_margin_deg: f64,
+    /// Loop delay beyond the command's hold and the model's lags (a
+    /// network's round trip, say), s.
+    #[serde(default)]
+    pub extra_delay_s: f64,
+}
+
+impl Default for MarginConfig {
+    fn default() -> Self {
+        MarginConfig {
+            gain_margin: default_gain_margin(),
+            phase_margin_deg: default_phase_margin(),
+            extra_delay_s: 0.0,
+        }
+    }
 }
 
 impl Default for IrlConfig {
@@ -184,6 +231,7 @@ impl Default for IrlConfig {
             intervals: default_intervals(),
             max_condition: default_max_condition(),
             min_excitation: default_min_excitation(),
+            window: default_window(),
         }
     }
 }
@@ -208,6 +256,20 @@ pub struct NominalModel {
     /// The rope length the fixed designs use, m (gain scheduling and the IRL
     /// policy update use the measured one).
     pub rope_length_m: f64,
+    /// The rope lengths the crane hoists between, [shortest, longest], m:
+    /// the certified gain set holds over this range. Absent: the one
+    /// rope length above.
+    #[serde(default)]
+    pub rope_length_range_m: Option<[f64; 2]>,
+    /// The servo's position-loop bandwidth as the controller believes it,
+    /// rad/s (a first-order lag); absent: an ideal servo (eq. 21's
+    /// u = x_s1).
+    #[serde(default)]
+    pub actuator_bandwidth_rad_s: Option<f64>,
+    /// The bandwidth of the filter that measures the twist rate, rad/s;
+    /// absent: the rate is measured without lag.
+    #[serde(default)]
+    pub rate_filter_bandwidth_rad_s: Option<f64>,
 }
 
 fn default_design_twist() -> f64 {
@@ -236,6 +298,18 @@ fn default_max_condition() -> f64 {
 }
 fn default_min_excitation() -> f64 {
     1e-6
+}
+
+fn default_window() -> IrlWindow {
+    IrlWindow::Batches
+}
+
+fn default_gain_margin() -> f64 {
+    2.0
+}
+
+fn default_phase_margin() -> f64 {
+    30.0
 }
 
 impl ControllerConfig {
@@ -328,6 +402,54 @@ impl ControllerConfig {
             m.air_damping_coefficient,
         )?;
         require_positive("controller.model.rope_length_m", m.rope_length_m)?;
+        if let Some([lo, hi]) = m.rope_length_range_m {
+            require_positive("controller.model.rope_length_range_m[0]", lo)?;
+            if !(hi.is_finite() && lo <= m.rope_length_m && m.rope_length_m <= hi) {
+                return Err(ConfigError::new(
+                    "controller.model.rope_length_range_m",
+                    format!(
+                        "[{lo}, {hi}] must be [shortest, longest] and hold rope_length_m = {}",
+                        m.rope_length_m
+                    ),
+                ));
+            }
+        }
+        if let Some(w) = m.actuator_bandwidth_rad_s {
+            require_positive("controller.model.actuator_bandwidth_rad_s", w)?;
+        }
+        if let Some(w) = m.rate_filter_bandwidth_rad_s {
+            require_positive("controller.model.rate_filter_bandwidth_rad_s", w)?;
+        }
+        let margins = &self.margins;
+        if !(margins.gain_margin.is_finite() && margins.gain_margin >= 1.0) {
+            return Err(ConfigError::new(
+                "controller.margins.gain_margin",
+                format!("must be at least 1, got {}", margins.gain_margin),
+            ));
+        }
+        if !(0.0..90.0).contains(&margins.phase_margin_deg) {
+            return Err(ConfigError::new(
+                "controller.margins.phase_margin_deg",
+                format!(
+                    "must be between 0 and 90 degrees, got {}",
+                    margins.phase_margin_deg
+                ),
+            ));
+        }
+        protocol::sections::require_non_negative(
+            "controller.margins.extra_delay_s",
+            margins.extra_delay_s,
+        )?;
+        // The law's design, its certification included, before anything
+        // runs: a configuration that would leave the crane uncontrolled or
+        // unstable is refused here, naming why.
+        match crate::laws::Law::build(self) {
+            Ok(_) => {}
+            Err(crate::design::DesignError::Uncertified { key, reason }) => {
+                return Err(ConfigError::new(key, reason))
+            }
+            Err(e) => return Err(ConfigError::new("controller", e.to_string())),
+        }
         Ok(())
     }
 }

@@ -11,9 +11,9 @@ use thiserror::Error;
 use nalgebra::Vector2;
 
 use crate::config::ControllerConfig;
+use crate::design::DesignError;
 use crate::design::TwistModel;
 use crate::laws::{ControlLaw, Law, LawInput, LawOutput, LawState};
-use crate::linalg::SolveError;
 use crate::predictor::DelayPredictor;
 
 /// Why a state sample was not used. Each is counted by the caller.
@@ -127,7 +127,7 @@ impl CraneController {
     }
 
     /// A controller for `crane_id` running the configured law.
-    pub fn new(crane_id: CraneId, config: &ControllerConfig) -> Result<Self, SolveError> {
+    pub fn new(crane_id: CraneId, config: &ControllerConfig) -> Result<Self, DesignError> {
         Ok(CraneController {
             crane_id,
             law: Law::build(config)?,

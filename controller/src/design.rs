@@ -4,8 +4,25 @@
 
 use nalgebra::{DMatrix, Matrix2, Vector2};
 
+use crate::certified::{Certification, GainBox};
 use crate::config::{ControllerConfig, InitialGain, NominalModel};
 use crate::linalg::{lyapunov, SolveError};
+
+/// Why a law cannot be built from its configuration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DesignError {
+    /// A design equation has no solution.
+    #[error(transparent)]
+    Solve(#[from] SolveError),
+    /// The law would not be certified stabilising ([`crate::certified`]).
+    #[error("{key}: {reason}")]
+    Uncertified {
+        /// The configuration key to change.
+        key: &'static str,
+        /// What is not certified, and why.
+        reason: String,
+    },
+}
 
 /// The linear twist model of eq. 21, parameterized by the rope length:
 /// x' = A x + B(l) u with x = [phi, phi'] (radians) and u = x_s1 (metres),
@@ -85,6 +102,8 @@ pub struct Design {
     pub period_s: f64,
     /// State scaling for the IRL regression: x_scaled = x / scale.
     pub state_scale: [f64; 2],
+    /// What a gain is certified against.
+    pub certification: Certification,
 }
 
 impl Design {
@@ -130,6 +149,25 @@ impl Design {
             irl_interval_samples,
             period_s: c.nominal_period_s,
             state_scale: [phi_d, w * phi_d],
+            certification: Certification::of(c),
         })
+    }
+
+    /// The certified gain set of the adaptive laws, around F_m; refused
+    /// when F_m itself is not certified.
+    pub fn gain_box(&self) -> Result<GainBox, DesignError> {
+        self.certification
+            .box_around(self.f_m)
+            .map_err(|e| DesignError::Uncertified {
+                key: "controller.margins",
+                reason: format!(
+                    "no certified gain set for the adaptive law: the model-matching gain of the reference model (omega_m = {:.3} rad/s, zeta_m = {:.3}) is not certified over the rope lengths {:.2}-{:.2} m with a loop delay of {:.1} ms: {e}",
+                    self.reference_bandwidth_rad_s,
+                    self.reference_damping_ratio,
+                    self.certification.rope_lengths_m()[0],
+                    self.certification.rope_lengths_m().last().copied().unwrap_or(self.rope_length_m),
+                    self.certification.delay_s * 1e3,
+                ),
+            })
     }
 }

@@ -6,6 +6,8 @@
 //! - [`config`]: `[controller]` and `[controller.model]`, with the rules that
 //!   fix the paper's open choices;
 //! - [`design`]: the nominal model and the derived design (A_m, F_m, Q, R, P);
+//! - [`certified`]: the gains certified stabilising, with margins, over the
+//!   rope-length range; the adaptive laws are projected onto them;
 //! - [`linalg`]: Lyapunov and Riccati solvers (design time);
 //! - [`laws`]: the control laws behind one pure, allocation-free trait;
 //! - [`crane`]: one crane's controller (sample checks, dt, command,
@@ -13,6 +15,7 @@
 //!
 //! The state is in radians and rad/s; u is in metres.
 
+pub mod certified;
 pub mod config;
 pub mod crane;
 pub mod design;

@@ -8,6 +8,15 @@
 //! F_i' = -P_F B^T P_i E,  E = e x^T               (eq. 37)
 //! ```
 //!
+//! Certification (not in the paper): a P_i that passes the guards is
+//! accepted only if it is a Lyapunov matrix of the reference model,
+//! A_m^T P_i + P_i A_m negative definite. Eq. 30-33 derive the adaptive
+//! law from V = e^T P e with exactly that property; a P_i without it (the
+//! regression fits a slowly changing policy, and noise) turns eq. 37 into
+//! an update with no stability argument, which drove F_phi negative under
+//! accepted settings. F itself stays in the certified gain set by the
+//! projection of [`Mrac`].
+//!
 //! V1 is integrated by the trapezoidal rule over the samples. Until the first
 //! P_i is accepted the law uses the fixed P of eq. 29 (with A_m), so it starts
 //! exactly as the classical controller. Note that F moves during each
@@ -20,6 +29,7 @@ use protocol::LawKind;
 use super::mrac::Mrac;
 use super::policy_evaluation::{Evaluation, PolicyEvaluator};
 use super::{followed_policy, ControlLaw, LawInput, LawOutput, LawState};
+use crate::certified::GainBox;
 use crate::config::ControllerConfig;
 use crate::design::Design;
 
@@ -35,10 +45,11 @@ pub struct IrlAdaptive {
 
 impl IrlAdaptive {
     /// The controller of a design and its `[controller]` parameters.
-    pub fn new(design: &Design, config: &ControllerConfig) -> Self {
+    pub fn new(design: &Design, gain_box: GainBox, config: &ControllerConfig) -> Self {
         IrlAdaptive {
             mrac: Mrac::new(
                 design,
+                gain_box,
                 config.adaptation_gain_f,
                 config.adaptation_gain_g,
                 config.reference_start,
@@ -49,6 +60,13 @@ impl IrlAdaptive {
             last_output: None,
         }
     }
+}
+
+/// Whether A^T P + P A is negative definite (2x2: its first entry
+/// negative, its determinant positive).
+pub(crate) fn is_lyapunov_matrix(a: &Matrix2<f64>, p: &Matrix2<f64>) -> bool {
+    let m = a.transpose() * p + p * a;
+    m[(0, 0)] < 0.0 && m.determinant() > 0.0
 }
 
 /// x^T Q x.
@@ -65,10 +83,13 @@ impl ControlLaw for IrlAdaptive {
         // command: it belongs to the evaluated policy unless that saturated.
         if let Some(prev) = self.last_cost {
             let increment = 0.5 * input.dt_s * (prev + cost);
-            if let Evaluation::Accepted(p) =
-                self.evaluator
-                    .observe(&x, increment, followed_policy(self.last_output, input))
-            {
+            let a_m = *self.mrac.a_m();
+            if let Evaluation::Accepted(p) = self.evaluator.observe_certified(
+                &x,
+                increment,
+                followed_policy(self.last_output, input),
+                |p| is_lyapunov_matrix(&a_m, p),
+            ) {
                 self.mrac.set_p(p);
             }
         } else {

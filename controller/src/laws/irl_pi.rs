@@ -13,6 +13,13 @@
 //! includes u^T R u, as the policy update requires (unlike eq. 34 of the
 //! paper's variant, which integrates x^T Q x only). Converged, K is the LQR
 //! gain of the true plant.
+//!
+//! Certification (not in Vrabie et al.): K_0 must be certified at every
+//! rope length ([`crate::certified`]; `Law::build` refuses the
+//! configuration otherwise), and a P_i is accepted only if the gain it
+//! leads to, K_{i+1} at the measured rope length, lies in the certified
+//! gain set; otherwise the law keeps K_i and counts the batch refused
+//! (`Uncertified`).
 
 use nalgebra::Matrix2;
 use protocol::LawKind;
@@ -20,6 +27,7 @@ use protocol::LawKind;
 use super::irl::state_cost;
 use super::policy_evaluation::{Evaluation, PolicyEvaluator};
 use super::{followed_policy, saturate, upper, ControlLaw, LawInput, LawOutput, LawState};
+use crate::certified::GainBox;
 use crate::config::ControllerConfig;
 use crate::design::{Design, TwistModel};
 
@@ -35,11 +43,12 @@ pub struct IrlPolicyIteration {
     evaluator: PolicyEvaluator<2, 3>,
     last: Option<(f64, f64)>,
     last_output: Option<LawOutput>,
+    gain_box: GainBox,
 }
 
 impl IrlPolicyIteration {
     /// The law of a design, starting from K_0 = F(0).
-    pub fn new(design: &Design, config: &ControllerConfig) -> Self {
+    pub fn new(design: &Design, gain_box: GainBox, config: &ControllerConfig) -> Self {
         IrlPolicyIteration {
             model: design.model,
             q: design.q,
@@ -50,6 +59,7 @@ impl IrlPolicyIteration {
             evaluator: PolicyEvaluator::for_twist(design, config),
             last: None,
             last_output: None,
+            gain_box,
         }
     }
 }
@@ -64,9 +74,15 @@ impl ControlLaw for IrlPolicyIteration {
             let increment = 0.5 * input.dt_s * (prev_state_cost + state_cost_now)
                 + input.dt_s * self.r * prev_u * prev_u;
             let valid = followed_policy(self.last_output, input);
-            if let Evaluation::Accepted(p) = self.evaluator.observe(&x, increment, valid) {
-                let b = self.model.b(input.rope_length_m);
-                self.k = [b / self.r * p[(0, 1)], b / self.r * p[(1, 1)]];
+            let b = self.model.b(input.rope_length_m);
+            let r = self.r;
+            let gain_of = |p: &Matrix2<f64>| [b / r * p[(0, 1)], b / r * p[(1, 1)]];
+            let gain_box = self.gain_box;
+            if let Evaluation::Accepted(p) =
+                self.evaluator
+                    .observe_certified(&x, increment, valid, |p| gain_box.contains(gain_of(p)))
+            {
+                self.k = gain_of(&p);
                 self.p = p;
             }
         } else {

@@ -66,6 +66,14 @@ impl Lqr {
     }
 }
 
+impl Lqr {
+    /// The LQR gain designed at rope length `l` (the fixed law's gain is
+    /// the one at the nominal rope length).
+    pub fn gain_at(&self, rope_length_m: f64) -> [f64; 2] {
+        care_2x2(&self.model, self.model.b(rope_length_m), self.q, self.r).0
+    }
+}
+
 impl ControlLaw for Lqr {
     fn update(&mut self, input: &LawInput) -> LawOutput {
         if self.schedule {

@@ -23,6 +23,8 @@ pub mod policy_evaluation;
 
 use protocol::{IrlOutcome, LawKind};
 
+use crate::design::{Design, DesignError};
+
 /// One sample, as a law sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LawInput {
@@ -138,23 +140,56 @@ pub enum Law {
 }
 
 impl Law {
-    /// Builds the configured law from its design.
-    pub fn build(
-        config: &crate::config::ControllerConfig,
-    ) -> Result<Law, crate::linalg::SolveError> {
+    /// Builds the configured law from its design, certified
+    /// ([`crate::certified`]): LQR's gain, at every rope length it is used
+    /// at; the adaptive laws' gain set; IRL policy iteration's initial
+    /// policy. A law that cannot be certified is refused, naming why.
+    pub fn build(config: &crate::config::ControllerConfig) -> Result<Law, DesignError> {
         use crate::config::LawName;
-        let design = crate::design::Design::new(config)?;
+        let design = Design::new(config)?;
+        let cert = &design.certification;
         Ok(match config.law {
             LawName::None => Law::None(NoControl),
-            LawName::Lqr => Law::Lqr(lqr::Lqr::new(&design, config.lqr_schedule_on_rope_length)),
+            LawName::Lqr => {
+                let lqr = lqr::Lqr::new(&design, config.lqr_schedule_on_rope_length);
+                let uncertified = |e| DesignError::Uncertified {
+                    key: "controller.q_diag",
+                    reason: format!("the LQR gain is not certified (Q and R set it): {e}"),
+                };
+                if config.lqr_schedule_on_rope_length {
+                    for &l in cert.rope_lengths_m() {
+                        cert.check_at(lqr.gain_at(l), l).map_err(uncertified)?;
+                    }
+                } else {
+                    cert.check(lqr.gain_at(design.rope_length_m))
+                        .map_err(uncertified)?;
+                }
+                Law::Lqr(lqr)
+            }
             LawName::Adaptive => Law::Adaptive(mrac::Mrac::new(
                 &design,
+                design.gain_box()?,
                 config.adaptation_gain_f,
                 config.adaptation_gain_g,
                 config.reference_start,
             )),
-            LawName::Irl => Law::Irl(irl::IrlAdaptive::new(&design, config)),
-            LawName::IrlPi => Law::IrlPi(irl_pi::IrlPolicyIteration::new(&design, config)),
+            LawName::Irl => Law::Irl(irl::IrlAdaptive::new(&design, design.gain_box()?, config)),
+            LawName::IrlPi => {
+                // Policy iteration converges from an admissible (stabilising)
+                // policy only (Vrabie et al. 2009, Theorem 2): F = 0 on a
+                // double integrator is not one, and the law would never act.
+                cert.check(design.f_0).map_err(|e| DesignError::Uncertified {
+                    key: "controller.initial_gain",
+                    reason: format!(
+                        "IRL policy iteration needs an admissible (stabilising) initial policy at every rope length, and its initial gain is not one: {e}"
+                    ),
+                })?;
+                Law::IrlPi(irl_pi::IrlPolicyIteration::new(
+                    &design,
+                    design.gain_box()?,
+                    config,
+                ))
+            }
         })
     }
 }

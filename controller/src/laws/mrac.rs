@@ -19,6 +19,17 @@
 //! acts. The reference model starts at rest (the paper's section 3.3, so
 //! e = -x) or at the plant's first state, as configured.
 //!
+//! Robust modification (not in the paper): F is kept inside the certified
+//! gain set of [`crate::certified`] by parameter projection (Ioannou and
+//! Sun 1996, section 8.5.5): after each Euler step of eq. 33, F is
+//! projected onto the set (a box: each component clamped), and F(0) is
+//! projected too (F(0) = 0 starts at the set's least gains). Adaptation is
+//! also frozen while the plant edge overrides the command (its setpoint
+//! rate limit, travel clamp or safe stop, reported in the sample's status
+//! bits), as it is while u saturates: the error then says nothing about
+//! the gain. Without either, settings the configuration accepts drove
+//! F_phi negative (positive feedback on the twist; docs/reproduction.md).
+//!
 //! [`Mrac`] is also the core of the IRL-based controller, which replaces the
 //! fixed P by the online estimate P_i (eq. 37).
 
@@ -26,6 +37,7 @@ use nalgebra::{Matrix2, Vector2};
 use protocol::{IrlOutcome, LawKind};
 
 use super::{saturate, upper, ControlLaw, LawInput, LawOutput, LawState};
+use crate::certified::GainBox;
 use crate::config::ReferenceStart;
 use crate::design::{Design, TwistModel};
 
@@ -42,12 +54,14 @@ pub struct Mrac {
     g: f64,
     p: Matrix2<f64>,
     x_m: Option<Vector2<f64>>,
+    gain_box: GainBox,
 }
 
 impl Mrac {
     /// The controller of a design with P_F and P_G.
     pub fn new(
         design: &Design,
+        gain_box: GainBox,
         adaptation_gain_f: f64,
         adaptation_gain_g: f64,
         reference_start: ReferenceStart,
@@ -59,16 +73,22 @@ impl Mrac {
             adaptation_gain_f,
             adaptation_gain_g,
             reference_start,
-            f: Vector2::from(design.f_0),
+            f: Vector2::from(gain_box.project(design.f_0)),
             g: 1.0,
             p: design.lyapunov_p,
             x_m: None,
+            gain_box,
         }
     }
 
     /// The P the adaptive law uses.
     pub fn p(&self) -> &Matrix2<f64> {
         &self.p
+    }
+
+    /// The reference model's A_m.
+    pub fn a_m(&self) -> &Matrix2<f64> {
+        &self.a_m
     }
 
     /// Replaces P (the IRL update of step v).
@@ -90,11 +110,12 @@ impl Mrac {
         });
         let r = 0.0;
         let out = saturate(self.g * r - self.f.dot(&x), self.limit_m);
-        if !out.saturated {
+        if !out.saturated && !input.command_overridden {
             let e = x_m - x;
             let b = self.model.b_vec(input.rope_length_m);
             let bpe = b.dot(&(self.p * e));
-            self.f -= input.dt_s * self.adaptation_gain_f * bpe * x;
+            let f = self.f - input.dt_s * self.adaptation_gain_f * bpe * x;
+            self.f = Vector2::from(self.gain_box.project([f[0], f[1]]));
             self.g += input.dt_s * self.adaptation_gain_g * bpe * r;
         }
         // Reference model, one RK4 step of x_m' = A_m x_m (r = 0).

@@ -32,11 +32,20 @@
 //! 2. conditioning: the condition number of the scaled X,
 //!    sqrt(lambda_max / lambda_min) of X^T X, must stay below `max_condition`
 //!    (rows that all point the same way identify only one direction of P);
-//! 3. P must be positive definite.
+//! 3. P must be positive definite;
+//! 4. the law P leads to must be certified (the caller's test, see
+//!    [`crate::certified`]): refused as `Uncertified` otherwise.
+//!
+//! The data window is a choice (`[controller.irl] window`): separate
+//! batches of N intervals (one solve per N T), or the last N intervals
+//! solved again at the end of each interval (one solve per T). Each solve
+//! is counted, accepted or refused.
 
 use nalgebra::allocator::Allocator;
 use nalgebra::{Const, DefaultAllocator, DimDiff, DimSub, SMatrix, SVector, U1};
 use protocol::IrlOutcome;
+
+use crate::config::IrlWindow;
 
 impl PolicyEvaluator<2, 3> {
     /// The evaluator of the twist laws: intervals, batch size and guards from
@@ -54,6 +63,7 @@ impl PolicyEvaluator<2, 3> {
                 max_condition: config.irl.max_condition,
             },
         )
+        .with_window(config.irl.window)
     }
 }
 
@@ -92,6 +102,11 @@ pub struct PolicyEvaluator<const N: usize, const M: usize> {
     r: SMatrix<f64, M, M>,
     qty: SVector<f64, M>,
     rows: usize,
+    window: IrlWindow,
+    /// Sliding window: the last N rows, oldest overwritten first
+    /// (allocated once, at construction).
+    recent: Vec<(SVector<f64, M>, f64)>,
+    next_recent: usize,
     accepted: u32,
     rejected: u32,
     last: IrlOutcome,
@@ -124,10 +139,23 @@ where
             r: SMatrix::zeros(),
             qty: SVector::zeros(),
             rows: 0,
+            window: IrlWindow::Batches,
+            recent: Vec::new(),
+            next_recent: 0,
             accepted: 0,
             rejected: 0,
             last: IrlOutcome::NoAttempt,
         }
+    }
+
+    /// The same evaluator with the data window `window`.
+    pub fn with_window(mut self, window: IrlWindow) -> Self {
+        self.window = window;
+        self.recent = Vec::with_capacity(match window {
+            IrlWindow::Batches => 0,
+            IrlWindow::Sliding => self.intervals,
+        });
+        self
     }
 
     /// The quadratic basis of eq. 41 in scaled coordinates.
@@ -150,6 +178,19 @@ where
     /// did not follow the policy being evaluated (u saturated): the interval
     /// is then dropped.
     pub fn observe(&mut self, x: &[f64; N], cost_increment: f64, valid: bool) -> Evaluation<N> {
+        self.observe_certified(x, cost_increment, valid, |_| true)
+    }
+
+    /// [`PolicyEvaluator::observe`], with a P that passes the guards
+    /// accepted only if `certify` holds for it (the law it leads to is
+    /// certified), else refused as [`IrlOutcome::Uncertified`].
+    pub fn observe_certified(
+        &mut self,
+        x: &[f64; N],
+        cost_increment: f64,
+        valid: bool,
+        certify: impl FnOnce(&SMatrix<f64, N, N>) -> bool,
+    ) -> Evaluation<N> {
         let x = SVector::from(*x);
         let basis = self.basis(&x);
         let Some(start) = self.start_basis else {
@@ -162,21 +203,53 @@ where
         if self.interval_len < self.interval_samples {
             return Evaluation::Pending;
         }
-        if self.interval_valid {
-            self.add_row(start - basis, self.interval_cost);
-            self.rows += 1;
+        let completed = self.interval_valid;
+        if completed {
+            let row = (start - basis, self.interval_cost);
+            match self.window {
+                IrlWindow::Batches => {
+                    self.add_row(row.0, row.1);
+                    self.rows += 1;
+                }
+                IrlWindow::Sliding => {
+                    if self.recent.len() < self.intervals {
+                        self.recent.push(row);
+                    } else {
+                        self.recent[self.next_recent] = row;
+                    }
+                    self.next_recent = (self.next_recent + 1) % self.intervals;
+                    self.rows = self.recent.len();
+                }
+            }
         }
         self.start_basis = Some(basis);
         self.interval_cost = 0.0;
         self.interval_len = 0;
         self.interval_valid = true;
-        if self.rows < self.intervals {
+        // Sliding: a solve at the end of every interval that added a row,
+        // once N are in.
+        if self.rows < self.intervals || (self.window == IrlWindow::Sliding && !completed) {
             return Evaluation::Pending;
         }
-        let result = self.solve();
+        if self.window == IrlWindow::Sliding {
+            self.r = SMatrix::zeros();
+            self.qty = SVector::zeros();
+            for i in 0..self.recent.len() {
+                let (a, y) = self.recent[i];
+                self.add_row(a, y);
+            }
+        }
+        let result = match self.solve() {
+            Evaluation::Accepted(p) if !certify(&p) => {
+                Evaluation::Rejected(IrlOutcome::Uncertified)
+            }
+            other => other,
+        };
         self.r = SMatrix::zeros();
         self.qty = SVector::zeros();
-        self.rows = 0;
+        if self.window == IrlWindow::Batches {
+            self.rows = 0;
+        }
         match result {
             Evaluation::Accepted(_) => self.accepted += 1,
             Evaluation::Rejected(why) => {

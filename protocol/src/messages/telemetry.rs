@@ -36,6 +36,10 @@ pub enum IrlOutcome {
     IllConditioned,
     /// The state carried too little excitation to identify P.
     LowExcitation,
+    /// P_i passed the guards, but the law it leads to is not certified
+    /// (outside the certified gain set, or P_i is not a Lyapunov matrix of
+    /// the reference model): the law kept its P.
+    Uncertified,
 }
 
 /// Controller internals for one crane, published on `rtg/<crane>/telemetry`.
