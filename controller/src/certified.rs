@@ -21,8 +21,9 @@
 //! (k_l, k_c >= 0: poles in the closed left half-plane; poles on the axis
 //! are taken as the limit of light damping), so by Nyquist the closed loop
 //! is stable when |L| < 1 wherever arg L crosses -180 degrees. A gain is
-//! certified at l when both gains are positive (stiffness and damping
-//! feedback; the nominal plant has almost none of its own), the gain margin
+//! certified at l when the closed loop has positive stiffness and damping
+//! without delay (Routh: b F_phi - a21 > 0, b F_rate - a22 > 0; on eq. 21,
+//! whose k_l and k_c are small, both gains positive), the gain margin
 //! (1/|L| at every phase crossover) is at least `gain_margin` and the phase
 //! margin (180 degrees + arg L at every gain crossover) at least
 //! `phase_margin_deg`. The defaults, GM >= 2 and PM >= 30 degrees, are the
@@ -65,8 +66,10 @@ const BOX_BISECTIONS: usize = 12;
 /// Why a gain is not certified.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Uncertified {
-    /// A gain is not positive: the loop has no stiffness or no damping
-    /// feedback (the nominal plant has almost none of its own).
+    /// Even without delay the closed loop is not stable: its stiffness
+    /// b F_phi + k_l / J_z or its damping b F_rate + k_c a / (2 J_z) is not
+    /// positive (on eq. 21, whose k_l and k_c are small, both gains must be
+    /// positive).
     NotStabilising {
         /// The gain.
         gain: [f64; 2],
@@ -100,7 +103,7 @@ impl fmt::Display for Uncertified {
         match *self {
             Uncertified::NotStabilising { gain } => write!(
                 f,
-                "F = [{:.4}, {:.4}] does not stabilise the nominal model: both gains must be positive (stiffness and damping feedback)",
+                "F = [{:.4}, {:.4}] does not stabilise the nominal model: the closed loop's stiffness (b F_phi + k_l / J_z) and damping (b F_rate + k_c a / (2 J_z)) must both be positive",
                 gain[0], gain[1]
             ),
             Uncertified::PhaseMargin {
@@ -216,11 +219,16 @@ impl Certification {
     /// positive.
     pub fn margins_at(&self, gain: [f64; 2], rope_length_m: f64) -> Option<Margins> {
         let [f_phi, f_rate] = gain;
-        if !(f_phi > 0.0 && f_rate > 0.0 && f_phi.is_finite() && f_rate.is_finite()) {
-            return None;
-        }
         let b = self.model.b(rope_length_m);
         let (a21, a22) = (self.model.a21, self.model.a22);
+        // Without delay the closed loop is s^2 + (b F_rate - a22) s +
+        // (b F_phi - a21): both coefficients positive (Routh), or no delay
+        // margin can help.
+        let stiffness = b * f_phi - a21;
+        let damping = b * f_rate - a22;
+        if !(stiffness > 0.0 && damping > 0.0 && stiffness.is_finite() && damping.is_finite()) {
+            return None;
+        }
         let tau = self.delay_s;
         // ln|L| and the continuous arg L at w.
         let eval = |w: f64| {
@@ -320,9 +328,11 @@ pub struct GainBox {
 
 impl GainBox {
     fn around(anchor: [f64; 2], ratio: f64) -> Self {
+        // A negative anchor (a nominal model stiffer than the reference
+        // model) spans [f ratio, f / ratio].
         GainBox {
-            lo: anchor.map(|f| f / ratio),
-            hi: anchor.map(|f| f * ratio),
+            lo: anchor.map(|f| (f / ratio).min(f * ratio)),
+            hi: anchor.map(|f| (f / ratio).max(f * ratio)),
             ratio,
         }
     }
@@ -342,9 +352,16 @@ impl GainBox {
     /// centre (in logarithmic coordinates, the anchor).
     fn points(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
         let n = BOX_POINTS_PER_SIDE;
+        // Geometric steps between the bounds (of one sign: the box spans a
+        // ratio around its anchor); linear for a degenerate bound at 0.
         let at = move |i: usize, d: usize| {
             let t = i as f64 / (n - 1) as f64;
-            self.lo[d] * (self.hi[d] / self.lo[d]).powf(t)
+            let (lo, hi) = (self.lo[d], self.hi[d]);
+            if lo * hi > 0.0 {
+                lo * (hi / lo).powf(t)
+            } else {
+                lo + (hi - lo) * t
+            }
         };
         let boundary = (0..n).flat_map(move |i| {
             [
@@ -354,10 +371,7 @@ impl GainBox {
                 [self.hi[0], at(i, 1)],
             ]
         });
-        let centre = [
-            (self.lo[0] * self.hi[0]).sqrt(),
-            (self.lo[1] * self.hi[1]).sqrt(),
-        ];
+        let centre = [at(n / 2, 0), at(n / 2, 1)];
         boundary.chain(std::iter::once(centre))
     }
 }

@@ -611,6 +611,7 @@ pub fn run_from_records(
             crate::experiment::Point {
                 time_s: s.sample_time_ns as f64 * 1e-9,
                 twist_angle_deg: s.twist_angle_rad.to_degrees(),
+                twist_rate_deg_s: s.twist_rate_rad_s.to_degrees(),
                 rope_length_m: s.rope_length_m,
                 command_m: command_of.get(&s.seq).copied().unwrap_or(0.0),
                 applied_m: 0.5 * (s.skew_position_1_m - s.skew_position_2_m),

@@ -24,6 +24,8 @@ pub struct Point {
     pub time_s: f64,
     /// True twist angle, degrees.
     pub twist_angle_deg: f64,
+    /// True twist rate, degrees/s.
+    pub twist_rate_deg_s: f64,
     /// Rope length, m.
     pub rope_length_m: f64,
     /// Commanded u, m.
@@ -170,6 +172,7 @@ impl Point {
         Point {
             time_s: truth.sample_time_ns as f64 * 1e-9,
             twist_angle_deg: truth.true_twist_angle_rad.to_degrees(),
+            twist_rate_deg_s: truth.true_twist_rate_rad_s.to_degrees(),
             rope_length_m: truth.rope_length_m,
             command_m,
             applied_m,
