@@ -214,7 +214,8 @@ fn check(setting: &Setting, scenario: &Scenario, r: &Run) -> Result<(), String> 
     }
     let band = scenario.evaluation.settle_band_deg;
     let last = r.points.last().ok_or("no points")?;
-    if !(last.twist_angle_deg.abs() <= band) {
+    // NaN fails too.
+    if last.twist_angle_deg.abs().is_nan() || last.twist_angle_deg.abs() > band {
         return Err(format!(
             "ends at {:.3} deg, outside the +-{band} deg band",
             last.twist_angle_deg

@@ -12,6 +12,8 @@
 //!    iteration's gain comes to that LQR's.
 //! 2. IRL's data window: separate batches against a sliding window, on the
 //!    shipped scenarios.
+//! 3. The certified gain sets of the shipped scenarios
+//!    (controller/src/certified.rs).
 
 use anyhow::Context;
 use bench::experiment::{run, Run};
@@ -220,6 +222,27 @@ fn main() -> anyhow::Result<()> {
                 ));
             }
         }
+    }
+    out.push_str("\n| scenario | loop delay / ms | rope lengths / m | F_m | certified box (ratio each way) |\n|---|---:|---|---|---|\n");
+    for base in ["paper-digital", "paper-physical", "lab-rig"] {
+        let sc = scenario(base, &[])?;
+        let design = Design::new(&sc.controller)?;
+        let cert = &design.certification;
+        let b = design.gain_box()?;
+        let lengths = cert.rope_lengths_m();
+        out.push_str(&format!(
+            "| {base} | {:.1} | {:.1}-{:.1} | [{:.4}, {:.4}] | [{:.4}, {:.4}] to [{:.4}, {:.4}] ({:.2}) |\n",
+            cert.delay_s * 1e3,
+            lengths[0],
+            lengths[lengths.len() - 1],
+            design.f_m[0],
+            design.f_m[1],
+            b.lo[0],
+            b.lo[1],
+            b.hi[0],
+            b.hi[1],
+            b.ratio
+        ));
     }
     print!("{out}");
     if let Some(path) = &args.markdown {
