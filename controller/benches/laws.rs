@@ -93,5 +93,19 @@ fn least_squares(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, per_step, least_squares);
+/// Building a law from its configuration, certification included (the
+/// certified gain set's box search for the adaptive laws): once per crane
+/// at start-up, and again only after a diverged law is reset.
+fn design(c: &mut Criterion) {
+    let mut group = c.benchmark_group("law_build");
+    for (name, law) in [("lqr", LawName::Lqr), ("irl", LawName::Irl)] {
+        let config = config(law, false);
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(Law::build(black_box(&config))))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, per_step, least_squares, design);
 criterion_main!(benches);

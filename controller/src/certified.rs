@@ -21,9 +21,10 @@
 //! (k_l, k_c >= 0: poles in the closed left half-plane; poles on the axis
 //! are taken as the limit of light damping), so by Nyquist the closed loop
 //! is stable when |L| < 1 wherever arg L crosses -180 degrees. A gain is
-//! certified at l when the closed loop has positive stiffness and damping
-//! without delay (Routh: b F_phi - a21 > 0, b F_rate - a22 > 0; on eq. 21,
-//! whose k_l and k_c are small, both gains positive), the gain margin
+//! certified at l when both gains are positive (the law supplies the
+//! stiffness and the damping: eq. 21's own are negligible, and with F = 0
+//! the nominal crane is stable by Routh's test only in the sense that it
+//! decays over months), the gain margin
 //! (1/|L| at every phase crossover) is at least `gain_margin` and the phase
 //! margin (180 degrees + arg L at every gain crossover) at least
 //! `phase_margin_deg`. The defaults, GM >= 2 and PM >= 30 degrees, are the
@@ -31,8 +32,10 @@
 //! Feedback Control, 2nd ed., section 2.4.3), not tuned to any plant.
 //!
 //! Margins are evaluated on a frequency sweep, 1e-4 to 1e4 rad/s on a
-//! logarithmic grid, each crossing refined by bisection; rope lengths on a
-//! geometric grid over the configured range (b is proportional to 1/l).
+//! logarithmic grid of 20 points per decade, each crossing refined by
+//! bisection (a phase crossing where |L| < 1e-3 is bounded, not refined);
+//! rope lengths on a geometric grid over the configured range (b is
+//! proportional to 1/l).
 //!
 //! The set used for projection is a box of gains, [F_m / rho, F_m rho]
 //! component-wise around the model-matching gain F_m (eq. 27), with rho the
@@ -51,7 +54,7 @@ use crate::config::ControllerConfig;
 use crate::design::TwistModel;
 
 /// Frequency sweep: points per decade and range, rad/s.
-const SWEEP_POINTS_PER_DECADE: usize = 100;
+const SWEEP_POINTS_PER_DECADE: usize = 20;
 const SWEEP_LOW_RAD_S: f64 = 1e-4;
 const SWEEP_DECADES: usize = 8;
 /// Rope lengths checked across the range (both ends included).
@@ -66,10 +69,9 @@ const BOX_BISECTIONS: usize = 12;
 /// Why a gain is not certified.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Uncertified {
-    /// Even without delay the closed loop is not stable: its stiffness
-    /// b F_phi + k_l / J_z or its damping b F_rate + k_c a / (2 J_z) is not
-    /// positive (on eq. 21, whose k_l and k_c are small, both gains must be
-    /// positive).
+    /// A gain is not positive: the law supplies no stiffness or no damping
+    /// (eq. 21's own, k_l and k_c, are negligible: the twist would decay
+    /// over months).
     NotStabilising {
         /// The gain.
         gain: [f64; 2],
@@ -103,7 +105,7 @@ impl fmt::Display for Uncertified {
         match *self {
             Uncertified::NotStabilising { gain } => write!(
                 f,
-                "F = [{:.4}, {:.4}] does not stabilise the nominal model: the closed loop's stiffness (b F_phi + k_l / J_z) and damping (b F_rate + k_c a / (2 J_z)) must both be positive",
+                "F = [{:.4}, {:.4}] does not stabilise the nominal model: both gains must be positive (the law must supply the stiffness and the damping; eq. 21's own are negligible)",
                 gain[0], gain[1]
             ),
             Uncertified::PhaseMargin {
@@ -221,12 +223,12 @@ impl Certification {
         let [f_phi, f_rate] = gain;
         let b = self.model.b(rope_length_m);
         let (a21, a22) = (self.model.a21, self.model.a22);
-        // Without delay the closed loop is s^2 + (b F_rate - a22) s +
-        // (b F_phi - a21): both coefficients positive (Routh), or no delay
-        // margin can help.
-        let stiffness = b * f_phi - a21;
-        let damping = b * f_rate - a22;
-        if !(stiffness > 0.0 && damping > 0.0 && stiffness.is_finite() && damping.is_finite()) {
+        // The law must supply stiffness and damping itself: eq. 21's own
+        // (k_l / J_z = 2e-8 s^-2 on the crane) is "stable" by Routh with
+        // F = 0, decaying over months. Positive gains also make the
+        // closed loop s^2 + (b F_rate - a22) s + (b F_phi - a21) stable
+        // without delay (a21, a22 <= 0).
+        if !(f_phi > 0.0 && f_rate > 0.0 && f_phi.is_finite() && f_rate.is_finite()) {
             return None;
         }
         let tau = self.delay_s;
@@ -266,8 +268,17 @@ impl Certification {
             }
             let target = crossing_below(ph0);
             if ph1 <= target && ph0 > target {
-                let wp = bisect(w0, w1, |w| eval(w).1 > target, true);
-                margins.gain_margin = margins.gain_margin.min((-eval(wp).0).exp());
+                // Far above the crossover the delay makes a phase crossing
+                // every 2 pi / tau rad/s where |L| is tiny: bounded by the
+                // larger end's |L| instead of refined (|L| changes little
+                // over one grid step there).
+                let bound = (-lm0.max(lm1)).exp();
+                margins.gain_margin = margins.gain_margin.min(if bound > 1e3 {
+                    bound
+                } else {
+                    let wp = bisect(w0, w1, |w| eval(w).1 > target, true);
+                    (-eval(wp).0).exp()
+                });
             }
             (w0, lm0, ph0) = (w1, lm1, ph1);
         }
@@ -302,9 +313,9 @@ impl Certification {
 }
 
 /// The w in [w0, w1] where `above` changes from `starts` (geometric
-/// bisection, to 1e-9 relative).
+/// bisection, to 1e-7 relative).
 fn bisect(mut w0: f64, mut w1: f64, above: impl Fn(f64) -> bool, starts: bool) -> f64 {
-    while w1 / w0 > 1.0 + 1e-9 {
+    while w1 / w0 > 1.0 + 1e-7 {
         let mid = (w0 * w1).sqrt();
         if above(mid) == starts {
             w0 = mid;
@@ -441,7 +452,13 @@ mod tests {
 
     #[test]
     fn negative_or_zero_gains_are_never_certified() {
-        let c = double_integrator(0.005);
+        // Eq. 21's own stiffness and damping (paper-digital: k_l / J_z =
+        // 2e-8 s^-2) make F = 0 "stable" by Routh's test, decaying over
+        // months: not certified, or IRL policy iteration would start from
+        // a policy that never acts.
+        let mut c = double_integrator(0.005);
+        c.model.a21 = -2e-8;
+        c.model.a22 = -1.2e-7;
         for g in [[-1.87, 1.0], [1.0, 0.0], [0.0, 0.0], [f64::NAN, 1.0]] {
             assert!(
                 matches!(c.check(g), Err(Uncertified::NotStabilising { .. })),

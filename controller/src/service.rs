@@ -210,6 +210,12 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let mut all_counters: Vec<(CraneId, Arc<Counters>)> = Vec::new();
     let mut health = Vec::new();
     for &crane in &cranes {
+        // The law first (its design and certification take a while in a
+        // debug build): the subscription and the liveliness token below
+        // tell the plant to start, and a plant that starts before the
+        // law is ready trips its watchdog.
+        let controller = CraneController::new(crane, &config)
+            .with_context(|| format!("designing the law for crane {crane}"))?;
         let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
         let put = slot.clone();
         let counters = Arc::new(Counters::default());
@@ -268,8 +274,6 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
             Role::Controller,
             config_hash,
         ));
-        let controller = CraneController::new(crane, &config)
-            .with_context(|| format!("designing the law for crane {crane}"))?;
         let (recorder, recorder_thread) = match &args.record_dir {
             Some(dir) => {
                 let (tx, thread) = spawn_recorder(dir, crane, &config)?;
