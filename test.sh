@@ -9,11 +9,14 @@
 #
 # Set-up, each step only when missing:
 # - Debian packages: systemd (systemd-analyze checks the units), chromium
-#   and chromium-driver (the dashboard in a real browser); with sudo when
-#   not root;
+#   and chromium-driver (the dashboard in a real browser); for the tests on
+#   the real kernel's CAN stack, in a VM (tests/vm/run.sh): qemu-system-x86,
+#   linux-image-amd64 (Debian's kernel, with vcan), busybox-static (the
+#   VM's initramfs), can-utils, iproute2, kmod; with sudo when not root;
 # - a Python venv of the project's own, .venv/, with
 #   tests/python/requirements.txt (python-can, canopen, mcap: the
-#   independent implementations the tests check ours against).
+#   independent implementations the tests check ours against; virtme-ng,
+#   which boots the VM).
 # Plain `cargo test` needs none of it: it lists those tests as ignored,
 # with what each needs.
 set -euo pipefail
@@ -34,6 +37,12 @@ command -v systemd-analyze >/dev/null 2>&1 || need_debian+=(systemd)
 command -v chromium >/dev/null 2>&1 || need_debian+=(chromium)
 command -v chromedriver >/dev/null 2>&1 || need_debian+=(chromium-driver)
 python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need_debian+=(python3-venv)
+command -v qemu-system-x86_64 >/dev/null 2>&1 || need_debian+=(qemu-system-x86)
+ls /boot/vmlinuz-*-amd64 >/dev/null 2>&1 || need_debian+=(linux-image-amd64)
+dpkg -s busybox-static >/dev/null 2>&1 || need_debian+=(busybox-static)
+command -v candump >/dev/null 2>&1 || need_debian+=(can-utils)
+command -v ip >/dev/null 2>&1 || need_debian+=(iproute2)
+command -v modprobe >/dev/null 2>&1 || need_debian+=(kmod)
 if [ ${#need_debian[@]} -gt 0 ]; then
   echo "test.sh: installing Debian packages: ${need_debian[*]}" >&2
   if ! command -v apt-get >/dev/null 2>&1; then

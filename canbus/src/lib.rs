@@ -3,6 +3,11 @@
 //! model): [`socketcan::SocketCanBus`] for the crane's interface,
 //! [`socketcand::SocketcandBus`] for a CAN interface reached through a
 //! socketcand server over TCP.
+//!
+//! Its own crate because both sides of the wire attach to a bus: the
+//! gateway (the CANopen master) and plant-sim's emulated crane, which
+//! serves its devices on a kernel interface as well as on its own virtual
+//! bus.
 
 pub mod socketcan;
 pub mod socketcand;
@@ -46,6 +51,12 @@ pub enum BusError {
     /// The connection closed.
     #[error("the bus connection closed")]
     Closed,
+    /// The interface's transmit queue is full (ENOBUFS): no node
+    /// acknowledges (a cable unplugged, nothing else on the bus), or a
+    /// burst overran the queue. The frame was not sent; nothing else is
+    /// wrong with the socket.
+    #[error("CAN interface {0:?}: transmit queue full (ENOBUFS): the frame was not sent (no node acknowledging, or a burst overran the queue)")]
+    TransmitQueueFull(String),
     /// Any other I/O failure.
     #[error("CAN I/O: {0}")]
     Io(#[from] std::io::Error),

@@ -16,6 +16,7 @@ use super::{BusError, CanBus, Received};
 /// A SocketCAN interface (`can0`, `vcan0`).
 pub struct SocketCanBus {
     socket: socketcan::CanSocket,
+    iface: String,
 }
 
 /// Maps the OS error of opening `iface` to what it means.
@@ -39,7 +40,10 @@ impl SocketCanBus {
         }
         let socket = socketcan::CanSocket::open(iface).map_err(|e| open_error(iface, e))?;
         socket.set_error_filter_accept_all().map_err(BusError::Io)?;
-        Ok(SocketCanBus { socket })
+        Ok(SocketCanBus {
+            socket,
+            iface: iface.to_owned(),
+        })
     }
 }
 
@@ -81,8 +85,13 @@ fn from_socketcan(frame: &socketcan::CanFrame) -> Result<CanFrame, BusError> {
 
 impl CanBus for SocketCanBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
-        self.socket.write_frame(&to_socketcan(frame)?)?;
-        Ok(())
+        match self.socket.write_frame(&to_socketcan(frame)?) {
+            Ok(()) => Ok(()),
+            Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => {
+                Err(BusError::TransmitQueueFull(self.iface.clone()))
+            }
+            Err(e) => Err(BusError::Io(e)),
+        }
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {

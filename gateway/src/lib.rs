@@ -2,9 +2,9 @@
 //! bridges the skew drives and the twist encoder on CAN (CANopen) to Zenoh,
 //! with its own safety watchdog.
 //!
-//! - [`bus`]: CAN transports behind one small trait: SocketCAN for the real
-//!   bus, a socketcand client for a remote interface (and for plant-sim's
-//!   virtual bus, where this kernel has no SocketCAN);
+//! - [`bus`]: the `canbus` crate, CAN transports behind one small trait:
+//!   SocketCAN for the real bus, a socketcand client for a remote interface
+//!   (and for plant-sim's virtual bus, where this kernel has no SocketCAN);
 //! - [`config`]: the crane's CAN file (devices, loop, safety limits);
 //! - [`link`]: the one path to the bus, recording every frame (candump -l);
 //! - [`master`]: the CANopen master's start-up (NMT, SDO configuration, the
@@ -15,7 +15,7 @@
 //! - `service`, `replay`, `ctl` (with the `service` feature): `rtg-gateway
 //!   run`, the replay of its CAN log, and `rtg-ctl`.
 
-pub mod bus;
+pub use canbus as bus;
 pub mod config;
 #[cfg(feature = "service")]
 pub mod ctl;

@@ -77,14 +77,6 @@ pub enum ReplayError {
         /// Why.
         source: CandumpError,
     },
-    /// A line has no direction mark.
-    #[error(
-        "CAN log line {line} has no R/T direction mark: only a log the gateway wrote (--candump) can be replayed"
-    )]
-    NoDirection {
-        /// 1-based line number.
-        line: usize,
-    },
     /// The run never sent a SYNC.
     #[error("the CAN log has no SYNC sent: the run never left its bring-up")]
     NoSync,
@@ -206,6 +198,22 @@ enum Recorded {
     Operator(u64, OperatorAction),
 }
 
+/// Whether the gateway sent `frame`, for a log without direction marks
+/// (can-utils' `candump -l` of the same bus): by CiA 301's pre-defined
+/// connection set, as the bus's one master sends it: NMT (0x000), SYNC
+/// (0x080), SDO requests (0x600 + node), RPDOs (0x200-0x57F by function
+/// code). Its own heartbeat (0x700 + its node id) counts as received, as in
+/// its own log: it is sent by the heartbeat thread on a connection of its
+/// own, which the loop's connection receives like any other frame.
+pub fn sent_by_the_master(frame: &CanFrame) -> bool {
+    if frame.is_extended() || frame.is_error() {
+        return false;
+    }
+    let id = frame.id();
+    matches!(id, 0x000 | 0x080 | 0x601..=0x67F)
+        || (0x201..=0x57F).contains(&id) && (id & 0x7F) != 0 && (id >> 7) % 2 == 0
+}
+
 fn read_log(log: impl BufRead) -> Result<Vec<Line>, ReplayError> {
     let mut lines = Vec::new();
     for (i, text) in log.lines().enumerate() {
@@ -218,11 +226,14 @@ fn read_log(log: impl BufRead) -> Result<Vec<Line>, ReplayError> {
                 line: i + 1,
                 source,
             })?;
-        let direction = direction.ok_or(ReplayError::NoDirection { line: i + 1 })?;
+        let sent = match direction {
+            Some(d) => d == Direction::Transmitted,
+            None => sent_by_the_master(&parsed.frame),
+        };
         lines.push(Line {
             time_ns: parsed.time_ns(),
             frame: parsed.frame,
-            sent: direction == Direction::Transmitted,
+            sent,
         });
     }
     Ok(lines)
@@ -311,12 +322,23 @@ pub fn replay(
         .map(|&s| {
             // Exactly the cycle's two RPDOs: RPDOs sent again before
             // them (kept going during a node's reconfiguration) belong to
-            // the period before.
-            let mut i = s;
-            while i > 0 && s - i < 2 && lines[i - 1].sent && is_rpdo(&lines[i - 1].frame) {
+            // the period before. Frames received between them are skipped:
+            // a log of the bus (candump -l) has them in the bus's order,
+            // where the gateway's own log has them after the SYNC, when it
+            // read them.
+            let (mut start, mut rpdos, mut i) = (s, 0, s);
+            while i > 0 && rpdos < 2 {
                 i -= 1;
+                if !lines[i].sent {
+                    continue;
+                }
+                if !is_rpdo(&lines[i].frame) {
+                    break;
+                }
+                rpdos += 1;
+                start = i;
             }
-            i
+            start
         })
         .collect();
     let first = *starts.first().ok_or(ReplayError::NoSync)?;
@@ -415,7 +437,8 @@ pub fn replay(
         summary.periods += 1;
         let rpdos: Vec<CanFrame> = frames.iter().filter(|f| is_rpdo(f)).copied().collect();
         let end = starts.get(p + 1).copied().unwrap_or(lines.len());
-        let logged_rpdos = &lines[starts[p]..syncs[p]];
+        let (logged_rpdos, before_sync): (Vec<&Line>, Vec<&Line>) =
+            lines[starts[p]..syncs[p]].iter().partition(|l| l.sent);
         summary.period_frames += (logged_rpdos.len() + 1) as u64;
         if logged_rpdos.len() != rpdos.len()
             || logged_rpdos.iter().zip(&rpdos).any(|(l, f)| l.frame != *f)
@@ -424,7 +447,9 @@ pub fn replay(
         }
         let collection_end = sync_times[p] + window_ns;
         let mut sampled = false;
-        for line in &lines[syncs[p] + 1..end] {
+        // What the bus carried between the RPDOs and the SYNC reached the
+        // live gateway after it sent the SYNC.
+        for line in before_sync.into_iter().chain(&lines[syncs[p] + 1..end]) {
             if !sampled {
                 let window_over = if line.sent {
                     is_rpdo(&line.frame)

@@ -938,6 +938,11 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         for f in &frames {
             link.send_at(f, now)?;
         }
+        // The drives' RPDO timeout runs from here: the repeats below are
+        // timed from this send, not from when the wait for a command
+        // starts (on a slow machine the collection and the publication
+        // took longer than the timeout, and the drives faulted).
+        let rpdos_sent = Instant::now();
         // Collect this SYNC's TPDOs until all are in or the window ends.
         // The window is judged by each frame's logged time, as the replay
         // judges it: a frame received before the window's end counts even
@@ -1016,7 +1021,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             repeat: args.lockstep.then(|| RpdoRepeat {
                 frames: &frames,
                 every: rpdo_timeout / 2,
-                at: Instant::now() + rpdo_timeout / 2,
+                at: rpdos_sent + rpdo_timeout / 2,
                 count: &mut tally.rpdo_repeats,
             }),
             drain_pending: false,

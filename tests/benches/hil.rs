@@ -108,6 +108,7 @@ fn run(
         inject: vec![],
         deadline_ms: 1000,
         realtime,
+        can_interface: None,
     };
     let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-demo")));
     let outcome = run_hil(&launcher, &spec, Duration::from_secs(600))?;

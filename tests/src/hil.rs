@@ -69,6 +69,10 @@ pub struct HilSpec {
     pub deadline_ms: u64,
     /// Real time (SYNC on the period) instead of lockstep.
     pub realtime: bool,
+    /// The emulated crane and the gateway meet on this SocketCAN interface
+    /// (vcan0: the kernel's own CAN stack) instead of the emulated crane's
+    /// socketcand bus.
+    pub can_interface: Option<String>,
 }
 
 impl HilSpec {
@@ -166,8 +170,12 @@ pub fn run_hil_with(
         .arg("--scenario")
         .arg(&spec.scenario)
         .arg("--can-config")
-        .arg(&spec.can_config)
-        .args(["--listen", "127.0.0.1:0"])
+        .arg(&spec.can_config);
+    match &spec.can_interface {
+        Some(iface) => crane_cmd.args(["--can-interface", iface]),
+        None => crane_cmd.args(["--listen", "127.0.0.1:0"]),
+    };
+    crane_cmd
         .arg("--candump")
         .arg(spec.bus_log())
         .arg("--until-master-leaves");

@@ -645,6 +645,7 @@ fn hil_cell(
         inject: Vec::new(),
         deadline_ms: 1000,
         realtime: false,
+        can_interface: None,
     };
     let outcome = crate::hil::run_hil(launcher, &spec, std::time::Duration::from_secs(600))?;
     let g = outcome

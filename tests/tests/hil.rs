@@ -29,6 +29,7 @@ fn spec(name: &str, scenario: &str, can: &str, law: LawName, inject: &[&str]) ->
         inject: inject.iter().map(|s| (*s).to_owned()).collect(),
         deadline_ms: 1000,
         realtime: false,
+        can_interface: None,
     }
 }
 
@@ -152,7 +153,36 @@ fn assert_replay_exact(spec: &HilSpec, g: &gateway::service::GatewaySummary) -> 
         r.cycle, live,
         "the replayed cycle saw what the live one did"
     );
+    assert_unmarked_log_replays_alike(spec, &replayed);
     replayed
+}
+
+/// A log without direction marks (as can-utils' `candump -l` writes it)
+/// replays as the gateway's own does: the direction inferred from CiA
+/// 301's pre-defined connection set is the mark the gateway wrote, on
+/// every line.
+fn assert_unmarked_log_replays_alike(spec: &HilSpec, replayed: &Replayed) {
+    use protocol::can::candump::{Direction, LogLine};
+    let text = std::fs::read_to_string(spec.candump()).unwrap();
+    let mut unmarked = String::new();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let (parsed, direction) = LogLine::parse_with_direction(line).unwrap();
+        assert_eq!(
+            gateway::replay::sent_by_the_master(&parsed.frame),
+            direction == Some(Direction::Transmitted),
+            "{line}"
+        );
+        unmarked.push_str(&parsed.format());
+        unmarked.push('\n');
+    }
+    let open = |p: PathBuf| std::io::BufReader::new(std::fs::File::open(p).unwrap());
+    let again = gateway::replay::replay(
+        &config_of(spec),
+        std::io::Cursor::new(unmarked),
+        open(spec.gateway_record()),
+    )
+    .unwrap();
+    assert_eq!(again.summary, replayed.summary);
 }
 
 fn replay_of(spec: &HilSpec) -> Replayed {
@@ -453,6 +483,7 @@ fn hil_a_flood_of_high_priority_frames_is_met_safely() {
 fn realtime_spec(name: &str) -> HilSpec {
     HilSpec {
         realtime: true,
+        can_interface: None,
         ..spec(name, "ci-short", "full-size", LawName::Lqr, &[])
     }
 }

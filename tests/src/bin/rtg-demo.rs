@@ -65,6 +65,11 @@ struct DemoArgs {
     /// the controller), in lockstep, with this crane CAN file.
     #[arg(long, value_name = "CAN_FILE", num_args = 0..=1, default_missing_value = "full-size")]
     hil: Option<String>,
+    /// With --hil: the emulated crane and the gateway meet on this
+    /// SocketCAN interface (vcan0, can0: the kernel's own CAN stack)
+    /// instead of the emulated crane's socketcand bus.
+    #[arg(long, value_name = "IFACE", requires = "hil")]
+    can_interface: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -229,7 +234,15 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
                 let path = can
                     .to_file(&presets_dir)
                     .with_context(|| format!("writing {can} into {}", presets_dir.display()))?;
-                hil(&scenario, &scenario_path, &path, &laws, &work_dir)
+                hil(
+                    &scenario,
+                    &scenario_path,
+                    &path,
+                    &laws,
+                    &work_dir,
+                    args.can_interface.as_deref(),
+                    args.deadline_ms,
+                )
             });
         if temporary {
             let _ = std::fs::remove_dir_all(&work_dir);
@@ -471,13 +484,16 @@ fn hil(
     can_file: &std::path::Path,
     laws: &[LawName],
     work_dir: &std::path::Path,
+    can_interface: Option<&str>,
+    deadline_ms: u64,
 ) -> anyhow::Result<()> {
     let launcher = bench::hil::HilLauncher::this_executable()?;
     println!(
-        "{}: {} controllers, each through the gateway and the emulated CAN bus ({}), in lockstep",
+        "{}: {} controllers, each through the gateway and the emulated CAN bus ({}{}), in lockstep",
         scenario.name,
         laws.len(),
-        can_file.file_stem().unwrap_or_default().to_string_lossy()
+        can_file.file_stem().unwrap_or_default().to_string_lossy(),
+        can_interface.map_or(String::new(), |i| format!(", on {i}"))
     );
     println!(
         "{:<10} {:>12} {:>11} {:>10} {:>8} {:>10} {:>11} {:>13}",
@@ -498,8 +514,9 @@ fn hil(
             periods: scenario.plant.sample_count(),
             work_dir: work_dir.join(format!("hil-{}", law.key())),
             inject: vec![],
-            deadline_ms: 1000,
+            deadline_ms,
             realtime: false,
+            can_interface: can_interface.map(str::to_owned),
         };
         let outcome = bench::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
             .with_context(|| format!("the {} HIL loop", law.key()))?;

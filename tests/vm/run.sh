@@ -1,0 +1,81 @@
+#!/usr/bin/env bash
+# Runs a command inside a virtual machine with Debian's own kernel, which
+# has SocketCAN (vcan, can_raw) and netem, where this machine's kernel has
+# none (../shared/notes/vm-socketcan.md has what was checked).
+#
+#   tests/vm/run.sh [--timeout SECONDS] [--rwdir DIR] -- COMMAND [ARGS...]
+#
+# The guest is virtme-ng (vng, from the project's .venv) on qemu with one
+# CPU and software emulation (the host's KVM cannot run Debian's kernel).
+# It sees the host's files as they are (binaries built here run there), has
+# no network device (loopback only: every process of a test runs in the
+# guest), and can write only to DIR (--rwdir, default: a fresh directory
+# under target/vm). Before COMMAND the guest loads vcan and can_raw and
+# brings up vcan0. COMMAND's output comes back on this script's stdout and
+# its exit code is this script's; after --timeout (default 300 s) the VM is
+# killed (exit 124) and nothing is left running.
+#
+# Needs (./test.sh installs them): Debian's qemu-system-x86,
+# linux-image-amd64, busybox-static (virtme-ng builds the guest's initramfs
+# with it), can-utils, iproute2, kmod; PyPI's virtme-ng in .venv. A boot
+# takes 20-25 s; the HIL test in tests/tests/kernel_can.rs about 40 s.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/../.." && pwd)"
+timeout_s=300
+rwdir=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --timeout) timeout_s="$2"; shift 2 ;;
+    --rwdir) rwdir="$2"; shift 2 ;;
+    --) shift; break ;;
+    *) echo "tests/vm/run.sh: unknown option $1 (the command goes after --)" >&2; exit 2 ;;
+  esac
+done
+if [ $# -eq 0 ]; then
+  echo "tests/vm/run.sh: no command given (tests/vm/run.sh -- COMMAND)" >&2
+  exit 2
+fi
+vng="${RTG_VNG:-$root/.venv/bin/vng}"
+missing=()
+[ -x "$vng" ] || missing+=("virtme-ng in $root/.venv (PyPI)")
+command -v qemu-system-x86_64 >/dev/null 2>&1 || missing+=("qemu-system-x86 (Debian)")
+command -v candump >/dev/null 2>&1 || missing+=("can-utils (Debian)")
+dpkg -s busybox-static >/dev/null 2>&1 || missing+=("busybox-static (Debian)")
+kernel=$(ls /boot/vmlinuz-*-amd64 2>/dev/null | sort -V | tail -1 || true)
+[ -n "$kernel" ] || missing+=("linux-image-amd64 (Debian)")
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "tests/vm/run.sh: missing: ${missing[*]}; ./test.sh installs them" >&2
+  exit 3
+fi
+if [ -z "$rwdir" ]; then
+  mkdir -p "$root/target/vm"
+  rwdir=$(mktemp -d "$root/target/vm/run.XXXXXX")
+fi
+mkdir -p "$rwdir"
+rwdir="$(cd "$rwdir" && pwd)"
+
+# The guest's side: CAN up, then the command, its exit code passed on.
+guest="$rwdir/guest.sh"
+{
+  echo '#!/bin/bash'
+  echo 'set -e'
+  echo 'modprobe vcan; modprobe can_raw; modprobe sch_netem 2>/dev/null || true'
+  echo 'ip link add dev vcan0 type vcan; ip link set up vcan0'
+  echo 'set +e'
+  printf 'cd %q\n' "$PWD"
+  printf '%q ' "$@"
+  echo
+  echo 'exit $?'
+} > "$guest"
+chmod +x "$guest"
+
+# vng's own launcher (virtme-run) must be on PATH; its output piped through
+# cat, or qemu garbles it (the notes' pitfall 1).
+export PATH="$(dirname "$vng"):$PATH"
+set -o pipefail
+set +e
+timeout --kill-after=10 "$timeout_s" "$vng" --disable-kvm --cpus 1 -m 1G \
+  --run "$kernel" --rwdir="$rwdir" --exec "$guest" 2>&1 | cat
+rc=$?
+set -e
+exit "$rc"
