@@ -411,40 +411,61 @@ fn sdo_frame(node: u8, request: &Request) -> anyhow::Result<CanFrame> {
 
 /// Asks every node id for its device type (0x1000) at once and lists who
 /// answers (an abort is an answer too: the node is there).
+/// A node's answer to the scan's upload of 0x1000, if `frame` is one.
+fn note_scan_answer(frame: &CanFrame, found: &mut std::collections::BTreeMap<u8, String>) {
+    let id = frame.id();
+    if frame.is_extended() || !(canopen::SDO_TX_BASE + 1..canopen::SDO_TX_BASE + 128).contains(&id)
+    {
+        return;
+    }
+    let node = (id - canopen::SDO_TX_BASE) as u8;
+    let what = match Response::decode(frame.data()) {
+        Ok(Response::InitiateUpload {
+            expedited: Some(d), ..
+        }) if d.len() >= 4 => {
+            let t = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+            format!("device type {t:08X} (CiA {}, {:04X})", t & 0xFFFF, t >> 16)
+        }
+        Ok(Response::Abort { code, .. }) => {
+            format!("answers (0x1000: {})", protocol::can::sdo::abort_text(code))
+        }
+        Ok(other) => format!("answers ({other:?})"),
+        Err(e) => format!("answers with a bad SDO frame ({e})"),
+    };
+    found.insert(node, what);
+}
+
 fn scan(v: &BusVerb) -> anyhow::Result<String> {
     let mut link = Link::new(open_bus(&v.bus)?);
+    let mut found = std::collections::BTreeMap::new();
+    // 127 requests back to back overrun a real interface's transmit queue
+    // (often 10 frames): a refused request is sent again once the queue
+    // drains, answers read meanwhile, for up to the timeout per request.
     for node in 1..=127u8 {
-        let request = Request::InitiateUpload {
-            index: 0x1000,
-            sub_index: 0,
-        };
-        link.send(&sdo_frame(node, &request)?)?;
+        let request = sdo_frame(
+            node,
+            &Request::InitiateUpload {
+                index: 0x1000,
+                sub_index: 0,
+            },
+        )?;
+        let give_up = Instant::now() + Duration::from_millis(v.timeout_ms);
+        loop {
+            match link.send(&request) {
+                Ok(()) => break,
+                Err(crate::bus::BusError::TransmitQueueFull(_)) if Instant::now() < give_up => {
+                    if let Some(r) = link.recv(Duration::from_millis(1))? {
+                        note_scan_answer(&r.frame, &mut found);
+                    }
+                }
+                Err(e) => return Err(e).with_context(|| format!("asking node {node}")),
+            }
+        }
     }
     let deadline = Instant::now() + Duration::from_millis(v.timeout_ms);
-    let mut found = std::collections::BTreeMap::new();
     while let Some(left) = deadline.checked_duration_since(Instant::now()) {
         let Some(r) = link.recv(left)? else { break };
-        let id = r.frame.id();
-        if r.frame.is_extended()
-            || !(canopen::SDO_TX_BASE + 1..canopen::SDO_TX_BASE + 128).contains(&id)
-        {
-            continue;
-        }
-        let node = (id - canopen::SDO_TX_BASE) as u8;
-        let what = match Response::decode(r.frame.data()) {
-            Ok(Response::InitiateUpload {
-                expedited: Some(d), ..
-            }) if d.len() >= 4 => {
-                let t = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-                format!("device type {t:08X} (CiA {}, {:04X})", t & 0xFFFF, t >> 16)
-            }
-            Ok(Response::Abort { code, .. }) => {
-                format!("answers (0x1000: {})", protocol::can::sdo::abort_text(code))
-            }
-            Ok(other) => format!("answers ({other:?})"),
-            Err(e) => format!("answers with a bad SDO frame ({e})"),
-        };
-        found.insert(node, what);
+        note_scan_answer(&r.frame, &mut found);
     }
     if found.is_empty() {
         bail!("no node answered on {} within {} ms", v.bus, v.timeout_ms);

@@ -109,6 +109,11 @@ pub enum AckRefused {
         /// Its CANopen node id.
         node_id: u8,
     },
+    /// The gateway's frames still cannot be sent (the interface's transmit
+    /// queue is full): re-enabling now would enable drives the gateway
+    /// cannot command.
+    #[error("the CAN interface still refuses the gateway's frames (transmit queue full): nothing was reset; acknowledge once frames go out again")]
+    TransmitFailing,
     /// A node rebooted and has not been configured and started again (the
     /// gateway's service does that on an acknowledge, before it asks the
     /// cycle).
@@ -178,6 +183,12 @@ pub struct Cycle {
     joined: [bool; 2],
     /// Nodes that rebooted and are not configured again.
     rebooted: [bool; NODES],
+    /// Consecutive periods whose frames could not all be sent.
+    untransmitted_periods: u64,
+    /// The SYNC count at each node's latest TPDO, whenever it arrived: a
+    /// lost node is not waited for, so its TPDOs come after the sample
+    /// and never make it present; this says it is back.
+    last_tpdo_sync: [u64; NODES],
     /// Samples in a row in which each drive was out of its expected state.
     off_state: [u32; 2],
     /// An operator disabled the drives.
@@ -233,6 +244,8 @@ impl Cycle {
             reenable: [None; 2],
             joined: [false; 2],
             rebooted: [false; NODES],
+            untransmitted_periods: 0,
+            last_tpdo_sync: [0; NODES],
             off_state: [0; 2],
             disabled: false,
             lockstep: false,
@@ -301,7 +314,11 @@ impl Cycle {
     }
 
     fn latch(&mut self, n: usize, code: FaultCode, events: &mut Vec<SafetyEvent>) {
-        let node = self.node_ref(n);
+        self.latch_about(self.node_ref(n), code, events);
+    }
+
+    /// Latches `code` about `node` (once), and stops the couple.
+    fn latch_about(&mut self, node: NodeRef, code: FaultCode, events: &mut Vec<SafetyEvent>) {
         if self
             .latched
             .iter()
@@ -491,6 +508,7 @@ impl Cycle {
                                 self.collected.drives[i] = Some((sw, pos));
                                 self.positions[i] = (pos, self.syncs);
                                 self.last_heard_ns[i] = t_ns;
+                                self.last_tpdo_sync[i] = self.syncs;
                             }
                         }
                         Err(_) => self.counts.invalid += 1,
@@ -504,10 +522,12 @@ impl Cycle {
                     Some(p) if frame.id() == encoder_cob => {
                         self.collected.encoder = Some(p);
                         self.last_heard_ns[ENCODER] = t_ns;
+                        self.last_tpdo_sync[ENCODER] = self.syncs;
                     }
                     Some(p) => {
                         self.collected.hoist = Some(p);
                         self.last_heard_ns[HOIST] = t_ns;
+                        self.last_tpdo_sync[HOIST] = self.syncs;
                     }
                     None => self.counts.invalid += 1,
                 }
@@ -792,6 +812,29 @@ impl Cycle {
 
     /// SYNCs without a node's TPDO that make it lost: the node loss time
     /// in periods.
+    /// Whether this period's frames all went out (the service tells, after
+    /// sending what [`Cycle::next_sync`] returned). Frames the interface
+    /// refused are dropped, not queued: the next period sends fresh ones.
+    /// Refused for the node loss time, the gateway latches
+    /// `TransmitFailed` on itself: the drives' RPDO timeout has stopped
+    /// them by then, and the operator must know why.
+    pub fn transmitted(&mut self, all_sent: bool) -> Vec<SafetyEvent> {
+        if all_sent {
+            self.untransmitted_periods = 0;
+            return Vec::new();
+        }
+        self.untransmitted_periods += 1;
+        let mut events = Vec::new();
+        if self.untransmitted_periods >= self.loss_syncs() {
+            let node = NodeRef {
+                role: Role::Gateway,
+                canopen_node_id: Some(self.config.gateway.node_id),
+            };
+            self.latch_about(node, FaultCode::TransmitFailed, &mut events);
+        }
+        events
+    }
+
     fn loss_syncs(&self) -> u64 {
         let loss_ns = u64::from(self.config.gateway.node_loss_ms) * 1_000_000;
         loss_ns.div_ceil(self.period_ns.max(1)).max(1)
@@ -821,6 +864,10 @@ impl Cycle {
     /// touching nothing, while a node is missing or a rebooted node is not
     /// configured again. Returns the cleared faults.
     pub fn acknowledge(&mut self) -> Result<Vec<SafetyEvent>, AckRefused> {
+        if self.untransmitted_periods > 0 {
+            self.counts.acknowledges_refused += 1;
+            return Err(AckRefused::TransmitFailing);
+        }
         if self.syncs > 0 {
             for n in 0..NODES {
                 let node = self.node_ref(n);
@@ -829,7 +876,11 @@ impl Cycle {
                     self.counts.acknowledges_refused += 1;
                     return Err(AckRefused::NotReconfigured { role, node_id });
                 }
-                if u64::from(self.missed_tpdos[n]) >= self.loss_syncs() {
+                // Missing: no TPDO for the node loss time, counted from its
+                // latest TPDO whenever it came (a lost node's come after
+                // the sample, which does not wait for it).
+                let since = self.syncs.saturating_sub(self.last_tpdo_sync[n]);
+                if u64::from(self.missed_tpdos[n]).min(since) >= self.loss_syncs() {
                     self.counts.acknowledges_refused += 1;
                     return Err(AckRefused::NodeMissing { role, node_id });
                 }

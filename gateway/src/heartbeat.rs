@@ -90,6 +90,7 @@ impl HeartbeatProducer {
             .spawn(move || {
                 let mut next = Instant::now();
                 let mut last_sent: Option<Instant> = None;
+                let mut failing = false;
                 let mut stalled = false;
                 while !stop_t.load(Ordering::Relaxed) {
                     let now = Instant::now();
@@ -116,6 +117,7 @@ impl HeartbeatProducer {
                     stalled = false;
                     match bus.send(&frame) {
                         Ok(()) => {
+                            failing = false;
                             let sent_at = Instant::now();
                             if let Some(prev) = last_sent {
                                 let gap = (sent_at - prev).as_micros() as u64;
@@ -126,7 +128,12 @@ impl HeartbeatProducer {
                         }
                         Err(e) => {
                             stats_t.failed.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!(error = %e, "the gateway's heartbeat could not be sent");
+                            // Once per outage: a full transmit queue
+                            // refuses every heartbeat until it drains.
+                            if !failing {
+                                tracing::warn!(error = %e, "the gateway's heartbeat could not be sent");
+                            }
+                            failing = true;
                         }
                     }
                 }

@@ -116,6 +116,34 @@ pub struct GatewaySummary {
     /// not the controller's speed (the drives latch targets only at SYNC,
     /// so a repeat changes nothing else).
     pub rpdo_repeats: u64,
+    /// Frames the interface refused (its transmit queue full: ENOBUFS),
+    /// dropped and not sent again.
+    #[serde(default)]
+    pub frames_refused_by_interface: u64,
+}
+
+/// Sends `frame`; one the interface refuses (its transmit queue full) is
+/// dropped and counted, `false`. Any other failure ends the loop.
+fn send_or_drop(
+    link: &mut Link,
+    frame: &protocol::can::CanFrame,
+    at: SystemTime,
+    refused: &mut u64,
+) -> anyhow::Result<bool> {
+    match link.send_at(frame, at) {
+        Ok(()) => Ok(true),
+        Err(crate::bus::BusError::TransmitQueueFull(iface)) => {
+            if *refused == 0 {
+                tracing::warn!(
+                    %iface,
+                    "the CAN interface refuses frames (transmit queue full): dropped and counted"
+                );
+            }
+            *refused += 1;
+            Ok(false)
+        }
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// Opens the bus a URL names.
@@ -416,6 +444,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         faults: tally.faults,
         acknowledges: tally.acknowledges,
         rpdo_repeats: tally.rpdo_repeats,
+        frames_refused_by_interface: tally.refused_by_interface,
     })
 }
 
@@ -487,6 +516,7 @@ struct Tally {
     faults: Vec<String>,
     acknowledges: u64,
     rpdo_repeats: u64,
+    refused_by_interface: u64,
 }
 
 /// How long the loop collects a SYNC's TPDOs. Real time: the period.
@@ -576,6 +606,7 @@ struct RpdoRepeat<'a> {
     every: Duration,
     at: Instant,
     count: &'a mut u64,
+    refused: &'a mut u64,
 }
 
 /// Where the loop waits for commands after a sample: the bus drained, the
@@ -610,8 +641,9 @@ impl CommandWait<'_, '_> {
                         .iter()
                         .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
                     {
-                        self.link.send(f)?;
-                        *r.count += 1;
+                        if send_or_drop(self.link, f, SystemTime::now(), r.refused)? {
+                            *r.count += 1;
+                        }
                     }
                     r.at = Instant::now() + r.every;
                 }
@@ -935,9 +967,12 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         if tripped {
             run.tripped(crane, k, health);
         }
+        let mut all_sent = true;
         for f in &frames {
-            link.send_at(f, now)?;
+            all_sent &= send_or_drop(link, f, now, &mut tally.refused_by_interface)?;
         }
+        let events = cycle.transmitted(all_sent);
+        report(health, events, faults);
         // The drives' RPDO timeout runs from here: the repeats below are
         // timed from this send, not from when the wait for a command
         // starts (on a slow machine the collection and the publication
@@ -1023,6 +1058,7 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
                 every: rpdo_timeout / 2,
                 at: rpdos_sent + rpdo_timeout / 2,
                 count: &mut tally.rpdo_repeats,
+                refused: &mut tally.refused_by_interface,
             }),
             drain_pending: false,
         };

@@ -115,6 +115,9 @@ struct Bench {
     own_heartbeat: CanFrame,
     next_heartbeat_ns: u64,
     findings: Findings,
+    /// The nodes' answers reach the cycle after the sample, as in a loop
+    /// that does not wait for nodes it has declared lost.
+    answers_after_sample: bool,
 }
 
 fn lab_rig() -> (plant_sim::PlantScenario, GatewayConfig) {
@@ -156,6 +159,7 @@ impl Bench {
             own_heartbeat: canopen::heartbeat(own, NmtState::Operational),
             next_heartbeat_ns: 0,
             findings: Findings::default(),
+            answers_after_sample: false,
             crane,
             now_ns,
             link,
@@ -224,10 +228,19 @@ impl Bench {
             }
             answers.extend(crane.poll(t + period / 4));
         }
-        for (j, f) in answers.iter().enumerate() {
-            self.cycle.on_frame(f, t + 1000 * (j as u64 + 1));
+        let late = self.answers_after_sample;
+        if !late {
+            for (j, f) in answers.iter().enumerate() {
+                self.cycle.on_frame(f, t + 1000 * (j as u64 + 1));
+            }
         }
         let (sample, _) = self.cycle.sample(t + period / 2);
+        if late {
+            for (j, f) in answers.iter().enumerate() {
+                self.cycle
+                    .on_frame(f, t + period / 2 + 1000 * (j as u64 + 1));
+            }
+        }
         let polled = self.crane.lock().unwrap().poll(t + 3 * period / 4);
         for f in &polled {
             self.cycle.on_frame(f, t + 3 * period / 4);
@@ -572,6 +585,41 @@ fn regression_an_acknowledge_with_a_node_missing_is_refused_and_touches_no_drive
         }
     }
     assert_eq!(bench.findings.acknowledges_refused, 1);
+}
+
+/// Found on the kernel's CAN stack (docs/kernel-can.md): with every node
+/// lost, the loop waits for no TPDO, so each comes after its sample and
+/// never made its node present again; an acknowledge was then refused as
+/// "still missing" for as long as the gateway ran. A node is missing only
+/// when no TPDO came for the node loss time, whenever it came.
+#[test]
+fn regression_nodes_back_after_all_were_lost_can_be_acknowledged() {
+    let mut bench = Bench::new();
+    let nodes = [Node::Drive(0), Node::Drive(1), Node::Encoder, Node::Hoist];
+    for k in 0..300 {
+        if k == 100 {
+            for n in nodes {
+                bench.crane.lock().unwrap().inject(Fault::Silence(n));
+            }
+        }
+        if k == 150 {
+            // All lost: the real-time loop stops waiting for TPDOs.
+            assert!(bench.cycle.node_statuses().iter().all(|n| n.lost));
+            bench.answers_after_sample = true;
+            for n in nodes {
+                bench.crane.lock().unwrap().inject(Fault::Restore(n));
+            }
+        }
+        if k == 200 {
+            bench
+                .acknowledge()
+                .expect("the nodes are back: the acknowledge is taken");
+            bench.answers_after_sample = false;
+        }
+        bench.period(None);
+    }
+    assert!(bench.cycle.node_statuses().iter().all(|n| !n.lost));
+    assert_eq!(bench.findings.acknowledges_refused, 0);
 }
 
 /// Issue 17, item 3: a drive reboots (power glitch) mid-run: latched as a

@@ -57,7 +57,8 @@ fn samples(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
 /// same commands, bit for bit, as through socketcand on the host. can-utils'
 /// `candump -l` records the bus independently, without direction marks;
 /// `rtg-gateway replay` of that log with the gateway's record reproduces
-/// every sample exactly.
+/// every sample exactly; and can-utils' `canplayer` plays our log back
+/// onto vcan0, frame for frame in order.
 #[test]
 #[ignore = "needs qemu, Debian's kernel, can-utils and virtme-ng: ./test.sh sets it up"]
 fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
@@ -99,7 +100,9 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
         "set -e; cd {dir}; candump -l vcan0 & candump=$!; sleep 0.5; \
          {run} --can-interface vcan0 || {{ kill $candump; cp -r /tmp/guest {dir}/guest 2>/dev/null; exit 1; }}; \
          sleep 0.2; kill -INT $candump; wait $candump || true; \
-         mv candump-*.log {dir}/candump.log; cp -r /tmp/guest {dir}/guest",
+         mv candump-*.log {dir}/candump.log; cp -r /tmp/guest {dir}/guest; \
+         candump -L vcan0 > {dir}/played.log & listener=$!; sleep 0.5; \
+         canplayer -t -I {dir}/guest/hil-irl/bus.log; sleep 0.5; kill -INT $listener; wait $listener || true",
         dir = dir.display(),
         run = args(Path::new("/tmp/guest")),
     );
@@ -138,5 +141,133 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
             .unwrap();
     assert!(replayed.summary.exact(), "{:?}", replayed.summary);
     assert_eq!(replayed.summary.identical, 101, "{:?}", replayed.summary);
+
+    // can-utils' canplayer plays the gateway's own log (its R/T marks
+    // included) back onto vcan0, and a listener sees its frames in order.
+    let frames_of = |path: PathBuf| -> Vec<protocol::can::CanFrame> {
+        std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| {
+                protocol::can::candump::LogLine::parse(l)
+                    .unwrap_or_else(|e| panic!("{l}: {e}"))
+                    .frame
+            })
+            .collect()
+    };
+    let ours = frames_of(dir.join("guest/hil-irl/bus.log"));
+    let played = frames_of(dir.join("played.log"));
+    assert!(ours.len() > 1000, "{}", ours.len());
+    assert_eq!(played, ours, "canplayer's frames, as a listener saw them");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What a real bus does to a sender, on the kernel's stack: a transmit
+/// queue that refuses frames (ENOBUFS). The master's side and the devices'
+/// are the two ends of a vxcan pair (a real bus's nodes each have their
+/// own controller and queue), and netem on the master's end makes its
+/// queue refuse a burst (vxcan has no queue of its own: `tc qdisc add dev
+/// vxcan0 root netem delay 20ms limit 1`, one frame in flight at a time;
+/// ../shared/notes). It killed `rtg-ctl scan` ("No buffer space
+/// available") and would have killed the gateway. Now: the scan paces itself and finds every node; the running
+/// gateway drops and counts the refused frames, latches TransmitFailed
+/// after the node loss time, refuses an acknowledge while frames still do
+/// not go out, clears on the acknowledge once they do, and runs to its
+/// last period.
+#[test]
+#[ignore = "needs qemu, Debian's kernel, can-utils and virtme-ng: ./test.sh sets it up"]
+fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
+    let dir = root().join(format!("target/vm/txqueue-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let demo = env!("CARGO_BIN_EXE_rtg-demo");
+    let scenario = root().join("scenarios/paper-digital.toml");
+    // The full-size crane at a twentieth of its rates: the real-time
+    // gateway under software emulation, with rtg-ctl's processes beside it
+    // on one CPU, cannot keep a 10 ms period (its TPDOs arrive after their
+    // window and every node reads as lost).
+    let can = dir.join("slow.toml");
+    let text = std::fs::read_to_string(root().join("deploy/can/full-size.toml")).unwrap();
+    let mut slow = text.clone();
+    for (key, value) in [
+        ("period_ms", "50.0"),
+        ("heartbeat_ms", "100"),
+        ("node_heartbeat_ms", "100"),
+        ("node_loss_ms", "500"),
+        ("drive_consumer_heartbeat_ms", "500"),
+        ("drive_rpdo_timeout_ms", "500"),
+        ("bring_up_budget_ms", "4000"),
+        ("sdo_timeout_ms", "1000"),
+    ] {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(&format!("{key} =")))
+            .unwrap_or_else(|| panic!("{key} in full-size.toml"));
+        slow = slow.replace(line, &format!("{key} = {value}"));
+    }
+    std::fs::write(&can, slow).unwrap();
+    let zenoh = "--connect unixsock-stream//tmp/w/gw.sock";
+    let script = format!(
+        r#"set -u; D={dir}; mkdir -p /tmp/w
+modprobe vxcan; ip link add vxcan0 type vxcan peer name vxcan1
+ip link set up vxcan0; ip link set up vxcan1
+full() {{ tc qdisc add dev vxcan0 root netem delay $1 limit 1; }}
+free() {{ tc qdisc del dev vxcan0 root; }}
+{demo} plant-sim serve-can --scenario {scenario} --can-config {can} --can-interface vxcan1 > $D/crane.json 2> $D/crane.err &
+crane=$!
+for i in $(seq 100); do grep -q "emulated crane on" $D/crane.err && break; sleep 0.2; done
+full 20ms
+{demo} ctl scan --bus socketcan://vxcan0 --timeout-ms 5000 > $D/scan.txt 2>&1; echo "rc $?" >> $D/scan.txt
+free
+{demo} gateway run --config {can} --bus socketcan://vxcan0 --periods 1200 --listen unixsock-stream//tmp/w/gw.sock > $D/gateway.json 2> $D/gateway.err &
+gateway=$!
+for i in $(seq 120); do {demo} ctl status --crane 1 {zenoh} 2>/dev/null | grep -q Running && break; sleep 0.5; done
+{demo} ctl status --crane 1 {zenoh} > $D/status-before.txt 2>&1
+full 100ms; sleep 3
+{demo} ctl status --crane 1 {zenoh} > $D/status-failing.txt 2>&1
+{demo} ctl ack --crane 1 {zenoh} > $D/ack-refused.txt 2>&1
+free; sleep 3
+{demo} ctl ack --crane 1 --timeout-s 20 {zenoh} > $D/ack.txt 2>&1
+{demo} ctl status --crane 1 {zenoh} > $D/status-after.txt 2>&1
+wait $gateway; echo "gateway rc $?" > $D/gateway.rc
+kill $crane; wait $crane
+exit 0"#,
+        dir = dir.display(),
+        scenario = scenario.display(),
+        can = can.display(),
+    );
+    let (ok, output) = in_vm(&dir, 600, &script);
+    assert!(ok, "{output}");
+    let read = |name: &str| {
+        std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}\n{output}"))
+    };
+    let scan = read("scan.txt");
+    assert!(scan.contains("rc 0"), "{scan}");
+    for node in ["node   2", "node   3", "node   5", "node   6"] {
+        assert!(scan.contains(node), "{node} missing from the scan:\n{scan}");
+    }
+    let before = read("status-before.txt");
+    assert!(before.contains("(Running)"), "{before}");
+    let failing = read("status-failing.txt");
+    assert!(failing.contains("TransmitFailed"), "{failing}");
+    let refused = read("ack-refused.txt");
+    assert!(refused.contains("transmit queue full"), "{refused}");
+    let after = read("status-after.txt");
+    assert!(!after.contains("TransmitFailed"), "{after}");
+    assert_eq!(
+        read("gateway.rc").trim(),
+        "gateway rc 0",
+        "{}",
+        read("gateway.err")
+    );
+    let summary: gateway::service::GatewaySummary =
+        serde_json::from_str(read("gateway.json").trim()).unwrap();
+    assert!(summary.frames_refused_by_interface > 0, "{summary:?}");
+    assert!(
+        summary.faults.iter().any(|f| f.contains("TransmitFailed")),
+        "{:?}",
+        summary.faults
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -91,6 +91,11 @@ pub enum FaultCode {
     /// drive's heartbeat-error EMCY (0x8130) is then the gateway's own
     /// doing, not the drive's.
     GatewayHeartbeatLate,
+    /// The gateway's frames could not be sent for the node loss time: the
+    /// interface's transmit queue stayed full (ENOBUFS: no node
+    /// acknowledging, a cable unplugged). Latched; an acknowledge clears it
+    /// once frames go out again.
+    TransmitFailed,
 }
 
 impl FaultCode {
@@ -110,6 +115,7 @@ impl FaultCode {
             FaultCode::StateRefused => "StateRefused",
             FaultCode::NodeRebooted => "NodeRebooted",
             FaultCode::GatewayHeartbeatLate => "GatewayHeartbeatLate",
+            FaultCode::TransmitFailed => "TransmitFailed",
         }
     }
 }
