@@ -6,7 +6,7 @@
 //! gives ENODEV; both come back as their own [`BusError`] variants, told
 //! apart by the raw OS error (io::ErrorKind is `Uncategorized` for both).
 
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 use protocol::can::CanFrame;
 use socketcan::{EmbeddedFrame, Frame, Socket};
@@ -40,6 +40,10 @@ impl SocketCanBus {
         }
         let socket = socketcan::CanSocket::open(iface).map_err(|e| open_error(iface, e))?;
         socket.set_error_filter_accept_all().map_err(BusError::Io)?;
+        // The kernel's receive time on every frame (SO_TIMESTAMPNS): the
+        // gateway's log and its collection window then use when a frame
+        // arrived, not when its thread got round to reading it.
+        socket.set_recv_timestamp(true).map_err(BusError::Io)?;
         Ok(SocketCanBus {
             socket,
             iface: iface.to_owned(),
@@ -83,6 +87,35 @@ fn from_socketcan(frame: &socketcan::CanFrame) -> Result<CanFrame, BusError> {
     }
 }
 
+impl SocketCanBus {
+    /// Waits up to `timeout` (to the millisecond above; zero: a poll) for
+    /// a frame to read. socketcan's own timed read has no timestamped
+    /// variant, so the wait is poll(2) here, as it does it.
+    fn readable_within(&self, timeout: Duration) -> Result<bool, BusError> {
+        use std::os::fd::AsRawFd;
+        let mut fd = libc::pollfd {
+            fd: self.socket.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+        // SAFETY: one pollfd, valid for the call, on the socket this bus
+        // owns (open for as long as `self`).
+        match unsafe { libc::poll(&mut fd, 1, ms) } {
+            0 => Ok(false),
+            n if n > 0 => Ok(true),
+            _ => {
+                let e = std::io::Error::last_os_error();
+                if e.kind() == std::io::ErrorKind::Interrupted {
+                    Ok(false)
+                } else {
+                    Err(BusError::Io(e))
+                }
+            }
+        }
+    }
+}
+
 impl CanBus for SocketCanBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         match self.socket.write_frame(&to_socketcan(frame)?) {
@@ -95,21 +128,14 @@ impl CanBus for SocketCanBus {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
-        match self.socket.read_frame_timeout(timeout) {
-            Ok(frame) => Ok(Some(Received {
-                frame: from_socketcan(&frame)?,
-                time: SystemTime::now(),
-            })),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                Ok(None)
-            }
-            Err(e) => Err(BusError::Io(e)),
+        if !self.readable_within(timeout)? {
+            return Ok(None);
         }
+        let (frame, time) = self.socket.read_frame_with_timestamp()?;
+        Ok(Some(Received {
+            frame: from_socketcan(&frame)?,
+            time,
+        }))
     }
 }
 

@@ -102,7 +102,7 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
          sleep 0.2; kill -INT $candump; wait $candump || true; \
          mv candump-*.log {dir}/candump.log; cp -r /tmp/guest {dir}/guest; \
          candump -L vcan0 > {dir}/played.log & listener=$!; sleep 0.5; \
-         canplayer -t -I {dir}/guest/hil-irl/bus.log; sleep 0.5; kill -INT $listener; wait $listener || true",
+         canplayer -g 2 -I {dir}/guest/hil-irl/bus.log; sleep 1; kill -INT $listener; wait $listener || true",
         dir = dir.display(),
         run = args(Path::new("/tmp/guest")),
     );
@@ -143,7 +143,9 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
     assert_eq!(replayed.summary.identical, 101, "{:?}", replayed.summary);
 
     // can-utils' canplayer plays the gateway's own log (its R/T marks
-    // included) back onto vcan0, and a listener sees its frames in order.
+    // included) back onto vcan0, 2 ms apart (as fast as it can, the
+    // listener's socket overflows under emulation and drops frames), and
+    // a listener sees its frames in order.
     let frames_of = |path: PathBuf| -> Vec<protocol::can::CanFrame> {
         std::fs::read_to_string(&path)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
