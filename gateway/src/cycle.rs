@@ -83,6 +83,9 @@ pub struct FrameCounts {
     pub emergencies: u64,
     /// Error frames (bus errors).
     pub bus_errors: u64,
+    /// Of those, bus-off reports (each latches BusOff).
+    #[serde(default)]
+    pub bus_off: u64,
     /// Frames for a known COB-ID with the wrong length or shape.
     pub invalid: u64,
     /// Frames no node of this crane sends (other masters, SDO answers
@@ -486,8 +489,19 @@ impl Cycle {
     fn take_frame(&mut self, frame: &CanFrame, t_ns: u64) -> Vec<SafetyEvent> {
         let mut events = Vec::new();
         self.counts.frames += 1;
-        if frame.is_error() {
+        if let Some(e) = protocol::can::error::BusError::decode(frame) {
             self.counts.bus_errors += 1;
+            // Bus-off: the gateway's controller has left the bus; its
+            // frames reach no node, and the drives' own timeouts stop
+            // them. Latched on the gateway, named.
+            if e.bus_off {
+                self.counts.bus_off += 1;
+                let node = NodeRef {
+                    role: Role::Gateway,
+                    canopen_node_id: Some(self.config.gateway.node_id),
+                };
+                self.latch_about(node, FaultCode::BusOff, &mut events);
+            }
             return events;
         }
         if !frame.is_extended() && !frame.is_remote() {

@@ -36,6 +36,9 @@ pub struct Link {
     /// While capturing, every frame received, for the cycle to see later
     /// (what another reader, the master in a transfer, took from the bus).
     captured: Option<Vec<Received>>,
+    /// The latest error frame's classes, named (logged when they change:
+    /// a failing bus sends thousands a second).
+    pub last_bus_error: Option<String>,
 }
 
 impl Link {
@@ -48,6 +51,7 @@ impl Link {
             received: 0,
             logged: 0,
             captured: None,
+            last_bus_error: None,
         }
     }
 
@@ -94,6 +98,14 @@ impl Link {
             }
             self.received += 1;
             self.write(&r.frame, r.time, "R")?;
+            if let Some(e) = protocol::can::error::BusError::decode(&r.frame) {
+                let text = e.to_string();
+                if self.last_bus_error.as_deref() != Some(text.as_str()) {
+                    let interface = self.log.as_ref().map_or("the bus", |(_, i)| i.as_str());
+                    tracing::warn!(interface, error = %text, "CAN error frame");
+                    self.last_bus_error = Some(text);
+                }
+            }
         }
         Ok(got)
     }

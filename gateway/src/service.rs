@@ -1164,6 +1164,13 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             s.applied_skew_m = cycle.gate().applied_m();
             s.latched = cycle.latched().iter().map(|e| (e.node, e.code)).collect();
             s.nodes = cycle.node_statuses();
+            if let Some(e) = &link.last_bus_error {
+                let line = format!("bus: the latest error frame said {e}");
+                if !s.warnings.contains(&line) {
+                    s.warnings.retain(|w| !w.starts_with("bus: "));
+                    s.warnings.push(line);
+                }
+            }
             s.state = if s.latched.is_empty() && !s.disabled {
                 NodeState::Running
             } else {

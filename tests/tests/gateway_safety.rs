@@ -622,6 +622,30 @@ fn regression_nodes_back_after_all_were_lost_can_be_acknowledged() {
     assert_eq!(bench.findings.acknowledges_refused, 0);
 }
 
+/// An error frame saying bus-off (linux/can/error.h's CAN_ERR_BUSOFF):
+/// the gateway's controller has left the bus. Latched on the gateway, the
+/// couple stopped; an acknowledge clears it.
+#[test]
+fn a_bus_off_error_frame_latches_on_the_gateway_and_is_acknowledged() {
+    let mut bench = Bench::new();
+    for _ in 0..20 {
+        bench.period(None);
+    }
+    let t = bench.now();
+    let bus_off = CanFrame::new_error(0x040, &[0; 8]).unwrap();
+    let events = bench.cycle.on_frame(&bus_off, t);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0].code, protocol::FaultCode::BusOff);
+    assert_eq!(events[0].node.role, protocol::Role::Gateway);
+    assert_eq!(bench.cycle.counts().bus_off, 1);
+    // Named once, however many come.
+    assert!(bench.cycle.on_frame(&bus_off, t).is_empty());
+    bench.period(None);
+    assert_eq!(bench.cycle.latched().len(), 1);
+    bench.acknowledge().unwrap();
+    assert!(bench.cycle.latched().is_empty());
+}
+
 /// Issue 17, item 3: a drive reboots (power glitch) mid-run: latched as a
 /// reboot naming it in the period of its boot-up; the acknowledge
 /// configures and starts it again and the loop resumes, commands accepted,

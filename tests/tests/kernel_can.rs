@@ -176,7 +176,8 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
 /// gateway drops and counts the refused frames, latches TransmitFailed
 /// after the node loss time, refuses an acknowledge while frames still do
 /// not go out, clears on the acknowledge once they do, and runs to its
-/// last period.
+/// last period. An error frame saying bus-off, written on the devices'
+/// end, latches BusOff and is named in the status.
 #[test]
 #[ignore = "needs qemu, Debian's kernel, can-utils and virtme-ng: ./test.sh sets it up"]
 fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
@@ -232,6 +233,9 @@ full 100ms; sleep 3
 free; sleep 3
 {demo} ctl ack --crane 1 --timeout-s 20 {zenoh} > $D/ack.txt 2>&1
 {demo} ctl status --crane 1 {zenoh} > $D/status-after.txt 2>&1
+/usr/bin/python3 -c "import socket, struct; s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind(('vxcan1',)); s.send(struct.pack('=IB3x8s', 0x20000040, 8, bytes(8)))"
+sleep 1
+{demo} ctl status --crane 1 {zenoh} > $D/status-busoff.txt 2>&1
 wait $gateway; echo "gateway rc $?" > $D/gateway.rc
 kill $crane; wait $crane
 exit 0"#,
@@ -257,6 +261,13 @@ exit 0"#,
     assert!(refused.contains("transmit queue full"), "{refused}");
     let after = read("status-after.txt");
     assert!(!after.contains("TransmitFailed"), "{after}");
+    // An error frame saying bus-off (vcan and vxcan pass error frames
+    // written to them): latched, and named in the status.
+    let bus_off = read("status-busoff.txt");
+    assert!(
+        bus_off.contains("BusOff") && bus_off.contains("bus off"),
+        "{bus_off}"
+    );
     assert_eq!(
         read("gateway.rc").trim(),
         "gateway rc 0",

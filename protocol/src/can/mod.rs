@@ -13,6 +13,7 @@ pub mod canopen;
 pub mod cia402;
 pub mod cia406;
 pub mod crane;
+pub mod error;
 pub mod frame;
 pub mod sdo;
 pub mod socketcand;

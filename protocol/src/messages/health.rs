@@ -96,6 +96,10 @@ pub enum FaultCode {
     /// acknowledging, a cable unplugged). Latched; an acknowledge clears it
     /// once frames go out again.
     TransmitFailed,
+    /// The gateway's CAN controller reported bus-off (an error frame):
+    /// it has left the bus, and nothing it sends reaches a node. Latched;
+    /// an acknowledge clears it.
+    BusOff,
 }
 
 impl FaultCode {
@@ -116,6 +120,7 @@ impl FaultCode {
             FaultCode::NodeRebooted => "NodeRebooted",
             FaultCode::GatewayHeartbeatLate => "GatewayHeartbeatLate",
             FaultCode::TransmitFailed => "TransmitFailed",
+            FaultCode::BusOff => "BusOff",
         }
     }
 }
