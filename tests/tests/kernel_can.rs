@@ -12,6 +12,40 @@ use std::process::Command;
 
 use protocol::StateSample;
 
+/// One VM at a time: two under software emulation on 2 cores stalled the
+/// guests past the drives' timeouts.
+static ONE_VM: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The full-size CAN file with `changes` to its `[gateway]` keys, written
+/// into `dir`.
+fn can_file(dir: &Path, changes: &[(&str, &str)]) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("deploy/can/full-size.toml")).unwrap();
+    let mut out = text.clone();
+    for (key, value) in changes {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(&format!("{key} =")))
+            .unwrap_or_else(|| panic!("{key} in full-size.toml"));
+        out = out.replace(line, &format!("{key} = {value}"));
+    }
+    let path = dir.join("crane.toml");
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+/// The drives' and the gateway's wall-clock timeouts, five times the
+/// shipped ones: under software emulation a guest can stall for more than
+/// the shipped 100 ms, and a lockstep run must not trip on it (the
+/// samples do not depend on them while nothing trips).
+const PATIENT: [(&str, &str); 6] = [
+    ("heartbeat_ms", "100"),
+    ("node_heartbeat_ms", "100"),
+    ("node_loss_ms", "500"),
+    ("drive_consumer_heartbeat_ms", "500"),
+    ("drive_rpdo_timeout_ms", "500"),
+    ("sdo_timeout_ms", "1000"),
+];
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -50,8 +84,9 @@ fn samples(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
     (states, commands)
 }
 
-/// Lockstep on paper-digital (a short run: software emulation is slow),
-/// through the gateway's SocketCAN backend and the emulated crane on the
+/// Lockstep on paper-digital (a short run: software emulation is slow;
+/// the full-size CAN file with patient timeouts, [`PATIENT`]), through the
+/// gateway's SocketCAN backend and the emulated crane on the
 /// guest's vcan0: the same state samples (every field: seq, sample time,
 /// twist angle and rate, rope length, both skew positions, status) and the
 /// same commands, bit for bit, as through socketcand on the host. can-utils'
@@ -62,6 +97,7 @@ fn samples(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
 #[test]
 #[ignore = "needs qemu, Debian's kernel, can-utils and virtme-ng: ./test.sh sets it up"]
 fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
+    let _one = ONE_VM.lock().unwrap_or_else(|e| e.into_inner());
     let dir = root().join(format!("target/vm/hil-vcan0-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -73,10 +109,12 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
     )
     .unwrap();
     let demo = env!("CARGO_BIN_EXE_rtg-demo");
+    let can = can_file(&dir, &PATIENT);
     let args = |keep: &Path| {
         format!(
-            "{demo} --scenario {} --hil full-size --controller irl --deadline-ms 30000 --keep {}",
+            "{demo} --scenario {} --hil {} --controller irl --deadline-ms 30000 --keep {}",
             scenario.display(),
+            can.display(),
             keep.display()
         )
     };
@@ -127,10 +165,9 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
     assert_eq!(guest_commands, host_commands, "the same commands on vcan0");
 
     // candump's log, replayed through the gateway's cycle.
-    let config = gateway::config::GatewayConfig::from_toml_str(
-        &std::fs::read_to_string(root().join("deploy/can/full-size.toml")).unwrap(),
-    )
-    .unwrap();
+    let config =
+        gateway::config::GatewayConfig::from_toml_str(&std::fs::read_to_string(&can).unwrap())
+            .unwrap();
     let open = |p: PathBuf| {
         std::io::BufReader::new(
             std::fs::File::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
@@ -181,6 +218,7 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
 #[test]
 #[ignore = "needs qemu, Debian's kernel, can-utils and virtme-ng: ./test.sh sets it up"]
 fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
+    let _one = ONE_VM.lock().unwrap_or_else(|e| e.into_inner());
     let dir = root().join(format!("target/vm/txqueue-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -190,26 +228,9 @@ fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
     // gateway under software emulation, with rtg-ctl's processes beside it
     // on one CPU, cannot keep a 10 ms period (its TPDOs arrive after their
     // window and every node reads as lost).
-    let can = dir.join("slow.toml");
-    let text = std::fs::read_to_string(root().join("deploy/can/full-size.toml")).unwrap();
-    let mut slow = text.clone();
-    for (key, value) in [
-        ("period_ms", "50.0"),
-        ("heartbeat_ms", "100"),
-        ("node_heartbeat_ms", "100"),
-        ("node_loss_ms", "500"),
-        ("drive_consumer_heartbeat_ms", "500"),
-        ("drive_rpdo_timeout_ms", "500"),
-        ("bring_up_budget_ms", "4000"),
-        ("sdo_timeout_ms", "1000"),
-    ] {
-        let line = text
-            .lines()
-            .find(|l| l.starts_with(&format!("{key} =")))
-            .unwrap_or_else(|| panic!("{key} in full-size.toml"));
-        slow = slow.replace(line, &format!("{key} = {value}"));
-    }
-    std::fs::write(&can, slow).unwrap();
+    let mut slow = PATIENT.to_vec();
+    slow.extend([("period_ms", "50.0"), ("bring_up_budget_ms", "4000")]);
+    let can = can_file(&dir, &slow);
     let zenoh = "--connect unixsock-stream//tmp/w/gw.sock";
     let script = format!(
         r#"set -u; D={dir}; mkdir -p /tmp/w
