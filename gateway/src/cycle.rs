@@ -316,6 +316,14 @@ impl Cycle {
         .position(|n| *n == id)
     }
 
+    /// The gateway itself, as the node its own faults are about.
+    fn own_node(&self) -> NodeRef {
+        NodeRef {
+            role: Role::Gateway,
+            canopen_node_id: Some(self.config.gateway.node_id),
+        }
+    }
+
     fn latch(&mut self, n: usize, code: FaultCode, events: &mut Vec<SafetyEvent>) {
         self.latch_about(self.node_ref(n), code, events);
     }
@@ -496,11 +504,7 @@ impl Cycle {
             // them. Latched on the gateway, named.
             if e.bus_off {
                 self.counts.bus_off += 1;
-                let node = NodeRef {
-                    role: Role::Gateway,
-                    canopen_node_id: Some(self.config.gateway.node_id),
-                };
-                self.latch_about(node, FaultCode::BusOff, &mut events);
+                self.latch_about(self.own_node(), FaultCode::BusOff, &mut events);
             }
             return events;
         }
@@ -840,11 +844,7 @@ impl Cycle {
         self.untransmitted_periods += 1;
         let mut events = Vec::new();
         if self.untransmitted_periods >= self.loss_syncs() {
-            let node = NodeRef {
-                role: Role::Gateway,
-                canopen_node_id: Some(self.config.gateway.node_id),
-            };
-            self.latch_about(node, FaultCode::TransmitFailed, &mut events);
+            self.latch_about(self.own_node(), FaultCode::TransmitFailed, &mut events);
         }
         events
     }

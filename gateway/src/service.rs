@@ -874,6 +874,8 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
     // The latest period's frames: its RPDOs are kept going while a rebooted
     // node is configured again between periods.
     let mut last_frames: Vec<protocol::can::CanFrame> = Vec::new();
+    // The error-frame text the status shows.
+    let mut shown_bus_error: Option<String> = None;
     loop {
         if args.periods.is_some_and(|n| k > n) {
             break;
@@ -1164,11 +1166,14 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
             s.applied_skew_m = cycle.gate().applied_m();
             s.latched = cycle.latched().iter().map(|e| (e.node, e.code)).collect();
             s.nodes = cycle.node_statuses();
-            if let Some(e) = &link.last_bus_error {
-                let line = format!("bus: the latest error frame said {e}");
-                if !s.warnings.contains(&line) {
-                    s.warnings.retain(|w| !w.starts_with("bus: "));
-                    s.warnings.push(line);
+            // Only when the error frames say something new: no string
+            // work in the loop otherwise.
+            if link.last_bus_error.as_deref() != shown_bus_error.as_deref() {
+                shown_bus_error.clone_from(&link.last_bus_error);
+                s.warnings.retain(|w| !w.starts_with("bus: "));
+                if let Some(e) = &shown_bus_error {
+                    s.warnings
+                        .push(format!("bus: the latest error frame said {e}"));
                 }
             }
             s.state = if s.latched.is_empty() && !s.disabled {
