@@ -36,6 +36,35 @@ pub fn init_logging() {
         .init();
 }
 
+/// [`init_logging`] with a layer of the binary's own beside the printed
+/// log, which sees what `own_filter` lets through whatever `RUST_LOG` says,
+/// and the printed log never shows `hidden_target` (the layer speaks for it
+/// instead: the router's audit trail, router::audit).
+pub fn init_logging_with<L>(
+    layer: L,
+    own_filter: tracing_subscriber::filter::Targets,
+    hidden_target: &str,
+) where
+    L: tracing_subscriber::Layer<tracing_subscriber::Registry> + Send + Sync + 'static,
+{
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::Layer;
+    let printed = tracing_subscriber::EnvFilter::from_default_env().add_directive(
+        format!("{hidden_target}=off")
+            .parse()
+            .expect("a target name is a directive"),
+    );
+    tracing_subscriber::registry()
+        .with(layer.with_filter(own_filter))
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_filter(printed),
+        )
+        .init();
+}
+
 /// This build's version: the workspace version and the commit it was built
 /// from (`0.1.0+a1b2c3d4e5`, `-dirty` for uncommitted changes), as health
 /// events and status answers carry it.

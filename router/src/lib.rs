@@ -12,6 +12,7 @@
 //! commented templates in deploy/zenoh/. Nothing secret is committed:
 //! every site makes its own.
 
+pub mod audit;
 pub mod site;
 pub mod trust;
 
@@ -60,6 +61,12 @@ pub enum Command {
         /// any, one user per role serves every crane.
         #[arg(long = "crane")]
         cranes: Vec<protocol::CraneId>,
+        /// Where the router makes its Unix socket, for the IPC's services:
+        /// the router unit's RuntimeDirectory (/run/rtg) when it runs under
+        /// systemd, whose sandbox keeps the site directory read-only.
+        /// Default: the site directory.
+        #[arg(long)]
+        runtime_dir: Option<std::path::PathBuf>,
     },
     /// Renew the router's TLS certificate (two years from today) with the
     /// site's CA: clients keep their ca.crt and configs; restart the
@@ -100,6 +107,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             listen_address,
             force,
             cranes,
+            runtime_dir,
         } => {
             let site = site::make_site(&site::SiteSpec {
                 dir,
@@ -108,6 +116,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 listen_address,
                 force,
                 cranes,
+                runtime_dir,
             })?;
             println!(
                 "site in {}: router at {} and {} (router.json5); clients: {}",
@@ -188,6 +197,7 @@ pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
         );
     }
     let listen = cfg.get_json("listen/endpoints").unwrap_or_default();
+    check_socket_dirs(config, &listen)?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
@@ -211,6 +221,31 @@ pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
         .close()
         .wait()
         .map_err(|e| anyhow::anyhow!("closing the router: {e}"))?;
+    Ok(())
+}
+
+/// Each Unix socket the router is to listen on must have its directory:
+/// under systemd the unit's `RuntimeDirectory=` makes it at each start, so
+/// a missing one is a config made for another layout (Zenoh would say
+/// only that it cannot bind).
+fn check_socket_dirs(config: &Path, listen_json: &str) -> anyhow::Result<()> {
+    // A list, or a mode-dependent map of lists: the strings are what count.
+    for endpoint in listen_json.split('"').skip(1).step_by(2) {
+        let Some(path) = endpoint.strip_prefix("unixsock-stream/") else {
+            continue;
+        };
+        let path = path.split(['?', '#']).next().unwrap_or(path);
+        let Some(dir) = Path::new(path).parent() else {
+            continue;
+        };
+        if !dir.is_dir() {
+            bail!(
+                "{}: listens on {endpoint}, but {} does not exist (under systemd the router unit's RuntimeDirectory=rtg makes /run/rtg; make-site --runtime-dir names the directory)",
+                config.display(),
+                dir.display()
+            );
+        }
+    }
     Ok(())
 }
 

@@ -14,8 +14,13 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    net::init_logging();
-    router::execute(Cli::parse().command)
+    let cli = Cli::parse();
+    if matches!(cli.command, router::Command::Run { .. }) {
+        router::audit::init_logging();
+    } else {
+        net::init_logging();
+    }
+    router::execute(cli.command)
 }
 
 #[cfg(test)]

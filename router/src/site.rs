@@ -66,6 +66,11 @@ pub struct SiteSpec {
     /// The cranes the site serves, a gateway and a controller user each;
     /// none: one user per role for every crane.
     pub cranes: Vec<CraneId>,
+    /// Where the router makes its Unix socket (and Zenoh its lock file
+    /// beside it): the unit's `RuntimeDirectory=` (/run/rtg) when the
+    /// router runs under systemd, whose sandbox keeps the site read-only;
+    /// none: the site's own directory (a try on one machine).
+    pub runtime_dir: Option<PathBuf>,
 }
 
 /// Why a site cannot be made.
@@ -108,6 +113,10 @@ pub enum SiteError {
     /// The site exists already.
     #[error("{0} already holds a site (its router.json5 exists): pass --force to replace it")]
     Exists(PathBuf),
+    /// The runtime directory is named relative to where make-site ran,
+    /// which the router's unit does not share.
+    #[error("--runtime-dir {0}: not an absolute path (the router's unit names /run/rtg)")]
+    RelativeRuntimeDir(PathBuf),
     /// A template field is not filled in (a template out of step with
     /// this code).
     #[error("the {template} template still has a field after rendering: {field}")]
@@ -127,7 +136,7 @@ pub struct Site {
     /// The endpoint remote clients connect to, `tls/host:port`.
     pub endpoint: String,
     /// The endpoint the IPC's own services connect to: a Unix socket in
-    /// the site's directory.
+    /// the site's runtime directory (or its own directory).
     pub local_endpoint: String,
     /// The cranes it was made for (none: role users for every crane).
     pub cranes: Vec<CraneId>,
@@ -185,6 +194,9 @@ struct SiteParams {
     listen_address: String,
     router_password: String,
     cranes: Vec<CraneId>,
+    /// Absent in a site made before it: the socket in the site directory.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    runtime_dir: Option<PathBuf>,
 }
 
 const PARAMS_FILE: &str = "site.toml";
@@ -199,7 +211,11 @@ fn write_configs(
     let site_dir = dir.display().to_string();
     let endpoint = format!("tls/{}:{}", params.host, params.port);
     let listen = format!("tls/{}:{}", params.listen_address, params.port);
-    let local_endpoint = format!("unixsock-stream/{site_dir}/router.sock");
+    let socket_dir = params
+        .runtime_dir
+        .as_ref()
+        .map_or_else(|| site_dir.clone(), |d| d.display().to_string());
+    let local_endpoint = format!("unixsock-stream/{socket_dir}/router.sock");
     let users: String = passwords
         .iter()
         .map(|(user, pw)| format!("{user}:{pw}\n"))
@@ -481,6 +497,9 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     {
         return Err(SiteError::CraneTwice(twice));
     }
+    if let Some(runtime) = spec.runtime_dir.as_ref().filter(|d| !d.is_absolute()) {
+        return Err(SiteError::RelativeRuntimeDir(runtime.clone()));
+    }
     crate::trust::check_site_dir(&spec.dir, crate::trust::caller_uid())?;
     if spec.dir.join("router.json5").exists() && !spec.force {
         return Err(SiteError::Exists(spec.dir.clone()));
@@ -515,6 +534,7 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         listen_address: spec.listen_address.clone(),
         router_password: password(),
         cranes: spec.cranes.clone(),
+        runtime_dir: spec.runtime_dir.clone(),
     };
     let passwords: Vec<(String, String)> = users_of(&params.cranes)
         .into_iter()
@@ -581,6 +601,7 @@ mod tests {
             listen_address: "127.0.0.1".into(),
             force: false,
             cranes,
+            runtime_dir: None,
         }
     }
 

@@ -48,19 +48,18 @@ impl TestSite {
             listen_address: "127.0.0.1".into(),
             force: false,
             cranes: cranes.to_vec(),
+            runtime_dir: None,
         })?;
         Ok(TestSite { site, _dir: dir })
     }
 
-    /// The router (`program router run`), access-control denials logged.
+    /// The router (`program router run`), logging as its unit does (the
+    /// audit trail: denials and failed logins).
     pub fn spawn_router(&self, program: &Path) -> std::io::Result<Child> {
         Command::new(program)
             .args(["router", "run", "--config"])
             .arg(self.site.router_config())
-            .env(
-                "RUST_LOG",
-                "zenoh::net::routing::interceptor::access_control=trace",
-            )
+            .env("RUST_LOG", "info")
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()

@@ -156,11 +156,27 @@ fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_us
     drop(rogue);
     children.kill(router);
     let log = children.stderr_of(router);
-    let denial = format!("is unauthorized to Put (ingress) on rtg/{crane}/cmd");
+    // The audit trail names the user and what was denied, once per 10 s
+    // with the repeats counted (a forgery every 10 ms), and nothing that
+    // was allowed.
+    let denial = format!("denied Put (ingress) on rtg/{crane}/cmd");
+    let denials: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("unauthorized: ") && l.contains(&denial))
+        .collect();
     assert!(
-        log.lines()
-            .any(|l| l.contains(&format!("Username({rogue_user})")) && l.contains(&denial)),
-        "no denial of {rogue_user} in the router's log"
+        denials
+            .iter()
+            .any(|l| l.contains(&format!("user {rogue_user} "))),
+        "no denial of {rogue_user} in the router's log:\n{log}"
+    );
+    assert!(
+        denials.len() <= 3,
+        "the denials are not rate limited: {denials:#?}"
+    );
+    assert!(
+        !log.contains("is authorized to"),
+        "the router logs what it allows"
     );
 }
 
@@ -171,16 +187,42 @@ fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_us
 fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
     let (test_site, site) = site("auth");
     let mut children = Children::default();
-    test_site
+    let router = test_site
         .start_router(&mut children, Path::new(demo()))
         .unwrap();
     let good = variant(&site, "monitor", "good", |t| t);
     open(&good).expect("the right credentials connect");
+    assert!(
+        !children.stderr_of(router).contains("unauthorized"),
+        "a good login is in the audit trail: {}",
+        children.stderr_of(router)
+    );
     let wrong = variant(&site, "monitor", "wrong", |t| {
         let at = t.find("password: \"").unwrap() + "password: \"".len();
         format!("{}x{}", &t[..at], &t[at..])
     });
     assert!(open(&wrong).is_err(), "a wrong password connected");
+    // The failed login is in the audit trail with the peer's address
+    // (before the fix: at debug level only, without it).
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let failed = loop {
+        let log = children.stderr_of(router);
+        if let Some(line) = log
+            .lines()
+            .find(|l| l.contains("unauthorized: failed login"))
+        {
+            break line.to_owned();
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no failed login in the router's log:\n{log}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(
+        failed.contains("=> tls/127.0.0.1:") && failed.contains("Invalid password"),
+        "{failed}"
+    );
     let anonymous = variant(&site, "monitor", "anonymous", |t| {
         let start = t.find("auth: {").unwrap();
         let end = start + t[start..].find("},\n  },").unwrap() + 3;

@@ -135,8 +135,18 @@ enum GatewayCommand {
 }
 
 fn main() -> anyhow::Result<()> {
-    net::init_logging();
     let cli = Cli::from_arg_matches(&describe_in(Cli::command()).get_matches())?;
+    // The router's audit trail, as rtg-router's.
+    if matches!(
+        cli.service,
+        Some(Service::Router {
+            command: router::Command::Run { .. }
+        })
+    ) {
+        router::audit::init_logging();
+    } else {
+        net::init_logging();
+    }
     match cli.service {
         Some(Service::PlantSim {
             command: PlantCommand::Serve(args),

@@ -1,0 +1,120 @@
+//! The shipped systemd units under a real systemd (issue 22, item 1): the
+//! host's own systemd as PID 1 of a virtual machine (tests/vm/run.sh
+//! --systemd), the deployment installed as deploy/README.md says
+//! (tests/vm/units.sh), the loop started by `systemctl start` of the units
+//! as shipped, sandbox and all, and still going after `systemctl restart
+//! rtg-router`. Before the fix the router could not make its socket in the
+//! read-only site directory and every service then failed.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+#[test]
+#[ignore = "needs qemu, Debian's kernel and virtme-ng: ./test.sh sets it up"]
+fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart() {
+    let dir = root().join(format!("target/vm/units-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = Command::new(root().join("tests/vm/run.sh"))
+        .args(["--systemd", "--timeout", "600", "--rwdir"])
+        .arg(&dir)
+        .arg("--")
+        .arg(root().join("tests/vm/units.sh"))
+        .arg(&dir)
+        .arg(env!("CARGO_BIN_EXE_rtg-demo"))
+        .arg(root())
+        .output()
+        .expect("running tests/vm/run.sh");
+    let console =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert_ne!(out.status.code(), Some(3), "{console}");
+    let read = |name: &str| std::fs::read_to_string(dir.join(name)).unwrap_or_default();
+    let context = || {
+        format!(
+            "console:\n{console}\nunits:\n{}{}\njournal:\n{}",
+            read("units-started.txt"),
+            read("units-resumed.txt"),
+            read("journal.txt")
+        )
+    };
+    assert!(out.status.success(), "{}", context());
+    assert!(
+        dir.join("started").exists(),
+        "the loop did not come up: {}\n{}",
+        read("status-started.txt"),
+        context()
+    );
+    // The router's socket lives in its RuntimeDirectory, not in the site.
+    assert!(
+        read("runtime-dir.txt").contains("router.sock"),
+        "{}",
+        read("runtime-dir.txt")
+    );
+    assert!(
+        dir.join("resumed").exists(),
+        "the loop did not resume after the router's restart: {}\n{}",
+        read("status-resumed.txt"),
+        context()
+    );
+    // Only the router restarted: the others kept their process.
+    let pids = |name: &str| -> Vec<(String, String)> {
+        read(name)
+            .lines()
+            .map(|l| {
+                let mut f = l.split_whitespace();
+                let unit = f.next().unwrap_or_default().to_owned();
+                (unit, f.nth(2).unwrap_or_default().to_owned())
+            })
+            .collect()
+    };
+    for ((unit, before), (_, after)) in pids("units-started.txt")
+        .into_iter()
+        .zip(pids("units-resumed.txt"))
+    {
+        if unit == "rtg-router.service" {
+            assert_ne!(before, after, "the router was not restarted");
+        } else {
+            assert_eq!(before, after, "{unit} restarted with the router");
+        }
+    }
+    // The loop closed again through the new router: commands answer
+    // samples published after the restart began, and the gateway's state
+    // directory took its CAN log and record.
+    let restart_ns: u64 = read("restart-ns").trim().parse().expect("restart-ns");
+    let (states, commands) = bench::distributed::read_record(&dir.join("run.rtgrun"))
+        .unwrap_or_else(|e| panic!("the gateway's record: {e:#}\n{}", context()));
+    let after: std::collections::HashSet<u64> = states
+        .iter()
+        .filter(|s| s.publish_unix_ns > restart_ns)
+        .map(|s| s.seq)
+        .collect();
+    let answered = commands
+        .iter()
+        .filter(|c| after.contains(&c.answers_state_seq))
+        .count();
+    assert!(
+        answered > 10,
+        "{answered} commands after the router's restart ({} samples after it)\n{}",
+        after.len(),
+        context()
+    );
+    assert!(std::fs::metadata(dir.join("can.log")).is_ok_and(|m| m.len() > 0));
+    // Every unit's exposure as the running systemd rates it (at most 3,
+    // "OK"; deploy/README.md has the table).
+    let security = read("security.txt");
+    assert_eq!(security.lines().count(), 4, "{security}");
+    for line in security.lines() {
+        let score: f64 = line
+            .split("exposure level for ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().nth(1))
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("no score in {line}"));
+        assert!(score <= 3.0, "{line}");
+    }
+    println!("{security}");
+}

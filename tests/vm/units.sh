@@ -1,0 +1,128 @@
+#!/bin/bash
+# The shipped systemd units on a real systemd: runs as a service of the
+# guest's PID 1 (tests/vm/run.sh --systemd), installs the deployment as
+# deploy/README.md says (a system user, the binaries in /usr/local/bin, the
+# units in /etc/systemd/system, make-site into /etc/rtg/site, a crane's
+# files in /etc/rtg/cranes/41), starts the units with systemctl against the
+# simulated crane and restarts the router under the running loop. What it
+# saw goes to OUT for the host to judge (tests/tests/units.rs).
+#
+#   units.sh OUT RTG_DEMO REPO
+#
+# The guest's root is the host's files, read-only: /etc, /usr/local and
+# /var get a writable layer in memory first (overlayfs), as a machine's
+# own disk would be, The binaries are the test's rtg-demo, which is every
+# service in one (`rtg-demo router run` is `rtg-router run`): each
+# /usr/local/bin/rtg-<service> execs it with the service's name, so the
+# unit's main PID is the service itself (Type=notify, NotifyAccess=main).
+set -euo pipefail
+out=$1 demo=$2 repo=$3
+crane=41
+# and /tmp a tmpfs (the units' PrivateTmp and PrivateDevices are set up
+# there).
+modprobe overlay
+mount -t tmpfs -o mode=1777 tmpfs /tmp
+for d in /etc /usr/local /var; do
+  mkdir -p "/run/layer$d/upper" "/run/layer$d/work"
+  mount -t overlay overlay -o "lowerdir=$d,upperdir=/run/layer$d/upper,workdir=/run/layer$d/work" "$d"
+done
+
+# deploy/README.md, "2. Install".
+useradd --system --no-create-home --shell /usr/sbin/nologin rtg
+install -m 0755 "$demo" /usr/local/bin/rtg-demo
+for s in router gateway controller plant-sim ctl; do
+  printf '#!/bin/sh\nexec /usr/local/bin/rtg-demo %s "$@"\n' "$s" > "/usr/local/bin/rtg-$s"
+  chmod 0755 "/usr/local/bin/rtg-$s"
+done
+install -m 0644 "$repo"/deploy/systemd/*.service /etc/systemd/system/
+rtg-router make-site --dir /etc/rtg/site --host 127.0.0.1 --listen-address 127.0.0.1 \
+  --crane $crane --runtime-dir /run/rtg
+chown -R rtg:rtg /etc/rtg
+
+# The crane's files, the simulated crane (section 6). The full-size crane
+# at a fifth of its rates and with patient timeouts: under software
+# emulation on one CPU the debug build cannot keep 10 ms with four services
+# and the router beside it (tests/tests/kernel_can.rs has the same).
+install -d -o rtg -g rtg /etc/rtg/cranes/$crane
+sed -e "s/^crane = 1$/crane = $crane/" -e 's/^period_ms = .*/period_ms = 50.0/' \
+  -e 's/^heartbeat_ms = .*/heartbeat_ms = 100/' -e 's/^node_heartbeat_ms = .*/node_heartbeat_ms = 100/' \
+  -e 's/^node_loss_ms = .*/node_loss_ms = 1000/' -e 's/^drive_consumer_heartbeat_ms = .*/drive_consumer_heartbeat_ms = 1000/' \
+  -e 's/^drive_rpdo_timeout_ms = .*/drive_rpdo_timeout_ms = 1000/' -e 's/^sdo_timeout_ms = .*/sdo_timeout_ms = 1000/' \
+  -e 's/^bring_up_budget_ms = .*/bring_up_budget_ms = 4000/' \
+  "$repo/deploy/can/full-size.toml" > /etc/rtg/cranes/$crane/can.toml
+sed -e "s/^cranes = \[1\]$/cranes = [$crane]/" -e 's/^nominal_period_s = [0-9.]*/nominal_period_s = 0.05/' \
+  "$repo/deploy/controller/full-size.toml" > /etc/rtg/cranes/$crane/controller.toml
+sed -e 's/^duration_s = .*/duration_s = 3600.0/' "$repo/scenarios/paper-digital.toml" \
+  > /etc/rtg/cranes/$crane/sim-scenario.toml
+cat > /etc/rtg/cranes/$crane/gateway.env <<EOF
+RTG_BUS=socketcand://127.0.0.1:29536/can0
+RTG_GATEWAY_FLAGS=--candump /var/lib/rtg/$crane/can.log --record /var/lib/rtg/$crane/run.rtgrun
+EOF
+chown -R rtg:rtg /etc/rtg/cranes
+
+units="rtg-router.service rtg-plant-sim@$crane.service rtg-gateway@$crane.service rtg-controller@$crane.service"
+ctl() { rtg-ctl status --crane $crane --zenoh-config /etc/rtg/site/operator.json5 2>&1 || true; }
+# Waits (up to $1 s) until the status names every service alive, the
+# gateway running and both drives enabled; leaves the status in $status.
+wait_running() {
+  local until=$((SECONDS + $1))
+  while [ $SECONDS -lt $until ]; do
+    # A unit that gave up (its start limit) will not come up.
+    for u in $units; do
+      if systemctl is-failed -q "$u"; then status="$u failed"; return 1; fi
+    done
+    status=$(ctl)
+    if grep -q "(Running)" <<<"$status" && grep -q "alive: controller, gateway, plant" <<<"$status" \
+      && [ "$(grep -c OperationEnabled <<<"$status")" = 2 ]; then
+      return 0
+    fi
+    sleep 1
+  done
+  return 1
+}
+show() {
+  for u in $units; do
+    echo "$u $(systemctl show -p ActiveState,SubState,MainPID,NRestarts,StatusText --value "$u" | tr '\n' ' ')"
+  done
+}
+
+collect() {
+  for u in $units; do
+    systemd-analyze security "$u" 2>/dev/null | tail -1 | sed "s/^/$u /" >> "$out/security.txt" || true
+  done
+  journalctl --no-pager -o short-monotonic -u rtg-router -u "rtg-gateway@$crane" \
+    -u "rtg-controller@$crane" -u "rtg-plant-sim@$crane" > "$out/journal.txt" 2>&1 || true
+  echo done > "$out/done"
+}
+
+# Section 3: enable and start.
+systemctl daemon-reload
+systemctl start $units || echo "systemctl start: $?" >> "$out/failures.txt"
+if ! wait_running 120; then
+  echo "$status" > "$out/status-started.txt"
+  show > "$out/units-started.txt"
+  collect
+  exit 0
+fi
+echo started > "$out/started"
+echo "$status" > "$out/status-started.txt"
+show > "$out/units-started.txt"
+ls -la /run/rtg > "$out/runtime-dir.txt" 2>&1 || true
+syncs_before=$(sed -n 's/.*), \([0-9]*\) SYNCs.*/\1/p' <<<"$status" | head -1)
+
+# A router restart: the loop rides it out (nothing else restarted).
+date +%s%N > "$out/restart-ns"
+systemctl restart rtg-router.service || echo "systemctl restart: $?" >> "$out/failures.txt"
+sleep 2
+if wait_running 120; then echo resumed > "$out/resumed"; fi
+echo "$status" > "$out/status-resumed.txt"
+show > "$out/units-resumed.txt"
+echo "${syncs_before:-0}" > "$out/syncs-before-restart"
+# Commands after the restart: let the loop run a little, then stop the
+# gateway so that its record is whole.
+sleep 5
+systemctl stop rtg-controller@$crane.service rtg-gateway@$crane.service || true
+cp /var/lib/rtg/$crane/run.rtgrun /var/lib/rtg/$crane/can.log "$out/" 2>/dev/null || true
+systemctl stop rtg-plant-sim@$crane.service rtg-router.service || true
+
+collect
