@@ -20,7 +20,7 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let out = Command::new(root().join("tests/vm/run.sh"))
-        .args(["--systemd", "--timeout", "600", "--rwdir"])
+        .args(["--systemd", "--cpus", "2", "--timeout", "600", "--rwdir"])
         .arg(&dir)
         .arg("--")
         .arg(root().join("tests/vm/units.sh"))
@@ -67,14 +67,15 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
             .map(|l| {
                 let mut f = l.split_whitespace();
                 let unit = f.next().unwrap_or_default().to_owned();
-                (unit, f.nth(2).unwrap_or_default().to_owned())
+                let pid = f.find_map(|w| w.strip_prefix("pid=")).unwrap_or_default();
+                (unit, pid.to_owned())
             })
             .collect()
     };
-    for ((unit, before), (_, after)) in pids("units-started.txt")
-        .into_iter()
-        .zip(pids("units-resumed.txt"))
-    {
+    let (started, resumed) = (pids("units-started.txt"), pids("units-resumed.txt"));
+    assert_eq!(started.len(), 4, "{}", context());
+    for ((unit, before), (_, after)) in started.into_iter().zip(resumed) {
+        assert!(!before.is_empty() && before != "0", "{unit} has no process");
         if unit == "rtg-router.service" {
             assert_ne!(before, after, "the router was not restarted");
         } else {
@@ -103,6 +104,15 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
         context()
     );
     assert!(std::fs::metadata(dir.join("can.log")).is_ok_and(|m| m.len() > 0));
+    // Normal operation (the loop, a restart, rtg-ctl status every few
+    // seconds) leaves nothing in the audit trail: `journalctl -u
+    // rtg-router -g unauthorized` shows attacks only.
+    let journal = read("journal.txt");
+    let noise: Vec<&str> = journal
+        .lines()
+        .filter(|l| l.contains("rtg-router[") && l.contains("unauthorized"))
+        .collect();
+    assert!(noise.is_empty(), "{noise:#?}");
     // Every unit's exposure as the running systemd rates it (at most 3,
     // "OK"; deploy/README.md has the table).
     let security = read("security.txt");

@@ -3,10 +3,10 @@
 # has SocketCAN (vcan, can_raw) and netem, where this machine's kernel has
 # none (../shared/notes/vm-socketcan.md has what was checked).
 #
-#   tests/vm/run.sh [--timeout SECONDS] [--rwdir DIR] [--systemd] -- COMMAND [ARGS...]
+#   tests/vm/run.sh [--timeout SECONDS] [--rwdir DIR] [--cpus N] [--systemd] -- COMMAND [ARGS...]
 #
 # The guest is virtme-ng (vng, from the project's .venv) on qemu with one
-# CPU and software emulation (the host's KVM cannot run Debian's kernel).
+# CPU (--cpus: more) and software emulation (the host's KVM cannot run Debian's kernel).
 # It sees the host's files as they are (binaries built here run there), has
 # no network device (loopback only: every process of a test runs in the
 # guest), and can write only to DIR (--rwdir, default: a fresh directory
@@ -35,11 +35,13 @@ root="$(cd "$(dirname "$0")/../.." && pwd)"
 timeout_s=300
 rwdir=""
 systemd=0
+cpus=1
 while [ $# -gt 0 ]; do
   case "$1" in
     --timeout) timeout_s="$2"; shift 2 ;;
     --rwdir) rwdir="$2"; shift 2 ;;
     --systemd) systemd=1; shift ;;
+    --cpus) cpus="$2"; shift 2 ;;
     --) shift; break ;;
     *) echo "tests/vm/run.sh: unknown option $1 (the command goes after --)" >&2; exit 2 ;;
   esac
@@ -92,7 +94,7 @@ rm -f "$exit_file"
 } > "$guest"
 chmod +x "$guest"
 
-vng_args=(--disable-kvm --cpus 1 -m 1G --run "$kernel" --rwdir="$rwdir")
+vng_args=(--disable-kvm --cpus "$cpus" -m 1G --run "$kernel" --rwdir="$rwdir")
 if [ "$systemd" = 1 ]; then
   vng_args+=(--systemd --append "container="
     --append "systemd.setenv=SYSTEMD_PROC_CMDLINE=systemd.run=$guest systemd.run_success_action=poweroff systemd.run_failure_action=poweroff")

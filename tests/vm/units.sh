@@ -40,17 +40,17 @@ rtg-router make-site --dir /etc/rtg/site --host 127.0.0.1 --listen-address 127.0
 chown -R rtg:rtg /etc/rtg
 
 # The crane's files, the simulated crane (section 6). The full-size crane
-# at a fifth of its rates and with patient timeouts: under software
+# at a tenth of its rates and with patient timeouts: under software
 # emulation on one CPU the debug build cannot keep 10 ms with four services
 # and the router beside it (tests/tests/kernel_can.rs has the same).
 install -d -o rtg -g rtg /etc/rtg/cranes/$crane
-sed -e "s/^crane = 1$/crane = $crane/" -e 's/^period_ms = .*/period_ms = 50.0/' \
+sed -e "s/^crane = 1$/crane = $crane/" -e 's/^period_ms = .*/period_ms = 100.0/' \
   -e 's/^heartbeat_ms = .*/heartbeat_ms = 100/' -e 's/^node_heartbeat_ms = .*/node_heartbeat_ms = 100/' \
-  -e 's/^node_loss_ms = .*/node_loss_ms = 1000/' -e 's/^drive_consumer_heartbeat_ms = .*/drive_consumer_heartbeat_ms = 1000/' \
-  -e 's/^drive_rpdo_timeout_ms = .*/drive_rpdo_timeout_ms = 1000/' -e 's/^sdo_timeout_ms = .*/sdo_timeout_ms = 1000/' \
+  -e 's/^node_loss_ms = .*/node_loss_ms = 3000/' -e 's/^drive_consumer_heartbeat_ms = .*/drive_consumer_heartbeat_ms = 3000/' \
+  -e 's/^drive_rpdo_timeout_ms = .*/drive_rpdo_timeout_ms = 3000/' -e 's/^sdo_timeout_ms = .*/sdo_timeout_ms = 3000/' \
   -e 's/^bring_up_budget_ms = .*/bring_up_budget_ms = 4000/' \
   "$repo/deploy/can/full-size.toml" > /etc/rtg/cranes/$crane/can.toml
-sed -e "s/^cranes = \[1\]$/cranes = [$crane]/" -e 's/^nominal_period_s = [0-9.]*/nominal_period_s = 0.05/' \
+sed -e "s/^cranes = \[1\]$/cranes = [$crane]/" -e 's/^nominal_period_s = [0-9.]*/nominal_period_s = 0.1/' \
   "$repo/deploy/controller/full-size.toml" > /etc/rtg/cranes/$crane/controller.toml
 sed -e 's/^duration_s = .*/duration_s = 3600.0/' "$repo/scenarios/paper-digital.toml" \
   > /etc/rtg/cranes/$crane/sim-scenario.toml
@@ -59,6 +59,13 @@ RTG_BUS=socketcand://127.0.0.1:29536/can0
 RTG_GATEWAY_FLAGS=--candump /var/lib/rtg/$crane/can.log --record /var/lib/rtg/$crane/run.rtgrun
 EOF
 chown -R rtg:rtg /etc/rtg/cranes
+# The one change to the units: their systemd watchdogs at 10 s, not 2 s
+# (a guest under emulation stalls for a second or two, which the
+# gateway's own heartbeat rule reports; a real IPC does not).
+for u in rtg-gateway@ rtg-controller@ rtg-router; do
+  mkdir -p "/etc/systemd/system/$u.service.d"
+  printf '[Service]\nWatchdogSec=10s\n' > "/etc/systemd/system/$u.service.d/emulation.conf"
+done
 
 units="rtg-router.service rtg-plant-sim@$crane.service rtg-gateway@$crane.service rtg-controller@$crane.service"
 ctl() { rtg-ctl status --crane $crane --zenoh-config /etc/rtg/site/operator.json5 2>&1 || true; }
@@ -72,17 +79,19 @@ wait_running() {
       if systemctl is-failed -q "$u"; then status="$u failed"; return 1; fi
     done
     status=$(ctl)
+    # rtg-ctl is a whole Zenoh session over TLS: seconds of emulated CPU.
     if grep -q "(Running)" <<<"$status" && grep -q "alive: controller, gateway, plant" <<<"$status" \
       && [ "$(grep -c OperationEnabled <<<"$status")" = 2 ]; then
       return 0
     fi
-    sleep 1
+    sleep 3
   done
   return 1
 }
 show() {
   for u in $units; do
-    echo "$u $(systemctl show -p ActiveState,SubState,MainPID,NRestarts,StatusText --value "$u" | tr '\n' ' ')"
+    p() { systemctl show -p "$1" --value "$u"; }
+    echo "$u pid=$(p MainPID) restarts=$(p NRestarts) state=$(p ActiveState)/$(p SubState) status=$(p StatusText)"
   done
 }
 
