@@ -201,6 +201,12 @@ struct SiteParams {
 
 const PARAMS_FILE: &str = "site.toml";
 
+/// How long the router's TLS listener lets a connection stay silent in its
+/// handshake, ms (deploy/zenoh/router.json5 says why: Zenoh's listener
+/// pauses 100 ms after each failed handshake, so silent connections timing
+/// out often lock consoles out).
+pub const TLS_HANDSHAKE_TIMEOUT_MS: u64 = 600_000;
+
 /// Writes the site's dictionary, its router's and every user's config and
 /// its params, from `params` and each user's password.
 fn write_configs(
@@ -210,7 +216,10 @@ fn write_configs(
 ) -> Result<Site, SiteError> {
     let site_dir = dir.display().to_string();
     let endpoint = format!("tls/{}:{}", params.host, params.port);
-    let listen = format!("tls/{}:{}", params.listen_address, params.port);
+    let listen = format!(
+        "tls/{}:{}#tls_handshake_timeout_ms={TLS_HANDSHAKE_TIMEOUT_MS}",
+        params.listen_address, params.port
+    );
     let socket_dir = params
         .runtime_dir
         .as_ref()

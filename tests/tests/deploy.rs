@@ -715,3 +715,39 @@ fn the_router_certificate_lives_two_years_and_a_renewed_one_is_trusted() {
         session.err()
     );
 }
+
+/// A thousand TCP connections to the router's TLS port, held without a
+/// word for longer than Zenoh's default TLS handshake timeout (10 s): an
+/// operator console still connects within 5 s. Before the fix 300 did it
+/// in: each silent connection timing out paused Zenoh's TLS listener for
+/// 100 ms (a fixed throttle), so consoles were locked out from the tenth
+/// second for as long as the connections were held.
+#[test]
+fn a_thousand_silent_connections_do_not_lock_an_operator_out() {
+    let (test_site, site) = site("silent");
+    let mut children = Children::default();
+    test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
+    let address = site
+        .endpoint
+        .strip_prefix("tls/")
+        .expect("a TLS endpoint")
+        .to_owned();
+    let held: Vec<std::net::TcpStream> = (0..1000)
+        .map(|i| {
+            std::net::TcpStream::connect(&address)
+                .unwrap_or_else(|e| panic!("silent connection {i} to {address}: {e}"))
+        })
+        .collect();
+    std::thread::sleep(Duration::from_secs(12));
+    let started = Instant::now();
+    let session = open(&site.client_config("operator"));
+    let took = started.elapsed();
+    assert!(
+        session.is_ok() && took < Duration::from_secs(5),
+        "the operator's console with 1000 silent connections held: {:?} after {took:?}",
+        session.err()
+    );
+    drop(held);
+}
