@@ -631,8 +631,17 @@ fn control_loop(
         if !ready {
             // The plant's command subscriber must be known before the first
             // command, or Zenoh drops it at the source.
-            net::wait_for_subscriber(out.command, Duration::from_secs(5))
-                .with_context(|| format!("crane {crane}: no plant subscribes to commands"))?;
+            net::wait_for_subscriber(out.command, Duration::from_secs(5)).with_context(|| {
+                // The plant is there (its sample came): what hides its
+                // subscriber is most likely the router's access control.
+                format!(
+                    "crane {crane}: the plant sends samples but no subscriber to its commands \
+                         reached this session: through a router, most likely its access control \
+                         does not let this user command crane {crane} (another crane's controller \
+                         user?): the router's audit trail names it (journalctl -u rtg-router -g \
+                         unauthorized)"
+                )
+            })?;
             ready = true;
         }
         let started = Instant::now();

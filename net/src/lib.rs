@@ -10,6 +10,7 @@
 //! plain threads, which Zenoh's own runtime serves, so no service needs an
 //! async runtime of its own.
 
+pub mod diagnose;
 pub mod edge;
 mod latest;
 mod session;

@@ -187,14 +187,15 @@ pub fn open_config(config: Config) -> Result<Session, NetError> {
         .is_ok_and(|m| m.trim_matches('"') == "client");
     let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
     let timeout = config.get_json("connect/timeout_ms").unwrap_or_default();
-    zenoh::open(config).wait().map_err(|e| {
-        if client {
+    let probe_later = client.then(|| config.clone());
+    zenoh::open(config).wait().map_err(|e| match probe_later {
+        Some(config) => {
+            let found = crate::diagnose::why_no_router(&config).join("; ");
             NetError::Zenoh(format!(
-                "no router answered at {endpoints} (connect/timeout_ms {timeout}): {e}"
+                "no router answered at {endpoints} (connect/timeout_ms {timeout}): {found} (zenoh said: {e})"
             ))
-        } else {
-            zerr(e)
         }
+        None => zerr(e),
     })
 }
 

@@ -180,9 +180,11 @@ fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_us
     );
 }
 
-/// A wrong password, no credentials, plain TCP to the TLS-only router: no
-/// session. The same variant with the right password connects, so each
-/// failure is the one named.
+/// A wrong password, no credentials, plain TCP to the TLS-only router,
+/// another site's CA, a closed port: no session, and each error says which
+/// (Zenoh says "Timeout!" for all: net::diagnose probes the link). The
+/// same variant with the right password connects, so each failure is the
+/// one named.
 #[test]
 fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
     let (test_site, site) = site("auth");
@@ -201,7 +203,8 @@ fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
         let at = t.find("password: \"").unwrap() + "password: \"".len();
         format!("{}x{}", &t[..at], &t[at..])
     });
-    assert!(open(&wrong).is_err(), "a wrong password connected");
+    let e = open(&wrong).expect_err("a wrong password connected");
+    assert!(e.contains("most likely a wrong user or password"), "{e}");
     // The failed login is in the audit trail with the peer's address
     // (before the fix: at debug level only, without it).
     let deadline = std::time::Instant::now() + Duration::from_secs(10);
@@ -234,15 +237,29 @@ fn wrong_credentials_no_credentials_and_plain_tcp_cannot_connect() {
             .contains("usrpwd"),
         "the credentials were removed"
     );
-    assert!(
-        open(&anonymous).is_err(),
-        "a session without credentials connected"
-    );
+    let e = open(&anonymous).expect_err("a session without credentials connected");
+    assert!(e.contains("has no user and password"), "{e}");
+    // Another site's CA: the router's certificate is not trusted, and the
+    // error says so (before: "no router answered ... Timeout!" for all).
+    let other = TestSite::new("auth-other-ca").unwrap();
+    let other_ca = other.site.dir.join("ca.crt");
+    let untrusted = variant(&site, "monitor", "untrusted", |t| {
+        t.replace(
+            &site.dir.join("ca.crt").display().to_string(),
+            &other_ca.display().to_string(),
+        )
+    });
+    let e = open(&untrusted).expect_err("a session trusting another CA connected");
+    assert!(e.contains("is not signed by"), "{e}");
+    // Nothing listening.
+    let nobody = variant(&site, "monitor", "nobody", |t| {
+        t.replace(&site.endpoint, "tls/127.0.0.1:1")
+    });
+    let e = open(&nobody).expect_err("a session to a closed port connected");
+    assert!(e.contains("nothing listens at 127.0.0.1:1"), "{e}");
     let plain = variant(&site, "monitor", "plain", |t| t.replace("\"tls/", "\"tcp/"));
-    assert!(
-        open(&plain).is_err(),
-        "plain TCP reached the TLS-only router"
-    );
+    let e = open(&plain).expect_err("plain TCP reached the TLS-only router");
+    assert!(e.contains("the endpoint must say tls/"), "{e}");
 }
 
 /// The router killed 3 s into a real-time run and started again 1 s later,
