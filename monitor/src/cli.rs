@@ -49,6 +49,13 @@ pub enum Command {
         /// shows the whole site to whoever reaches it.
         #[arg(long, default_value = "127.0.0.1:8080")]
         bind: std::net::SocketAddr,
+        /// The dashboard's logins, one `user:password` per line (a file
+        /// only its owner may read): the page asks for one (HTTP basic
+        /// authentication). Needed to bind beyond loopback; the login goes
+        /// in clear over HTTP, so reach such a dashboard through TLS (a
+        /// reverse proxy) or ssh.
+        #[arg(long, value_name = "FILE")]
+        login_file: Option<PathBuf>,
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
@@ -144,10 +151,12 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
         Command::Web {
             cranes,
             bind,
+            login_file,
             zenoh,
         } => {
+            let logins = crate::web::Logins::for_bind(bind, login_file.as_deref())?;
             let stop = stop_on_signal()?;
-            crate::web::serve(&zenoh, &cranes, bind, &stop, |bound| {
+            crate::web::serve(&zenoh, &cranes, bind, logins, &stop, |bound| {
                 eprintln!("dashboard at http://{bound}/");
                 println!("{}", serde_json::json!({ "listening": bound.to_string() }));
             })?;

@@ -16,7 +16,9 @@
 //! the loopback address it listens on (127.0.0.1, localhost or [::1], with
 //! its port): a page from elsewhere that a DNS name rebinds to 127.0.0.1
 //! carries its own name in Host, and is refused (403), so it cannot read
-//! the site's live data through the operator's browser.
+//! the site's live data through the operator's browser. Beyond loopback
+//! it serves only behind a login ([`Logins`]: HTTP basic authentication
+//! against a file of its own), and refuses to start without one.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -307,6 +309,7 @@ pub fn serve(
     zenoh: &ZenohArgs,
     cranes: &[CraneId],
     listen: SocketAddr,
+    logins: Option<Logins>,
     stop: &AtomicBool,
     on_listening: impl FnOnce(SocketAddr),
 ) -> anyhow::Result<()> {
@@ -350,7 +353,33 @@ pub fn serve(
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
         };
-        let app = if bound.ip().is_loopback() {
+        let app = if let Some(logins) = logins {
+            let logins = Arc::new(logins);
+            routes(shared.clone()).layer(axum::middleware::from_fn(
+                move |request: axum::extract::Request, next: axum::middleware::Next| {
+                    let logins = logins.clone();
+                    async move {
+                        let given = request
+                            .headers()
+                            .get(header::AUTHORIZATION)
+                            .and_then(|h| h.to_str().ok());
+                        if logins.admits(given) {
+                            next.run(request).await
+                        } else {
+                            if given.is_some() {
+                                tracing::warn!("dashboard login refused");
+                            }
+                            (
+                                axum::http::StatusCode::UNAUTHORIZED,
+                                [(header::WWW_AUTHENTICATE, "Basic realm=\"rtg-monitor\"")],
+                                "this dashboard needs a login\n",
+                            )
+                                .into_response()
+                        }
+                    }
+                },
+            ))
+        } else if bound.ip().is_loopback() {
             let port = bound.port();
             routes(shared.clone()).layer(axum::middleware::from_fn(
                 move |request: axum::extract::Request, next: axum::middleware::Next| async move {
@@ -389,6 +418,93 @@ pub fn serve(
     result
 }
 
+/// The dashboard's logins: `user:password` lines from a file only its
+/// owner may read (or write).
+#[derive(Debug)]
+pub struct Logins {
+    users: Vec<(String, String)>,
+}
+
+impl Logins {
+    /// The logins a dashboard on `bind` serves behind: none on loopback
+    /// unless a file is given (the Host check guards it); beyond loopback a
+    /// file is required.
+    pub fn for_bind(
+        bind: SocketAddr,
+        file: Option<&std::path::Path>,
+    ) -> anyhow::Result<Option<Self>> {
+        match file {
+            Some(file) => Self::read(file).map(Some),
+            None if bind.ip().is_loopback() => Ok(None),
+            None => Err(anyhow!(
+                "--bind {bind} serves the whole site's live data beyond this machine: give --login-file (user:password lines, readable by its owner only) so that the page asks for a login, and reach it through TLS or ssh (the login goes in clear over HTTP)"
+            )),
+        }
+    }
+
+    /// Reads a login file.
+    pub fn read(file: &std::path::Path) -> anyhow::Result<Self> {
+        use std::os::unix::fs::MetadataExt;
+        let meta = std::fs::metadata(file).with_context(|| format!("{}", file.display()))?;
+        if meta.mode() & 0o077 != 0 {
+            return Err(anyhow!(
+                "{}: others may read or write it (mode {:o}): chmod 600",
+                file.display(),
+                meta.mode() & 0o777
+            ));
+        }
+        let text = std::fs::read_to_string(file).with_context(|| format!("{}", file.display()))?;
+        let mut users = Vec::new();
+        for (number, line) in text.lines().enumerate() {
+            if line.trim().is_empty() || line.starts_with('#') {
+                continue;
+            }
+            // The line holds a password: the error names its number only.
+            match line.split_once(':') {
+                Some((user, password)) if !user.is_empty() && !password.is_empty() => {
+                    users.push((user.to_owned(), password.to_owned()))
+                }
+                _ => {
+                    return Err(anyhow!(
+                        "{}: line {} is not user:password",
+                        file.display(),
+                        number + 1
+                    ))
+                }
+            }
+        }
+        if users.is_empty() {
+            return Err(anyhow!("{}: no login in it", file.display()));
+        }
+        Ok(Logins { users })
+    }
+
+    /// Whether an Authorization header carries one of the logins.
+    pub fn admits(&self, authorization: Option<&str>) -> bool {
+        use base64::Engine;
+        let Some(encoded) = authorization.and_then(|a| a.strip_prefix("Basic ")) else {
+            return false;
+        };
+        let Ok(decoded) = base64::engine::general_purpose::STANDARD.decode(encoded.trim()) else {
+            return false;
+        };
+        let given = String::from_utf8_lossy(&decoded);
+        let Some((user, password)) = given.split_once(':') else {
+            return false;
+        };
+        // Every login compared, each in time independent of where it
+        // differs: the answer's timing tells nothing about a password.
+        self.users.iter().fold(false, |found, (u, p)| {
+            found | (same(u.as_bytes(), user.as_bytes()) & same(p.as_bytes(), password.as_bytes()))
+        })
+    }
+}
+
+/// Byte strings equal, in time that depends only on their lengths.
+fn same(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
+}
+
 /// Whether a request's Host header names the loopback dashboard on `port`
 /// (DNS rebinding: a rebound name carries its own name in Host).
 fn loopback_host_allowed(host: Option<&str>, port: u16) -> bool {
@@ -404,6 +520,38 @@ fn loopback_host_allowed(host: Option<&str>, port: u16) -> bool {
 mod tests {
     use super::*;
     use protocol::{ActuatorCommand, CommandMode};
+
+    #[test]
+    fn beyond_loopback_a_login_is_required_and_checked() {
+        use base64::Engine;
+        let any: SocketAddr = "0.0.0.0:8080".parse().unwrap();
+        let e = Logins::for_bind(any, None).unwrap_err().to_string();
+        assert!(e.contains("--login-file"), "{e}");
+        assert!(Logins::for_bind("127.0.0.1:8080".parse().unwrap(), None)
+            .unwrap()
+            .is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("logins");
+        std::fs::write(&file, "ops:s3cret\n").unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let e = Logins::read(&file).unwrap_err().to_string();
+        assert!(e.contains("chmod 600"), "{e}");
+        std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let logins = Logins::for_bind(any, Some(&file)).unwrap().unwrap();
+        let basic = |s: &str| {
+            format!(
+                "Basic {}",
+                base64::engine::general_purpose::STANDARD.encode(s)
+            )
+        };
+        assert!(logins.admits(Some(&basic("ops:s3cret"))));
+        for refused in ["ops:s3creT", "ops:", "op:s3cret", "ops:s3cret2", "nocolon"] {
+            assert!(!logins.admits(Some(&basic(refused))), "{refused}");
+        }
+        assert!(!logins.admits(None));
+        assert!(!logins.admits(Some("Bearer x")));
+    }
 
     #[test]
     fn only_the_loopback_names_with_the_port_are_answered() {

@@ -236,3 +236,73 @@ fn the_dashboard_charts_a_running_crane_in_a_real_browser() {
         "a forged Host was answered: {forged:?}"
     );
 }
+
+/// Beyond loopback the dashboard refuses to start without logins, and with
+/// them answers only a request that carries one (HTTP basic
+/// authentication); before, it served the whole site to anyone who
+/// reached the port.
+#[test]
+fn beyond_loopback_the_dashboard_serves_only_behind_a_login() {
+    let site = TestSite::new("dashboard-login").unwrap();
+    let mut children = Children::default();
+    site.start_router(&mut children, Path::new(demo())).unwrap();
+    let web = |extra: &[&str]| {
+        let mut command = Command::new(demo());
+        command
+            .args(["monitor", "web", "--bind", "0.0.0.0:0"])
+            .args(extra)
+            .arg("--zenoh-config")
+            .arg(site.client("monitor"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        command
+    };
+    let refused = web(&[]).output().unwrap();
+    assert!(!refused.status.success());
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(said.contains("--login-file"), "{said}");
+
+    let logins = site.site.dir.join("dashboard-logins");
+    {
+        use std::io::Write;
+        use std::os::unix::fs::OpenOptionsExt;
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .open(&logins)
+            .unwrap();
+        writeln!(f, "ops:correct-horse").unwrap();
+    }
+    let child = web(&["--login-file", logins.to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    let index = children.push("dashboard", child);
+    let url = children
+        .wait_for_stderr_line(index, "dashboard at ", Duration::from_secs(20))
+        .unwrap();
+    let url = url.replace("0.0.0.0", "127.0.0.1");
+    let basic = |login: &str| {
+        format!(
+            "Basic {}",
+            base64::engine::general_purpose::STANDARD.encode(login)
+        )
+    };
+    let anonymous = ureq::get(&format!("{url}api/fleet")).call();
+    assert!(
+        matches!(anonymous, Err(ureq::Error::Status(401, _))),
+        "{anonymous:?}"
+    );
+    let wrong = ureq::get(&format!("{url}api/fleet"))
+        .set("Authorization", &basic("ops:battery-staple"))
+        .call();
+    assert!(
+        matches!(wrong, Err(ureq::Error::Status(401, _))),
+        "{wrong:?}"
+    );
+    let fleet = ureq::get(&format!("{url}api/fleet"))
+        .set("Authorization", &basic("ops:correct-horse"))
+        .call()
+        .expect("the right login is answered");
+    assert_eq!(fleet.status(), 200);
+}
