@@ -303,6 +303,18 @@ fn status(v: &ZenohVerb) -> anyhow::Result<String> {
 /// Sends an operator command and waits until the gateway's status shows it
 /// took effect.
 fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
+    let cmd = OperatorCommand {
+        crane_id: v.crane,
+        seq: 0,
+        time_unix_ns: protocol::unix_now_ns(),
+        operator: v.operator.clone(),
+        action,
+    };
+    anyhow::ensure!(
+        cmd.operator_name_is_valid(),
+        "--operator: not a name (1-{} letters, digits, ._@-): the gateway would ignore the command",
+        protocol::MAX_OPERATOR_NAME
+    );
     let session = net::open(&v.zenoh).context("opening the Zenoh session")?;
     let timeout = Duration::from_secs_f64(v.timeout_s);
     let before = query_status(&session, v.crane, timeout)?;
@@ -311,13 +323,6 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
         "no gateway subscribes to operator commands (through a router: is this session's \
              user the operator? the access control lets no other role send them)",
     )?;
-    let cmd = OperatorCommand {
-        crane_id: v.crane,
-        seq: 0,
-        time_unix_ns: protocol::unix_now_ns(),
-        operator: v.operator.clone(),
-        action,
-    };
     publisher
         .put(encode(&cmd))
         .wait()

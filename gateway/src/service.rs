@@ -895,6 +895,16 @@ fn run_loop(cx: LoopContext<'_, '_>, link: &mut Link, cycle: &mut Cycle) -> anyh
         // the time they took effect, for the replay.
         while let Ok(bytes) = op_rx.try_recv() {
             let op = match decode::<OperatorCommand>(&bytes) {
+                Ok(op) if !op.operator_name_is_valid() => {
+                    // Not recorded (the replay never sees it) and its text
+                    // never logged.
+                    tracing::warn!(
+                        bytes = op.operator.len(),
+                        "operator command ignored: its operator name is not a name \
+                         (1-64 letters, digits, ._@-)"
+                    );
+                    continue;
+                }
                 Ok(op) if op.crane_id == crane => op,
                 Ok(op) => {
                     tracing::warn!(

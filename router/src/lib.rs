@@ -67,6 +67,12 @@ pub enum Command {
         /// Default: the site directory.
         #[arg(long)]
         runtime_dir: Option<std::path::PathBuf>,
+        /// Where to write the CA's private key, off the crane's PC
+        /// (removable media): whoever holds it can make a router
+        /// certificate every client trusts. renew-certificate --ca-key
+        /// takes it from there. Default: ca.key in the site directory.
+        #[arg(long, value_name = "PATH")]
+        ca_key: Option<std::path::PathBuf>,
     },
     /// Renew the router's TLS certificate (two years from today) with the
     /// site's CA: clients keep their ca.crt and configs; restart the
@@ -108,7 +114,9 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             force,
             cranes,
             runtime_dir,
+            ca_key,
         } => {
+            let kept_here = ca_key.is_none();
             let site = site::make_site(&site::SiteSpec {
                 dir,
                 host,
@@ -117,7 +125,14 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 force,
                 cranes,
                 runtime_dir,
+                ca_key_out: ca_key,
             })?;
+            if kept_here {
+                eprintln!(
+                    "the CA's key is in {}/ca.key: move it off this machine (or make the site with --ca-key on removable media); renew-certificate --ca-key takes it from there",
+                    site.dir.display()
+                );
+            }
             println!(
                 "site in {}: router at {} and {} (router.json5); clients: {}",
                 site.dir.display(),

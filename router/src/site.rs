@@ -71,6 +71,11 @@ pub struct SiteSpec {
     /// router runs under systemd, whose sandbox keeps the site read-only;
     /// none: the site's own directory (a try on one machine).
     pub runtime_dir: Option<PathBuf>,
+    /// Where the CA's private key goes: off the crane's PC (removable
+    /// media, the site office's vault), since whoever holds it can make a
+    /// router certificate every client trusts. None: the site directory's
+    /// ca.key (a try on one machine).
+    pub ca_key_out: Option<PathBuf>,
 }
 
 /// Why a site cannot be made.
@@ -534,7 +539,18 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     let ca_key = KeyPair::generate().map_err(cert("CA key"))?;
     let ca_cert = ca_params()?.self_signed(&ca_key).map_err(cert("CA"))?;
     write(&dir.join("ca.crt"), &ca_cert.pem(), 0o644)?;
-    write(&dir.join("ca.key"), &ca_key.serialize_pem(), 0o600)?;
+    let key_out = spec
+        .ca_key_out
+        .clone()
+        .unwrap_or_else(|| dir.join("ca.key"));
+    if spec.ca_key_out.is_some() && key_out.exists() {
+        // Another site's key is not overwritten.
+        return Err(SiteError::Io {
+            path: key_out,
+            source: std::io::Error::from(std::io::ErrorKind::AlreadyExists),
+        });
+    }
+    write(&key_out, &ca_key.serialize_pem(), 0o600)?;
     issue_router_certificate(&dir, &spec.host, &ca_key)?;
 
     let params = SiteParams {
@@ -611,6 +627,7 @@ mod tests {
             force: false,
             cranes,
             runtime_dir: None,
+            ca_key_out: None,
         }
     }
 
@@ -647,6 +664,30 @@ mod tests {
             ..spec
         })
         .unwrap();
+    }
+
+    /// The CA's key can be made off the site (the crane's PC keeps no key
+    /// that signs router certificates), and renews from there.
+    #[test]
+    fn the_ca_key_kept_elsewhere_renews_the_router_certificate() {
+        let tmp = tempfile::tempdir().unwrap();
+        let vault = tmp.path().join("vault.key");
+        let site = make_site(&SiteSpec {
+            ca_key_out: Some(vault.clone()),
+            ..spec(&tmp, vec![41])
+        })
+        .unwrap();
+        assert!(!site.dir.join("ca.key").exists());
+        assert!(vault.exists());
+        assert!(renew_router_certificate(&site.dir, None).is_err());
+        renew_router_certificate(&site.dir, Some(&vault)).unwrap();
+        // A second site does not overwrite the first one's key.
+        let other = tempfile::tempdir().unwrap();
+        assert!(make_site(&SiteSpec {
+            ca_key_out: Some(vault),
+            ..spec(&other, vec![41])
+        })
+        .is_err());
     }
 
     #[test]

@@ -49,6 +49,7 @@ impl TestSite {
             force: false,
             cranes: cranes.to_vec(),
             runtime_dir: None,
+            ca_key_out: None,
         })?;
         Ok(TestSite { site, _dir: dir })
     }

@@ -198,6 +198,25 @@ impl WireMessage for OperatorCommand {
     const KIND: MessageKind = MessageKind::Operator;
 }
 
+/// The longest operator name a gateway takes, bytes.
+pub const MAX_OPERATOR_NAME: usize = 64;
+
+impl OperatorCommand {
+    /// Whether [`OperatorCommand::operator`] is a name: 1 to
+    /// [`MAX_OPERATOR_NAME`] ASCII letters, digits and `._@-`. A console
+    /// could send anything (a 100 kB "name" once filled the gateway's
+    /// log); the gateway ignores a command whose name is not one, without
+    /// logging or recording the text.
+    pub fn operator_name_is_valid(&self) -> bool {
+        !self.operator.is_empty()
+            && self.operator.len() <= MAX_OPERATOR_NAME
+            && self
+                .operator
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"._@-".contains(&b))
+    }
+}
+
 /// One bus node as the gateway sees it, in a [`GatewayStatus`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
@@ -261,4 +280,27 @@ pub struct OperatorOutcome {
 
 impl WireMessage for GatewayStatus {
     const KIND: MessageKind = MessageKind::Status;
+}
+
+#[cfg(test)]
+mod operator_name_tests {
+    use super::*;
+
+    #[test]
+    fn an_operator_name_is_short_and_plain() {
+        let named = |operator: &str| OperatorCommand {
+            crane_id: 1,
+            seq: 0,
+            time_unix_ns: 0,
+            operator: operator.into(),
+            action: OperatorAction::AcknowledgeFault,
+        };
+        for ok in ["rtg-ctl", "j.smith@terminal", "OPS_2"] {
+            assert!(named(ok).operator_name_is_valid(), "{ok}");
+        }
+        let long = "a".repeat(100_000);
+        for bad in ["", "two words", "ops\n2026-12-18 INFO forged", &long, "é"] {
+            assert!(!named(bad).operator_name_is_valid(), "{bad:.20}");
+        }
+    }
 }
