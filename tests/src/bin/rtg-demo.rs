@@ -120,6 +120,23 @@ enum Service {
         #[command(subcommand)]
         command: monitor::cli::Command,
     },
+    /// A run's metrics (settling time, largest |u|, overshoot, IAE) from
+    /// its records, as JSON: for runs made by hand (tests/vm/netem.sh).
+    #[command(hide = true)]
+    Evaluate {
+        /// The scenario the run used (its settling band).
+        #[arg(long)]
+        scenario: String,
+        /// The law the controller ran: lqr, adaptive, irl, irl_pi.
+        #[arg(long, default_value = "irl")]
+        law: String,
+        /// The plant's (or gateway's) run record.
+        #[arg(long)]
+        plant_record: PathBuf,
+        /// The controller's run record of the crane.
+        #[arg(long)]
+        controller_record: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -192,6 +209,24 @@ fn main() -> anyhow::Result<()> {
         Some(Service::Monitor { command }) => monitor::cli::execute(command),
         Some(Service::Echo { id, zenoh }) => bench::floor::echo(id, &zenoh),
         Some(Service::UdpEcho) => bench::floor::udp_echo(),
+        Some(Service::Evaluate {
+            scenario,
+            law,
+            plant_record,
+            controller_record,
+        }) => {
+            let (scenario, _) = Scenario::resolve(&scenario, &[])?;
+            let law = LawName::from_key(&law)
+                .ok_or_else(|| anyhow::anyhow!("--law {law}: not lqr, adaptive, irl or irl_pi"))?;
+            let run = distributed::run_from_records(
+                law,
+                &plant_record,
+                &controller_record,
+                scenario.evaluation.settle_band_deg,
+            )?;
+            println!("{}", serde_json::to_string(&run.metrics)?);
+            Ok(())
+        }
         None => demo(&cli.demo),
     }
 }
