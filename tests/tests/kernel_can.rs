@@ -197,7 +197,10 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
     };
     let ours = frames_of(dir.join("guest/hil-irl/bus.log"));
     let played = frames_of(dir.join("played.log"));
-    assert!(ours.len() > 1000, "{}", ours.len());
+    // At least a SYNC, two RPDOs and three TPDOs (two drives, the encoder)
+    // per period of the 101; how many heartbeats and SDO frames come on
+    // top depends on the guest's timing (957 and over 1000 both seen).
+    assert!(ours.len() >= 6 * 101, "{}", ours.len());
     assert_eq!(played, ours, "canplayer's frames, as a listener saw them");
     let _ = std::fs::remove_dir_all(&dir);
 }
