@@ -20,8 +20,18 @@ out=$1 demo=$2 repo=$3
 crane=41
 # and /tmp a tmpfs (the units' PrivateTmp and PrivateDevices are set up
 # there).
+# The host's /tmp stays visible under /run/host-tmp: this script's output
+# directory, the repository and the binary may live there (a CI clone),
+# and are bound back in place on the new /tmp.
 modprobe overlay
+mkdir -p /run/host-tmp
+mount --rbind /tmp /run/host-tmp
 mount -t tmpfs -o mode=1777 tmpfs /tmp
+for p in "$repo" "$out" "$(dirname "$demo")"; do
+  case "$p" in
+    /tmp/*) if [ ! -e "$p" ]; then mkdir -p "$p"; mount --rbind "/run/host-tmp/${p#/tmp/}" "$p"; fi ;;
+  esac
+done
 for d in /etc /usr/local /var; do
   mkdir -p "/run/layer$d/upper" "/run/layer$d/work"
   mount -t overlay overlay -o "lowerdir=$d,upperdir=/run/layer$d/upper,workdir=/run/layer$d/work" "$d"
