@@ -26,6 +26,9 @@ crane=41
 modprobe overlay
 mkdir -p /run/host-tmp
 mount --rbind /tmp /run/host-tmp
+# Private: systemd makes every mount shared, and the tmpfs about to cover
+# /tmp would propagate onto this bind of it too.
+mount --make-rprivate /run/host-tmp
 mount -t tmpfs -o mode=1777 tmpfs /tmp
 for p in "$repo" "$out" "$(dirname "$demo")"; do
   case "$p" in
