@@ -77,6 +77,12 @@ pub struct ServeArgs {
     /// own threads need, and it doubled the loop's p99 (BENCHMARKS.md).
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
+    /// Real time: run each crane's loop thread under SCHED_FIFO at this
+    /// priority (1-99) and lock the process's memory (mlockall), where the
+    /// kernel allows it, as the gateway does (in commissioning the plant
+    /// stands in for it); refused, the loop runs with a warning.
+    #[arg(long, value_name = "PRIORITY", requires = "realtime")]
+    pub realtime_priority: Option<i32>,
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -124,6 +130,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
         .map(|c| record_of(*c))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
+    net::systemd::lock_memory_or_warn(args.realtime_priority.is_some(), "the plant");
     let outcomes: Vec<anyhow::Result<ServeSummary>> = std::thread::scope(|scope| {
         let threads: Vec<_> = args
             .cranes
@@ -134,6 +141,10 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
                 std::thread::Builder::new()
                     .name(format!("plant-{crane}"))
                     .spawn_scoped(scope, move || {
+                        net::systemd::realtime_thread_or_warn(
+                            args.realtime_priority,
+                            &format!("the plant's loop of crane {crane}"),
+                        );
                         serve_crane(args, session, text, scenario, *crane, record)
                     })
             })
