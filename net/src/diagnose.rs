@@ -22,22 +22,12 @@ const PROBE: Duration = Duration::from_secs(2);
 /// One line per connect endpoint of `config`: what was found there and
 /// what most likely failed.
 pub fn why_no_router(config: &Config) -> Vec<String> {
-    let json = |key: &str| {
-        config
-            .get_json(key)
-            .ok()
-            .and_then(|j| serde_json::from_str::<Option<String>>(&j).ok().flatten())
-    };
-    let has_user = json("transport/auth/usrpwd/user").is_some();
-    let ca = json("transport/link/tls/root_ca_certificate");
-    let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
-    // A list, or a mode-dependent map of lists: the strings are what count.
-    endpoints
-        .split('"')
-        .skip(1)
-        .step_by(2)
+    let has_user = crate::config_string(config, "transport/auth/usrpwd/user").is_some();
+    let ca = crate::config_string(config, "transport/link/tls/root_ca_certificate");
+    crate::config_strings(config, "connect/endpoints")
+        .into_iter()
         .map(|endpoint| {
-            let finding = probe(endpoint, ca.as_deref());
+            let finding = probe(&endpoint, ca.as_deref());
             let login = if has_user {
                 "the router refused the session after the link: most likely a wrong user or password (the router's audit trail names the failed login: journalctl -u rtg-router -g unauthorized)"
             } else {

@@ -19,8 +19,8 @@ mod timing;
 
 pub use latest::{LatestSlot, SlotStats};
 pub use session::{
-    open, open_config, publisher, wait_for_liveliness, wait_for_subscriber, Flow, NetError,
-    ZenohArgs,
+    config_string, config_strings, open, open_config, publisher, wait_for_liveliness,
+    wait_for_subscriber, Flow, NetError, ZenohArgs,
 };
 pub use timing::{latency_histogram, percentiles};
 

@@ -160,10 +160,7 @@ const FILE_KEYS: [&str; 6] = [
 /// with a certificate that is not there.
 fn check_files(config: &Config) -> Result<(), NetError> {
     for key in FILE_KEYS {
-        let Ok(json) = config.get_json(key) else {
-            continue;
-        };
-        let Ok(Some(path)) = serde_json::from_str::<Option<String>>(&json) else {
+        let Some(path) = config_string(config, key) else {
             continue;
         };
         if let Err(e) = std::fs::File::open(&path) {
@@ -171,6 +168,34 @@ fn check_files(config: &Config) -> Result<(), NetError> {
         }
     }
     Ok(())
+}
+
+/// A config key's string value: `None` when unset, null or not a string.
+pub fn config_string(config: &Config, key: &str) -> Option<String> {
+    let json = config.get_json(key).ok()?;
+    serde_json::from_str::<Option<String>>(&json).ok().flatten()
+}
+
+/// Every string a config key holds, in order: the entries of a list, or of
+/// each list of a mode-dependent map (`listen/endpoints`).
+pub fn config_strings(config: &Config, key: &str) -> Vec<String> {
+    fn collect(value: serde_json::Value, out: &mut Vec<String>) {
+        match value {
+            serde_json::Value::String(s) => out.push(s),
+            serde_json::Value::Array(items) => items.into_iter().for_each(|v| collect(v, out)),
+            serde_json::Value::Object(map) => map.into_iter().for_each(|(_, v)| collect(v, out)),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    if let Some(value) = config
+        .get_json(key)
+        .ok()
+        .and_then(|j| serde_json::from_str(&j).ok())
+    {
+        collect(value, &mut out);
+    }
+    out
 }
 
 /// Opens a session from the flags.

@@ -179,15 +179,8 @@ pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
     trust::check_router_file(config, caller)?;
     let cfg = net::zenoh::Config::from_file(config)
         .map_err(|e| anyhow::anyhow!("{}: {e}", config.display()))?;
-    if let Ok(dictionary) = cfg.get_json("transport/auth/usrpwd/dictionary_file") {
-        // A JSON string ("/etc/rtg/site/users.txt"), or null when unset.
-        let dictionary = dictionary.trim();
-        if let Some(d) = dictionary
-            .strip_prefix('"')
-            .and_then(|d| d.strip_suffix('"'))
-        {
-            trust::check_router_file(Path::new(d), caller)?;
-        }
+    if let Some(dictionary) = net::config_string(&cfg, "transport/auth/usrpwd/dictionary_file") {
+        trust::check_router_file(Path::new(&dictionary), caller)?;
     }
     let access_control = cfg
         .get_json("access_control/enabled")
@@ -212,7 +205,7 @@ pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
         );
     }
     let listen = cfg.get_json("listen/endpoints").unwrap_or_default();
-    check_socket_dirs(config, &listen)?;
+    check_socket_dirs(config, &net::config_strings(&cfg, "listen/endpoints"))?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
@@ -243,9 +236,8 @@ pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
 /// under systemd the unit's `RuntimeDirectory=` makes it at each start, so
 /// a missing one is a config made for another layout (Zenoh would say
 /// only that it cannot bind).
-fn check_socket_dirs(config: &Path, listen_json: &str) -> anyhow::Result<()> {
-    // A list, or a mode-dependent map of lists: the strings are what count.
-    for endpoint in listen_json.split('"').skip(1).step_by(2) {
+fn check_socket_dirs(config: &Path, endpoints: &[String]) -> anyhow::Result<()> {
+    for endpoint in endpoints {
         let Some(path) = endpoint.strip_prefix("unixsock-stream/") else {
             continue;
         };

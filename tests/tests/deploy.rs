@@ -154,6 +154,13 @@ fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_us
     );
     drop(publisher);
     drop(rogue);
+    // The audit line goes through the router's audit thread and the
+    // test's pipe: give it time to arrive before the router goes.
+    let named = format!("user {rogue_user} ");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !children.stderr_of(router).contains(&named) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
     children.kill(router);
     let log = children.stderr_of(router);
     // The audit trail names the user and what was denied, once per 10 s
