@@ -82,7 +82,7 @@ fn draw_with(
     latency: Option<Latency<'_>>,
 ) -> anyhow::Result<()> {
     register_font()?;
-    let size = (1200, if latency.is_some() { 1750 } else { 1400 });
+    let size = (1400, if latency.is_some() { 2100 } else { 1750 });
     match path.extension().and_then(|e| e.to_str()) {
         Some("png") => draw_on(
             BitMapBackend::new(path, size).into_drawing_area(),
@@ -119,19 +119,29 @@ where
     let root = root
         .titled(title, ("sans-serif", 26))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let panels = root.split_evenly((if latency.is_some() { 5 } else { 4 }, 1));
+    let panels = root.split_evenly((if latency.is_some() { 6 } else { 5 }, 1));
+    // The twist settles in the first seconds of a run that goes on for
+    // tens: the angle and the couple are drawn whole (left) and over the
+    // transient (right, transient_window_s).
+    let transient_s = transient_window_s(runs);
+    let (angle_whole, angle_transient) =
+        panels[0].split_horizontally(plotters::style::RelativeSize::Width(0.5));
+    let (command_whole, command_transient) =
+        panels[1].split_horizontally(plotters::style::RelativeSize::Width(0.5));
     let color = |i: usize| COLORS[i % COLORS.len()];
     let series = |f: &dyn Fn(&crate::experiment::Point) -> f64, r: &Run| -> Vec<(f64, f64)> {
         r.points.iter().map(|p| (p.time_s, f(p))).collect()
     };
     let mut angle = Vec::new();
     let mut displacement = Vec::new();
+    let mut rope = Vec::new();
     let mut gains = Vec::new();
     let mut lyapunov = Vec::new();
     for (i, r) in runs.iter().enumerate() {
         let key = r.law.key();
         angle.push((key, color(i), series(&|p| p.twist_angle_deg, r), false));
         displacement.push((key, color(i), series(&|p| p.command_m, r), false));
+        rope.push((key, color(i), series(&|p| p.rope_length_m, r), false));
         if r.law != controller::LawName::None {
             gains.push((
                 key,
@@ -164,18 +174,45 @@ where
             ));
         }
     }
+    let whole = None;
+    let first = Some(transient_s);
+    for (area, caption, y, data, until) in [
+        (
+            &angle_whole,
+            "Figure 6: twist angle".to_owned(),
+            "angle / deg",
+            &angle,
+            whole,
+        ),
+        (
+            &angle_transient,
+            format!("twist angle, the first {transient_s:.1} s"),
+            "angle / deg",
+            &angle,
+            first,
+        ),
+        (
+            &command_whole,
+            "Figure 7: skew trolley displacement".to_owned(),
+            "u / m",
+            &displacement,
+            whole,
+        ),
+        (
+            &command_transient,
+            format!("skew trolley displacement, the first {transient_s:.1} s"),
+            "u / m",
+            &displacement,
+            first,
+        ),
+    ] {
+        panel_axes(area, &caption, "time / s", y, data, false, until)?;
+    }
     panel(
-        &panels[0],
-        "Figure 6: twist angle",
-        "angle / deg",
-        &angle,
-        false,
-    )?;
-    panel(
-        &panels[1],
-        "Figure 7: skew trolley displacement",
-        "u / m",
-        &displacement,
+        &panels[4],
+        "rope length l(t) (the input gain B = Mga / (2 l J_z) of eq. 21 moves with it)",
+        "l / m",
+        &rope,
         false,
     )?;
     panel(
@@ -200,7 +237,7 @@ where
             .map(|(i, (r, values))| (r.law.key(), color(i), histogram_us(values), false))
             .collect();
         panel_x(
-            &panels[4],
+            &panels[5],
             latency.caption,
             "latency / us",
             "share of samples / %",
@@ -247,7 +284,32 @@ fn panel<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    panel_axes(area, caption, "time / s", y_label, series, log_y)
+    panel_axes(area, caption, "time / s", y_label, series, log_y, None)
+}
+
+/// The transient of the controlled runs: until the last time any of them
+/// is outside 2 % of the initial twist (tighter than the metrics' settling
+/// band, the paper's +-1 deg, which a 2.5 deg twist reaches while still
+/// moving), plus a fifth, at least 2 s and at most the runs' length. The
+/// uncontrolled run never settles and is drawn over the same window.
+fn transient_window_s(runs: &[Run]) -> f64 {
+    let length = runs
+        .iter()
+        .filter_map(|r| r.points.last())
+        .map(|p| p.time_s)
+        .fold(0.0, f64::max);
+    let controlled = || runs.iter().filter(|r| r.law != controller::LawName::None);
+    let initial = controlled()
+        .filter_map(|r| r.points.first())
+        .map(|p| p.twist_angle_deg.abs())
+        .fold(0.0, f64::max);
+    let band = 0.02 * initial;
+    let last_outside = controlled()
+        .flat_map(|r| r.points.iter())
+        .filter(|p| p.twist_angle_deg.abs() > band)
+        .map(|p| p.time_s)
+        .fold(0.0, f64::max);
+    (1.2 * last_outside).clamp(2.0_f64.min(length), length.max(f64::MIN_POSITIVE))
 }
 
 fn panel_x<DB: DrawingBackend>(
@@ -260,7 +322,7 @@ fn panel_x<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    panel_axes(area, caption, x_label, y_label, series, false)
+    panel_axes(area, caption, x_label, y_label, series, false, None)
 }
 
 fn panel_axes<DB: DrawingBackend>(
@@ -270,11 +332,28 @@ fn panel_axes<DB: DrawingBackend>(
     y_label: &str,
     series: &[Series<'_>],
     log_y: bool,
+    x_until: Option<f64>,
 ) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e}");
+    // Only the points drawn set the axes (a panel over the transient
+    // scales to it).
+    let clipped: Vec<Series<'_>>;
+    let series = match x_until {
+        Some(until) => {
+            clipped = series
+                .iter()
+                .map(|(label, color, data, dashed)| {
+                    let data = data.iter().copied().filter(|&(t, _)| t <= until).collect();
+                    (*label, *color, data, *dashed)
+                })
+                .collect();
+            &clipped[..]
+        }
+        None => series,
+    };
     let points = series.iter().flat_map(|s| s.2.iter());
     let (mut t_max, mut lo, mut hi) = (0.0f64, f64::INFINITY, f64::NEG_INFINITY);
     for &(t, y) in points {
@@ -285,7 +364,14 @@ where
     if !lo.is_finite() {
         (lo, hi) = (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1e-9);
+    // A constant series (the lab rig's fixed rope) gets an axis a tenth of
+    // its value wide, not one of 1e-9 whose ticks all print the same.
+    let scale = hi.abs().max(lo.abs()).max(1.0);
+    let pad = if hi - lo > 1e-9 * scale {
+        (hi - lo) * 0.05
+    } else {
+        0.05 * scale
+    };
     let mut builder = ChartBuilder::on(area);
     builder
         .caption(caption, ("sans-serif", 18))

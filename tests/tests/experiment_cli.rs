@@ -140,8 +140,9 @@ fn bad_input_is_refused_with_a_clear_message() {
     }
 }
 
-/// `--report` writes a PNG a person can look at: the figure's four panels
-/// and the step-time histogram, 1200 x 1750 pixels.
+/// `--report` writes a PNG a person can look at: the figure's rows (the
+/// angle and the couple each whole and over the transient, the gains, P,
+/// the rope length) and the step-time histogram, 1400 x 2100 pixels.
 #[test]
 fn a_report_is_a_png_with_the_latency_panel() {
     let dir = temp_dir("report");
@@ -161,7 +162,7 @@ fn a_report_is_a_png_with_the_latency_panel() {
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "a PNG");
     let width = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
     let height = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
-    assert_eq!((width, height), (1200, 1750), "five panels");
+    assert_eq!((width, height), (1400, 2100), "six rows");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
