@@ -76,6 +76,12 @@ pub struct ControllerArgs {
     /// it; refused, it runs with a warning.
     #[arg(long, value_name = "PRIORITY")]
     pub realtime_priority: Option<i32>,
+    /// With --realtime-priority or alone: the loop's threads (its
+    /// control thread, Zenoh's receive and transmit threads) on these CPUs
+    /// (`1`, `0,2`, `2-3`) and every other thread of the process on the
+    /// others (docs/realtime.md measures both ways).
+    #[arg(long, value_name = "CPUS")]
+    pub loop_cpus: Option<net::systemd::CpuList>,
     /// Testing the systemd watchdog: each control loop hangs after this
     /// many commands.
     #[arg(long, hide = true, value_name = "COMMANDS")]
@@ -204,6 +210,14 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
     }
     let session = net::open_config(zenoh_config).context("opening the Zenoh session")?;
+    // The sample and the command pass through Zenoh's receive and
+    // transmit threads: at the loop's priority too, or a loaded IPC starves
+    // them (docs/realtime.md).
+    net::systemd::loop_threads_or_warn(
+        args.realtime_priority,
+        args.loop_cpus.as_ref(),
+        "the controller",
+    );
     let mut workers = Vec::new();
     let mut subscriptions = Vec::new();
     let mut slots = Vec::new();
@@ -217,98 +231,24 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         let controller = CraneController::new(crane, &config)
             .with_context(|| format!("designing the law for crane {crane}"))?;
         let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
-        let put = slot.clone();
         let counters = Arc::new(Counters::default());
         all_counters.push((crane, counters.clone()));
-        let filtered = counters.clone();
-        // The newest seq taken, plus one (0: none yet).
-        let newest = AtomicU64::new(0);
-        let behind = std::sync::atomic::AtomicU32::new(0);
-        subscriptions.push(
-            session
-                .declare_subscriber(keys::state(crane))
-                .callback(move |sample| {
-                    // Decoding here (about 50 ns) keeps garbage out of the
-                    // slot: a malformed payload never displaces a real sample.
-                    let received = protocol::unix_now_ns();
-                    // Samples for another crane, or not newer than the newest
-                    // one seen, are refused here for the same reason.
-                    // A stream that stays behind the newest seq for
-                    // RESYNC_AFTER_SAMPLES samples is followed (see there).
-                    match decode::<StateSample>(&sample.payload().to_bytes()) {
-                        Ok(state) if state.crane_id == crane => {
-                            let fresh =
-                                state.seq.saturating_add(1) > newest.load(Ordering::Relaxed);
-                            let resync = !fresh
-                                && behind.fetch_add(1, Ordering::Relaxed) + 1
-                                    >= crate::crane::RESYNC_AFTER_SAMPLES;
-                            if fresh || resync {
-                                behind.store(0, Ordering::Relaxed);
-                                newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
-                                put.put((state, received))
-                            } else {
-                                filtered.rejected.fetch_add(1, Ordering::Relaxed);
-                            }
-                        }
-                        Ok(_) => {
-                            filtered.rejected.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(_) => {
-                            filtered.malformed.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                })
-                .wait()
-                .map_err(|e| anyhow!("subscribing to {}: {e}", keys::state(crane)))?,
-        );
-        let token = session
-            .liveliness()
-            .declare_token(keys::alive(crane, "controller"))
-            .wait()
-            .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
-        let command_pub = net::publisher(&session, keys::command(crane), Flow::Loop)?;
-        let telemetry_pub = net::publisher(&session, keys::telemetry(crane), Flow::Telemetry)?;
-        health.push(Health::new(
-            net::publisher(&session, keys::health(crane), Flow::Event)?,
+        subscriptions.push(subscribe_state(
+            &session,
             crane,
-            Role::Controller,
+            slot.clone(),
+            counters.clone(),
+        )?);
+        let (worker, recorder_thread, crane_health) = start_crane(
+            args,
+            &config,
+            &session,
+            (crane, controller),
+            (slot.clone(), counters),
             config_hash,
-        ));
-        let (recorder, recorder_thread) = match &args.record_dir {
-            Some(dir) => {
-                let (tx, thread) = spawn_recorder(dir, crane, &config)?;
-                (Some(tx), Some(thread))
-            }
-            None => (None, None),
-        };
-        let stop = stop.clone();
-        let worker_slot = slot.clone();
-        let every = args.telemetry_every.max(1);
-        let spin_us = args.spin_us;
-        let period_s = config.nominal_period_s;
-        let realtime_priority = args.realtime_priority;
-        let hang_after = args.inject_loop_hang_after;
-        let worker = std::thread::Builder::new()
-            .name(format!("crane-{crane}"))
-            .spawn(move || {
-                let _token = token;
-                net::systemd::realtime_thread_or_warn(
-                    realtime_priority,
-                    &format!("crane {crane}'s control loop"),
-                );
-                let outputs = Outputs {
-                    command: &command_pub,
-                    telemetry: &telemetry_pub,
-                    recorder,
-                    telemetry_every: every,
-                    spin: Duration::from_micros(spin_us),
-                    period: Duration::from_secs_f64(period_s),
-                    epoch,
-                    hang_after,
-                };
-                control_loop(crane, controller, &worker_slot, &outputs, &counters, &stop)
-            })
-            .context("spawning a control thread")?;
+            (epoch, stop.clone()),
+        )?;
+        health.push(crane_health);
         workers.push((crane, worker, slot.clone(), recorder_thread));
         slots.push(slot);
     }
@@ -335,56 +275,14 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     let mut reported = vec![(0u64, 0u64); all_counters.len()];
     let mut last_report = Instant::now();
     // A plant that falls silent is reported within PLANT_LOST_PERIODS of
-    // its last sample (the control loop only commands on samples, so it has
-    // stopped commanding already); its return clears the fault.
+    // its last sample (watch_plant).
     let plant_lost_ns = (PLANT_LOST_PERIODS * config.nominal_period_s * 1e9) as u64;
-    let mut plant_lost = vec![false; all_counters.len()];
-    let mut state_refused = vec![false; all_counters.len()];
+    let mut watched = vec![Watched::default(); all_counters.len()];
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(5));
         let now_ns = epoch.elapsed().as_nanos() as u64;
         for ((i, (crane, c)), h) in all_counters.iter().enumerate().zip(health.iter_mut()) {
-            let last = c.sample_ns.load(Ordering::Relaxed);
-            let lost = last > 0 && now_ns.saturating_sub(last) > plant_lost_ns;
-            if lost != plant_lost[i] {
-                plant_lost[i] = lost;
-                if lost {
-                    tracing::warn!(
-                        crane,
-                        "the plant sent no sample for {PLANT_LOST_PERIODS} periods: lost"
-                    );
-                } else {
-                    tracing::info!(crane, "the plant's samples are back");
-                }
-                h.publish(
-                    NodeState::Running,
-                    Some(Fault {
-                        code: FaultCode::NodeLost,
-                        latched: false,
-                        active: lost,
-                    }),
-                );
-            }
-            let refusing = c.refused_in_a_row.load(Ordering::Relaxed) >= REFUSED_FAULT_SAMPLES;
-            if refusing != state_refused[i] {
-                state_refused[i] = refusing;
-                if refusing {
-                    tracing::error!(
-                        crane,
-                        "every sample of the last {REFUSED_FAULT_SAMPLES} refused: not commanding"
-                    );
-                } else {
-                    tracing::info!(crane, "the plant's samples are used again");
-                }
-                h.publish(
-                    NodeState::Running,
-                    Some(Fault {
-                        code: FaultCode::StateRefused,
-                        latched: false,
-                        active: refusing,
-                    }),
-                );
-            }
+            watch_plant(*crane, c, h, now_ns, plant_lost_ns, &mut watched[i]);
         }
         let stalled = all_counters.iter().find(|(_, c)| {
             now_ns.saturating_sub(c.alive_ns.load(Ordering::Relaxed)) > LOOP_STALL.as_nanos() as u64
@@ -420,21 +318,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
         }
         if last_report.elapsed() >= Duration::from_secs(1) {
             last_report = Instant::now();
-            for ((crane, c), seen) in all_counters.iter().zip(reported.iter_mut()) {
-                let now = (
-                    c.malformed.load(Ordering::Relaxed),
-                    c.rejected.load(Ordering::Relaxed),
-                );
-                if now != *seen {
-                    tracing::warn!(
-                        crane,
-                        malformed = now.0 - seen.0,
-                        refused = now.1 - seen.1,
-                        "state samples ignored in the last second"
-                    );
-                    *seen = now;
-                }
-            }
+            report_ignored(&all_counters, &mut reported);
         }
     }
     net::systemd::stopping();
@@ -444,6 +328,223 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
     for s in &slots {
         s.close();
     }
+    let summaries = join_workers(workers)?;
+    drop(subscriptions);
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the session: {e}"))?;
+    Ok(summaries)
+}
+
+/// A crane's control thread (`crane-N`, at the loop's priority) with its
+/// liveliness token (the plant's signal to start), its command, telemetry
+/// and health publishers and its recorder; the law is designed before,
+/// since a plant that starts before the law is ready trips its watchdog.
+fn start_crane<'s>(
+    args: &ControllerArgs,
+    config: &ControllerConfig,
+    session: &'s net::zenoh::Session,
+    (crane, controller): (CraneId, CraneController),
+    (slot, counters): (Arc<LatestSlot<(StateSample, u64)>>, Arc<Counters>),
+    config_hash: u64,
+    (epoch, stop): (Instant, Arc<AtomicBool>),
+) -> anyhow::Result<(
+    std::thread::JoinHandle<anyhow::Result<CraneSummary>>,
+    Option<RecorderThread>,
+    Health<'s>,
+)> {
+    let token = session
+        .liveliness()
+        .declare_token(keys::alive(crane, "controller"))
+        .wait()
+        .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+    let command_pub = net::publisher(session, keys::command(crane), Flow::Loop)?;
+    let telemetry_pub = net::publisher(session, keys::telemetry(crane), Flow::Telemetry)?;
+    let health = Health::new(
+        net::publisher(session, keys::health(crane), Flow::Event)?,
+        crane,
+        Role::Controller,
+        config_hash,
+    );
+    let (recorder, recorder_thread) = match &args.record_dir {
+        Some(dir) => {
+            let (tx, thread) = spawn_recorder(dir, crane, config)?;
+            (Some(tx), Some(thread))
+        }
+        None => (None, None),
+    };
+    let every = args.telemetry_every.max(1);
+    let spin_us = args.spin_us;
+    let period_s = config.nominal_period_s;
+    let realtime_priority = args.realtime_priority;
+    let loop_cpus = args.loop_cpus.clone();
+    let hang_after = args.inject_loop_hang_after;
+    let worker = std::thread::Builder::new()
+        .name(format!("crane-{crane}"))
+        .spawn(move || {
+            let _token = token;
+            net::systemd::realtime_thread_or_warn(
+                realtime_priority,
+                loop_cpus.as_ref(),
+                &format!("crane {crane}'s control loop"),
+            );
+            let outputs = Outputs {
+                command: &command_pub,
+                telemetry: &telemetry_pub,
+                recorder,
+                telemetry_every: every,
+                spin: Duration::from_micros(spin_us),
+                period: Duration::from_secs_f64(period_s),
+                epoch,
+                hang_after,
+            };
+            control_loop(crane, controller, &slot, &outputs, &counters, &stop)
+        })
+        .context("spawning a control thread")?;
+    Ok((worker, recorder_thread, health))
+}
+
+/// The crane's state samples into its slot, from Zenoh's receive thread.
+/// Decoding there (about 50 ns) keeps garbage out of the slot: a malformed
+/// payload never displaces a real sample. Samples for another crane, or
+/// not newer than the newest one seen, are refused there for the same
+/// reason; a stream that stays behind the newest seq for
+/// RESYNC_AFTER_SAMPLES samples is followed (see there).
+fn subscribe_state(
+    session: &net::zenoh::Session,
+    crane: CraneId,
+    slot: Arc<LatestSlot<(StateSample, u64)>>,
+    counters: Arc<Counters>,
+) -> anyhow::Result<net::zenoh::pubsub::Subscriber<()>> {
+    // The newest seq taken, plus one (0: none yet).
+    let newest = AtomicU64::new(0);
+    let behind = std::sync::atomic::AtomicU32::new(0);
+    session
+        .declare_subscriber(keys::state(crane))
+        .callback(move |sample| {
+            let received = protocol::unix_now_ns();
+            match decode::<StateSample>(&sample.payload().to_bytes()) {
+                Ok(state) if state.crane_id == crane => {
+                    let fresh = state.seq.saturating_add(1) > newest.load(Ordering::Relaxed);
+                    let resync = !fresh
+                        && behind.fetch_add(1, Ordering::Relaxed) + 1
+                            >= crate::crane::RESYNC_AFTER_SAMPLES;
+                    if fresh || resync {
+                        behind.store(0, Ordering::Relaxed);
+                        newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
+                        slot.put((state, received))
+                    } else {
+                        counters.rejected.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Ok(_) => {
+                    counters.rejected.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(_) => {
+                    counters.malformed.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscribing to {}: {e}", keys::state(crane)))
+}
+
+/// What the main thread last said of a crane's plant.
+#[derive(Clone, Copy, Default)]
+struct Watched {
+    /// Reported lost (no sample for PLANT_LOST_PERIODS).
+    plant_lost: bool,
+    /// Reported refusing (REFUSED_FAULT_SAMPLES in a row refused).
+    state_refused: bool,
+}
+
+/// A crane's plant as the main thread watches it: lost when it sent no
+/// sample for PLANT_LOST_PERIODS (the control loop only commands on
+/// samples, so it has stopped commanding already), refusing when the
+/// last REFUSED_FAULT_SAMPLES were all refused; each change is logged and
+/// said in a health event, and its end clears the fault.
+fn watch_plant(
+    crane: CraneId,
+    c: &Counters,
+    h: &mut Health<'_>,
+    now_ns: u64,
+    plant_lost_ns: u64,
+    watched: &mut Watched,
+) {
+    let last = c.sample_ns.load(Ordering::Relaxed);
+    let lost = last > 0 && now_ns.saturating_sub(last) > plant_lost_ns;
+    if lost != watched.plant_lost {
+        watched.plant_lost = lost;
+        if lost {
+            tracing::warn!(
+                crane,
+                "the plant sent no sample for {PLANT_LOST_PERIODS} periods: lost"
+            );
+        } else {
+            tracing::info!(crane, "the plant's samples are back");
+        }
+        say_fault(h, FaultCode::NodeLost, lost);
+    }
+    let refusing = c.refused_in_a_row.load(Ordering::Relaxed) >= REFUSED_FAULT_SAMPLES;
+    if refusing != watched.state_refused {
+        watched.state_refused = refusing;
+        if refusing {
+            tracing::error!(
+                crane,
+                "every sample of the last {REFUSED_FAULT_SAMPLES} refused: not commanding"
+            );
+        } else {
+            tracing::info!(crane, "the plant's samples are used again");
+        }
+        say_fault(h, FaultCode::StateRefused, refusing);
+    }
+}
+
+/// A health event from the still running controller: `code` active or
+/// cleared (never latched: it ends when its cause does).
+fn say_fault(h: &mut Health<'_>, code: FaultCode, active: bool) {
+    h.publish(
+        NodeState::Running,
+        Some(Fault {
+            code,
+            latched: false,
+            active,
+        }),
+    );
+}
+
+/// Once a second, the samples each crane's subscriber ignored since the
+/// last report, as warnings (logging never runs on a control thread).
+fn report_ignored(all_counters: &[(CraneId, Arc<Counters>)], reported: &mut [(u64, u64)]) {
+    for ((crane, c), seen) in all_counters.iter().zip(reported.iter_mut()) {
+        let now = (
+            c.malformed.load(Ordering::Relaxed),
+            c.rejected.load(Ordering::Relaxed),
+        );
+        if now != *seen {
+            tracing::warn!(
+                crane,
+                malformed = now.0 - seen.0,
+                refused = now.1 - seen.1,
+                "state samples ignored in the last second"
+            );
+            *seen = now;
+        }
+    }
+}
+
+/// A crane's control thread, its slot and its recorder thread.
+type Worker = (
+    CraneId,
+    std::thread::JoinHandle<anyhow::Result<CraneSummary>>,
+    Arc<LatestSlot<(StateSample, u64)>>,
+    Option<RecorderThread>,
+);
+
+/// Each crane's summary once its control thread and its recorder are done
+/// (the recorder's file complete).
+fn join_workers(workers: Vec<Worker>) -> anyhow::Result<Vec<CraneSummary>> {
     let mut summaries = Vec::new();
     for (crane, worker, slot, recorder) in workers {
         let mut summary = worker
@@ -456,11 +557,6 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
                 .map_err(|_| anyhow!("the recorder of crane {crane} panicked"))??;
         }
     }
-    drop(subscriptions);
-    session
-        .close()
-        .wait()
-        .map_err(|e| anyhow!("closing the session: {e}"))?;
     Ok(summaries)
 }
 

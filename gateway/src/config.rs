@@ -172,6 +172,24 @@ impl GatewayConfig {
     pub fn period_ns(&self) -> u64 {
         (self.gateway.period_ms * 1e6).round() as u64
     }
+
+    /// How long the loop collects a SYNC's TPDOs (the service, and the
+    /// replay of its CAN log, which must cut the periods alike). Real
+    /// time: the period. Lockstep: long enough that a loaded machine does
+    /// not turn a late TPDO into a lost sample (the run must repeat
+    /// exactly), and no longer than half the drives' RPDO timeout, or
+    /// waiting for a silent node would fault the drives; a node already
+    /// lost is not waited for.
+    pub fn collection_window(&self, lockstep: bool) -> std::time::Duration {
+        let period = std::time::Duration::from_nanos(self.period_ns());
+        if lockstep {
+            let rpdo_timeout =
+                std::time::Duration::from_millis(u64::from(self.gateway.drive_rpdo_timeout_ms));
+            (rpdo_timeout / 2).max(period)
+        } else {
+            period
+        }
+    }
 }
 
 /// The bus time of one period's frames at the configured bitrate, ms,

@@ -14,6 +14,8 @@
 //! gateway's loop; then the drives are left switched off and unwatched, for
 //! the gateway's next bring-up to take over).
 
+use std::os::unix::fs::PermissionsExt as _;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -22,6 +24,7 @@ use net::{Flow, ZenohArgs};
 use protocol::can::canopen::{self, NmtCommand, NodeId};
 use protocol::can::sdo::{Request, Response};
 use protocol::can::CanFrame;
+use protocol::operator_auth::OperatorKey;
 use protocol::{
     decode, encode, keys, ActuatorCommand, CommandMode, CraneId, GatewayStatus, OperatorAction,
     OperatorCommand,
@@ -65,9 +68,18 @@ pub struct ZenohVerb {
     /// The crane.
     #[arg(long)]
     pub crane: CraneId,
-    /// Who is asking, for the gateway's record.
+    /// Who is asking, for the gateway's record, when the command is not
+    /// signed (a gateway without the site's roster of operators only);
+    /// a signed command carries its key's name instead.
     #[arg(long, default_value = "rtg-ctl")]
     pub operator: String,
+    /// The operator's signing key (`operator-NAME.key`, made by
+    /// `rtg-router make-site --operator NAME`): operator commands are
+    /// signed with it, which a gateway with the site's roster requires.
+    /// Without it, the key beside `--zenoh-config` (the same name ending
+    /// in .key) if there is one.
+    #[arg(long, value_name = "FILE")]
+    pub operator_key: Option<PathBuf>,
     /// How long to wait for the gateway, s.
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
@@ -198,19 +210,32 @@ pub fn query_status(
     crane: CraneId,
     timeout: Duration,
 ) -> anyhow::Result<GatewayStatus> {
-    let replies = session
-        .get(keys::status(crane))
-        .timeout(timeout)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("querying {}: {e}", keys::status(crane)))?;
+    // A peer that has just opened may not know the gateway's queryable yet
+    // (its declaration comes over the new link after the session opens):
+    // Zenoh then ends the query at once with no reply. Asked again until
+    // the timeout, not given up on the first empty answer (a VM test under
+    // emulation failed on exactly that: one status query of a series
+    // answered by nobody). Through a router the query always reaches it.
     let deadline = Instant::now() + timeout;
-    while let Ok(Some(reply)) =
-        replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
-    {
-        if let Ok(sample) = reply.result() {
-            return decode::<GatewayStatus>(&sample.payload().to_bytes())
-                .context("the gateway's status does not decode");
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let replies = session
+            .get(keys::status(crane))
+            .timeout(left)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("querying {}: {e}", keys::status(crane)))?;
+        while let Ok(Some(reply)) =
+            replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
+            if let Ok(sample) = reply.result() {
+                return decode::<GatewayStatus>(&sample.payload().to_bytes())
+                    .context("the gateway's status does not decode");
+            }
         }
+        if Instant::now() + Duration::from_millis(100) >= deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
     }
     bail!(
         "no gateway of crane {crane} answered on {} within {timeout:?} (through a router: only the operator and monitor roles may ask)",
@@ -303,18 +328,22 @@ fn status(v: &ZenohVerb) -> anyhow::Result<String> {
 /// Sends an operator command and waits until the gateway's status shows it
 /// took effect.
 fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
-    let cmd = OperatorCommand {
+    let mut cmd = OperatorCommand {
         crane_id: v.crane,
         seq: 0,
         time_unix_ns: protocol::unix_now_ns(),
         operator: v.operator.clone(),
         action,
+        signature: None,
     };
     anyhow::ensure!(
         cmd.operator_name_is_valid(),
         "--operator: not a name (1-{} letters, digits, ._@-): the gateway would ignore the command",
         protocol::MAX_OPERATOR_NAME
     );
+    if let Some(key) = operator_key(v)? {
+        key.sign(&mut cmd);
+    }
     let session = net::open(&v.zenoh).context("opening the Zenoh session")?;
     let timeout = Duration::from_secs_f64(v.timeout_s);
     let before = query_status(&session, v.crane, timeout)?;
@@ -392,6 +421,36 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
             }
         }
     }
+}
+
+/// The operator's key: `--operator-key`, else the one beside the Zenoh
+/// config (`operator-alice.json5` -> `operator-alice.key`), else none.
+fn operator_key(v: &ZenohVerb) -> anyhow::Result<Option<OperatorKey>> {
+    let beside = v
+        .zenoh
+        .config
+        .as_ref()
+        .map(|c| c.with_extension("key"))
+        .filter(|k| k.exists());
+    let Some(path) = v.operator_key.clone().or(beside) else {
+        return Ok(None);
+    };
+    let mode = std::fs::metadata(&path)
+        .with_context(|| format!("reading the operator key {}", path.display()))?
+        .permissions()
+        .mode();
+    // As ssh does with its keys: a key others can read is no one's own.
+    anyhow::ensure!(
+        mode & 0o077 == 0,
+        "the operator key {} is readable by others (mode {:o}): chmod 600 it",
+        path.display(),
+        mode & 0o777
+    );
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("reading the operator key {}", path.display()))?;
+    let key = OperatorKey::from_toml(&text)
+        .with_context(|| format!("the operator key {}", path.display()))?;
+    Ok(Some(key))
 }
 
 /// Whether every drive's last statusword says Operation enabled.

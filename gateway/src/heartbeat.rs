@@ -72,6 +72,10 @@ pub struct HeartbeatProducer {
     thread: Option<JoinHandle<()>>,
 }
 
+/// The heartbeat thread's name (the service gives it the loop's
+/// real-time priority by it).
+pub const THREAD_NAME: &str = "rtg-heartbeat";
+
 impl HeartbeatProducer {
     /// Sends `frame` every `every` on `bus` while `progress` was marked
     /// within `stall_limit`.
@@ -86,7 +90,7 @@ impl HeartbeatProducer {
         let stats = Arc::new(HeartbeatStats::default());
         let (stop_t, stats_t) = (stop.clone(), stats.clone());
         let thread = std::thread::Builder::new()
-            .name("rtg-heartbeat".into())
+            .name(THREAD_NAME.into())
             .spawn(move || {
                 let mut next = Instant::now();
                 let mut last_sent: Option<Instant> = None;

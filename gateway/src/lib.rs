@@ -12,8 +12,10 @@
 //! - [`cycle`]: the pure SYNC cycle with its safety latches;
 //! - [`heartbeat`]: the gateway's own heartbeat on a thread of its own,
 //!   withheld when the loop stalls;
-//! - `service`, `replay`, `ctl` (with the `service` feature): `rtg-gateway
-//!   run`, the replay of its CAN log, and `rtg-ctl`.
+//! - `service`, `operator`, `status`, `replay`, `ctl` (with the `service`
+//!   feature): `rtg-gateway run`, its check of operator commands (signed by
+//!   the site's operators), the status a console reads, the replay of its
+//!   CAN log, and `rtg-ctl`.
 
 pub use canbus as bus;
 pub mod config;
@@ -24,6 +26,10 @@ pub mod heartbeat;
 pub mod link;
 pub mod master;
 #[cfg(feature = "service")]
+pub mod operator;
+#[cfg(feature = "service")]
 pub mod replay;
 #[cfg(feature = "service")]
 pub mod service;
+#[cfg(feature = "service")]
+pub mod status;

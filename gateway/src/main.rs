@@ -16,7 +16,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Bring the drives up and run the loop.
-    Run(gateway::service::RunArgs),
+    Run(Box<gateway::service::RunArgs>),
     /// Play a run's CAN log back through the cycle (no bus, no controller)
     /// and check that it reproduces the run's samples bit for bit.
     Replay(gateway::replay::ReplayArgs),

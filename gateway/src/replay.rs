@@ -151,6 +151,11 @@ pub struct ReplaySummary {
     /// Whether the run record ended in a cut-off entry (a killed gateway):
     /// the replay used what came before it.
     pub record_cut_off: bool,
+    /// RPDOs the log ends with after its last SYNC that are not that
+    /// period's: the next period's, its SYNC never sent (a gateway killed
+    /// between them). They belong to no period, so they are counted here,
+    /// not as mismatches.
+    pub unsynced_tail_rpdos: u64,
     /// What the cycle counted.
     pub cycle: FrameCounts,
 }
@@ -397,7 +402,7 @@ pub fn replay(
     };
     let mut events = Vec::new();
     let mut setpoints_m = Vec::with_capacity(periods);
-    let window_ns = crate::service::collection_window(lockstep, config).as_nanos() as u64;
+    let window_ns = config.collection_window(lockstep).as_nanos() as u64;
     let mut cycle = Cycle::new(config.clone(), positions);
     if lockstep {
         cycle = cycle.in_lockstep();
@@ -501,8 +506,12 @@ pub fn replay(
             {
                 summary.reconfiguration_sent += 1;
             } else if is_rpdo(&line.frame) {
-                summary.repeated_rpdos += 1;
-                if !rpdos.contains(&line.frame) {
+                if rpdos.contains(&line.frame) {
+                    summary.repeated_rpdos += 1;
+                } else if p + 1 == syncs.len() {
+                    summary.unsynced_tail_rpdos += 1;
+                } else {
+                    summary.repeated_rpdos += 1;
                     summary.rpdo_mismatches += 1;
                 }
             } else {

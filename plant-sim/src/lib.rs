@@ -1,21 +1,31 @@
-//! plant-sim: the RTG crane's twist about the vertical axis, substituting for
-//! the hardware.
+//! plant-sim: the RTG crane's twist about the vertical axis, standing in
+//! for the hardware.
 //!
-//! The library is pure and steppable by an explicit clock: no I/O, no wall
-//! clock, seeded noise, so a run replays exactly. The `rtg-plant-sim` binary
-//! on top of it runs a scenario alone (`simulate`) and, in later issues, as a
-//! Zenoh service and as emulated CAN devices.
+//! The model and its stepping are pure, driven by an explicit clock: no
+//! wall clock, seeded noise, so a run replays exactly. Around them, the
+//! crane as the network and the bus see it:
 //!
-//! - [`config`]: the `[plant]`, `[profile]`, `[disturbance]`, `[simulation]`
-//!   sections of a scenario file;
-//! - [`suspension`]: the four-rope geometry and its torque (with the
-//!   derivation of the gravity restoring term the paper drops);
-//! - [`model`]: the paper's eq. 17 model and the physical model;
-//! - [`actuator`], [`encoder`], [`disturbance`], [`profile`]: the skew servos,
-//!   the twist encoder, the wind, the rope length l(t);
-//! - [`sim`]: fixed-step RK4 with separate physics step and sample period;
-//! - [`edge`]: the simulated crane behind protocol's command-acceptance
-//!   rules, as the network sees it.
+//! - the physics: [`config`] (the `[plant]`, `[profile]`, `[disturbance]`,
+//!   `[simulation]` sections of a scenario file); [`suspension`] (the
+//!   four-rope geometry and its torque, with the derivation of the gravity
+//!   restoring term the paper drops); [`model`] (the paper's eq. 17 model
+//!   and the physical model); [`actuator`], [`encoder`], [`disturbance`],
+//!   [`profile`] (the skew servos, the twist encoder, the wind, the rope
+//!   length l(t)); [`sim`] (fixed-step RK4, physics step apart from the
+//!   sample period);
+//! - the plant edges, pure: [`edge`] (the simulated crane behind
+//!   protocol's command-acceptance rules, as the network sees it) and
+//!   [`impaired`] (the same behind the seeded network impairment, in
+//!   simulated time);
+//! - the crane on a CAN bus: [`devices`] (emulated CiA 402 drives and CiA
+//!   406 encoders, strict like hardware, pure: frames in, frames out) and
+//!   [`vbus`] (a virtual bus with a real bus's timing, served over TCP by
+//!   the socketcand protocol: this module does I/O);
+//! - the commands of the `rtg-plant-sim` binary: [`simulate`] (the plant
+//!   alone), [`can_service`] (`serve-can`: the devices on the virtual bus or
+//!   a kernel CAN interface, one period per SYNC) and, with the `service`
+//!   feature, `service` (`serve`: the plant edge on Zenoh, lockstep or real
+//!   time).
 //!
 //! State is in SI units and radians; degrees appear only in configuration
 //! and output.

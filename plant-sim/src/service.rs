@@ -83,6 +83,12 @@ pub struct ServeArgs {
     /// stands in for it); refused, the loop runs with a warning.
     #[arg(long, value_name = "PRIORITY", requires = "realtime")]
     pub realtime_priority: Option<i32>,
+    /// With --realtime-priority or alone: the loop's threads (its
+    /// control thread, Zenoh's receive and transmit threads) on these CPUs
+    /// (`1`, `0,2`, `2-3`) and every other thread of the process on the
+    /// others (docs/realtime.md measures both ways).
+    #[arg(long, value_name = "CPUS", requires = "realtime")]
+    pub loop_cpus: Option<net::systemd::CpuList>,
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -131,6 +137,14 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
     net::systemd::lock_memory_or_warn(args.realtime_priority.is_some(), "the plant");
+    // The sample and the command pass through Zenoh's receive and
+    // transmit threads: at the loop's priority too, or a loaded IPC starves
+    // them (docs/realtime.md).
+    net::systemd::loop_threads_or_warn(
+        args.realtime_priority,
+        args.loop_cpus.as_ref(),
+        "the plant",
+    );
     let outcomes: Vec<anyhow::Result<ServeSummary>> = std::thread::scope(|scope| {
         let threads: Vec<_> = args
             .cranes
@@ -143,6 +157,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
                     .spawn_scoped(scope, move || {
                         net::systemd::realtime_thread_or_warn(
                             args.realtime_priority,
+                            args.loop_cpus.as_ref(),
                             &format!("the plant's loop of crane {crane}"),
                         );
                         serve_crane(args, session, text, scenario, *crane, record)

@@ -13,6 +13,10 @@
 //!   `tests/golden.rs` fail when that happens, and a failing golden vector
 //!   means "bump [`wire::WIRE_VERSION`]", never "update the vector".
 //! - [`keys`]: the Zenoh key expressions, in one place.
+//! - [`can`]: CAN and CANopen as pure codecs: the frame and its text forms
+//!   (candump, socketcand), CiA 301 services, CiA 402 drives and CiA 406
+//!   encoders, and the crane's bus layout, for the gateway and the
+//!   emulated devices alike.
 //! - [`acceptance`]: the command-acceptance rules (crane id, sequence,
 //!   staleness, travel and rate clamps, watchdog and ramp to the safe state),
 //!   used by plant-sim's direct mode and by the gateway.
@@ -22,12 +26,15 @@
 //! - [`sections`]: the top-level section names of a scenario file.
 //! - [`impairment`]: the seeded network impairment model (`[impairment]`)
 //!   that plant-sim and the gateway apply at the plant's edge.
+//! - [`operator_auth`]: operator commands signed by the operator's own key
+//!   (ed25519), and the gateway's check of them against the site's roster.
 //!
 //! Units are SI throughout (radians, metres, seconds); a field whose unit is
 //! not obvious carries it in its name (`_rad`, `_m`, `_ns`).
 //!
 //! This crate depends on serde, postcard, thiserror, crc32fast, toml and
-//! (for the impairment model's seeded streams) rand_chacha: no async
+//! (for the impairment model's seeded streams) rand_chacha, and
+//! ed25519-dalek and base64 for the operators' signatures: no async
 //! runtime, no Zenoh, so that any process (or firmware) can use it.
 
 pub mod acceptance;
@@ -35,6 +42,7 @@ pub mod can;
 pub mod impairment;
 pub mod keys;
 pub mod messages;
+pub mod operator_auth;
 pub mod rate_estimator;
 pub mod record;
 pub mod sections;

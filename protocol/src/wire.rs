@@ -20,8 +20,8 @@ use thiserror::Error;
 /// a message's fields or their order (the golden vectors will tell you).
 ///
 /// History: 1, the first layout; 2, `LoopTelemetry` gained
-/// `controller_residence`.
-pub const WIRE_VERSION: u8 = 2;
+/// `controller_residence`; 3, `OperatorCommand` gained `signature`.
+pub const WIRE_VERSION: u8 = 3;
 
 /// Bytes taken by the envelope header (version and kind).
 pub const HEADER_LEN: usize = 2;

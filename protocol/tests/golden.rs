@@ -1,8 +1,9 @@
 //! Golden byte vectors: the wire, frozen. A failing vector here means the
 //! encoding of a message changed, which is a protocol change: bump
 //! `WIRE_VERSION` and write new vectors deliberately, never just update them.
-//! (Version 2: `LoopTelemetry.controller_residence` added; every vector's
-//! first byte changed with the version.)
+//! (Version 2: `LoopTelemetry.controller_residence` added; version 3:
+//! `OperatorCommand.signature` added; every vector's first byte changed
+//! with each version.)
 
 mod examples;
 
@@ -20,13 +21,14 @@ fn unhex(s: &str) -> Vec<u8> {
         .collect()
 }
 
-const STATE: &str = "02010c94238084d6d1a701959ad7bfc08fabf6188744e74a1857a63f9a999999999989bf0000000000003440000000000000c03f000000000000c0bf8201";
-const COMMAND: &str = "02020c93239423e0ebd9bfc08fabf6188088dbbfc08fabf618000000000000d0bf00";
-const CONTROLLER_TELEMETRY: &str = "02030c2d94238084d6d1a701808497e4c08fabf618030000000000000c400000000000001140000000000000f03f0000000000000040000000000000e03f000000000000f83f07020300b40188a401";
-const LOOP_TELEMETRY: &str = "02040c038094d3e1c38fabf618ac0264d8ad03a09304c0a90780b518a0ac4fa846e05db0ea0180f104f09309010002";
+const STATE: &str = "03010c94238084d6d1a701959ad7bfc08fabf6188744e74a1857a63f9a999999999989bf0000000000003440000000000000c03f000000000000c0bf8201";
+const COMMAND: &str = "03020c93239423e0ebd9bfc08fabf6188088dbbfc08fabf618000000000000d0bf00";
+const CONTROLLER_TELEMETRY: &str = "03030c2d94238084d6d1a701808497e4c08fabf618030000000000000c400000000000001140000000000000f03f0000000000000040000000000000e03f000000000000f83f07020300b40188a401";
+const LOOP_TELEMETRY: &str = "03040c038094d3e1c38fabf618ac0264d8ad03a09304c0a90780b518a0ac4fa846e05db0ea0180f104f09309010002";
 const HEALTH: &str =
-    "02050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
-const OPERATOR: &str = "02060c0180bca99bcb8fabf618036f703100";
+    "03050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
+const OPERATOR: &str = "03060c0180bca99bcb8fabf618036f70310000";
+const SIGNED_OPERATOR: &str = "03060c0180bca99bcb8fabf618036f70310001407b317e01b8d409196706176568d9ec3a9c7b7861c867924794bbc3b21b8c9a7dc4c006b106cf889a9b5d6fabe94428a237c4695409383d8065287e788c8b6401";
 
 fn check<T: WireMessage + PartialEq + std::fmt::Debug>(msg: &T, golden: &str) {
     let bytes = encode(msg);
@@ -69,13 +71,19 @@ fn operator_command() {
 }
 
 #[test]
+fn signed_operator_command() {
+    check(&examples::signed_operator(), SIGNED_OPERATOR);
+}
+
+#[test]
 fn encoded_sizes() {
     assert_eq!(encode(&examples::state()).len(), 62);
     assert_eq!(encode(&examples::command()).len(), 34);
     assert_eq!(encode(&examples::controller_telemetry()).len(), 79);
     assert_eq!(encode(&examples::loop_telemetry()).len(), 47);
     assert_eq!(encode(&examples::health()).len(), 39);
-    assert_eq!(encode(&examples::operator()).len(), 18);
+    assert_eq!(encode(&examples::operator()).len(), 19);
+    assert_eq!(encode(&examples::signed_operator()).len(), 84);
 }
 
 /// The worst state sample in service: the largest crane id, a year of running

@@ -98,7 +98,7 @@ proptest! {
 
     #[test]
     fn mutated_examples_never_panic(
-        which in 0usize..6,
+        which in 0usize..7,
         index in any::<prop::sample::Index>(),
         byte in any::<u8>(),
         cut in any::<prop::sample::Index>(),

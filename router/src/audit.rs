@@ -10,16 +10,19 @@
 //! at debug level without the peer's address. This layer reads those
 //! events instead of printing them (the fmt layer no longer sees that
 //! target): a denial is an event "Using cached result: ZID is unauthorized
-//! to ACTION on KEY", named here with the user the ZID authenticated as
-//! (from the permission table's lines, which name both); a failed login is
+//! to ACTION on KEY", or, on a key without a permission table, "ZID on
+//! SUBJECT is unauthorized to ..." outside a table's burst of such lines
+//! (told apart by the thread the burst is on), named here with the user
+//! the ZID authenticated as (from the lines that name both); a failed login is
 //! a handshake step's error, named with the link the router was accepting
 //! when there was only one, or the links it may have been. What only Zenoh
 //! can change (the address in its own message) is in deploy/README.md.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::fmt::Write as _;
 use std::sync::mpsc;
 use std::sync::Mutex;
+use std::thread::ThreadId;
 use std::time::{Duration, Instant};
 
 use tracing::field::{Field, Visit};
@@ -89,7 +92,12 @@ impl<S: Subscriber> Layer<S> for AuditLayer {
             let Ok(mut state) = self.state.lock() else {
                 return;
             };
-            state.read(target, &message.0, Instant::now())
+            state.read(
+                std::thread::current().id(),
+                target,
+                &message.0,
+                Instant::now(),
+            )
         };
         if let Some(line) = line {
             let _ = self.sink.send(line);
@@ -142,18 +150,28 @@ impl Visit for Message {
 #[derive(Default)]
 pub struct Audit {
     users: HashMap<String, String>,
+    /// The threads on which Zenoh is building a key's permission table
+    /// (synchronously, so its lines come on one thread in a row).
+    caching: HashSet<ThreadId>,
     pending: VecDeque<(Instant, String)>,
     said: HashMap<String, (Instant, u64)>,
 }
 
 impl Audit {
-    /// Reads one of Zenoh's events (its target and message); the audit
-    /// line it calls for, if any, and if not said too recently.
-    pub fn read(&mut self, target: &str, message: &str, now: Instant) -> Option<AuditLine> {
+    /// Reads one of Zenoh's events (the thread it came on, its target and
+    /// message); the audit line it calls for, if any, and if not said too
+    /// recently.
+    pub fn read(
+        &mut self,
+        thread: ThreadId,
+        target: &str,
+        message: &str,
+        now: Instant,
+    ) -> Option<AuditLine> {
         self.pending
             .retain(|(at, _)| now.duration_since(*at) < PENDING_FOR);
         match target {
-            ACCESS_CONTROL_TARGET => self.access_control(message, now),
+            ACCESS_CONTROL_TARGET => self.access_control(thread, message, now),
             MANAGER_TARGET => {
                 if let Some(link) = message.strip_prefix("Accepting link... ") {
                     self.pending.push_back((now, link.to_owned()));
@@ -168,10 +186,32 @@ impl Audit {
         }
     }
 
-    fn access_control(&mut self, message: &str, now: Instant) -> Option<AuditLine> {
-        // The permission table of a new key: "ZID on SUBJECT is ...": it
-        // says who ZID is, and denies nothing yet.
-        if let Some((zid, rest)) = message.split_once(" on ") {
+    fn access_control(
+        &mut self,
+        thread: ThreadId,
+        message: &str,
+        now: Instant,
+    ) -> Option<AuditLine> {
+        // Zenoh decides a message from the key's cached permission table
+        // ("Using cached result: ZID is ..."), or, for a key that has none
+        // (a message whose key was not declared to the router), subject by
+        // subject ("ZID on SUBJECT is ..."). A table is built in a burst
+        // of the same "ZID on SUBJECT" lines for every action, announced
+        // by "ACL (...): caching permissions for ..." and ending with the
+        // liveliness subscriber's line: that burst denies nothing. Both
+        // kinds of "ZID on SUBJECT" line say who ZID is. (A session that
+        // matched several subjects could be allowed by a later one after
+        // a denial; a session of this site's routers matches one: its
+        // user.)
+        if message.starts_with("ACL (") && message.contains("caching permissions for") {
+            self.caching.insert(thread);
+            return None;
+        }
+        let cached = message.strip_prefix("Using cached result: ");
+        if cached.is_some() {
+            self.caching.remove(&thread);
+        } else {
+            let (zid, rest) = message.split_once(" on ")?;
             if let Some(user) = rest
                 .split_once("Username(")
                 .and_then(|(_, r)| r.split_once(')'))
@@ -181,9 +221,20 @@ impl Audit {
                     self.users.insert(zid.to_owned(), user.to_owned());
                 }
             }
+            if self.caching.contains(&thread) {
+                if message.contains("Declare Liveliness Subscriber (") {
+                    self.caching.remove(&thread);
+                }
+                return None;
+            }
         }
-        let denied = message.strip_prefix("Using cached result: ")?;
-        let (zid, what) = denied.split_once(" is unauthorized to ")?;
+        let (zid, what) = match cached {
+            Some(decision) => decision.split_once(" is unauthorized to ")?,
+            None => {
+                let (zid, rest) = message.split_once(" on ")?;
+                (zid, rest.split_once(" is unauthorized to ")?.1)
+            }
+        };
         let (action, key) = what.split_once(" on ").unwrap_or((what, "?"));
         let who = self.users.get(zid).map_or_else(
             || format!("session {zid}"),
@@ -273,6 +324,63 @@ mod tests {
 
     const ZID: &str = "c9d07050c85c0deab55c0fc1a4e15f19";
 
+    fn me() -> ThreadId {
+        std::thread::current().id()
+    }
+
+    /// A key without a permission table (a message whose key the router
+    /// was not told of) is decided subject by subject: its denial is one
+    /// too, unlike a table's lines (the deploy test's forged commands went
+    /// unseen once in about ten runs when only cached denials were said).
+    #[test]
+    fn an_uncached_denial_is_said_and_a_table_is_not() {
+        let mut audit = Audit::default();
+        let t0 = Instant::now();
+        let subject = format!("Username(monitor)+Transport(Tls)+{ZID}");
+        let table_thread = std::thread::spawn(|| std::thread::current().id())
+            .join()
+            .unwrap();
+        audit.read(
+            table_thread,
+            ACCESS_CONTROL_TARGET,
+            "ACL (ingress): caching permissions for `rtg/1/cmd` ...",
+            t0,
+        );
+        for action in [
+            "Query (ingress)",
+            "Put (ingress)",
+            "Declare Liveliness Subscriber (ingress)",
+        ] {
+            let line = format!("{ZID} on {subject} is unauthorized to {action} on rtg/1/cmd");
+            assert_eq!(
+                audit.read(table_thread, ACCESS_CONTROL_TARGET, &line, t0),
+                None
+            );
+        }
+        // A real decision on another thread while a table is built there.
+        audit.read(
+            table_thread,
+            ACCESS_CONTROL_TARGET,
+            "ACL (egress): caching permissions for `rtg/1/state` ...",
+            t0,
+        );
+        let denied = format!("{ZID} on {subject} is unauthorized to Put (ingress) on rtg/1/cmd");
+        let line = audit
+            .read(me(), ACCESS_CONTROL_TARGET, &denied, t0)
+            .unwrap();
+        assert_eq!(
+            line.text,
+            format!("unauthorized: user monitor (session {ZID}) denied Put (ingress) on rtg/1/cmd")
+        );
+        // The same denial cached is the same kind of line: counted.
+        let cached =
+            format!("Using cached result: {ZID} is unauthorized to Put (ingress) on rtg/1/cmd");
+        assert_eq!(audit.read(me(), ACCESS_CONTROL_TARGET, &cached, t0), None);
+        let allowed =
+            format!("{ZID} on {subject} is authorized to Put (ingress) on rtg/1/operator");
+        assert_eq!(audit.read(me(), ACCESS_CONTROL_TARGET, &allowed, t0), None);
+    }
+
     /// The lines Zenoh 1.10 logged on a real router (tests/vm/units.sh's
     /// journal): a permission table says nothing, a denial is said once
     /// with the user's name, its repeats counted.
@@ -280,14 +388,22 @@ mod tests {
     fn a_denial_is_said_once_with_the_user_and_the_table_is_not() {
         let mut audit = Audit::default();
         let t0 = Instant::now();
+        audit.read(
+            me(),
+            ACCESS_CONTROL_TARGET,
+            "ACL (ingress): caching permissions for `rtg/41/state` ...",
+            t0,
+        );
         let table = format!("{ZID} on Username(gateway-41)+Transport(UnixsockStream)+{ZID} is unauthorized to Query (ingress) on rtg/41/state");
-        assert_eq!(audit.read(ACCESS_CONTROL_TARGET, &table, t0), None);
+        assert_eq!(audit.read(me(), ACCESS_CONTROL_TARGET, &table, t0), None);
         let allowed =
             format!("Using cached result: {ZID} is authorized to Put (ingress) on rtg/41/state");
-        assert_eq!(audit.read(ACCESS_CONTROL_TARGET, &allowed, t0), None);
+        assert_eq!(audit.read(me(), ACCESS_CONTROL_TARGET, &allowed, t0), None);
         let denied =
             format!("Using cached result: {ZID} is unauthorized to Put (ingress) on rtg/42/cmd");
-        let line = audit.read(ACCESS_CONTROL_TARGET, &denied, t0).unwrap();
+        let line = audit
+            .read(me(), ACCESS_CONTROL_TARGET, &denied, t0)
+            .unwrap();
         assert_eq!(
             line.text,
             format!(
@@ -296,10 +412,10 @@ mod tests {
         );
         for i in 1..100 {
             let at = t0 + Duration::from_millis(i * 10);
-            assert_eq!(audit.read(ACCESS_CONTROL_TARGET, &denied, at), None);
+            assert_eq!(audit.read(me(), ACCESS_CONTROL_TARGET, &denied, at), None);
         }
         let again = audit
-            .read(ACCESS_CONTROL_TARGET, &denied, t0 + REPEAT_EVERY)
+            .read(me(), ACCESS_CONTROL_TARGET, &denied, t0 + REPEAT_EVERY)
             .unwrap();
         assert_eq!(again.suppressed, 99);
     }
@@ -310,9 +426,15 @@ mod tests {
         let mut audit = Audit::default();
         let t0 = Instant::now();
         let link = "tls/127.0.0.1:7447 => tls/127.0.0.1:50122";
-        audit.read(MANAGER_TARGET, &format!("Accepting link... {link}"), t0);
+        audit.read(
+            me(),
+            MANAGER_TARGET,
+            &format!("Accepting link... {link}"),
+            t0,
+        );
         let line = audit
             .read(
+                me(),
                 ACCEPT_TARGET,
                 "UsrPwd extension - Recv OpenSyn. Invalid password. at /x/usrpwd.rs:424.",
                 t0,
@@ -323,14 +445,21 @@ mod tests {
             format!("unauthorized: failed login from {link}: Invalid password.")
         );
         // A link that got in is forgotten; with none pending the peer is unknown.
-        audit.read(MANAGER_TARGET, &format!("Accepting link... {link}"), t0);
         audit.read(
+            me(),
+            MANAGER_TARGET,
+            &format!("Accepting link... {link}"),
+            t0,
+        );
+        audit.read(
+            me(),
             ACCEPT_TARGET,
             &format!("New transport link accepted from {ZID} to 1: {link} "),
             t0,
         );
         let unknown = audit
             .read(
+                me(),
                 ACCEPT_TARGET,
                 "UsrPwd extension - Recv OpenSyn. Invalid user. at x",
                 t0 + REPEAT_EVERY,

@@ -37,11 +37,26 @@ pub enum Command {
         /// unless this is given.
         #[arg(long)]
         allow_no_access_control: bool,
+        /// Zenoh's threads that carry the loop's messages (every pool
+        /// Zenoh runs: net::systemd::ZENOH_PATH_THREADS) under SCHED_FIFO at this priority (1-99), and the process's
+        /// memory locked, where the kernel allows it; refused, it routes
+        /// with a warning. On the IPC every sample and command of the
+        /// loop passes through the router: at normal priority a loaded
+        /// IPC starves it however high the loop's own priority
+        /// (docs/realtime.md). The unit gives it 60, below the controller
+        /// (70) and the gateway (80), whose loops it serves.
+        #[arg(long, value_name = "PRIORITY")]
+        realtime_priority: Option<i32>,
+        /// Those threads on these CPUs (`1`, `0,2`) and every other
+        /// thread of the router on the others.
+        #[arg(long, value_name = "CPUS")]
+        loop_cpus: Option<net::systemd::CpuList>,
     },
     /// Make a site: CA, the router's certificate, a password per user, and
     /// the Zenoh configs of the router and of each user's client.
     MakeSite {
-        /// The site's directory (created, mode 0700).
+        /// The site's directory (created, mode 0711: services read its
+        /// public files by name; every secret in it is 0600).
         #[arg(long)]
         dir: std::path::PathBuf,
         /// The router's host name or IP address, as clients reach it.
@@ -73,6 +88,13 @@ pub enum Command {
         /// takes it from there. Default: ca.key in the site directory.
         #[arg(long, value_name = "PATH")]
         ca_key: Option<std::path::PathBuf>,
+        /// An operator (repeat for each): a user `operator-NAME` of the
+        /// operator role and a signing key `operator-NAME.key`, whose
+        /// public half goes in the roster (operators.toml) the gateways
+        /// check every operator command against. Without any, one operator
+        /// named `operator`.
+        #[arg(long = "operator", value_name = "NAME")]
+        operators: Vec<String>,
     },
     /// Renew the router's TLS certificate (two years from today) with the
     /// site's CA: clients keep their ca.crt and configs; restart the
@@ -105,7 +127,14 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
         Command::Run {
             config,
             allow_no_access_control,
-        } => run(&config, allow_no_access_control),
+            realtime_priority,
+            loop_cpus,
+        } => run(
+            &config,
+            allow_no_access_control,
+            realtime_priority,
+            loop_cpus.as_ref(),
+        ),
         Command::MakeSite {
             dir,
             host,
@@ -115,6 +144,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             cranes,
             runtime_dir,
             ca_key,
+            operators,
         } => {
             let kept_here = ca_key.is_none();
             let site = site::make_site(&site::SiteSpec {
@@ -126,6 +156,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 cranes,
                 runtime_dir,
                 ca_key_out: ca_key,
+                operators,
             })?;
             if kept_here {
                 eprintln!(
@@ -134,11 +165,17 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 );
             }
             println!(
-                "site in {}: router at {} and {} (router.json5); clients: {}",
+                "site in {}: router at {} and {} (router.json5); clients: {}; operators' keys: {} (each goes with its client config to that operator's console, and off this machine); the gateways' roster: {}",
                 site.dir.display(),
                 site.endpoint,
                 site.local_endpoint,
-                clients(&site)
+                clients(&site),
+                site.operators
+                    .iter()
+                    .map(|o| format!("{}.key", site.operator_user(o)))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                site.operator_roster().display()
             );
             Ok(())
         }
@@ -173,8 +210,14 @@ fn clients(site: &site::Site) -> String {
 /// Runs the router from `config` until SIGINT or SIGTERM. The config and
 /// its user dictionary must be writable by their owner only (crate::trust),
 /// and the config must enable access control unless
-/// `allow_no_access_control`.
-pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
+/// `allow_no_access_control`. With `realtime_priority` (and `loop_cpus`)
+/// its Zenoh threads on the loop's path are real-time (and placed).
+pub fn run(
+    config: &Path,
+    allow_no_access_control: bool,
+    realtime_priority: Option<i32>,
+    loop_cpus: Option<&net::systemd::CpuList>,
+) -> anyhow::Result<()> {
     let caller = trust::caller_uid();
     trust::check_router_file(config, caller)?;
     let cfg = net::zenoh::Config::from_file(config)
@@ -210,9 +253,12 @@ pub fn run(config: &Path, allow_no_access_control: bool) -> anyhow::Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
         .context("installing the SIGINT/SIGTERM handler")?;
+    // Before the session, so its runtime's threads are locked as they start.
+    net::systemd::lock_memory_or_warn(realtime_priority.is_some(), "the router");
     let session = net::zenoh::open(cfg)
         .wait()
         .map_err(|e| anyhow::anyhow!("starting the router from {}: {e}", config.display()))?;
+    net::systemd::loop_threads_or_warn(realtime_priority, loop_cpus, "the router");
     tracing::info!(zid = %session.zid(), endpoints = %listen, "router running");
     eprintln!("router {} listening on {listen}", session.zid());
     net::systemd::ready(&format!("routing on {listen}"));
@@ -273,10 +319,14 @@ mod tests {
         )
         .unwrap();
         std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o600)).unwrap();
-        let e = super::run(&config, false).unwrap_err().to_string();
+        let e = super::run(&config, false, None, None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("access control is off"), "{e}");
         std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o666)).unwrap();
-        let e = super::run(&config, true).unwrap_err().to_string();
+        let e = super::run(&config, true, None, None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("may be written by others"), "{e}");
     }
 }

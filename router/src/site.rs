@@ -3,16 +3,22 @@
 //! tests make a throw-away site at test time, a crane engineer makes the
 //! real one on the crane's IPC.
 //!
-//! The site directory (mode 0700):
-//! - `ca.crt`, `ca.key`: the site's certificate authority;
+//! The site directory (mode 0711, owned by the router's user: services
+//! read its public files by name, and get their own client config from
+//! systemd's credentials):
+//! - `ca.crt`, `ca.key`: the site's certificate authority (the key
+//!   elsewhere with `--ca-key`);
 //! - `router.crt`, `router.key`: the router's TLS identity, naming `host`;
 //! - `users.txt`: the router's user dictionary, one `user:password` per
 //!   user (0600);
 //! - `router.json5` and one client config per user (`gateway-41.json5`,
-//!   `controller-41.json5`, `operator.json5`, `monitor.json5`, each 0600
+//!   `controller-41.json5`, `operator-alice.json5`, `monitor.json5`, each 0600
 //!   since it holds its password), rendered from deploy/zenoh/;
 //! - `site.toml`: what the configs were rendered from (0600: it holds the
-//!   router's own password), so that a crane can be added later.
+//!   router's own password), so that a crane can be added later;
+//! - per operator a signing key beside its client config
+//!   (`operator-alice.key`, 0600) and `operators.toml`, the roster of
+//!   their public keys that the gateways check operator commands against.
 //!
 //! A site made for its cranes (`--crane`, the deployment) has a gateway
 //! and a controller user per crane, each allowed on its own crane's keys
@@ -24,6 +30,7 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use protocol::operator_auth::{OperatorKey, OperatorRoster};
 use protocol::CraneId;
 use rand::Rng;
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair, KeyUsagePurpose};
@@ -76,6 +83,11 @@ pub struct SiteSpec {
     /// router certificate every client trusts. None: the site directory's
     /// ca.key (a try on one machine).
     pub ca_key_out: Option<PathBuf>,
+    /// The site's operators, each a user `operator-NAME` and a signing key
+    /// of their own (`operator-NAME.key`) listed in the roster that the
+    /// gateways check operator commands against (operators.toml). None:
+    /// one operator named `operator` (a try on one machine).
+    pub operators: Vec<String>,
 }
 
 /// Why a site cannot be made.
@@ -115,6 +127,10 @@ pub enum SiteError {
     /// The site's directory, or a parent, is not safe to keep secrets in.
     #[error(transparent)]
     Untrusted(#[from] crate::trust::Untrusted),
+    /// An operator name that cannot be a user's and a file's name, or one
+    /// named twice.
+    #[error("--operator {0:?}: not an operator name (1-{max} letters, digits, ._@-), or named twice", max = protocol::MAX_OPERATOR_NAME)]
+    OperatorName(String),
     /// The site exists already.
     #[error("{0} already holds a site (its router.json5 exists): pass --force to replace it")]
     Exists(PathBuf),
@@ -145,6 +161,8 @@ pub struct Site {
     pub local_endpoint: String,
     /// The cranes it was made for (none: role users for every crane).
     pub cranes: Vec<CraneId>,
+    /// Its operators' names.
+    pub operators: Vec<String>,
 }
 
 impl Site {
@@ -172,22 +190,61 @@ impl Site {
     /// Every user of the site (the dictionary may list them in another
     /// order: add-crane appends).
     pub fn users(&self) -> Vec<String> {
-        users_of(&self.cranes)
+        users_of(&self.cranes, &self.operators)
+    }
+
+    /// The roster of the site's operators' public keys, which the gateways
+    /// are given (`rtg-gateway run --operators`).
+    pub fn operator_roster(&self) -> PathBuf {
+        self.dir.join(ROSTER_FILE)
+    }
+
+    /// An operator's user: `operator-NAME` (`operator` for the site's one
+    /// unnamed operator).
+    pub fn operator_user(&self, name: &str) -> String {
+        operator_user(name)
+    }
+
+    /// An operator's signing key, beside its client config (where rtg-ctl
+    /// looks for it).
+    pub fn operator_key(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{}.key", operator_user(name)))
     }
 }
 
-/// The users a site has: per crane its crane roles', then the other roles.
-fn users_of(cranes: &[CraneId]) -> Vec<String> {
-    if cranes.is_empty() {
-        return ROLES.iter().map(|r| r.to_string()).collect();
+/// The site directory's mode: its owner's (the router's user), and
+/// traversable but not listable by the services, which read its public
+/// files by name (ca.crt, operators.toml); every secret in it is 0600.
+pub const SITE_DIR_MODE: u32 = 0o711;
+
+/// The roster's file in the site directory.
+pub const ROSTER_FILE: &str = "operators.toml";
+
+/// The operator of a site made without `--operator`.
+pub const DEFAULT_OPERATOR: &str = "operator";
+
+fn operator_user(name: &str) -> String {
+    if name == DEFAULT_OPERATOR {
+        DEFAULT_OPERATOR.to_owned()
+    } else {
+        format!("operator-{name}")
     }
+}
+
+/// The users a site has: per crane its crane roles', then the other
+/// roles' (an operator role user per operator).
+fn users_of(cranes: &[CraneId], operators: &[String]) -> Vec<String> {
     let per_crane = cranes
         .iter()
         .flat_map(|c| CRANE_ROLES.iter().map(move |r| crane_user(r, *c)));
+    // Without cranes, the crane roles are site-wide users too.
     let site_wide = ROLES
         .iter()
-        .filter(|r| !CRANE_ROLES.contains(r))
-        .map(|r| r.to_string());
+        .filter(|r| cranes.is_empty() || !CRANE_ROLES.contains(r))
+        .flat_map(|r| match *r {
+            "operator" => operators.iter().map(|o| operator_user(o)).collect(),
+            role => vec![role.to_string()],
+        });
     per_crane.chain(site_wide).collect()
 }
 
@@ -202,6 +259,14 @@ struct SiteParams {
     /// Absent in a site made before it: the socket in the site directory.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     runtime_dir: Option<PathBuf>,
+    /// The operators' names (never empty; a site made before operators
+    /// were named has the default one).
+    #[serde(default = "default_operators")]
+    operators: Vec<String>,
+}
+
+fn default_operators() -> Vec<String> {
+    vec![DEFAULT_OPERATOR.to_owned()]
 }
 
 const PARAMS_FILE: &str = "site.toml";
@@ -235,6 +300,12 @@ fn write_configs(
         .map(|(user, pw)| format!("{user}:{pw}\n"))
         .collect();
     write(&dir.join("users.txt"), &users, 0o600)?;
+    let operator_users = params
+        .operators
+        .iter()
+        .map(|o| format!("{:?}", operator_user(o)))
+        .collect::<Vec<_>>()
+        .join(", ");
     let router_text = render(
         "router",
         &expand_scopes(ROUTER_TEMPLATE, &params.cranes),
@@ -243,6 +314,7 @@ fn write_configs(
             ("LOCAL_ENDPOINT", &local_endpoint),
             ("SITE_DIR", &site_dir),
             ("ROUTER_PASSWORD", &params.router_password),
+            ("OPERATOR_USERS", &operator_users),
         ],
     )?;
     write(&dir.join("router.json5"), &router_text, 0o600)?;
@@ -275,7 +347,32 @@ fn write_configs(
         endpoint,
         local_endpoint,
         cranes: params.cranes.clone(),
+        operators: params.operators.clone(),
     })
+}
+
+/// Draws each operator's signing key and writes it (0600, beside the
+/// operator's client config) and the roster of their public halves
+/// (operators.toml, readable: it holds no secret).
+fn write_operator_keys(dir: &Path, operators: &[String]) -> Result<(), SiteError> {
+    let mut keys = Vec::new();
+    for name in operators {
+        let mut seed = [0u8; 32];
+        rand::rngs::OsRng.fill(&mut seed);
+        let key = OperatorKey::from_seed(name, seed)
+            .map_err(|_| SiteError::OperatorName(name.clone()))?;
+        write(
+            &dir.join(format!("{}.key", operator_user(name))),
+            &key.to_toml(),
+            0o600,
+        )?;
+        keys.push(key);
+    }
+    write(
+        &dir.join(ROSTER_FILE),
+        &OperatorRoster::of(&keys).to_toml(),
+        0o644,
+    )
 }
 
 /// The template with each `@EACH_SCOPE@` ... `@END_EACH_SCOPE@` block
@@ -511,6 +608,16 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     {
         return Err(SiteError::CraneTwice(twice));
     }
+    let operators = if spec.operators.is_empty() {
+        default_operators()
+    } else {
+        spec.operators.clone()
+    };
+    if let Some(bad) = operators.iter().enumerate().find_map(|(i, o)| {
+        (!protocol::is_operator_name(o) || operators[..i].contains(o)).then_some(o)
+    }) {
+        return Err(SiteError::OperatorName(bad.clone()));
+    }
     if let Some(runtime) = spec.runtime_dir.as_ref().filter(|d| !d.is_absolute()) {
         return Err(SiteError::RelativeRuntimeDir(runtime.clone()));
     }
@@ -519,9 +626,10 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         return Err(SiteError::Exists(spec.dir.clone()));
     }
     if let Some(parent) = spec.dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+        // As /etc is: the crane's files beside the site are the services'.
         fs::DirBuilder::new()
             .recursive(true)
-            .mode(0o700)
+            .mode(0o755)
             .create(parent)
             .map_err(io)?;
     }
@@ -529,11 +637,15 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         // Not recursive: a directory that appears meanwhile (someone
         // racing to make it first) is an error, not a site.
         fs::DirBuilder::new()
-            .mode(0o700)
+            .mode(SITE_DIR_MODE)
             .create(&spec.dir)
             .map_err(io)?;
     }
     crate::trust::check_site_dir(&spec.dir, crate::trust::caller_uid())?;
+    {
+        use std::os::unix::fs::PermissionsExt;
+        fs::set_permissions(&spec.dir, fs::Permissions::from_mode(SITE_DIR_MODE)).map_err(io)?;
+    }
     let dir = spec.dir.canonicalize().map_err(io)?;
     let cert = |what| move |source| SiteError::Certificate { what, source };
     let ca_key = KeyPair::generate().map_err(cert("CA key"))?;
@@ -560,11 +672,13 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         router_password: password(),
         cranes: spec.cranes.clone(),
         runtime_dir: spec.runtime_dir.clone(),
+        operators,
     };
-    let passwords: Vec<(String, String)> = users_of(&params.cranes)
+    let passwords: Vec<(String, String)> = users_of(&params.cranes, &params.operators)
         .into_iter()
         .map(|u| (u, password()))
         .collect();
+    write_operator_keys(&dir, &params.operators)?;
     write_configs(&dir, &params, &passwords)
 }
 
@@ -606,7 +720,7 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
         passwords.push((user.to_owned(), pw.to_owned()));
     }
     params.cranes.push(crane);
-    for user in users_of(&params.cranes) {
+    for user in users_of(&params.cranes, &params.operators) {
         if !passwords.iter().any(|(u, _)| *u == user) {
             passwords.push((user, password()));
         }
@@ -628,6 +742,7 @@ mod tests {
             cranes,
             runtime_dir: None,
             ca_key_out: None,
+            operators: Vec::new(),
         }
     }
 

@@ -109,6 +109,9 @@ fn run(
         deadline_ms: 1000,
         realtime,
         can_interface: None,
+        realtime_priority: None,
+        loop_cpus: None,
+        via_router: None,
     };
     let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-demo")));
     let outcome = run_hil(&launcher, &spec, Duration::from_secs(600))?;

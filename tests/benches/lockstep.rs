@@ -68,6 +68,8 @@ fn main() -> anyhow::Result<()> {
             work_dir: dir.join(format!("run-{i}")),
             realtime: false,
             spin_us: 0,
+            realtime_priority: None,
+            loop_cpus: None,
             controller_connect: vec![],
             via_router: None,
         };

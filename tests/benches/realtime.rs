@@ -13,7 +13,7 @@
 //! `cargo bench -p rtg-tests --bench realtime` (about 5 minutes)
 
 use std::io::BufRead;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -35,30 +35,6 @@ fn row(name: &str, t: &Trips, count: u64) -> String {
         us(h.max()),
         t.late
     )
-}
-
-fn scenario_at(dir: &Path, period_s: f64, duration_s: f64) -> anyhow::Result<PathBuf> {
-    let base = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scenarios/paper-digital.toml"
-    ))?;
-    let text = base
-        .replace(
-            "sample_period_s = 0.01 ",
-            &format!("sample_period_s = {period_s} "),
-        )
-        .replace(
-            "nominal_period_s = 0.01",
-            &format!("nominal_period_s = {period_s}"),
-        )
-        .replace("duration_s = 45.0", &format!("duration_s = {duration_s}"));
-    let path = dir.join(format!(
-        "paper-digital-{}hz-{}s.toml",
-        (1.0 / period_s).round(),
-        duration_s
-    ));
-    std::fs::write(&path, text)?;
-    Ok(path)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -130,13 +106,15 @@ fn main() -> anyhow::Result<()> {
         runs.into_iter().enumerate()
     {
         let spec = LoopSpec {
-            scenario: scenario_at(&dir, period, duration)?,
+            scenario: distributed::scenario_at(&dir, period, duration)?,
             law: LawName::Irl,
             cranes: vec![1],
             deadline_ms: 5000,
             work_dir: dir.join(format!("run-{i}")),
             realtime,
             spin_us,
+            realtime_priority: None,
+            loop_cpus: None,
             controller_connect: vec![],
             via_router: None,
         };

@@ -321,6 +321,13 @@ pub struct LoopSpec {
     pub realtime: bool,
     /// Busy-poll window of both services, µs (real time).
     pub spin_us: u64,
+    /// Real time: both services' `--realtime-priority` (SCHED_FIFO for
+    /// the loop's threads and Zenoh's receive and transmit threads, as the
+    /// units run them).
+    pub realtime_priority: Option<i32>,
+    /// Real time: both services' `--loop-cpus` (the loop's threads on
+    /// these CPUs, the others elsewhere).
+    pub loop_cpus: Option<String>,
     /// More endpoints for the controller to connect to (a test's own
     /// session, so that it is linked to the controller before the run).
     pub controller_connect: Vec<String>,
@@ -379,6 +386,19 @@ impl LoopSpec {
     }
 }
 
+/// A service's real-time flags, as every service of the loop takes them
+/// (`--realtime-priority P`, `--loop-cpus CPUS`), for those given.
+pub fn realtime_flags(priority: Option<i32>, loop_cpus: Option<&str>) -> Vec<String> {
+    let mut flags = Vec::new();
+    if let Some(p) = priority {
+        flags.extend(["--realtime-priority".to_owned(), p.to_string()]);
+    }
+    if let Some(cpus) = loop_cpus {
+        flags.extend(["--loop-cpus".to_owned(), cpus.to_owned()]);
+    }
+    flags
+}
+
 /// Starts one plant per crane and waits until each one's socket exists (the
 /// listener is up: an explicit readiness signal).
 pub fn start_plants(
@@ -411,6 +431,10 @@ pub fn start_plants(
         }
         if spec.realtime {
             cmd.args(["--realtime", "--spin-us", &spec.spin_us.to_string()]);
+            cmd.args(realtime_flags(
+                spec.realtime_priority,
+                spec.loop_cpus.as_deref(),
+            ));
         }
         let child = cmd
             .stdout(Stdio::piped())
@@ -458,6 +482,10 @@ pub fn start_controller(l: &Launcher, spec: &LoopSpec) -> anyhow::Result<Child> 
     }
     if spec.realtime {
         cmd.args(["--spin-us", &spec.spin_us.to_string()]);
+        cmd.args(realtime_flags(
+            spec.realtime_priority,
+            spec.loop_cpus.as_deref(),
+        ));
     }
     for &crane in &spec.cranes {
         cmd.args(["--crane", &crane.to_string()]);
@@ -631,4 +659,30 @@ pub fn run_from_records(
         commands,
         settle_band_deg,
     ))
+}
+
+/// paper-digital at another sample period and duration (the real-time
+/// benches' runs at 100 Hz and 1 kHz), written into `dir`.
+pub fn scenario_at(dir: &Path, period_s: f64, duration_s: f64) -> anyhow::Result<PathBuf> {
+    let base = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper-digital.toml"
+    ))?;
+    let text = base
+        .replace(
+            "sample_period_s = 0.01 ",
+            &format!("sample_period_s = {period_s} "),
+        )
+        .replace(
+            "nominal_period_s = 0.01",
+            &format!("nominal_period_s = {period_s}"),
+        )
+        .replace("duration_s = 45.0", &format!("duration_s = {duration_s}"));
+    let path = dir.join(format!(
+        "paper-digital-{}hz-{}s.toml",
+        (1.0 / period_s).round(),
+        duration_s
+    ));
+    std::fs::write(&path, text)?;
+    Ok(path)
 }

@@ -73,9 +73,32 @@ pub struct HilSpec {
     /// (vcan0: the kernel's own CAN stack) instead of the emulated crane's
     /// socketcand bus.
     pub can_interface: Option<String>,
+    /// Real time: the gateway's and the controller's
+    /// `--realtime-priority` (as their units run them).
+    pub realtime_priority: Option<i32>,
+    /// Real time: their `--loop-cpus`.
+    pub loop_cpus: Option<String>,
+    /// Through a site's router (the deployed path: each service a client
+    /// of rtg-router's Unix socket, as the units run them) instead of the
+    /// controller connecting to the gateway's own socket.
+    pub via_router: Option<HilRouterClients>,
+}
+
+/// The client configs of a HIL run through a router.
+#[derive(Debug, Clone)]
+pub struct HilRouterClients {
+    /// The gateway's (a site's gateway.json5).
+    pub gateway: PathBuf,
+    /// The controller's.
+    pub controller: PathBuf,
 }
 
 impl HilSpec {
+    /// The real-time flags the gateway and the controller share.
+    fn realtime_flags(&self) -> Vec<String> {
+        crate::distributed::realtime_flags(self.realtime_priority, self.loop_cpus.as_deref())
+    }
+
     /// The gateway's run record.
     pub fn gateway_record(&self) -> PathBuf {
         self.work_dir.join("gateway.rtgrun")
@@ -197,6 +220,18 @@ pub fn run_hil_with(
     )?;
     let socket = spec.work_dir.join("gateway.sock");
     let endpoint = format!("unixsock-stream/{}", socket.display());
+    // The gateway's Zenoh, and the controller's: the gateway's own socket,
+    // or the router's clients.
+    let (gateway_zenoh, controller_zenoh) = match &spec.via_router {
+        Some(r) => (
+            vec!["--zenoh-config".into(), r.gateway.display().to_string()],
+            vec!["--zenoh-config".into(), r.controller.display().to_string()],
+        ),
+        None => (
+            vec!["--listen".to_owned(), endpoint.clone()],
+            vec!["--connect".to_owned(), endpoint.clone()],
+        ),
+    };
     let mut gateway_cmd = Command::new(&l.gateway.0);
     gateway_cmd
         .args(&l.gateway.1)
@@ -213,14 +248,17 @@ pub fn run_hil_with(
         .arg(spec.gateway_record())
         .arg("--candump")
         .arg(spec.candump())
-        .args(["--listen", &endpoint])
+        .args(&gateway_zenoh)
+        .args(spec.realtime_flags())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("starting {}", l.gateway.0.display()))?;
     let gateway_index = children.push("gateway", gateway);
+    // Through a router there is no socket to wait for: the gateway waits
+    // for its controller by liveliness.
     let deadline = Instant::now() + Duration::from_secs(20);
-    while !socket.exists() {
+    while spec.via_router.is_none() && !socket.exists() {
         children.check_running()?;
         interrupted()?;
         if Instant::now() > deadline {
@@ -240,7 +278,9 @@ pub fn run_hil_with(
         .args(["--telemetry-every", "1", "--until-plants-leave"])
         .arg("--record-dir")
         .arg(spec.work_dir.join("controller"))
-        .args(["--crane", &crane_id.to_string(), "--connect", &endpoint])
+        .args(["--crane", &crane_id.to_string()])
+        .args(&controller_zenoh)
+        .args(spec.realtime_flags())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -646,6 +646,9 @@ fn hil_cell(
         deadline_ms: 1000,
         realtime: false,
         can_interface: None,
+        realtime_priority: None,
+        loop_cpus: None,
+        via_router: None,
     };
     let outcome = crate::hil::run_hil(launcher, &spec, std::time::Duration::from_secs(600))?;
     let g = outcome

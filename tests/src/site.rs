@@ -38,6 +38,16 @@ impl TestSite {
     /// Makes a site named after the test for `cranes`, as deployed: a
     /// gateway and a controller user per crane.
     pub fn for_cranes(name: &str, cranes: &[protocol::CraneId]) -> anyhow::Result<Self> {
+        Self::with_operators(name, cranes, &[])
+    }
+
+    /// Makes a site named after the test for `cranes` and the named
+    /// `operators` (none: the one default operator).
+    pub fn with_operators(
+        name: &str,
+        cranes: &[protocol::CraneId],
+        operators: &[&str],
+    ) -> anyhow::Result<Self> {
         let dir = tempfile::Builder::new()
             .prefix(&format!("rtg-site-{name}-"))
             .tempdir()?;
@@ -50,6 +60,7 @@ impl TestSite {
             cranes: cranes.to_vec(),
             runtime_dir: None,
             ca_key_out: None,
+            operators: operators.iter().map(|o| o.to_string()).collect(),
         })?;
         Ok(TestSite { site, _dir: dir })
     }
@@ -57,9 +68,15 @@ impl TestSite {
     /// The router (`program router run`), logging as its unit does (the
     /// audit trail: denials and failed logins).
     pub fn spawn_router(&self, program: &Path) -> std::io::Result<Child> {
+        self.spawn_router_with(program, &[])
+    }
+
+    /// The router with more flags (`--realtime-priority 50`).
+    pub fn spawn_router_with(&self, program: &Path, extra: &[String]) -> std::io::Result<Child> {
         Command::new(program)
             .args(["router", "run", "--config"])
             .arg(self.site.router_config())
+            .args(extra)
             .env("RUST_LOG", "info")
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -68,7 +85,17 @@ impl TestSite {
 
     /// Starts the router and waits until it listens.
     pub fn start_router(&self, children: &mut Children, program: &Path) -> anyhow::Result<usize> {
-        let index = children.push("router", self.spawn_router(program)?);
+        self.start_router_with(children, program, &[])
+    }
+
+    /// Starts the router with more flags and waits until it listens.
+    pub fn start_router_with(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        extra: &[String],
+    ) -> anyhow::Result<usize> {
+        let index = children.push("router", self.spawn_router_with(program, extra)?);
         children.wait_for_stderr_line(index, "router ", Duration::from_secs(20))?;
         Ok(index)
     }

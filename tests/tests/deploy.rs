@@ -47,10 +47,32 @@ fn open(config: &Path) -> Result<net::zenoh::Session, String> {
 /// on (plant-sim standing in for the gateway with the gateway's
 /// credentials). Meanwhile a session with the monitor's credentials
 /// publishes commands on the crane's command key: the plant's record holds
-/// none of them, and the router's log holds the denial.
+/// none of them, and what reaches the router is denied and logged.
+///
+/// Zenoh's client drops a put at the source once the router has answered
+/// its interest and declared no subscriber it may see (a monitor sees none:
+/// it has no `sees-subscribers` rule), so a monitor's forgeries reach the
+/// router only before that answer: in about one run in ten none did (a
+/// clean-clone CI run), and the router had nothing to log. The denial's
+/// audit line is asserted on the other crane's controller below, whose
+/// client sees the plant subscribe and sends every forgery.
 #[test]
 fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
-    loop_with_a_rogue(&TestSite::new("loop").unwrap(), 41, "monitor");
+    loop_with_a_rogue(
+        &TestSite::new("loop").unwrap(),
+        41,
+        "monitor",
+        RogueReaches::UntilTold,
+    );
+}
+
+/// How many of a rogue's forgeries its own Zenoh client sends on.
+#[derive(PartialEq)]
+enum RogueReaches {
+    /// Every one: it sees the plant's subscription.
+    Always,
+    /// Those before the router told it it may see no subscriber.
+    UntilTold,
 }
 
 /// On a site made for its cranes (as deployed), crane 48's services run
@@ -59,14 +81,19 @@ fn the_loop_runs_through_the_router_and_a_monitor_cannot_command() {
 #[test]
 fn on_a_site_of_per_crane_users_another_cranes_controller_cannot_command() {
     let site = TestSite::for_cranes("crane-users", &[48, 49]).unwrap();
-    loop_with_a_rogue(&site, 48, "controller-49");
+    loop_with_a_rogue(&site, 48, "controller-49", RogueReaches::Always);
 }
 
 /// The loop for `crane` through the router, its services with their
 /// site's credentials for it, while `rogue_user` forges commands on the
 /// crane's command key: none reaches the plant, and the router logs the
 /// denial.
-fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_user: &str) {
+fn loop_with_a_rogue(
+    test_site: &TestSite,
+    crane_id: protocol::CraneId,
+    rogue_user: &str,
+    reaches: RogueReaches,
+) {
     let site = &test_site.site;
     let mut children = Children::default();
     let router = test_site
@@ -171,11 +198,19 @@ fn loop_with_a_rogue(test_site: &TestSite, crane_id: protocol::CraneId, rogue_us
         .lines()
         .filter(|l| l.contains("unauthorized: ") && l.contains(&denial))
         .collect();
+    if reaches == RogueReaches::Always {
+        assert!(
+            denials
+                .iter()
+                .any(|l| l.contains(&format!("user {rogue_user} "))),
+            "no denial of {rogue_user} in the router's log:\n{log}"
+        );
+    }
     assert!(
         denials
             .iter()
-            .any(|l| l.contains(&format!("user {rogue_user} "))),
-        "no denial of {rogue_user} in the router's log:\n{log}"
+            .all(|l| l.contains(&format!("user {rogue_user} "))),
+        "a denial that does not name {rogue_user}: {denials:#?}"
     );
     assert!(
         denials.len() <= 3,

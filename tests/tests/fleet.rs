@@ -55,6 +55,8 @@ fn ten_cranes_through_one_router(plants_in_one_process: bool) {
         work_dir: work.path().join("loop"),
         realtime: false,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![],
         via_router: Some(RouterClients {
             plant: site.client("gateway"),

@@ -30,6 +30,9 @@ fn spec(name: &str, scenario: &str, can: &str, law: LawName, inject: &[&str]) ->
         deadline_ms: 1000,
         realtime: false,
         can_interface: None,
+        realtime_priority: None,
+        loop_cpus: None,
+        via_router: None,
     }
 }
 
@@ -603,6 +606,32 @@ fn hil_gateway_killed_the_drives_fault_by_themselves() {
         r.summary
     );
     assert!(r.summary.missing <= 1, "{:?}", r.summary);
+    // Killed between a period's RPDOs and its SYNC, the gateway leaves the
+    // next period's first RPDO as the log's last line (a clean-clone CI run
+    // once counted it a mismatch): it belongs to no period.
+    let last_time = log
+        .lines()
+        .last()
+        .and_then(|l| l.split(')').next())
+        .unwrap()
+        .to_owned();
+    let cob = config_of(&spec).can.drive_rpdo_cob(0);
+    let cut = format!("{log}{last_time}) can0 {cob:03X}#0F00FFFF0000 T\n");
+    let again = gateway::replay::replay(
+        &config_of(&spec),
+        std::io::Cursor::new(cut),
+        std::io::BufReader::new(std::fs::File::open(spec.gateway_record()).unwrap()),
+    )
+    .unwrap();
+    assert_eq!(
+        (
+            again.summary.unsynced_tail_rpdos,
+            again.summary.rpdo_mismatches
+        ),
+        (r.summary.unsynced_tail_rpdos + 1, r.summary.rpdo_mismatches),
+        "{:?}",
+        again.summary
+    );
 }
 
 /// `rtg-ctl` (as `rtg-demo ctl`) against the running chain.

@@ -235,6 +235,15 @@ fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
     slow.extend([("period_ms", "50.0"), ("bring_up_budget_ms", "4000")]);
     let can = can_file(&dir, &slow);
     let zenoh = "--connect unixsock-stream//tmp/w/gw.sock";
+    // The gateway runs 120 s and each status waits up to 20 s: under
+    // emulation the acknowledges below were retried for tens of seconds
+    // and a 60 s gateway had ended before the last checks (three runs in a
+    // row at the end of a session; it passed in the clean-clone runs before).
+    // Once the queue is freed, the acknowledge is tried as an operator
+    // would: again after a refusal. Under emulation on a loaded host the
+    // first one, 3 s after the queue was freed, was refused once ("still
+    // refuses the gateway's frames"); what is asserted is that one is
+    // taken and clears TransmitFailed.
     let script = format!(
         r#"set -u; D={dir}; mkdir -p /tmp/w
 modprobe vxcan; ip link add vxcan0 type vxcan peer name vxcan1
@@ -247,19 +256,19 @@ for i in $(seq 100); do grep -q "emulated crane on" $D/crane.err && break; sleep
 full 20ms
 {demo} ctl scan --bus socketcan://vxcan0 --timeout-ms 5000 > $D/scan.txt 2>&1; echo "rc $?" >> $D/scan.txt
 free
-{demo} gateway run --config {can} --bus socketcan://vxcan0 --periods 1200 --listen unixsock-stream//tmp/w/gw.sock > $D/gateway.json 2> $D/gateway.err &
+{demo} gateway run --config {can} --bus socketcan://vxcan0 --periods 2400 --listen unixsock-stream//tmp/w/gw.sock > $D/gateway.json 2> $D/gateway.err &
 gateway=$!
 for i in $(seq 120); do {demo} ctl status --crane 1 {zenoh} 2>/dev/null | grep -q Running && break; sleep 0.5; done
-{demo} ctl status --crane 1 {zenoh} > $D/status-before.txt 2>&1
+{demo} ctl status --crane 1 --timeout-s 20 {zenoh} > $D/status-before.txt 2>&1
 full 100ms; sleep 3
-{demo} ctl status --crane 1 {zenoh} > $D/status-failing.txt 2>&1
+{demo} ctl status --crane 1 --timeout-s 20 {zenoh} > $D/status-failing.txt 2>&1
 {demo} ctl ack --crane 1 {zenoh} > $D/ack-refused.txt 2>&1
 free; sleep 3
-{demo} ctl ack --crane 1 --timeout-s 20 {zenoh} > $D/ack.txt 2>&1
-{demo} ctl status --crane 1 {zenoh} > $D/status-after.txt 2>&1
+for i in $(seq 10); do {demo} ctl ack --crane 1 --timeout-s 20 {zenoh} > $D/ack.txt 2>&1 && break; cat $D/ack.txt >> $D/ack-retried.txt; sleep 2; done
+{demo} ctl status --crane 1 --timeout-s 20 {zenoh} > $D/status-after.txt 2>&1
 /usr/bin/python3 -c "import socket, struct; s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind(('vxcan1',)); s.send(struct.pack('=IB3x8s', 0x20000040, 8, bytes(8)))"
 sleep 1
-{demo} ctl status --crane 1 {zenoh} > $D/status-busoff.txt 2>&1
+{demo} ctl status --crane 1 --timeout-s 20 {zenoh} > $D/status-busoff.txt 2>&1
 wait $gateway; echo "gateway rc $?" > $D/gateway.rc
 kill $crane; wait $crane
 exit 0"#,

@@ -121,6 +121,8 @@ fn lockstep_over_zenoh_reproduces_the_in_process_run_exactly() {
             work_dir: work_dir(law.key()),
             realtime: false,
             spin_us: 0,
+            realtime_priority: None,
+            loop_cpus: None,
             controller_connect: vec![],
             via_router: None,
         };
@@ -162,6 +164,8 @@ fn two_cranes_served_by_one_controller_do_not_cross_talk() {
         work_dir: work_dir("two-cranes"),
         realtime: false,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![],
         via_router: None,
     };
@@ -284,6 +288,8 @@ fn a_killed_controller_trips_the_watchdog_and_a_restart_resumes_bumplessly() {
         work_dir: work_dir("kill"),
         realtime: false,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![],
         via_router: None,
     };
@@ -397,6 +403,8 @@ fn malformed_and_foreign_payloads_are_counted_and_never_applied() {
         work_dir: dir,
         realtime: false,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         // The controller connects to the rogue too (peers do not route for
         // each other, so the rogue needs its own link to reach it).
         controller_connect: vec![rogue_endpoint.clone()],
@@ -515,6 +523,8 @@ fn real_time_at_100_hz_settles_like_the_in_process_run() {
         work_dir: work_dir("realtime"),
         realtime: true,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![],
         via_router: None,
     };
@@ -577,6 +587,8 @@ fn lockstep_under_impairment_reproduces_the_in_process_run_exactly() {
         work_dir: dir.clone(),
         realtime: false,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![],
         via_router: None,
     };
@@ -730,6 +742,8 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
         work_dir: dir,
         realtime: true,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![rogue_endpoint.clone()],
         via_router: None,
     };
@@ -903,6 +917,8 @@ impl ObservedLoop {
             work_dir: dir,
             realtime: true,
             spin_us: 0,
+            realtime_priority: None,
+            loop_cpus: None,
             controller_connect: vec![observer_endpoint.clone()],
             via_router: None,
         };

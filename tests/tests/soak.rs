@@ -64,6 +64,8 @@ fn soak_with_impairment_holds_memory_and_accounts_for_every_sample() {
         work_dir: dir.path().join("loop"),
         realtime: true,
         spin_us: 0,
+        realtime_priority: None,
+        loop_cpus: None,
         controller_connect: vec![],
         via_router: None,
     };

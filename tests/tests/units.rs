@@ -113,6 +113,93 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
         .filter(|l| l.contains("rtg-router[") && l.contains("unauthorized"))
         .collect();
     assert!(noise.is_empty(), "{noise:#?}");
+    // A named operator's signed commands are taken, and logged with her
+    // name; her config without her key is refused by the gateway.
+    assert!(
+        read("disable.txt").contains("Disable delivered"),
+        "{}",
+        read("disable.txt")
+    );
+    assert!(
+        read("enable.txt").contains("Enable delivered"),
+        "{}",
+        read("enable.txt")
+    );
+    let unsigned = read("unsigned.txt");
+    assert!(
+        unsigned.contains("refused by the gateway: not authenticated: not signed"),
+        "{unsigned}"
+    );
+    assert!(
+        journal.lines().any(|l| l.contains("rtg-gateway@")
+            && l.contains("operator command")
+            && l.contains("alice")),
+        "{journal}"
+    );
+    // The services' user reads the site's public files only: each unit
+    // got its own client config as a credential.
+    let as_rtg = read("as-rtg.txt");
+    for secret in [
+        "users.txt",
+        "router.key",
+        "gateway-41.json5",
+        "controller-41.json5",
+        "operator-alice.key",
+    ] {
+        assert!(as_rtg.contains(&format!("{secret} denied")), "{as_rtg}");
+    }
+    for public in ["operators.toml", "ca.crt"] {
+        assert!(as_rtg.contains(&format!("{public} readable")), "{as_rtg}");
+    }
+    // The units run the services as docs/realtime.md measures them: the
+    // loops' threads and Zenoh's on their path under SCHED_FIFO at the
+    // unit's priority, the router's by its limits alone (no capability),
+    // the emulated crane at normal priority.
+    let threads = read("threads.txt");
+    let fifo = |unit: &str, thread: &str, priority: &str| {
+        threads.lines().any(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            f.len() == 5
+                && f[0].starts_with(unit)
+                && f[2] == "FF"
+                && f[3] == priority
+                && f[4].starts_with(thread)
+        })
+    };
+    for (unit, priority) in [
+        ("rtg-router", "60"),
+        ("rtg-controller@", "70"),
+        ("rtg-gateway@", "80"),
+    ] {
+        for thread in ["rx-", "tx-"] {
+            assert!(
+                fifo(unit, thread, priority),
+                "{unit}: no {thread}* thread FF {priority}\n{threads}"
+            );
+        }
+    }
+    assert!(
+        fifo("rtg-gateway@", gateway::heartbeat::THREAD_NAME, "80"),
+        "{threads}"
+    );
+    // And no thread of Zenoh's pools left at the normal policy in them.
+    let normal_zenoh: Vec<&str> = threads
+        .lines()
+        .filter(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            f.len() == 5
+                && !f[0].starts_with("rtg-plant-sim@")
+                && f[2] != "FF"
+                && net::systemd::ZENOH_PATH_THREADS
+                    .iter()
+                    .any(|p| f[4].starts_with(p))
+        })
+        .collect();
+    assert!(normal_zenoh.is_empty(), "{normal_zenoh:#?}");
+    assert!(
+        !journal.contains("normal scheduling") && !journal.contains("memory not locked"),
+        "{journal}"
+    );
     // Every unit's exposure as the running systemd rates it (at most 3,
     // "OK"; deploy/README.md has the table).
     let security = read("security.txt");

@@ -42,6 +42,7 @@ done
 
 # deploy/README.md, "2. Install".
 useradd --system --no-create-home --shell /usr/sbin/nologin rtg
+useradd --system --no-create-home --shell /usr/sbin/nologin --gid rtg rtg-router
 install -m 0755 "$demo" /usr/local/bin/rtg-demo
 for s in router gateway controller plant-sim ctl; do
   printf '#!/bin/sh\nexec /usr/local/bin/rtg-demo %s "$@"\n' "$s" > "/usr/local/bin/rtg-$s"
@@ -49,8 +50,8 @@ for s in router gateway controller plant-sim ctl; do
 done
 install -m 0644 "$repo"/deploy/systemd/*.service /etc/systemd/system/
 rtg-router make-site --dir /etc/rtg/site --host 127.0.0.1 --listen-address 127.0.0.1 \
-  --crane $crane --runtime-dir /run/rtg
-chown -R rtg:rtg /etc/rtg
+  --crane $crane --runtime-dir /run/rtg --operator alice
+chown -R rtg-router /etc/rtg/site
 
 # The crane's files, the simulated crane (section 6). The full-size crane
 # at a tenth of its rates and with patient timeouts: under software
@@ -81,7 +82,8 @@ for u in rtg-gateway@ rtg-controller@ rtg-router; do
 done
 
 units="rtg-router.service rtg-plant-sim@$crane.service rtg-gateway@$crane.service rtg-controller@$crane.service"
-ctl() { rtg-ctl status --crane $crane --zenoh-config /etc/rtg/site/operator.json5 2>&1 || true; }
+alice=/etc/rtg/site/operator-alice.json5
+ctl() { rtg-ctl status --crane $crane --zenoh-config $alice 2>&1 || true; }
 # Waits (up to $1 s) until the status names every service alive, the
 # gateway running and both drives enabled; leaves the status in $status.
 wait_running() {
@@ -130,6 +132,12 @@ echo started > "$out/started"
 echo "$status" > "$out/status-started.txt"
 show > "$out/units-started.txt"
 ls -la /run/rtg > "$out/runtime-dir.txt" 2>&1 || true
+# Each unit's threads and their scheduling, as its sandbox let it set
+# them (the real-time ones: class FF and their priority).
+for u in $units; do
+  ps -L -o tid=,cls=,rtprio=,comm= -p "$(systemctl show -p MainPID --value "$u")" \
+    | sed "s/^/$u /" >> "$out/threads.txt" || true
+done
 syncs_before=$(sed -n 's/.*), \([0-9]*\) SYNCs.*/\1/p' <<<"$status" | head -1)
 
 # A router restart: the loop rides it out (nothing else restarted).
@@ -140,8 +148,19 @@ if wait_running 120; then echo resumed > "$out/resumed"; fi
 echo "$status" > "$out/status-resumed.txt"
 show > "$out/units-resumed.txt"
 echo "${syncs_before:-0}" > "$out/syncs-before-restart"
-# Commands after the restart: let the loop run a little, then stop the
-# gateway so that its record is whole.
+# Operator commands after the restart: Alice's, signed with the key
+# beside her config, taken; her config without the key, refused.
+rtg-ctl disable --crane $crane --timeout-s 30 --zenoh-config $alice > "$out/disable.txt" 2>&1 || true
+rtg-ctl enable --crane $crane --timeout-s 30 --zenoh-config $alice > "$out/enable.txt" 2>&1 || true
+cp $alice /tmp/unsigned.json5
+rtg-ctl disable --crane $crane --timeout-s 30 --zenoh-config /tmp/unsigned.json5 > "$out/unsigned.txt" 2>&1 || true
+# The services' user reads none of the site's secrets: each service got
+# its own client config from systemd.
+for f in users.txt router.key gateway-$crane.json5 controller-$crane.json5 operator-alice.key operators.toml ca.crt; do
+  if runuser -u rtg -- cat /etc/rtg/site/$f > /dev/null 2>&1; then echo "$f readable"; else echo "$f denied"; fi
+done > "$out/as-rtg.txt"
+# The loop ran on after them: let it run a little, then stop the gateway
+# so that its record is whole.
 sleep 5
 systemctl stop rtg-controller@$crane.service rtg-gateway@$crane.service || true
 cp /var/lib/rtg/$crane/run.rtgrun /var/lib/rtg/$crane/can.log "$out/" 2>/dev/null || true

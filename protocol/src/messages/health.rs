@@ -188,10 +188,15 @@ pub struct OperatorCommand {
     pub seq: u64,
     /// Wall clock when issued, ns since the epoch.
     pub time_unix_ns: u64,
-    /// Who issued it (the console's user name), for the record.
+    /// Who issued it: the operator's name in the site's roster (checked
+    /// against [`OperatorCommand::signature`] by a gateway that has one).
     pub operator: String,
     /// What to do.
     pub action: OperatorAction,
+    /// The operator's ed25519 signature (64 bytes) over every other field
+    /// ([`crate::operator_auth`]); `None` from a console without a key,
+    /// which only a gateway without a roster takes.
+    pub signature: Option<Vec<u8>>,
 }
 
 impl WireMessage for OperatorCommand {
@@ -208,13 +213,19 @@ impl OperatorCommand {
     /// log); the gateway ignores a command whose name is not one, without
     /// logging or recording the text.
     pub fn operator_name_is_valid(&self) -> bool {
-        !self.operator.is_empty()
-            && self.operator.len() <= MAX_OPERATOR_NAME
-            && self
-                .operator
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b"._@-".contains(&b))
+        is_operator_name(&self.operator)
     }
+}
+
+/// Whether `name` can name an operator: 1 to [`MAX_OPERATOR_NAME`] ASCII
+/// letters, digits and `._@-` (it becomes a Zenoh user name and a file
+/// name on the site, and appears in logs).
+pub fn is_operator_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_OPERATOR_NAME
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"._@-".contains(&b))
 }
 
 /// One bus node as the gateway sees it, in a [`GatewayStatus`].
@@ -294,6 +305,7 @@ mod operator_name_tests {
             time_unix_ns: 0,
             operator: operator.into(),
             action: OperatorAction::AcknowledgeFault,
+            signature: None,
         };
         for ok in ["rtg-ctl", "j.smith@terminal", "OPS_2"] {
             assert!(named(ok).operator_name_is_valid(), "{ok}");

@@ -12,8 +12,8 @@ mod telemetry;
 
 pub use command::{ActuatorCommand, CommandMode};
 pub use health::{
-    Fault, FaultCode, GatewayStatus, HealthEvent, NodeRef, NodeState, NodeStatus, OperatorAction,
-    OperatorCommand, OperatorOutcome, Role, MAX_OPERATOR_NAME,
+    is_operator_name, Fault, FaultCode, GatewayStatus, HealthEvent, NodeRef, NodeState, NodeStatus,
+    OperatorAction, OperatorCommand, OperatorOutcome, Role, MAX_OPERATOR_NAME,
 };
 pub use state::{StateSample, StatusBits};
 pub use telemetry::{ControllerTelemetry, IrlOutcome, LawKind, LoopTelemetry, Percentiles};

@@ -107,7 +107,18 @@ pub fn operator() -> OperatorCommand {
         time_unix_ns: 1_796_000_003_000_000_000,
         operator: "op1".into(),
         action: OperatorAction::AcknowledgeFault,
+        signature: None,
     }
+}
+
+/// [`operator`] signed by the key whose seed is 32 bytes of 7 (ed25519 is
+/// deterministic: the vector pins the signed bytes and the scheme).
+pub fn signed_operator() -> OperatorCommand {
+    let mut cmd = operator();
+    protocol::operator_auth::OperatorKey::from_seed("op1", [7; 32])
+        .unwrap()
+        .sign(&mut cmd);
+    cmd
 }
 
 /// Every example, encoded, with its name.
@@ -119,5 +130,6 @@ pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
         ("loop_telemetry", encode(&loop_telemetry())),
         ("health", encode(&health())),
         ("operator", encode(&operator())),
+        ("signed_operator", encode(&signed_operator())),
     ]
 }

@@ -147,7 +147,7 @@ enum PlantCommand {
 
 #[derive(Subcommand)]
 enum GatewayCommand {
-    Run(gateway::service::RunArgs),
+    Run(Box<gateway::service::RunArgs>),
     Replay(gateway::replay::ReplayArgs),
 }
 
@@ -263,6 +263,8 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             work_dir: work_dir.join("realtime"),
             realtime: true,
             spin_us: args.spin_us,
+            realtime_priority: None,
+            loop_cpus: None,
             controller_connect: vec![],
             via_router: None,
         };
@@ -311,6 +313,8 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             work_dir: work_dir.join(law.key()),
             realtime: false,
             spin_us: 0,
+            realtime_priority: None,
+            loop_cpus: None,
             controller_connect: vec![],
             via_router: None,
         };
@@ -562,6 +566,9 @@ fn hil(
             deadline_ms,
             realtime: false,
             can_interface: can_interface.map(str::to_owned),
+            realtime_priority: None,
+            loop_cpus: None,
+            via_router: None,
         };
         let outcome = bench::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
             .with_context(|| format!("the {} HIL loop", law.key()))?;

@@ -1,0 +1,359 @@
+//! Operator commands signed by named operators, through a deployed site:
+//! the router (access control), the gateway with the site's roster
+//! (`--operators`) against plant-sim's emulated crane, and rtg-ctl with
+//! each operator's config and key as make-site wrote them. The gateway
+//! acts on a command only when it is signed by the operator it names, and
+//! only once; a forged name, an unsigned command, a key of no operator of
+//! the site, a replayed or a stale command is refused, touches nothing, and
+//! says why to the console that sent it.
+
+use std::os::unix::fs::PermissionsExt as _;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bench::distributed::Children;
+use bench::site::TestSite;
+use net::zenoh::Wait;
+use protocol::operator_auth::OperatorKey;
+use protocol::{OperatorAction, OperatorCommand};
+
+fn demo() -> &'static str {
+    env!("CARGO_BIN_EXE_rtg-demo")
+}
+
+fn root() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// `rtg-ctl VERB --crane 1 --zenoh-config CONFIG [EXTRA]`: its stdout, or
+/// its stderr as the error.
+fn ctl(verb: &str, config: &Path, extra: &[&str]) -> Result<String, String> {
+    let out = Command::new(demo())
+        .args([
+            "ctl",
+            verb,
+            "--crane",
+            "1",
+            "--timeout-s",
+            "10",
+            "--zenoh-config",
+        ])
+        .arg(config)
+        .args(extra)
+        .output()
+        .unwrap();
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+/// The gateway's status as JSON: (operator commands counted, the last
+/// one's outcome detail, whether it was taken, whether disabled).
+fn status(config: &Path) -> (u64, String, bool, bool) {
+    let json = ctl("status", config, &["--json"]).unwrap();
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    let s = &v["status"];
+    let outcome = &s["last_operator_outcome"];
+    (
+        s["operator_commands"].as_u64().unwrap(),
+        outcome["detail"].as_str().unwrap_or("").to_owned(),
+        outcome["taken"].as_bool().unwrap_or(false),
+        s["disabled"].as_bool().unwrap(),
+    )
+}
+
+/// Waits until the gateway has counted more than `after` operator
+/// commands; its status then.
+fn counted_after(config: &Path, after: u64) -> (u64, String, bool, bool) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let s = status(config);
+        if s.0 > after || Instant::now() > deadline {
+            return s;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn only_commands_signed_by_a_named_operator_of_the_site_are_taken_once() {
+    let test_site = TestSite::with_operators("operators", &[1], &["alice", "bob"]).unwrap();
+    let site = &test_site.site;
+    let mut children = Children::default();
+    let router = test_site
+        .start_router(&mut children, Path::new(demo()))
+        .unwrap();
+    // The emulated crane for as long as the test takes, with the drives'
+    // and the gateway's timeouts patient (a second, not 100 ms): what is
+    // tested is who may command, and a machine busy with other tests must
+    // not trip the drives meanwhile (it did once: EMCY 0x8250, the RPDO
+    // timeout).
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = tmp.path().join("scenario.toml");
+    let text = std::fs::read_to_string(root().join("scenarios/ci-short.toml")).unwrap();
+    std::fs::write(
+        &scenario,
+        text.replace("duration_s = 6.0", "duration_s = 600.0"),
+    )
+    .unwrap();
+    let can_file = tmp.path().join("can.toml");
+    let mut can = std::fs::read_to_string(root().join("deploy/can/full-size.toml")).unwrap();
+    for (key, value) in [
+        ("node_loss_ms", "1000"),
+        ("drive_consumer_heartbeat_ms", "1000"),
+        ("drive_rpdo_timeout_ms", "1000"),
+        ("bring_up_budget_ms", "4000"),
+        ("sdo_timeout_ms", "1000"),
+    ] {
+        let line = can
+            .lines()
+            .find(|l| l.starts_with(&format!("{key} = ")))
+            .unwrap_or_else(|| panic!("{key} in full-size.toml"))
+            .to_owned();
+        can = can.replace(&line, &format!("{key} = {value}"));
+    }
+    std::fs::write(&can_file, can).unwrap();
+    let crane = Command::new(demo())
+        .args(["plant-sim", "serve-can", "--listen", "127.0.0.1:0"])
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--can-config")
+        .arg(&can_file)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let crane = children.push("plant-sim serve-can", crane);
+    let url = children
+        .wait_for_stderr_line(crane, "emulated crane on ", Duration::from_secs(20))
+        .unwrap();
+    // Real time, no controller: the gateway's watchdog holds the couple;
+    // disable and enable work all the same.
+    let gateway = Command::new(demo())
+        .args(["gateway", "run", "--crane", "1"])
+        .arg("--config")
+        .arg(&can_file)
+        .args(["--bus", url.trim()])
+        .arg("--zenoh-config")
+        .arg(site.crane_client_config("gateway", 1))
+        .arg("--operators")
+        .arg(site.operator_roster())
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let gateway = children.push("gateway", gateway);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !children
+        .stderr_of(gateway)
+        .contains("drives in Operation enabled")
+    {
+        children.check_running().unwrap();
+        assert!(Instant::now() < deadline, "the gateway did not come up");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let alice = site.client_config(&site.operator_user("alice"));
+    let bob = site.client_config(&site.operator_user("bob"));
+
+    // Alice, with her config and the key beside it: taken, under her name.
+    let out = ctl("disable", &alice, &[]).unwrap();
+    assert!(out.contains("Disable delivered"), "{out}");
+    let out = ctl("enable", &bob, &[]).unwrap();
+    assert!(out.contains("Enable delivered"), "{out}");
+
+    // Her config without her key: unsigned, refused, nothing touched.
+    let unsigned = tmp.path().join("console.json5");
+    std::fs::copy(&alice, &unsigned).unwrap();
+    let err = ctl("disable", &unsigned, &["--operator", "alice"]).unwrap_err();
+    assert!(
+        err.contains("delivered and refused by the gateway: not authenticated: not signed"),
+        "{err}"
+    );
+    // A key of no operator of the site's, under its own name.
+    let mallory = tmp.path().join("mallory.key");
+    let mallory_key = OperatorKey::from_seed("mallory", [9; 32]).unwrap();
+    std::fs::write(&mallory, mallory_key.to_toml()).unwrap();
+    std::fs::set_permissions(&mallory, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let err = ctl(
+        "disable",
+        &unsigned,
+        &["--operator-key", mallory.to_str().unwrap()],
+    )
+    .unwrap_err();
+    assert!(
+        err.contains("mallory is not an operator of the site's roster"),
+        "{err}"
+    );
+    // A key others can read is refused by rtg-ctl itself.
+    std::fs::set_permissions(&mallory, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let err = ctl(
+        "disable",
+        &unsigned,
+        &["--operator-key", mallory.to_str().unwrap()],
+    )
+    .unwrap_err();
+    assert!(err.contains("is readable by others"), "{err}");
+
+    // On the wire, with Alice's session: her signed command under Bob's
+    // name, the same signed command twice, and one signed a minute ago.
+    let session = net::open(&net::ZenohArgs {
+        config: Some(alice.clone()),
+        ..Default::default()
+    })
+    .unwrap();
+    let publisher = session
+        .declare_publisher(protocol::keys::operator(1))
+        .wait()
+        .unwrap();
+    let alice_key =
+        OperatorKey::from_toml(&std::fs::read_to_string(site.operator_key("alice")).unwrap())
+            .unwrap();
+    let signed = |age_s: u64| {
+        let mut cmd = OperatorCommand {
+            crane_id: 1,
+            seq: 7,
+            time_unix_ns: protocol::unix_now_ns() - age_s * 1_000_000_000,
+            operator: String::new(),
+            action: OperatorAction::Disable,
+            signature: None,
+        };
+        alice_key.sign(&mut cmd);
+        cmd
+    };
+    let offer = |cmd: &OperatorCommand| {
+        let (before, ..) = status(&alice);
+        publisher.put(protocol::encode(cmd)).wait().unwrap();
+        counted_after(&alice, before)
+    };
+    let mut renamed = signed(0);
+    renamed.operator = "bob".into();
+    let (_, detail, taken, disabled) = offer(&renamed);
+    assert!(
+        !taken && !disabled && detail.contains("not bob's over this command"),
+        "{detail}"
+    );
+    let stale = signed(60);
+    let (_, detail, taken, disabled) = offer(&stale);
+    assert!(
+        !taken && !disabled && detail.contains("issued 60."),
+        "{detail}"
+    );
+    let fresh = signed(0);
+    let (_, detail, taken, disabled) = offer(&fresh);
+    assert!(taken && disabled, "{detail}");
+    ctl("enable", &alice, &[]).unwrap();
+    let (_, detail, taken, disabled) = offer(&fresh);
+    assert!(
+        !taken && !disabled && detail.contains("replayed"),
+        "{detail}"
+    );
+    drop(publisher);
+    drop(session);
+
+    // The gateway's log names who acted, from the signature, and what it
+    // refused; the roster's names at start.
+    children.kill(gateway);
+    let log = children.stderr_of(gateway);
+    let acted: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("operator command") && !l.contains("refused"))
+        .collect();
+    assert!(
+        acted
+            .iter()
+            .any(|l| l.contains("alice") && l.contains("Disable"))
+            && acted
+                .iter()
+                .any(|l| l.contains("bob") && l.contains("Enable")),
+        "{log}"
+    );
+    assert!(
+        log.contains("operator command refused: not authenticated"),
+        "{log}"
+    );
+    assert!(log.contains(r#"["alice", "bob"]"#), "{log}");
+    children.kill(router);
+}
+
+/// A console written elsewhere can sign, and ours is checked by another
+/// implementation: the PyPI `cryptography` package's Ed25519 (OpenSSL),
+/// with the message layout written from the protocol's documents
+/// (tests/python/operator_signature.py), signs a command that our
+/// gateway's verifier takes, byte for byte the command our key makes
+/// (Ed25519 is deterministic), and verifies ours; a changed field fails.
+#[test]
+#[ignore = "needs the PyPI cryptography package: ./test.sh sets it up"]
+fn an_independent_ed25519_signs_what_ours_takes_and_verifies_what_ours_signs() {
+    use protocol::operator_auth::{OperatorRoster, OperatorVerifier};
+    let python = bench::external::python(&["cryptography"]);
+    let script = root().join("tests/python/operator_signature.py");
+    let run = |args: &[String]| {
+        let out = Command::new(&python)
+            .arg(&script)
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap().trim().to_owned()
+    };
+    let seed = [5u8; 32];
+    let now = protocol::unix_now_ns();
+    let printed = run(&[
+        "sign".into(),
+        seed.iter().map(|b| format!("{b:02x}")).collect(),
+        "41".into(),
+        "9".into(),
+        now.to_string(),
+        "alice".into(),
+        "0".into(),
+    ]);
+    let (payload_hex, public) = printed.split_once(' ').unwrap();
+    let payload: Vec<u8> = (0..payload_hex.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&payload_hex[i..i + 2], 16).unwrap())
+        .collect();
+    let theirs: OperatorCommand = protocol::decode(&payload).unwrap();
+    assert_eq!(theirs.action, OperatorAction::AcknowledgeFault);
+    let roster =
+        OperatorRoster::from_toml(&format!("[operators]\nalice = \"{public}\"\n")).unwrap();
+    assert_eq!(OperatorVerifier::new(roster, 0).admit(&theirs, now), Ok(()));
+
+    let key = OperatorKey::from_seed("alice", seed).unwrap();
+    assert_eq!(key.public_key_base64(), public);
+    let mut ours = OperatorCommand {
+        crane_id: 41,
+        seq: 9,
+        time_unix_ns: now,
+        operator: String::new(),
+        action: OperatorAction::AcknowledgeFault,
+        signature: None,
+    };
+    key.sign(&mut ours);
+    assert_eq!(protocol::encode(&ours), payload, "the same bytes");
+    let hex = |cmd: &OperatorCommand| -> String {
+        protocol::encode(cmd)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    };
+    ours.seq = 10;
+    key.sign(&mut ours);
+    assert_eq!(
+        run(&["verify".into(), public.into(), hex(&ours)]),
+        "valid alice"
+    );
+    ours.action = OperatorAction::Enable;
+    assert_eq!(
+        run(&["verify".into(), public.into(), hex(&ours)]),
+        "invalid"
+    );
+}
