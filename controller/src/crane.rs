@@ -79,6 +79,42 @@ pub struct Step {
 /// access control's job.
 pub const RESYNC_AFTER_SAMPLES: u32 = 10;
 
+/// The samples behind the newest one taken, on their way to a resync
+/// ([`RESYNC_AFTER_SAMPLES`]). Only a stream that advances counts: a plant
+/// that restarted, or a gateway that replaced it, publishes seq 0, 1, 2 ...
+/// again, while a replay of one old sample (a rogue on the key, a looping
+/// recorder) repeats a seq. Ten replays of one old sample in a burst once
+/// made the controller follow the replay for a period (the rogue-payload
+/// test, in about one run of twenty); now they never count.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct BehindStream {
+    in_a_row: u32,
+    newest_seq: Option<u64>,
+}
+
+impl BehindStream {
+    /// A sample ahead of the newest taken arrived: nothing is behind.
+    pub fn caught_up(&mut self) {
+        *self = BehindStream::default();
+    }
+
+    /// A sample `seq` behind the newest taken arrived: true when the
+    /// stream behind has advanced for [`RESYNC_AFTER_SAMPLES`] samples in
+    /// a row and is now the one to follow (the count starts again).
+    pub fn behind(&mut self, seq: u64) -> bool {
+        if self.newest_seq.is_some_and(|newest| seq <= newest) {
+            return false;
+        }
+        self.newest_seq = Some(seq);
+        self.in_a_row += 1;
+        if self.in_a_row < RESYNC_AFTER_SAMPLES {
+            return false;
+        }
+        self.caught_up();
+        true
+    }
+}
+
 /// A gap between samples longer than this many nominal periods starts a
 /// new stream (dt = one period).
 pub const MAX_DT_PERIODS: u64 = 100;
@@ -101,7 +137,7 @@ pub struct CraneController {
     law: Law,
     nominal_period_ns: u64,
     last: Option<(u64, u64)>,
-    behind_in_a_row: u32,
+    behind: BehindStream,
     resyncs: u64,
     law_resets: u64,
     config: ControllerConfig,
@@ -133,7 +169,7 @@ impl CraneController {
             law: Law::build(config)?,
             nominal_period_ns: (config.nominal_period_s * 1e9).round() as u64,
             last: None,
-            behind_in_a_row: 0,
+            behind: BehindStream::default(),
             resyncs: 0,
             law_resets: 0,
             config: config.clone(),
@@ -202,8 +238,7 @@ impl CraneController {
             _ => None,
         };
         if let Some(rejection) = behind {
-            self.behind_in_a_row += 1;
-            if self.behind_in_a_row < RESYNC_AFTER_SAMPLES {
+            if !self.behind.behind(sample.seq) {
                 return Err(rejection);
             }
             self.resyncs += 1;
@@ -213,7 +248,7 @@ impl CraneController {
                 p.clear();
             }
         }
-        self.behind_in_a_row = 0;
+        self.behind.caught_up();
         let dt_ns = match self.last {
             None => self.nominal_period_ns,
             // A gap of more than MAX_DT_PERIODS is a new stream, not a step
@@ -404,5 +439,30 @@ mod tests {
         // From there on, the ordinary rules.
         c.on_sample(&sample(resumed + 1), 0).unwrap();
         assert!(c.on_sample(&sample(resumed), 0).is_err());
+    }
+
+    #[test]
+    fn replays_of_one_old_sample_never_take_the_stream_over() {
+        let mut c = controller();
+        for seq in 0..50 {
+            c.on_sample(&sample(seq), 0).unwrap();
+        }
+        // A rogue replays sample 0 many times between two real samples.
+        for _ in 0..3 * RESYNC_AFTER_SAMPLES {
+            assert!(c.on_sample(&sample(0), 0).is_err());
+        }
+        assert_eq!(c.resyncs(), 0);
+        c.on_sample(&sample(50), 0).unwrap();
+        // Replays interleaved with a restarted plant's advancing stream do
+        // not hold it back either.
+        let mut stream = BehindStream::default();
+        let mut followed = None;
+        for seq in 1..=u64::from(RESYNC_AFTER_SAMPLES) {
+            if stream.behind(seq) {
+                followed = Some(seq);
+            }
+            assert!(!stream.behind(0));
+        }
+        assert_eq!(followed, Some(u64::from(RESYNC_AFTER_SAMPLES)));
     }
 }

@@ -25,7 +25,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
-use net::edge::Health;
+use net::health::Health;
 use net::zenoh::pubsub::Publisher;
 use net::zenoh::Wait;
 use net::{Flow, LatestSlot, ZenohArgs};
@@ -419,7 +419,9 @@ fn subscribe_state(
 ) -> anyhow::Result<net::zenoh::pubsub::Subscriber<()>> {
     // The newest seq taken, plus one (0: none yet).
     let newest = AtomicU64::new(0);
-    let behind = std::sync::atomic::AtomicU32::new(0);
+    // Zenoh may call back from one receive thread per link at once: the
+    // lock is held for a few comparisons.
+    let behind = std::sync::Mutex::new(crate::crane::BehindStream::default());
     session
         .declare_subscriber(keys::state(crane))
         .callback(move |sample| {
@@ -427,11 +429,10 @@ fn subscribe_state(
             match decode::<StateSample>(&sample.payload().to_bytes()) {
                 Ok(state) if state.crane_id == crane => {
                     let fresh = state.seq.saturating_add(1) > newest.load(Ordering::Relaxed);
-                    let resync = !fresh
-                        && behind.fetch_add(1, Ordering::Relaxed) + 1
-                            >= crate::crane::RESYNC_AFTER_SAMPLES;
+                    let mut behind = behind.lock().unwrap_or_else(|e| e.into_inner());
+                    let resync = !fresh && behind.behind(state.seq);
                     if fresh || resync {
-                        behind.store(0, Ordering::Relaxed);
+                        behind.caught_up();
                         newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
                         slot.put((state, received))
                     } else {
