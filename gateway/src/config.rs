@@ -2,11 +2,11 @@
 //! `[can]` section (the devices, as protocol describes them) and its
 //! `[gateway]` section (the loop, the timeouts, the safety limits) and,
 //! for tests and robustness runs, an optional `[impairment]` section: the
-//! network at the gateway's Zenoh edge ([`protocol::impairment`]), off when
+//! network at the gateway's Zenoh edge ([`plant_edge::impairment`]), off when
 //! absent. A deployed crane's file has none.
 
+use plant_edge::impairment::LinkImpairment;
 use protocol::can::crane::CraneBus;
-use protocol::impairment::LinkImpairment;
 use protocol::sections::{parse_section, require_positive, ConfigError};
 use protocol::CraneId;
 use serde::Deserialize;

@@ -36,13 +36,13 @@
 //!   target. Commands are refused ([`Rejection::Enabling`]) until both
 //!   drives follow the couple again.
 
-use protocol::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection};
+use plant_edge::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection};
+use plant_edge::rate_estimator::RateEstimator;
 use protocol::can::canopen::{self, Message, NmtState, PdoMapping};
 use protocol::can::cia402::State;
 use protocol::can::cia406::{position_from_payload, EncoderScaling};
 use protocol::can::crane::{CONTROLWORD, POSITION_ACTUAL, STATUSWORD, TARGET_POSITION};
 use protocol::can::CanFrame;
-use protocol::rate_estimator::RateEstimator;
 use protocol::{ActuatorCommand, FaultCode, NodeRef, Role, StateSample, StatusBits};
 
 use crate::config::GatewayConfig;

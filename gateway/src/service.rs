@@ -22,10 +22,12 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{bail, Context};
-use net::edge::{Accounting, CommandInbox, EdgeSummary, Handled, Health};
+use net::health::Health;
 use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
-use protocol::impairment::ImpairedNetwork;
+use plant_edge::impairment::ImpairedNetwork;
+use plant_edge::service::{Accounting, CommandInbox};
+use plant_edge::summary::{EdgeSummary, Handled};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{keys, ActuatorCommand, Fault, NodeState, OperatorAction, Role, StatusBits};
 use serde::Serialize;
@@ -240,7 +242,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         subscriber: _commands,
         rx,
         overflowed,
-    } = net::edge::command_inbox(&session, crane)?;
+    } = plant_edge::service::command_inbox(&session, crane)?;
     let (_operator, mut operators) =
         OperatorInbox::subscribe(&session, crane, args.operators.as_deref())?;
 

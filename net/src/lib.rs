@@ -11,7 +11,7 @@
 //! async runtime of its own.
 
 pub mod diagnose;
-pub mod edge;
+pub mod health;
 mod latest;
 mod session;
 pub mod systemd;

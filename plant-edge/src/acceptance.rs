@@ -24,11 +24,11 @@
 //!    stream only: sequence tracking restarts at the first command accepted
 //!    after the trip. Rules 1 and 3-5 still apply to it.
 //!
-//! [`FaultCode::CommandTimeout`]: crate::FaultCode::CommandTimeout
+//! [`FaultCode::CommandTimeout`]: protocol::FaultCode::CommandTimeout
 
 use thiserror::Error;
 
-use crate::{ActuatorCommand, CommandMode, CraneId, StatusBits};
+use protocol::{ActuatorCommand, CommandMode, CraneId, StatusBits};
 
 /// Limits and timeouts of the acceptance rules.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -29,8 +29,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::sections::ConfigError;
-use crate::{ActuatorCommand, StateSample};
+use protocol::sections::ConfigError;
+use protocol::{ActuatorCommand, StateSample};
 
 /// The jitter's distribution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -511,7 +511,7 @@ mod tests {
             rope_length_m: 10.0,
             skew_position_1_m: 0.0,
             skew_position_2_m: 0.0,
-            status: crate::StatusBits::default(),
+            status: protocol::StatusBits::default(),
         };
         net.send_state(0, state(0));
         assert_eq!(net.next_due_ns(), Some(2_000_000));
@@ -533,7 +533,7 @@ mod tests {
             state_receive_unix_ns: 0,
             publish_unix_ns: 0,
             skew_displacement_m: 0.0,
-            mode: crate::CommandMode::Track,
+            mode: protocol::CommandMode::Track,
         };
         net.send_command(5_000_000, command);
         assert_eq!(net.next_due_ns(), Some(7_000_000));

@@ -192,7 +192,7 @@ pub struct PlantScenario {
     /// `[simulation]`.
     pub simulation: SimulationConfig,
     /// `[impairment]` (optional: a perfect network at the plant's edge).
-    pub impairment: Option<protocol::impairment::LinkImpairment>,
+    pub impairment: Option<plant_edge::impairment::LinkImpairment>,
 }
 
 /// Why a scenario cannot be used.

@@ -11,7 +11,7 @@
 //! 3. [`DirectEdge::advance`]: the gate's watchdog and ramp run, the applied
 //!    setpoint drives the trolleys for one period, sample k+1 is taken.
 
-use protocol::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection, Tick};
+use plant_edge::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection, Tick};
 use protocol::{ActuatorCommand, CraneId, StateSample, StatusBits};
 
 use crate::config::PlantScenario;

@@ -1,5 +1,5 @@
 //! The plant edge behind an impaired network (`[impairment]`, see
-//! [`protocol::impairment`]), in simulated time.
+//! [`plant_edge::impairment`]), in simulated time.
 //!
 //! One control period k runs at physics-step resolution:
 //! 1. sample k is sent into the state link at its sample time t_k;
@@ -16,7 +16,7 @@
 //!
 //! The controller only answers a state newer than every one it has had
 //! (its seq filter): a duplicate or an overtaken state gets no answer, and
-//! the lockstep service must not wait for one ([`protocol::impairment::DeliveredState`]).
+//! the lockstep service must not wait for one ([`plant_edge::impairment::DeliveredState`]).
 //!
 //! Chosen: with a perfect link (`is_perfect`) the caller uses the plain
 //! [`DirectEdge`] path instead, whose commands act from the period's
@@ -24,9 +24,9 @@
 //! arrives in, as on a real network, so a zero-delay impaired run differs
 //! from an unimpaired one by the ramp's discretisation only.
 
-use protocol::acceptance::Tick;
-pub use protocol::impairment::ImpairmentReport;
-use protocol::impairment::{ImpairedNetwork, LinkImpairment};
+use plant_edge::acceptance::Tick;
+pub use plant_edge::impairment::ImpairmentReport;
+use plant_edge::impairment::{ImpairedNetwork, LinkImpairment};
 use protocol::{ActuatorCommand, StateSample};
 
 use crate::edge::DirectEdge;

@@ -33,7 +33,8 @@ use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{keys, CraneId, NodeState, Role, StatusBits};
 
-use net::edge::{wait_handling, Accounting, CommandInbox, Health};
+use net::health::Health;
+use plant_edge::service::{wait_handling, Accounting, CommandInbox};
 
 use crate::config::PlantScenario;
 use crate::edge::DirectEdge;
@@ -94,7 +95,7 @@ pub struct ServeArgs {
     pub zenoh: ZenohArgs,
 }
 
-pub use net::edge::EdgeSummary as ServeSummary;
+pub use plant_edge::summary::EdgeSummary as ServeSummary;
 
 /// The token a record path holds when several cranes share it.
 const CRANE_IN_PATH: &str = "{crane}";
@@ -209,7 +210,7 @@ fn serve_crane(
         subscriber: _commands,
         rx,
         overflowed,
-    } = net::edge::command_inbox(session, crane)?;
+    } = plant_edge::service::command_inbox(session, crane)?;
 
     health.publish(NodeState::Starting, None);
     // Readiness: the controller's liveliness token (its hello: not a
@@ -349,7 +350,7 @@ fn lockstep_loop(cx: LoopContext<'_, '_>, edge: &mut DirectEdge) -> anyhow::Resu
 
 /// Under `[impairment]` the gate's verdicts are counted by the links'
 /// report: the summary takes them from there.
-fn take_report(run: &mut Accounting, report: protocol::impairment::ImpairmentReport) {
+fn take_report(run: &mut Accounting, report: plant_edge::impairment::ImpairmentReport) {
     run.summary.commands_accepted = report.accepted;
     run.summary.commands_rejected = report.rejected.values().sum();
     run.summary.commands_rejected_by_reason = report.rejected.clone();
@@ -366,8 +367,8 @@ fn take_report(run: &mut Accounting, report: protocol::impairment::ImpairmentRep
 fn impaired_lockstep_loop(
     cx: LoopContext<'_, '_>,
     edge: DirectEdge,
-    link: &protocol::impairment::LinkImpairment,
-) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
+    link: &plant_edge::impairment::LinkImpairment,
+) -> anyhow::Result<plant_edge::impairment::ImpairmentReport> {
     let LoopContext {
         args,
         scenario,
@@ -437,8 +438,8 @@ fn impaired_lockstep_loop(
 fn realtime_impaired_loop(
     cx: LoopContext<'_, '_>,
     edge: &mut DirectEdge,
-    link: &protocol::impairment::LinkImpairment,
-) -> anyhow::Result<protocol::impairment::ImpairmentReport> {
+    link: &plant_edge::impairment::LinkImpairment,
+) -> anyhow::Result<plant_edge::impairment::ImpairmentReport> {
     let LoopContext {
         args,
         scenario,
@@ -448,7 +449,7 @@ fn realtime_impaired_loop(
         health,
         run,
     } = cx;
-    use protocol::impairment::ImpairedNetwork;
+    use plant_edge::impairment::ImpairedNetwork;
     let samples = scenario.sample_count();
     let period = Duration::from_nanos(edge.simulation().period_ns());
     let substeps = edge.simulation().substeps();

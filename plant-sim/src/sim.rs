@@ -5,7 +5,7 @@
 //! Nothing here reads the wall clock or an unseeded random source, so the same
 //! scenario and seed give the same trajectory bit for bit.
 
-use protocol::rate_estimator::RateEstimator;
+use plant_edge::rate_estimator::RateEstimator;
 
 use crate::actuator::SkewServo;
 use crate::config::{PlantScenario, RateSource};

@@ -1,5 +1,4 @@
-//! The RTG anti-twist wire protocol: what crosses a process boundary, and the
-//! pure rules that two processes must apply identically.
+//! The RTG anti-twist wire protocol: what crosses a process boundary.
 //!
 //! Every process of the loop (plant-sim, controller, gateway, monitor) speaks
 //! through this crate and nothing else, so that a controller cannot tell the
@@ -17,33 +16,27 @@
 //!   (candump, socketcand), CiA 301 services, CiA 402 drives and CiA 406
 //!   encoders, and the crane's bus layout, for the gateway and the
 //!   emulated devices alike.
-//! - [`acceptance`]: the command-acceptance rules (crane id, sequence,
-//!   staleness, travel and rate clamps, watchdog and ramp to the safe state),
-//!   used by plant-sim's direct mode and by the gateway.
-//! - [`rate_estimator`]: the filter from quantized encoder angles to angle and
-//!   angular rate, shared by both plant edges.
 //! - [`record`]: the run-record file format written by every recorder.
 //! - [`sections`]: the top-level section names of a scenario file.
-//! - [`impairment`]: the seeded network impairment model (`[impairment]`)
-//!   that plant-sim and the gateway apply at the plant's edge.
 //! - [`operator_auth`]: operator commands signed by the operator's own key
 //!   (ed25519), and the gateway's check of them against the site's roster.
 //!
 //! Units are SI throughout (radians, metres, seconds); a field whose unit is
 //! not obvious carries it in its name (`_rad`, `_m`, `_ns`).
 //!
-//! This crate depends on serde, postcard, thiserror, crc32fast, toml and
-//! (for the impairment model's seeded streams) rand_chacha, and
+//! What the two plant edges must apply alike (the acceptance gate, the
+//! impairment model, the rate estimator) is not here but in the
+//! `plant-edge` crate: the controller speaks this protocol and never judges
+//! its own commands.
+//!
+//! This crate depends on serde, postcard, thiserror, crc32fast, toml, and
 //! ed25519-dalek and base64 for the operators' signatures: no async
 //! runtime, no Zenoh, so that any process (or firmware) can use it.
 
-pub mod acceptance;
 pub mod can;
-pub mod impairment;
 pub mod keys;
 pub mod messages;
 pub mod operator_auth;
-pub mod rate_estimator;
 pub mod record;
 pub mod sections;
 pub mod wire;

@@ -47,7 +47,7 @@ use bench::distributed::{self, Launcher, LoopSpec};
 use bench::hil::{HilLauncher, HilRouterClients, HilSpec};
 use bench::site::TestSite;
 use controller::LawName;
-use net::edge::EdgeSummary;
+use plant_edge::summary::EdgeSummary;
 
 /// The priority the bench gives both services (the units give the
 /// controller 70 and the gateway 80; any value above the load's 0 shows

@@ -118,7 +118,7 @@ fn run_impaired<W: std::io::Write>(
     scenario: &Scenario,
     law: LawName,
     mut controller: CraneController,
-    link: &protocol::impairment::LinkImpairment,
+    link: &plant_edge::impairment::LinkImpairment,
     mut progress: impl FnMut(),
     record: Option<&mut RecordWriter<W>>,
 ) -> anyhow::Result<Run> {

@@ -30,8 +30,8 @@
 //! configure. The difference is the plant's safety acting.
 
 use controller::LawName;
+use plant_edge::impairment::{Jitter, LinkImpairment};
 use plant_sim::config::ProfileConfig;
-use protocol::impairment::{Jitter, LinkImpairment};
 use serde::Serialize;
 
 use crate::experiment::{self, Run};

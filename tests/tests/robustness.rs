@@ -9,7 +9,7 @@ use std::path::Path;
 use bench::robustness::{self, Perturbation};
 use bench::scenario::Scenario;
 use controller::LawName;
-use protocol::impairment::LinkImpairment;
+use plant_edge::impairment::LinkImpairment;
 
 fn ci_short() -> Scenario {
     Scenario::load(

@@ -104,7 +104,7 @@ fn mapping(
 
 /// The sections a crane's CAN file may hold: `[can]` (this), `[gateway]`
 /// (the gateway's own settings) and, optionally, `[impairment]` (the
-/// network at the gateway's Zenoh edge, see [`crate::impairment`]); the
+/// network at the gateway's Zenoh edge, see `plant_edge::impairment`); the
 /// emulated crane ignores the last two.
 pub const CRANE_FILE_SECTIONS: [&str; 3] = ["can", "gateway", "impairment"];
 

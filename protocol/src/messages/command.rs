@@ -7,7 +7,7 @@ use crate::wire::{MessageKind, WireMessage};
 
 /// A skew displacement setpoint, published on `rtg/<crane>/cmd` in answer to
 /// one state sample. The plant edge applies it through
-/// [`crate::acceptance::CommandGate`] as the couple x_s1 = u, x_s2 = -u.
+/// `plant_edge::acceptance::CommandGate` as the couple x_s1 = u, x_s2 = -u.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ActuatorCommand {

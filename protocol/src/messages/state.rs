@@ -30,7 +30,7 @@ pub struct StateSample {
     /// Twist angle phi of the container about the vertical axis, radians.
     pub twist_angle_rad: f64,
     /// Angular rate d(phi)/dt, rad/s: estimated from the encoder by
-    /// [`crate::rate_estimator`], or the true rate when `status` says so.
+    /// `plant_edge::rate_estimator`, or the true rate when `status` says so.
     pub twist_rate_rad_s: f64,
     /// Rope length l from the hoist, metres.
     pub rope_length_m: f64,

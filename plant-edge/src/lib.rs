@@ -1,0 +1,34 @@
+//! The plant's side of the wire: where the crane's state is sampled and the
+//! controller's commands are judged and applied.
+//!
+//! Two processes stand at this edge, and they must behave alike: plant-sim's
+//! direct mode (the simulated crane) and the gateway (the real one, over
+//! CAN). What they share lives here, not in `protocol` (which keeps what
+//! crosses the wire: messages, keys and codecs) nor in `net` (which keeps
+//! the session and the transport):
+//!
+//! - [`acceptance`]: the command-acceptance gate (crane id, sequence,
+//!   staleness, travel and rate clamps, the watchdog and its ramp to the
+//!   safe state).
+//! - [`impairment`]: the seeded network impairment model (`[impairment]`),
+//!   applied at the edge in simulated time so that a run under impairment
+//!   replays exactly.
+//! - [`rate_estimator`]: the filter from quantized encoder angles to angle
+//!   and angular rate that both edges publish.
+//! - [`summary`]: what an edge tells of a run (its summary line, and what
+//!   became of each payload on the command key).
+//! - `service` (feature `service`, on by default): the edge as a Zenoh
+//!   service, the accounting of every sample and command, the command
+//!   inbox and the wait for commands until a deadline.
+//!
+//! Without its `service` feature the crate is pure (no Zenoh, no I/O, no
+//! clock of its own), so the fuzz targets and firmware can use the gate.
+//! The controller never depends on it: the controller does not judge its
+//! own commands.
+
+pub mod acceptance;
+pub mod impairment;
+pub mod rate_estimator;
+#[cfg(feature = "service")]
+pub mod service;
+pub mod summary;
