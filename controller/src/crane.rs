@@ -85,11 +85,14 @@ pub const RESYNC_AFTER_SAMPLES: u32 = 10;
 /// again, while a replay of one old sample (a rogue on the key, a looping
 /// recorder) repeats a seq. Ten replays of one old sample in a burst once
 /// made the controller follow the replay for a period (the rogue-payload
-/// test, in about one run of twenty); now they never count.
+/// test, in about one run of twenty); now a sample counts only if its seq
+/// is above the previous one behind. The comparison is with the previous
+/// sample, not the highest seen, so that one forged seq far ahead among
+/// the samples behind cannot hold a real stream back for good.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct BehindStream {
     in_a_row: u32,
-    newest_seq: Option<u64>,
+    previous_seq: Option<u64>,
 }
 
 impl BehindStream {
@@ -102,10 +105,11 @@ impl BehindStream {
     /// stream behind has advanced for [`RESYNC_AFTER_SAMPLES`] samples in
     /// a row and is now the one to follow (the count starts again).
     pub fn behind(&mut self, seq: u64) -> bool {
-        if self.newest_seq.is_some_and(|newest| seq <= newest) {
+        let advances = self.previous_seq.is_none_or(|previous| seq > previous);
+        self.previous_seq = Some(seq);
+        if !advances {
             return false;
         }
-        self.newest_seq = Some(seq);
         self.in_a_row += 1;
         if self.in_a_row < RESYNC_AFTER_SAMPLES {
             return false;
@@ -464,5 +468,12 @@ mod tests {
             assert!(!stream.behind(0));
         }
         assert_eq!(followed, Some(u64::from(RESYNC_AFTER_SAMPLES)));
+        // Nor does a forged seq far ahead among them.
+        let mut stream = BehindStream::default();
+        let resynced = (100..100 + u64::from(RESYNC_AFTER_SAMPLES))
+            .flat_map(|seq| [seq, 1 << 39])
+            .filter(|&seq| stream.behind(seq))
+            .count();
+        assert_eq!(resynced, 1);
     }
 }
