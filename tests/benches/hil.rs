@@ -22,9 +22,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
-use bench::hil::{run_hil, HilLauncher, HilSpec};
 use controller::LawName;
 use gateway::config::GatewayConfig;
+use lab::hil::{run_hil, HilLauncher, HilSpec};
 use protocol::can::candump::LogLine;
 use protocol::can::canopen::SYNC_COB;
 use protocol::can::CanFrame;
@@ -98,7 +98,7 @@ fn run(
     can: &Path,
     periods: u64,
     realtime: bool,
-) -> anyhow::Result<(bench::hil::HilOutcome, HilSpec)> {
+) -> anyhow::Result<(lab::hil::HilOutcome, HilSpec)> {
     let spec = HilSpec {
         scenario: scenario.to_owned(),
         can_config: can.to_owned(),
@@ -113,7 +113,7 @@ fn run(
         loop_cpus: None,
         via_router: None,
     };
-    let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-demo")));
+    let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
     let outcome = run_hil(&launcher, &spec, Duration::from_secs(600))?;
     Ok((outcome, spec))
 }

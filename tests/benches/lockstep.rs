@@ -11,21 +11,20 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use bench::distributed::{self, Launcher, LoopSpec};
 use controller::LawName;
+use lab::distributed::{self, Launcher, LoopSpec};
 
 fn main() -> anyhow::Result<()> {
     // `cargo bench` passes --bench; nothing else to parse.
-    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
     let dir = std::env::temp_dir().join(format!("rtg-bench-lockstep-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let id = std::process::id();
 
     // The floor: 72-byte round trips through an echo process.
-    let (mut echo, endpoint) = bench::floor::spawn_echo(&demo, id, &dir)?;
-    let h =
-        bench::floor::round_trips(id, &net::ZenohArgs::connecting(&endpoint), 72, 2000, 20_000)?;
+    let (mut echo, endpoint) = lab::floor::spawn_echo(&demo, id, &dir)?;
+    let h = lab::floor::round_trips(id, &net::ZenohArgs::connecting(&endpoint), 72, 2000, 20_000)?;
     drop(echo.stdin.take());
     let _ = echo.wait();
     let raw_p50_s = h.value_at_quantile(0.5) as f64 * 1e-9;
@@ -41,7 +40,7 @@ fn main() -> anyhow::Result<()> {
         .stdin(Stdio::piped())
         .spawn()?;
     let h_tcp =
-        bench::floor::round_trips(id + 1, &net::ZenohArgs::connecting(&tcp), 72, 2000, 20_000)?;
+        lab::floor::round_trips(id + 1, &net::ZenohArgs::connecting(&tcp), 72, 2000, 20_000)?;
     drop(echo.stdin.take());
     let _ = echo.wait();
 

@@ -17,9 +17,9 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use bench::distributed::{self, Launcher, LoopSpec};
-use bench::floor::{self, Trips};
 use controller::LawName;
+use lab::distributed::{self, Launcher, LoopSpec};
+use lab::floor::{self, Trips};
 
 fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
@@ -38,7 +38,7 @@ fn row(name: &str, t: &Trips, count: u64) -> String {
 }
 
 fn main() -> anyhow::Result<()> {
-    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
     let dir = std::env::temp_dir().join(format!("rtg-bench-realtime-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -70,7 +70,7 @@ fn main() -> anyhow::Result<()> {
     let _ = udp.wait();
 
     // Zenoh floor.
-    let (mut echo, endpoint) = bench::floor::spawn_echo(&demo, id, &dir)?;
+    let (mut echo, endpoint) = lab::floor::spawn_echo(&demo, id, &dir)?;
     let mut zenoh_rows = Vec::new();
     let mut zenoh_floor = Vec::new();
     for (name, period, count) in rates {

@@ -43,11 +43,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use bench::distributed::{self, Launcher, LoopSpec};
-use bench::hil::{HilLauncher, HilRouterClients, HilSpec};
-use bench::site::TestSite;
 use controller::LawName;
+use lab::distributed::{self, Launcher, LoopSpec};
+use lab::hil::{HilLauncher, HilRouterClients, HilSpec};
 use plant_edge::summary::EdgeSummary;
+use rtg_tests::site::TestSite;
 
 /// The priority the bench gives both services (the units give the
 /// controller 70 and the gateway 80; any value above the load's 0 shows
@@ -241,7 +241,7 @@ impl Bench {
             }),
         };
         let _load = if s.loaded { Some(Load::start()?) } else { None };
-        let outcome = bench::hil::run_hil(&launcher, &spec, timeout)?;
+        let outcome = lab::hil::run_hil(&launcher, &spec, timeout)?;
         let gateway = outcome
             .gateway
             .ok_or_else(|| anyhow::anyhow!("the gateway left no summary"))?;
@@ -297,7 +297,7 @@ fn main() -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let mut bench = Bench {
-        demo: PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo")),
+        demo: PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed")),
         dir: dir.clone(),
         seconds,
         n: 0,

@@ -4,10 +4,10 @@
 //!
 //! `cargo bench -p rtg-tests --bench simulation`
 
-use bench::experiment::run;
-use bench::scenario::Scenario;
 use controller::LawName;
 use criterion::{criterion_group, criterion_main, Criterion};
+use lab::experiment::run;
+use lab::scenario::Scenario;
 
 fn whole_scenario(c: &mut Criterion) {
     let path = concat!(

@@ -11,7 +11,7 @@ use anyhow::Context;
 use monitor::recording::RecordingSummary;
 use router::site::{make_site, Site, SiteSpec};
 
-use crate::distributed::Children;
+use lab::distributed::Children;
 
 /// A throw-away site on loopback (removed when dropped).
 pub struct TestSite {

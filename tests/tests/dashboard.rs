@@ -13,12 +13,12 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use base64::Engine;
-use bench::distributed::Children;
-use bench::site::TestSite;
+use lab::distributed::Children;
+use rtg_tests::site::TestSite;
 use serde_json::{json, Value};
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 fn root() -> PathBuf {
@@ -40,13 +40,16 @@ impl Browser {
             .local_addr()
             .unwrap()
             .port();
-        bench::external::program("chromium", "chromium");
-        let driver = Command::new(bench::external::program("chromedriver", "chromium-driver"))
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("chromedriver starts");
+        rtg_tests::external::program("chromium", "chromium");
+        let driver = Command::new(rtg_tests::external::program(
+            "chromedriver",
+            "chromium-driver",
+        ))
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver starts");
         let base = format!("http://127.0.0.1:{port}");
         let deadline = Instant::now() + Duration::from_secs(20);
         while ureq::get(&format!("{base}/status")).call().is_err() {

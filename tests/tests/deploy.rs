@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench::distributed::{read_record, Children};
-use bench::site::TestSite;
+use lab::distributed::{read_record, Children};
 use net::zenoh::Wait;
 use net::ZenohArgs;
 use router::site::Site;
+use rtg_tests::site::TestSite;
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 fn root() -> PathBuf {

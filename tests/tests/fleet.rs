@@ -8,12 +8,12 @@
 use std::path::Path;
 use std::time::Duration;
 
-use bench::distributed::{self, read_record, Children, Launcher, LoopSpec, RouterClients};
-use bench::site::TestSite;
 use controller::LawName;
+use lab::distributed::{self, read_record, Children, Launcher, LoopSpec, RouterClients};
+use rtg_tests::site::TestSite;
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 #[test]
@@ -71,13 +71,13 @@ fn ten_cranes_through_one_router(plants_in_one_process: bool) {
     let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600)).unwrap();
 
     // Alone, in-process: what each crane must match.
-    let alone = bench::experiment::run(
-        &bench::scenario::Scenario::load(&scenario, &[]).unwrap(),
+    let alone = lab::experiment::run(
+        &lab::scenario::Scenario::load(&scenario, &[]).unwrap(),
         LawName::Irl,
         || {},
         None::<&mut protocol::record::RecordWriter<std::io::Sink>>,
     )
-    .and_then(bench::experiment::Run::completed)
+    .and_then(lab::experiment::Run::completed)
     .unwrap();
     let (mut missed, mut worst_settle) = (0, 0.0f64);
     for (crane, plant) in cranes.iter().zip(&outcome.plants) {

@@ -122,10 +122,10 @@ struct Bench {
 
 fn lab_rig() -> (plant_sim::PlantScenario, GatewayConfig) {
     let scenario =
-        bench::scenario::Scenario::resolve("lab-rig", &["simulation.duration_s=60".into()])
+        lab::scenario::Scenario::resolve("lab-rig", &["simulation.duration_s=60".into()])
             .unwrap()
             .0;
-    let can = bench::presets::Source::resolve(bench::presets::Kind::CanFile, "lab-rig")
+    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "lab-rig")
         .unwrap()
         .text()
         .unwrap();

@@ -5,12 +5,12 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use bench::distributed::run_from_records;
-use bench::experiment;
-use bench::hil::{run_hil, run_hil_with, HilLauncher, HilService, HilSpec};
-use bench::scenario::Scenario;
 use controller::LawName;
 use gateway::replay::Replayed;
+use lab::distributed::run_from_records;
+use lab::experiment;
+use lab::hil::{run_hil, run_hil_with, HilLauncher, HilService, HilSpec};
+use lab::scenario::Scenario;
 use protocol::{FaultCode, Role};
 
 fn root() -> PathBuf {
@@ -46,7 +46,7 @@ fn config_of(spec: &HilSpec) -> gateway::config::GatewayConfig {
 fn launcher() -> HilLauncher {
     // rtg-demo runs all three services as subcommands, and cargo builds it
     // for this package's tests (a binary of another package it may not).
-    HilLauncher::demo(std::path::Path::new(env!("CARGO_BIN_EXE_rtg-demo")))
+    HilLauncher::demo(std::path::Path::new(env!("CARGO_BIN_EXE_rtg-testbed")))
 }
 
 /// The HIL chain against the direct (in-process) chain: the same control
@@ -509,7 +509,7 @@ fn hil_controller_killed_trips_the_watchdog() {
     let r = assert_replay_exact(&spec, &g);
     let k = u64::from(config_of(&spec).gateway.watchdog_periods);
     // The last accepted command, from the record, and the trip after it.
-    let (_, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    let (_, commands) = lab::distributed::read_record(&spec.gateway_record()).unwrap();
     let last = commands
         .last()
         .expect("commands before the kill")
@@ -636,7 +636,7 @@ fn hil_gateway_killed_the_drives_fault_by_themselves() {
 
 /// `rtg-ctl` (as `rtg-demo ctl`) against the running chain.
 fn ctl(args: &[&str]) -> Result<String, String> {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-demo"))
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-testbed"))
         .arg("ctl")
         .args(args)
         .env("RUST_BACKTRACE", "0")
@@ -651,7 +651,7 @@ fn ctl(args: &[&str]) -> Result<String, String> {
 
 /// `rtg-ctl status` once it shows `text` (within 30 s).
 fn status_showing(
-    running: &mut bench::hil::HilRunning<'_>,
+    running: &mut lab::hil::HilRunning<'_>,
     zenoh: &[&str],
     text: &str,
 ) -> anyhow::Result<String> {
@@ -727,7 +727,7 @@ fn hil_operator_acknowledge_disable_and_enable_through_rtg_ctl() {
         outcome.emulated_crane.drive_states,
         ["OperationEnabled", "OperationEnabled"]
     );
-    let (_, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    let (_, commands) = lab::distributed::read_record(&spec.gateway_record()).unwrap();
     assert_eq!(
         commands.last().unwrap().answers_state_seq,
         spec.periods,
@@ -788,7 +788,7 @@ fn hil_a_rebooted_drive_is_latched_and_recovered_by_an_acknowledge() {
         outcome.emulated_crane.drive_states,
         ["OperationEnabled", "OperationEnabled"]
     );
-    let (_, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    let (_, commands) = lab::distributed::read_record(&spec.gateway_record()).unwrap();
     assert_eq!(
         commands.last().unwrap().answers_state_seq,
         spec.periods,
@@ -802,11 +802,11 @@ fn hil_a_rebooted_drive_is_latched_and_recovered_by_an_acknowledge() {
 /// on their way to Operation enabled and runs.
 #[test]
 fn hil_a_restarted_gateway_waits_for_an_acknowledge_before_resetting_a_faulted_drive() {
-    use bench::distributed::Children;
+    use lab::distributed::Children;
     use std::process::{Command, Stdio};
     let spec = realtime_spec("restart");
     std::fs::create_dir_all(&spec.work_dir).unwrap();
-    let demo = env!("CARGO_BIN_EXE_rtg-demo");
+    let demo = env!("CARGO_BIN_EXE_rtg-testbed");
     let mut children = Children::default();
     let crane = Command::new(demo)
         .args([
@@ -997,7 +997,7 @@ fn hil_an_impaired_network_at_the_gateway_repeats_exactly_and_accounts_for_every
     // The same links, the same run.
     assert_eq!(g_b.edge.impairment.as_ref(), Some(&r));
     let samples = |spec: &HilSpec| {
-        let (states, commands) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+        let (states, commands) = lab::distributed::read_record(&spec.gateway_record()).unwrap();
         let states: Vec<_> = states
             .into_iter()
             .map(|s| protocol::StateSample {
@@ -1049,7 +1049,7 @@ fn hil_an_impaired_network_at_the_gateway_in_real_time_accounts_for_every_messag
         .clone()
         .expect("the gateway reports its links");
     eprintln!("gateway's links in real time: {r:?}");
-    let (states, _) = bench::distributed::read_record(&spec.gateway_record()).unwrap();
+    let (states, _) = lab::distributed::read_record(&spec.gateway_record()).unwrap();
     assert_eq!(r.states.sent, states.len() as u64, "{r:?}");
     assert!(r.states.sent >= spec.periods - 1, "{r:?}");
     assert_eq!(g.edge.samples, r.states.delivered);

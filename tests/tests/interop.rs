@@ -16,11 +16,11 @@ use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench::distributed::Children;
+use lab::distributed::Children;
 use plant_sim::vbus::VirtualBus;
 
 fn demo() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rtg-demo"));
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rtg-testbed"));
     c.env("RUST_BACKTRACE", "0");
     c
 }
@@ -35,7 +35,7 @@ struct Devices {
 impl Devices {
     fn start(port: u16, personality: &str) -> Self {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/independent_crane.py");
-        let mut child = Command::new(bench::external::python(&["can", "canopen"]))
+        let mut child = Command::new(rtg_tests::external::python(&["can", "canopen"]))
             .args([
                 script,
                 "--port",
@@ -135,11 +135,11 @@ fn the_gateway_runs_independent_devices(personality: &str, warning: &str, after_
     let dir = tempfile::tempdir().unwrap();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     let mut devices = Devices::start(bus.addr().port(), personality);
-    let can = bench::presets::Source::resolve(bench::presets::Kind::CanFile, "full-size")
+    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "full-size")
         .unwrap()
         .to_file(dir.path())
         .unwrap();
-    let scenario = bench::presets::Source::resolve(bench::presets::Kind::Scenario, "paper-digital")
+    let scenario = lab::presets::Source::resolve(lab::presets::Kind::Scenario, "paper-digital")
         .unwrap()
         .to_file(dir.path())
         .unwrap();
@@ -288,7 +288,7 @@ fn a_read_only_mapping_that_differs_is_refused_naming_both() {
     let dir = tempfile::tempdir().unwrap();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     let devices = Devices::start(bus.addr().port(), "static");
-    let can = bench::presets::Source::resolve(bench::presets::Kind::CanFile, "lab-rig")
+    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "lab-rig")
         .unwrap()
         .to_file(dir.path())
         .unwrap();

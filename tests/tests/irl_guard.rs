@@ -6,9 +6,9 @@
 //! bounded, and that without them P drifts by orders of magnitude (so the
 //! guard is what holds it, and this test can fail).
 
-use bench::experiment::{run, Run};
-use bench::scenario::Scenario;
 use controller::LawName;
+use lab::experiment::{run, Run};
+use lab::scenario::Scenario;
 
 fn paper_digital(overrides: &[&str]) -> Scenario {
     let path = concat!(

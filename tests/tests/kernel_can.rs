@@ -68,7 +68,7 @@ fn in_vm(dir: &Path, timeout_s: u32, script: &str) -> (bool, String) {
 
 /// The states and commands of a gateway record, wall times zeroed.
 fn samples(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
-    let (states, commands) = bench::distributed::read_record(record)
+    let (states, commands) = lab::distributed::read_record(record)
         .unwrap_or_else(|e| panic!("{}: {e:#}", record.display()));
     let states = states
         .into_iter()
@@ -108,7 +108,7 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
         text.replace("duration_s = 45.0", "duration_s = 1.0"),
     )
     .unwrap();
-    let demo = env!("CARGO_BIN_EXE_rtg-demo");
+    let demo = env!("CARGO_BIN_EXE_rtg-testbed");
     let can = can_file(&dir, &PATIENT);
     let args = |keep: &Path| {
         format!(
@@ -225,7 +225,7 @@ fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
     let dir = root().join(format!("target/vm/txqueue-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let demo = env!("CARGO_BIN_EXE_rtg-demo");
+    let demo = env!("CARGO_BIN_EXE_rtg-testbed");
     let scenario = root().join("scenarios/paper-digital.toml");
     // The full-size crane at a twentieth of its rates: the real-time
     // gateway under software emulation, with rtg-ctl's processes beside it

@@ -13,10 +13,10 @@
 //! `RTG_LEARNING_SETTINGS=N` runs N settings (default 24 in CI; 500 in
 //! docs/reproduction.md).
 
-use bench::experiment::{run, Run};
-use bench::presets::SCENARIOS;
-use bench::scenario::Scenario;
 use controller::LawName;
+use lab::experiment::{run, Run};
+use lab::presets::SCENARIOS;
+use lab::scenario::Scenario;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -39,7 +39,7 @@ struct Setting {
 }
 
 impl Setting {
-    fn scenario(&self) -> Result<Scenario, bench::scenario::ScenarioLoadError> {
+    fn scenario(&self) -> Result<Scenario, lab::scenario::ScenarioLoadError> {
         let text = format!("{}\n{}", preset(self.base), self.extra);
         Scenario::from_str(self.base, &text, &self.overrides)
     }
@@ -336,7 +336,7 @@ fn no_accepted_configuration_destabilises_the_crane_or_leaves_it_uncontrolled() 
     );
 }
 
-fn paper_digital(overrides: &[&str]) -> Result<Scenario, bench::scenario::ScenarioLoadError> {
+fn paper_digital(overrides: &[&str]) -> Result<Scenario, lab::scenario::ScenarioLoadError> {
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     Scenario::from_str("paper-digital", preset("paper-digital"), &overrides)
 }

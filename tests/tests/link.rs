@@ -1,4 +1,4 @@
-//! The loop through a TCP link proxy (bench::proxy), in real time at
+//! The loop through a TCP link proxy (rtg_tests::proxy), in real time at
 //! 100 Hz: the plant listens on TCP, the controller reaches it only
 //! through the proxy. The proxy cuts the link (connections closed, new
 //! ones refused) and restores it: the traffic really crosses the proxy
@@ -12,13 +12,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench::distributed::{read_record, Children};
-use bench::proxy::{LinkMode, LinkProxy};
-use bench::site::terminate;
+use lab::distributed::{read_record, Children};
 use protocol::StatusBits;
+use rtg_tests::proxy::{LinkMode, LinkProxy};
+use rtg_tests::site::terminate;
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 fn free_port() -> u16 {

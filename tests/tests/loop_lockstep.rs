@@ -11,10 +11,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use bench::distributed::{self, Children, Launcher, LoopSpec};
-use bench::experiment;
-use bench::scenario::Scenario;
 use controller::LawName;
+use lab::distributed::{self, Children, Launcher, LoopSpec};
+use lab::experiment;
+use lab::scenario::Scenario;
 use net::zenoh::Wait;
 use protocol::{encode, keys, ActuatorCommand, CommandMode, CraneId, StateSample, StatusBits};
 
@@ -26,7 +26,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 fn launcher() -> Launcher {
     let exe = std::env::current_exe().unwrap();
-    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
     Launcher::workspace_binaries(&exe, &demo).unwrap_or_else(|why| {
         // Not built, or stale: rtg-demo runs the very same service code.
         eprintln!("the services run as rtg-demo: {why}");

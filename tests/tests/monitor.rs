@@ -5,15 +5,15 @@
 //! killed recorder is readable up to its last complete chunk.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
-use bench::distributed::{read_record, Children};
-use bench::site::TestSite;
+use lab::distributed::{read_record, Children};
 use monitor::recording::RecordingSummary;
+use rtg_tests::site::TestSite;
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 fn root() -> PathBuf {
@@ -22,7 +22,7 @@ fn root() -> PathBuf {
 
 /// What read_mcap.py says of a file.
 fn read_mcap(file: &Path, fields: &[&str]) -> serde_json::Value {
-    let out = Command::new(bench::external::python(&["mcap"]))
+    let out = Command::new(rtg_tests::external::python(&["mcap"]))
         .arg(root().join("tests/python/read_mcap.py"))
         .arg(file)
         .args(fields)
@@ -206,16 +206,17 @@ fn a_live_recording_holds_every_message_of_the_run() {
 fn an_export_of_a_run_record_rotates_and_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let records = dir.path().join("runs");
-    let status = Command::new(env!("CARGO_BIN_EXE_rtg-experiment"))
-        .args(["--controller", "irl"])
-        .arg("--scenario")
-        .arg(root().join("scenarios/ci-short.toml"))
-        .arg("--record")
-        .arg(&records)
-        .stdout(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(status.success());
+    // The run record rtg-experiment --record writes, written the same way.
+    std::fs::create_dir_all(&records).unwrap();
+    let (scenario, _) = lab::scenario::Scenario::resolve("ci-short", &[]).unwrap();
+    lab::experiment::run_recorded(
+        &scenario,
+        controller::LawName::Irl,
+        || {},
+        &records,
+        "monitor test",
+    )
+    .unwrap();
     let record = records.join("ci-short-irl.rtgrun");
     let entries = {
         let f = std::fs::File::open(&record).unwrap();

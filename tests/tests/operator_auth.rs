@@ -12,14 +12,14 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench::distributed::Children;
-use bench::site::TestSite;
+use lab::distributed::Children;
 use net::zenoh::Wait;
 use protocol::operator_auth::OperatorKey;
 use protocol::{OperatorAction, OperatorCommand};
+use rtg_tests::site::TestSite;
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 fn root() -> std::path::PathBuf {
@@ -290,7 +290,7 @@ fn only_commands_signed_by_a_named_operator_of_the_site_are_taken_once() {
 #[ignore = "needs the PyPI cryptography package: ./test.sh sets it up"]
 fn an_independent_ed25519_signs_what_ours_takes_and_verifies_what_ours_signs() {
     use protocol::operator_auth::{OperatorRoster, OperatorVerifier};
-    let python = bench::external::python(&["cryptography"]);
+    let python = rtg_tests::external::python(&["cryptography"]);
     let script = root().join("tests/python/operator_signature.py");
     let run = |args: &[String]| {
         let out = Command::new(&python)

@@ -6,9 +6,9 @@
 
 use std::path::Path;
 
-use bench::robustness::{self, Perturbation};
-use bench::scenario::Scenario;
 use controller::LawName;
+use lab::robustness::{self, Perturbation};
+use lab::scenario::Scenario;
 use plant_edge::impairment::LinkImpairment;
 
 fn ci_short() -> Scenario {
@@ -164,14 +164,14 @@ fn no_cell_applies_a_setpoint_past_the_travel_limit() {
 /// every command; widened, the loop settles again.
 #[test]
 fn the_hil_cells_mark_the_gateways_safety() {
-    use bench::presets::{Kind, Source};
+    use lab::presets::{Kind, Source};
     let base = robustness::HilBase::load(
         &Source::resolve(Kind::Scenario, "lab-rig").unwrap(),
         &["simulation.duration_s=4".to_owned()],
         &Source::resolve(Kind::CanFile, "lab-rig").unwrap(),
     )
     .unwrap();
-    let launcher = bench::hil::HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-demo")));
+    let launcher = lab::hil::HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
     let dir = |name: &str| {
         std::env::temp_dir().join(format!("rtg-hil-cell-{}-{name}", std::process::id()))
     };

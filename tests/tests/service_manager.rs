@@ -11,10 +11,10 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use bench::distributed::Children;
+use lab::distributed::Children;
 
 fn demo() -> &'static str {
-    env!("CARGO_BIN_EXE_rtg-demo")
+    env!("CARGO_BIN_EXE_rtg-testbed")
 }
 
 fn root() -> PathBuf {
@@ -243,7 +243,7 @@ fn the_units_pass_systemd_analyze_verify() {
     }
     assert_eq!(instances.len(), 4, "router, gateway, controller, plant-sim");
     let verify = |units: &[PathBuf]| {
-        Command::new(bench::external::program("systemd-analyze", "systemd"))
+        Command::new(rtg_tests::external::program("systemd-analyze", "systemd"))
             .arg("verify")
             .args(units)
             .output()

@@ -11,8 +11,8 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use bench::distributed::{self, Children, Launcher, LoopSpec};
 use controller::LawName;
+use lab::distributed::{self, Children, Launcher, LoopSpec};
 
 fn rss_kib(pid: u32) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
@@ -51,7 +51,7 @@ fn soak_with_impairment_holds_memory_and_accounts_for_every_sample() {
     )
     .unwrap();
     let crane = 80_000 + std::process::id() % 10_000;
-    let demo = std::path::PathBuf::from(env!("CARGO_BIN_EXE_rtg-demo"));
+    let demo = std::path::PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
     let launcher = Launcher {
         plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
         controller: (demo, vec!["controller".into()]),

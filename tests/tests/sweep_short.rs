@@ -4,14 +4,13 @@
 
 #[test]
 fn short_sweep_runs_every_grid_point() {
-    let source =
-        bench::presets::Source::resolve(bench::presets::Kind::Scenario, "ci-short").unwrap();
-    let factors = bench::sweep::factors(true);
-    let points = bench::sweep::sweep(&source, &[], &factors, || {}).unwrap();
+    let source = lab::presets::Source::resolve(lab::presets::Kind::Scenario, "ci-short").unwrap();
+    let factors = lab::sweep::factors(true);
+    let points = lab::sweep::sweep(&source, &[], &factors, || {}).unwrap();
     assert_eq!(points.len(), 4);
     assert!(points
         .iter()
         .all(|p| p.adaptive_s.is_some() && p.irl_s.is_some()));
-    let report = bench::sweep::report("ci-short", &factors, &points);
+    let report = lab::sweep::report("ci-short", &factors, &points);
     assert!(report.contains("| all | all |"), "{report}");
 }

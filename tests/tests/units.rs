@@ -25,7 +25,7 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
         .arg("--")
         .arg(root().join("tests/vm/units.sh"))
         .arg(&dir)
-        .arg(env!("CARGO_BIN_EXE_rtg-demo"))
+        .arg(env!("CARGO_BIN_EXE_rtg-testbed"))
         .arg(root())
         .output()
         .expect("running tests/vm/run.sh");
@@ -86,7 +86,7 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
     // samples published after the restart began, and the gateway's state
     // directory took its CAN log and record.
     let restart_ns: u64 = read("restart-ns").trim().parse().expect("restart-ns");
-    let (states, commands) = bench::distributed::read_record(&dir.join("run.rtgrun"))
+    let (states, commands) = lab::distributed::read_record(&dir.join("run.rtgrun"))
         .unwrap_or_else(|e| panic!("the gateway's record: {e:#}\n{}", context()));
     let after: std::collections::HashSet<u64> = states
         .iter()

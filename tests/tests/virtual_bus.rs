@@ -104,7 +104,7 @@ print("got %03X %s" % (msg.arbitration_id, msg.data.hex()), flush=True)
 bus.send(can.Message(arbitration_id=0x702, data=[0x05], is_extended_id=False))
 bus.shutdown()
 "#;
-    let child = std::process::Command::new(bench::external::python(&["can"]))
+    let child = std::process::Command::new(rtg_tests::external::python(&["can"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -182,7 +182,7 @@ assert sw & 0x6F == 0x27, "not Operation enabled: %04X" % sw
 assert pos == 20000, "did not move to the target: %d" % pos
 bus.shutdown()
 "#;
-    let out = std::process::Command::new(bench::external::python(&["can"]))
+    let out = std::process::Command::new(rtg_tests::external::python(&["can"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .output()
         .expect("python3 runs");
@@ -258,7 +258,7 @@ print("sw %04X mode %d hb %d abort %08X nmt %s" % (sw, mode, hb, aborted, node.n
 print("refused %08X tpdo %s" % (refused, tpdos[0].hex() if tpdos else None), flush=True)
 network.disconnect()
 "#;
-    let out = std::process::Command::new(bench::external::python(&["can", "canopen"]))
+    let out = std::process::Command::new(rtg_tests::external::python(&["can", "canopen"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .output()
         .expect("python3 runs");
@@ -353,7 +353,7 @@ while len(emcys) == n and time.time() < deadline:
 print("after reset sw %04X emcy %s" % (sw(), emcys[-1].hex() if len(emcys) > n else None), flush=True)
 network.disconnect()
 "#;
-    let out = std::process::Command::new(bench::external::python(&["can", "canopen"]))
+    let out = std::process::Command::new(rtg_tests::external::python(&["can", "canopen"]))
         .args(["-c", script, &bus.addr().port().to_string()])
         .output()
         .expect("python3 runs");
@@ -530,7 +530,7 @@ import sys, can
 frames = list(can.CanutilsLogReader(sys.argv[1]))
 print("frames %d errors %d extended %d" % (len(frames), sum(f.is_error_frame for f in frames), sum(f.is_extended_id and not f.is_error_frame for f in frames)))
 "#;
-    let out = std::process::Command::new(bench::external::python(&["can"]))
+    let out = std::process::Command::new(rtg_tests::external::python(&["can"]))
         .args(["-c", script, log.to_str().unwrap()])
         .output()
         .expect("python3 runs");

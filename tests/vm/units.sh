@@ -11,7 +11,8 @@
 #
 # The guest's root is the host's files, read-only: /etc, /usr/local and
 # /var get a writable layer in memory first (overlayfs), as a machine's
-# own disk would be, The binaries are the test's rtg-demo, which is every
+# own disk would be. The binaries are the test's rtg-testbed (the lab's
+# rtg-demo, installed as rtg-demo), which is every
 # service in one (`rtg-demo router run` is `rtg-router run`): each
 # /usr/local/bin/rtg-<service> execs it with the service's name, so the
 # unit's main PID is the service itself (Type=notify, NotifyAccess=main).

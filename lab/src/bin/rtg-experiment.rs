@@ -2,17 +2,14 @@
 //! the scenario with no control and with each controller, Table 1 printed,
 //! optionally the JSON, the figure and run records.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use bench::experiment::{self, Run};
-use bench::scenario::Scenario;
 use clap::{CommandFactory, FromArgMatches, Parser};
 use controller::LawName;
 use indicatif::{ProgressBar, ProgressStyle};
-use protocol::record::{RecordClock, RecordWriter, RunHeader};
+use lab::experiment::{self, Run};
+use lab::scenario::Scenario;
 
 #[derive(Parser)]
 #[command(
@@ -47,7 +44,7 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     net::init_logging();
-    let args = Args::from_arg_matches(&bench::presets::describe_in(Args::command()).get_matches())?;
+    let args = Args::from_arg_matches(&lab::presets::describe_in(Args::command()).get_matches())?;
     let (scenario, _) = Scenario::resolve(&args.scenario, &args.overrides)
         .with_context(|| format!("in scenario {}", args.scenario))?;
     let laws = LawName::selection(args.controller.as_deref()).map_err(anyhow::Error::msg)?;
@@ -68,22 +65,13 @@ fn main() -> anyhow::Result<()> {
     for law in &laws {
         bar.set_message(law.key());
         let run = match &args.record {
-            Some(dir) => {
-                let path = dir.join(format!("{}-{}.rtgrun", scenario.name, law.key()));
-                let file =
-                    File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-                let header = RunHeader {
-                    writer: format!("rtg-experiment {}", env!("CARGO_PKG_VERSION")),
-                    scenario: scenario.name.clone(),
-                    started_unix_ns: 0,
-                    clock: RecordClock::Simulated,
-                    note: format!("in-process, law {}", law.key()),
-                };
-                let mut writer = RecordWriter::new(BufWriter::new(file), &header)?;
-                let run = experiment::run(&scenario, *law, || bar.inc(1), Some(&mut writer))?;
-                writer.finish()?;
-                run
-            }
+            Some(dir) => experiment::run_recorded(
+                &scenario,
+                *law,
+                || bar.inc(1),
+                dir,
+                &format!("rtg-experiment {}", env!("CARGO_PKG_VERSION")),
+            )?,
             None => experiment::run::<std::io::Sink>(&scenario, *law, || bar.inc(1), None)?,
         };
         runs.push(run);
@@ -134,7 +122,7 @@ fn main() -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &args.plot {
-        bench::plot::draw(
+        lab::plot::draw(
             path,
             &format!(
                 "{} (initial twist {} deg)",
@@ -145,11 +133,11 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(path) = &args.report {
         let step_times: Vec<Vec<u64>> = runs.iter().map(|r| r.step_times_ns.clone()).collect();
-        bench::plot::draw_report(
+        lab::plot::draw_report(
             path,
             &format!("{}: in-process, deterministic", scenario.name),
             &runs,
-            bench::plot::Latency {
+            lab::plot::Latency {
                 caption: "the control law's step time, sample in -> command out (in-process: no network; 20 bins to p99.9)",
                 per_run_ns: &step_times,
             },

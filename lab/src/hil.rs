@@ -38,7 +38,7 @@ impl HilLauncher {
     }
 
     /// The services as subcommands of an `rtg-demo` executable (a test's
-    /// `CARGO_BIN_EXE_rtg-demo`, which cargo builds before the test).
+    /// `CARGO_BIN_EXE_rtg-testbed`, which cargo builds before the test).
     pub fn demo(me: &Path) -> Self {
         let me = me.to_path_buf();
         HilLauncher {

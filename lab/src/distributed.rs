@@ -55,7 +55,7 @@ impl Launcher {
     /// The workspace's real binaries, `rtg-plant-sim` and `rtg-controller`,
     /// next to the given executable's directory (a test's `deps/` parent),
     /// if they are built and no older than `fresh` (the test's own
-    /// `CARGO_BIN_EXE_rtg-demo`, which cargo rebuilds whenever the service
+    /// `CARGO_BIN_EXE_rtg-testbed`, which cargo rebuilds whenever the service
     /// code changes): `cargo test -p rtg-tests` alone does not rebuild the
     /// other packages' binaries, and a stale one would test old code.
     pub fn workspace_binaries(test_exe: &Path, fresh: &Path) -> anyhow::Result<Self> {

@@ -9,15 +9,16 @@ use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
+use crate::distributed::{self, Launcher, LoopSpec, INTERRUPTED};
+use crate::presets::{describe_in, Kind, Source};
+use crate::scenario::Scenario;
 use anyhow::{bail, Context};
-use bench::distributed::{self, Launcher, LoopSpec, INTERRUPTED};
-use bench::presets::{describe_in, Kind, Source};
-use bench::scenario::Scenario;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use controller::LawName;
 
 #[derive(Parser)]
 #[command(
+    name = "rtg-demo",
     version,
     about = "Run the distributed loop (plant-sim + controller over Zenoh) on a scenario",
     args_conflicts_with_subcommands = true
@@ -151,7 +152,9 @@ enum GatewayCommand {
     Replay(gateway::replay::ReplayArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+/// The `rtg-demo` command line: the demo by default, or one service as a
+/// subcommand (the test bench starts the services this way).
+pub fn main() -> anyhow::Result<()> {
     let cli = Cli::from_arg_matches(&describe_in(Cli::command()).get_matches())?;
     // The router's audit trail, as rtg-router's.
     if matches!(
@@ -207,8 +210,8 @@ fn main() -> anyhow::Result<()> {
         }
         Some(Service::Router { command }) => router::execute(command),
         Some(Service::Monitor { command }) => monitor::cli::execute(command),
-        Some(Service::Echo { id, zenoh }) => bench::floor::echo(id, &zenoh),
-        Some(Service::UdpEcho) => bench::floor::udp_echo(),
+        Some(Service::Echo { id, zenoh }) => crate::floor::echo(id, &zenoh),
+        Some(Service::UdpEcho) => crate::floor::udp_echo(),
         Some(Service::Evaluate {
             scenario,
             law,
@@ -367,7 +370,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(path) = &args.plot {
-        bench::plot::draw(
+        crate::plot::draw(
             path,
             &format!(
                 "{} over Zenoh (initial twist {} deg)",
@@ -378,14 +381,14 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         println!("figure written to {}", path.display());
     }
     if let Some(path) = &args.report {
-        bench::plot::draw_report(
+        crate::plot::draw_report(
             path,
             &format!(
                 "{}: plant-sim + controller over Zenoh, lockstep",
                 scenario.name
             ),
             &runs,
-            bench::plot::Latency {
+            crate::plot::Latency {
                 caption: "loop round trip: state published -> its command received (share of samples, 20 bins to p99.9)",
                 per_run_ns: &round_trips,
             },
@@ -536,7 +539,7 @@ fn hil(
     can_interface: Option<&str>,
     deadline_ms: u64,
 ) -> anyhow::Result<()> {
-    let launcher = bench::hil::HilLauncher::this_executable()?;
+    let launcher = crate::hil::HilLauncher::this_executable()?;
     println!(
         "{}: {} controllers, each through the gateway and the emulated CAN bus ({}{}), in lockstep",
         scenario.name,
@@ -556,7 +559,7 @@ fn hil(
         "rtt p50/us"
     );
     for law in laws {
-        let spec = bench::hil::HilSpec {
+        let spec = crate::hil::HilSpec {
             scenario: scenario_path.to_owned(),
             can_config: can_file.to_owned(),
             law: *law,
@@ -570,7 +573,7 @@ fn hil(
             loop_cpus: None,
             via_router: None,
         };
-        let outcome = bench::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
+        let outcome = crate::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
             .with_context(|| format!("the {} HIL loop", law.key()))?;
         let run = distributed::run_from_records(
             *law,

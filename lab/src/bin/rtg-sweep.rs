@@ -29,16 +29,16 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
-    let args = Args::from_arg_matches(&bench::presets::describe_in(Args::command()).get_matches())?;
-    let factors = bench::sweep::factors(args.short);
+    let args = Args::from_arg_matches(&lab::presets::describe_in(Args::command()).get_matches())?;
+    let factors = lab::sweep::factors(args.short);
     let per_scenario: usize = factors.iter().map(|f| f.levels.len()).product();
     let bar = ProgressBar::new((per_scenario * args.scenario.len()) as u64);
     let mut report = String::new();
     for value in &args.scenario {
-        let source = bench::presets::Source::resolve(bench::presets::Kind::Scenario, value)?;
-        let points = bench::sweep::sweep(&source, &args.overrides, &factors, || bar.inc(1))
+        let source = lab::presets::Source::resolve(lab::presets::Kind::Scenario, value)?;
+        let points = lab::sweep::sweep(&source, &args.overrides, &factors, || bar.inc(1))
             .with_context(|| format!("sweeping {source}"))?;
-        report += &bench::sweep::report(value, &factors, &points);
+        report += &lab::sweep::report(value, &factors, &points);
         report += "\n";
     }
     bar.finish_and_clear();

@@ -178,7 +178,7 @@ fn presets_by_name_from_any_directory() {
         .output()
         .unwrap();
     let help = String::from_utf8(help.stdout).unwrap();
-    for preset in bench::presets::SCENARIOS {
+    for preset in lab::presets::SCENARIOS {
         assert!(help.contains(preset.name), "{} not in\n{help}", preset.name);
     }
     let out = experiment()
@@ -260,9 +260,9 @@ fn the_demo_runs_presets_from_any_directory() {
         c
     };
     let help = String::from_utf8(demo().arg("--help").output().unwrap().stdout).unwrap();
-    for preset in bench::presets::SCENARIOS
+    for preset in lab::presets::SCENARIOS
         .iter()
-        .chain(bench::presets::CAN_FILES)
+        .chain(lab::presets::CAN_FILES)
     {
         assert!(help.contains(preset.name), "{} not in\n{help}", preset.name);
     }

@@ -16,11 +16,11 @@
 //!    (controller/src/certified.rs).
 
 use anyhow::Context;
-use bench::experiment::{run, Run};
-use bench::scenario::Scenario;
 use clap::Parser;
 use controller::design::Design;
 use controller::LawName;
+use lab::experiment::{run, Run};
+use lab::scenario::Scenario;
 
 #[derive(Parser)]
 #[command(about = "Where learning pays: cost on mismatched plants, and IRL's data window")]
@@ -118,7 +118,7 @@ fn scenario(base: &str, overrides: &[String]) -> anyhow::Result<Scenario> {
 /// J = integral of x'Qx + R u^2 dt (trapezoidal; x the true state in rad
 /// and rad/s, u the commanded skew).
 fn cost(run: &Run, q: [f64; 2], r: f64) -> f64 {
-    let integrand = |p: &bench::experiment::Point| {
+    let integrand = |p: &lab::experiment::Point| {
         let (phi, rate) = (
             p.twist_angle_deg.to_radians(),
             p.twist_rate_deg_s.to_radians(),

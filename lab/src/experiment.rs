@@ -60,6 +60,33 @@ pub struct Run {
     pub aborted: Option<String>,
 }
 
+/// Runs `law` as [`run`] does and writes its run record to
+/// `dir/<scenario>-<law>.rtgrun` (what `rtg-experiment --record` writes),
+/// stamped as written by `writer`.
+pub fn run_recorded(
+    scenario: &Scenario,
+    law: LawName,
+    progress: impl FnMut(),
+    dir: &std::path::Path,
+    writer: &str,
+) -> anyhow::Result<Run> {
+    use protocol::record::{RecordClock, RunHeader};
+    let path = dir.join(format!("{}-{}.rtgrun", scenario.name, law.key()));
+    let file =
+        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+    let header = RunHeader {
+        writer: writer.to_owned(),
+        scenario: scenario.name.clone(),
+        started_unix_ns: 0,
+        clock: RecordClock::Simulated,
+        note: format!("in-process, law {}", law.key()),
+    };
+    let mut record = RecordWriter::new(std::io::BufWriter::new(file), &header)?;
+    let run = run(scenario, law, progress, Some(&mut record))?;
+    record.finish()?;
+    Ok(run)
+}
+
 /// Runs `law` on the scenario. `progress` is called once per sample;
 /// `record`, if given, receives every state, command and telemetry message.
 pub fn run<W: std::io::Write>(

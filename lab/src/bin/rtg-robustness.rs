@@ -6,9 +6,9 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use bench::presets::{Kind, Source};
 use clap::{CommandFactory, FromArgMatches, Parser};
 use indicatif::ProgressBar;
+use lab::presets::{Kind, Source};
 
 #[derive(Parser)]
 #[command(
@@ -61,7 +61,7 @@ fn scenario_spec(spec: &str) -> anyhow::Result<(Source, Vec<String>)> {
 }
 
 /// Fails if any cell applied a setpoint past the travel limit.
-fn check_limits(matrix: &bench::robustness::Matrix) -> anyhow::Result<()> {
+fn check_limits(matrix: &lab::robustness::Matrix) -> anyhow::Result<()> {
     for family in &matrix.families {
         let title = &family.title;
         for (law, cells) in &family.laws {
@@ -84,7 +84,7 @@ const HEADER: &str = "# Robustness matrix
 
 Generated in simulated time (the in-process loop, which the lockstep loop
 over Zenoh reproduces bit for bit, impairment included; see
-tests/src/robustness.rs for the levels and why they were chosen), and the
+lab/src/robustness.rs for the levels and why they were chosen), and the
 network rows once more through the HIL chain (last section), by
 
 ```sh
@@ -156,26 +156,26 @@ fn main() -> anyhow::Result<()> {
             ))
         });
     let args = Args::from_arg_matches(&command.get_matches())?;
-    let families = bench::robustness::families();
-    let network = bench::robustness::network_families();
-    let cells = |f: &[bench::robustness::Family], laws: usize| {
+    let families = lab::robustness::families();
+    let network = lab::robustness::network_families();
+    let cells = |f: &[lab::robustness::Family], laws: usize| {
         f.iter().map(|f| f.levels.len()).sum::<usize>() * laws
     };
-    let total = cells(&families, bench::robustness::LAWS.len()) * args.scenario.len()
+    let total = cells(&families, lab::robustness::LAWS.len()) * args.scenario.len()
         + cells(&network, args.hil_laws.len()) * args.hil.len();
     let bar = ProgressBar::new(total as u64);
     let mut markdown = HEADER.to_owned();
     let mut matrices = Vec::new();
     for spec in &args.scenario {
         let (source, overrides) = scenario_spec(spec)?;
-        let mut base = bench::scenario::Scenario::from_source(&source, &overrides)
+        let mut base = lab::scenario::Scenario::from_source(&source, &overrides)
             .with_context(|| format!("loading {source}"))?;
         if !overrides.is_empty() {
             base.name = format!("{} with {}", base.name, overrides.join(", "));
         }
-        let matrix = bench::robustness::run_matrix(&base, &families, args.threads, &|| bar.inc(1));
+        let matrix = lab::robustness::run_matrix(&base, &families, args.threads, &|| bar.inc(1));
         check_limits(&matrix)?;
-        markdown += &bench::robustness::report(&matrix);
+        markdown += &lab::robustness::report(&matrix);
         matrices.push(matrix);
     }
     if !args.hil.is_empty() {
@@ -191,7 +191,7 @@ fn main() -> anyhow::Result<()> {
                 demo.display()
             );
         }
-        let launcher = bench::hil::HilLauncher::demo(&demo);
+        let launcher = lab::hil::HilLauncher::demo(&demo);
         markdown += HIL_HEADER;
         for spec in &args.hil {
             let (can, scenario) = spec
@@ -199,9 +199,9 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("--hil {spec:?} is not CAN_FILE:SCENARIO"))?;
             let (source, overrides) = scenario_spec(scenario)?;
             let can_source = Source::resolve(Kind::CanFile, can)?;
-            let base = bench::robustness::HilBase::load(&source, &overrides, &can_source)
+            let base = lab::robustness::HilBase::load(&source, &overrides, &can_source)
                 .with_context(|| format!("loading --hil {spec}"))?;
-            let matrix = bench::robustness::run_hil_matrix(
+            let matrix = lab::robustness::run_hil_matrix(
                 &launcher,
                 &base,
                 &network,
@@ -210,7 +210,7 @@ fn main() -> anyhow::Result<()> {
             );
             check_limits(&matrix)?;
             markdown += &format!("Crane file: {can}.\n\n");
-            markdown += &bench::robustness::report(&matrix);
+            markdown += &lab::robustness::report(&matrix);
             matrices.push(matrix);
         }
     }
