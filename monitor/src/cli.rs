@@ -10,7 +10,7 @@ use clap::{Args, Subcommand};
 use net::ZenohArgs;
 use protocol::CraneId;
 
-use crate::recording::RecordingOptions;
+use crate::recording::{ChunkCompression, RecordingOptions};
 
 /// `rtg-monitor` commands.
 #[derive(Debug, Clone, Subcommand)]
@@ -90,6 +90,9 @@ pub struct OutArgs {
     /// Start new files after this many seconds.
     #[arg(long)]
     pub rotate_s: Option<f64>,
+    /// How MCAP chunks are compressed.
+    #[arg(long, value_enum, default_value_t = ChunkCompression::Zstd)]
+    pub compression: ChunkCompression,
 }
 
 impl OutArgs {
@@ -107,6 +110,7 @@ impl OutArgs {
         o.csv = !self.mcap_only;
         o.rotate_bytes = positive("rotate-mib", self.rotate_mib)?.map(|m| (m * 1048576.0) as u64);
         o.rotate_after = positive("rotate-s", self.rotate_s)?.map(Duration::from_secs_f64);
+        o.compression = self.compression;
         Ok(o)
     }
 }

@@ -1,6 +1,7 @@
 //! A recording on disk: MCAP (JSON messages, a JSON schema per channel,
 //! chunked so that a recording cut off by a killed process is readable up
-//! to its last complete chunk) and CSV (one file per channel), rotated by
+//! to its last complete chunk, each chunk compressed with zstd unless told
+//! otherwise) and CSV (one file per channel), rotated by
 //! size or time, with every message counted and every gap in a stream's
 //! sequence numbers counted.
 
@@ -60,10 +61,34 @@ pub struct RecordingOptions {
     /// MCAP chunk size, bytes: what a killed recorder can lose at most
     /// (with [`Recording::flush`] once a second, at most a second's worth).
     pub chunk_bytes: u64,
+    /// How each MCAP chunk is compressed.
+    pub compression: ChunkCompression,
+}
+
+/// How an MCAP chunk is compressed. zstd by default: the JSON messages of a
+/// crane shrink about tenfold (BENCHMARKS.md, "Recording size"), and every
+/// MCAP reader (Foxglove, the PyPI reader with `zstandard`) reads it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ChunkCompression {
+    /// zstd at its default level.
+    #[default]
+    Zstd,
+    /// Uncompressed chunks (for readers without zstd).
+    None,
+}
+
+impl ChunkCompression {
+    fn mcap(self) -> Option<mcap::Compression> {
+        match self {
+            ChunkCompression::Zstd => Some(mcap::Compression::Zstd),
+            ChunkCompression::None => None,
+        }
+    }
 }
 
 impl RecordingOptions {
-    /// MCAP and CSV into `dir`, no rotation, 64 KiB chunks.
+    /// MCAP and CSV into `dir`, no rotation, 64 KiB chunks, compressed
+    /// with zstd.
     pub fn new(dir: impl Into<PathBuf>) -> Self {
         RecordingOptions {
             dir: dir.into(),
@@ -73,6 +98,7 @@ impl RecordingOptions {
             rotate_bytes: None,
             rotate_after: None,
             chunk_bytes: 64 * 1024,
+            compression: ChunkCompression::default(),
         }
     }
 }
@@ -314,7 +340,7 @@ impl Recording {
                 .join(format!("{}-{index:03}.mcap", self.options.prefix));
             let file = File::create(&path).map_err(io_err(&path))?;
             let writer = mcap::WriteOptions::new()
-                .compression(None)
+                .compression(self.options.compression.mcap())
                 .profile("")
                 .chunk_size(Some(self.options.chunk_bytes))
                 .create(BufWriter::new(file))
@@ -406,4 +432,45 @@ fn publish_ns(message: &Message) -> Option<u64> {
         Message::Status(m) => Some(m.time_unix_ns),
     }
     .filter(|&t| t > 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixtures;
+
+    /// Records `n` state samples of a swinging crane as MCAP only, and
+    /// returns the file's size and its messages read back.
+    fn record_states(compression: ChunkCompression, n: u64) -> (u64, Vec<Vec<u8>>) {
+        let dir = tempfile::tempdir().unwrap();
+        let mut options = RecordingOptions::new(dir.path());
+        options.csv = false;
+        options.compression = compression;
+        let mut recording = Recording::create(options).unwrap();
+        for seq in 0..n {
+            let twist = 0.1 * (seq as f64 * 0.05).sin();
+            let payload = protocol::encode(&fixtures::state(41, seq, twist));
+            recording.record(seq * 10_000_000, &payload).unwrap();
+        }
+        let summary = recording.finish().unwrap();
+        let path = &summary.files[0];
+        let bytes = std::fs::read(path).unwrap();
+        let messages = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap().data.into_owned())
+            .collect();
+        (bytes.len() as u64, messages)
+    }
+
+    #[test]
+    fn zstd_chunks_read_back_the_same_messages_in_far_fewer_bytes() {
+        let (plain_bytes, plain) = record_states(ChunkCompression::None, 3000);
+        let (zstd_bytes, zstd) = record_states(ChunkCompression::Zstd, 3000);
+        assert_eq!(plain.len(), 3000);
+        assert_eq!(plain, zstd);
+        assert!(
+            zstd_bytes * 3 < plain_bytes,
+            "zstd {zstd_bytes} B against {plain_bytes} B uncompressed"
+        );
+    }
 }
