@@ -24,7 +24,7 @@ root="$(cd "$(dirname "$0")" && pwd)"
 cd "$root"
 
 if ! command -v cargo >/dev/null 2>&1; then
-  echo "cargo not found: this project needs a Rust toolchain (rustup, stable >= 1.85)" >&2
+  echo "cargo not found: this project needs a Rust toolchain (rustup, stable >= 1.88)" >&2
   exit 1
 fi
 

@@ -769,7 +769,7 @@ fn control_loop(
             // A closed recorder (its thread failed) surfaces at join.
             let _ = r.send((command.publish_unix_ns, command_bytes));
         }
-        if (used - 1) % out.telemetry_every == 0 {
+        if (used - 1).is_multiple_of(out.telemetry_every) {
             let telemetry = controller.telemetry(protocol::unix_now_ns(), step_ns, residence_ns);
             let bytes = encode(&telemetry);
             if let Err(e) = out.telemetry.put(bytes.clone()).wait() {

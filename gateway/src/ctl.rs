@@ -173,7 +173,7 @@ fn parse_hex_u16(s: &str) -> Result<u16, String> {
 
 fn parse_hex_bytes(s: &str) -> anyhow::Result<Vec<u8>> {
     let digits = s.trim_start_matches("0x");
-    if digits.is_empty() || digits.len() % 2 != 0 {
+    if digits.is_empty() || !digits.len().is_multiple_of(2) {
         bail!("--data {s:?}: expected an even number of hexadecimal digits");
     }
     (0..digits.len())

@@ -216,7 +216,7 @@ pub fn sent_by_the_master(frame: &CanFrame) -> bool {
     }
     let id = frame.id();
     matches!(id, 0x000 | 0x080 | 0x601..=0x67F)
-        || (0x201..=0x57F).contains(&id) && (id & 0x7F) != 0 && (id >> 7) % 2 == 0
+        || (0x201..=0x57F).contains(&id) && (id & 0x7F) != 0 && (id >> 7).is_multiple_of(2)
 }
 
 fn read_log(log: impl BufRead) -> Result<Vec<Line>, ReplayError> {

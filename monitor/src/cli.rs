@@ -59,6 +59,23 @@ pub enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Serve the cranes live to the Foxglove app (its WebSocket protocol,
+    /// read-only: clients may only subscribe) until stopped or
+    /// --duration-s.
+    Foxglove {
+        /// A crane to serve (repeatable; default: every crane).
+        #[arg(long = "crane")]
+        cranes: Vec<CraneId>,
+        /// The WebSocket address; loopback only (the server has no login
+        /// of its own: reach it through ssh). Port 0 picks a free one.
+        #[arg(long, default_value = "127.0.0.1:8765")]
+        bind: std::net::SocketAddr,
+        /// Stop after this long, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Convert a service's run record (.rtgrun) to MCAP and CSV.
     Export {
         /// The run record.
@@ -115,6 +132,16 @@ impl OutArgs {
     }
 }
 
+/// `--duration-s` as a duration, refused unless positive.
+fn positive_duration(seconds: Option<f64>) -> anyhow::Result<Option<Duration>> {
+    match seconds {
+        Some(s) if !(s.is_finite() && s > 0.0) => {
+            anyhow::bail!("--duration-s {s}: must be a positive number")
+        }
+        s => Ok(s.map(Duration::from_secs_f64)),
+    }
+}
+
 /// A flag that SIGINT or SIGTERM sets.
 fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -134,12 +161,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             zenoh,
         } => {
             let stop = stop_on_signal()?;
-            let duration = match duration_s {
-                Some(s) if !(s.is_finite() && s > 0.0) => {
-                    anyhow::bail!("--duration-s {s}: must be a positive number")
-                }
-                s => s.map(Duration::from_secs_f64),
-            };
+            let duration = positive_duration(duration_s)?;
             let watch = crate::subscribe::Watch { cranes, duration };
             let (summary, dropped) =
                 crate::subscribe::record(&zenoh, &watch, out.options()?, &stop)?;
@@ -164,6 +186,23 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 eprintln!("dashboard at http://{bound}/");
                 println!("{}", serde_json::json!({ "listening": bound.to_string() }));
             })?;
+        }
+        Command::Foxglove {
+            cranes,
+            bind,
+            duration_s,
+            zenoh,
+        } => {
+            let stop = stop_on_signal()?;
+            let watch = crate::subscribe::Watch {
+                cranes,
+                duration: positive_duration(duration_s)?,
+            };
+            let served = crate::foxglove::serve(&zenoh, &watch, bind, &stop, |bound| {
+                eprintln!("Foxglove server at ws://{bound}");
+                println!("{}", serde_json::json!({ "listening": bound.to_string() }));
+            })?;
+            println!("{}", serde_json::json!({ "served": served }));
         }
         Command::Export { record, out } => {
             let summary = crate::export::export(&record, out.options()?)?;

@@ -7,6 +7,8 @@
 //! - [`export`]: `rtg-monitor export`, from a service's run record;
 //! - [`live`] and [`tui`]: `rtg-monitor live`, the terminal view;
 //! - [`web`]: `rtg-monitor web`, the dashboard in a browser;
+//! - [`foxglove`]: `rtg-monitor foxglove`, the cranes live in the Foxglove
+//!   app (its WebSocket protocol, read-only);
 //! - [`channel`]: channels, schemas and CSV columns.
 //!
 //! It runs with the deployment's monitor credentials: the router lets that
@@ -17,6 +19,7 @@ pub mod cli;
 pub mod export;
 #[cfg(test)]
 mod fixtures;
+pub mod foxglove;
 pub mod live;
 pub mod recording;
 pub mod subscribe;

@@ -12,6 +12,7 @@ use monitor::recording::RecordingSummary;
 use router::site::{make_site, Site, SiteSpec};
 
 use lab::distributed::Children;
+use protocol::CraneId;
 
 /// A throw-away site on loopback (removed when dropped).
 pub struct TestSite {
@@ -166,6 +167,49 @@ impl TestSite {
         let index = children.push("dashboard", child);
         let url = children.wait_for_stderr_line(index, "dashboard at ", Duration::from_secs(20))?;
         Ok((index, url))
+    }
+
+    /// Starts a simulated crane in real time on the site: `plant-sim serve
+    /// --realtime` under the gateway's credentials and an IRL controller
+    /// under the controller's, on `scenario`; returns their indices.
+    pub fn start_realtime_crane(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        crane: CraneId,
+        scenario: &Path,
+    ) -> anyhow::Result<(usize, usize)> {
+        let (crane, scenario) = (crane.to_string(), scenario.display().to_string());
+        let plant = self.start_service(
+            children,
+            program,
+            "gateway",
+            &[
+                "plant-sim",
+                "serve",
+                "--realtime",
+                "--crane",
+                &crane,
+                "--scenario",
+                &scenario,
+            ],
+        )?;
+        let controller = self.start_service(
+            children,
+            program,
+            "controller",
+            &[
+                "controller",
+                "--crane",
+                &crane,
+                "--law",
+                "irl",
+                "--until-plants-leave",
+                "--config",
+                &scenario,
+            ],
+        )?;
+        Ok((plant, controller))
     }
 
     /// Starts `program ARGS --zenoh-config <role's client config>`: one of

@@ -140,40 +140,12 @@ fn the_dashboard_charts_a_running_crane_in_a_real_browser() {
     let title = browser.script("return document.title;");
     assert_eq!(title, "RTG anti-twist: fleet");
 
-    let scenario = root().join("scenarios/ci-short.toml");
-    let scenario = scenario.to_str().unwrap();
-    let program = Path::new(demo());
-    let plant = site
-        .start_service(
+    let (plant, controller) = site
+        .start_realtime_crane(
             &mut children,
-            program,
-            "gateway",
-            &[
-                "plant-sim",
-                "serve",
-                "--realtime",
-                "--crane",
-                "61",
-                "--scenario",
-                scenario,
-            ],
-        )
-        .unwrap();
-    let controller = site
-        .start_service(
-            &mut children,
-            program,
-            "controller",
-            &[
-                "controller",
-                "--crane",
-                "61",
-                "--law",
-                "irl",
-                "--until-plants-leave",
-                "--config",
-                scenario,
-            ],
+            Path::new(demo()),
+            61,
+            &root().join("scenarios/ci-short.toml"),
         )
         .unwrap();
 

@@ -75,7 +75,7 @@ impl PdoObjects {
     /// Whether this SYNC (counted from 1) is one the PDO is sent or applied
     /// on: every n-th for transmission type n.
     pub fn on_sync(&self, sync_count: u64) -> bool {
-        sync_count % u64::from(self.transmission_type.max(1)) == 0
+        sync_count.is_multiple_of(u64::from(self.transmission_type.max(1)))
     }
 
     /// Reads communication sub-index `sub` (of 0x14xx/0x18xx).

@@ -65,7 +65,7 @@ fn frame_err(text: &str, reason: &str) -> CandumpError {
 
 fn hex_bytes(text: &str, hex: &str) -> Result<Vec<u8>, CandumpError> {
     let digits: Vec<u8> = hex.bytes().filter(|b| *b != b'.').collect();
-    if digits.len() % 2 != 0 {
+    if !digits.len().is_multiple_of(2) {
         return Err(frame_err(text, "odd number of hex digits"));
     }
     digits

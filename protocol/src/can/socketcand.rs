@@ -140,7 +140,7 @@ pub fn parse_element(inner: &str) -> Result<Element, SocketcandError> {
             if !hex.is_ascii() {
                 return Err(malformed(text, "data not hex"));
             }
-            if hex.len() % 2 != 0 {
+            if !hex.len().is_multiple_of(2) {
                 return Err(malformed(text, "odd number of hex digits"));
             }
             let bytes = (0..hex.len())

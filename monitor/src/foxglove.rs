@@ -1,0 +1,157 @@
+//! `rtg-monitor foxglove`: the cranes live in the Foxglove app, over the
+//! Foxglove WebSocket protocol (its v1, negotiated as `foxglove.sdk.v1`,
+//! served by the Foxglove SDK). Each crane's message kind is a channel (`/rtg/41/state`,
+//! `/rtg/41/cmd`, ... as in the monitor's MCAP files), JSON with the JSON
+//! schema of its message, so the app plots `twist_angle_rad`,
+//! `skew_displacement_m`, the gains and the loop's timing by name.
+//!
+//! Read-only: the server advertises no capability (no client publishing,
+//! no services, no parameters), so a client can only subscribe. It has no
+//! login of its own, so it binds to loopback only: reach it from another
+//! machine through ssh, as the site's authentication stays the Zenoh
+//! router's.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context as _};
+use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use net::zenoh::Wait;
+use net::ZenohArgs;
+use protocol::Message;
+use serde::Serialize;
+
+use crate::channel::{self, ChannelId};
+use crate::subscribe::Watch;
+
+/// What a served session carried, printed when it stops.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct Served {
+    /// Messages logged to the server's channels.
+    pub messages: u64,
+    /// Payloads that were not a message.
+    pub malformed: u64,
+    /// Payloads dropped because the queue from Zenoh was full.
+    pub dropped: u64,
+    /// Channels advertised.
+    pub channels: usize,
+}
+
+/// Serves the watched cranes on `bind` (loopback only) until `stop` is set
+/// or the watch's duration is over; `listening` is told the bound address
+/// once clients may connect.
+pub fn serve(
+    zenoh: &ZenohArgs,
+    watch: &Watch,
+    bind: SocketAddr,
+    stop: &AtomicBool,
+    listening: impl FnOnce(SocketAddr),
+) -> anyhow::Result<Served> {
+    if !bind.ip().is_loopback() {
+        bail!(
+            "--bind {bind}: the Foxglove server has no login of its own, so it binds to \
+             loopback only (reach it through ssh: ssh -L 8765:127.0.0.1:8765 ...)"
+        );
+    }
+    let context = Context::new();
+    let server = WebSocketServer::new()
+        .name("rtg-monitor")
+        .bind(bind.ip().to_string(), bind.port())
+        .context(&context)
+        .start_blocking()
+        .map_err(|e| anyhow!("starting the Foxglove server on {bind}: {e}"))?;
+    listening(SocketAddr::new(bind.ip(), server.port()));
+
+    let session = net::open(zenoh).context("opening the Zenoh session")?;
+    let (tx, rx) = sync_channel::<(u64, Vec<u8>)>(65_536);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let mut subscribers = Vec::new();
+    for key in watch.key_exprs() {
+        let (tx, dropped) = (tx.clone(), dropped.clone());
+        subscribers.push(
+            session
+                .declare_subscriber(&key)
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes().into_owned();
+                    if tx.try_send((protocol::unix_now_ns(), bytes)).is_err() {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
+        );
+    }
+    drop(tx);
+
+    let mut channels = Channels::new(context);
+    let mut served = Served::default();
+    let started = std::time::Instant::now();
+    while !(stop.load(Ordering::SeqCst) || watch.duration.is_some_and(|d| started.elapsed() >= d)) {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok((received_ns, bytes)) => match Message::decode_any(&bytes) {
+                Ok(message) => {
+                    channels.log(&message, received_ns)?;
+                    served.messages += 1;
+                }
+                Err(_) => served.malformed += 1,
+            },
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    drop(subscribers);
+    server.stop().wait_blocking();
+    served.dropped = dropped.load(Ordering::Relaxed);
+    served.channels = channels.by_id.len();
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the session: {e}"))?;
+    Ok(served)
+}
+
+/// The server's channels, one per crane and message kind, advertised when
+/// its first message arrives.
+struct Channels {
+    context: Arc<Context>,
+    by_id: BTreeMap<ChannelId, Arc<RawChannel>>,
+}
+
+impl Channels {
+    fn new(context: Arc<Context>) -> Self {
+        Channels {
+            context,
+            by_id: BTreeMap::new(),
+        }
+    }
+
+    fn log(&mut self, message: &Message, received_ns: u64) -> anyhow::Result<()> {
+        let id = ChannelId::of(message);
+        let channel = match self.by_id.get(&id) {
+            Some(channel) => channel,
+            None => {
+                let (name, schema) = channel::schema(message.kind());
+                let channel = self
+                    .context
+                    .channel_builder(id.topic())
+                    .message_encoding("json")
+                    .schema(Schema::new(name, "jsonschema", schema.into_bytes()))
+                    .build_raw()
+                    .map_err(|e| anyhow!("advertising {}: {e}", id.topic()))?;
+                self.by_id.entry(id).or_insert(channel)
+            }
+        };
+        let json = serde_json::to_vec(&channel::to_json(message))?;
+        channel.log_with_meta(
+            &json,
+            PartialMetadata {
+                log_time: Some(received_ns),
+            },
+        );
+        Ok(())
+    }
+}
