@@ -59,6 +59,18 @@ pub enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Count the cranes' messages and do nothing else, until stopped or
+    /// --duration-s: the reference the monitor's cost is measured against.
+    Count {
+        /// A crane to count (repeatable; default: every crane).
+        #[arg(long = "crane")]
+        cranes: Vec<CraneId>,
+        /// Stop after this long, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Serve the cranes live to the Foxglove app (its WebSocket protocol,
     /// read-only: clients may only subscribe) until stopped or
     /// --duration-s.
@@ -186,6 +198,19 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 eprintln!("dashboard at http://{bound}/");
                 println!("{}", serde_json::json!({ "listening": bound.to_string() }));
             })?;
+        }
+        Command::Count {
+            cranes,
+            duration_s,
+            zenoh,
+        } => {
+            let stop = stop_on_signal()?;
+            let watch = crate::subscribe::Watch {
+                cranes,
+                duration: positive_duration(duration_s)?,
+            };
+            let counted = crate::subscribe::count(&zenoh, &watch, &stop)?;
+            println!("{}", serde_json::json!({ "counted": counted }));
         }
         Command::Foxglove {
             cranes,

@@ -100,6 +100,39 @@ pub fn record(
     Ok((summary, dropped.load(Ordering::Relaxed)))
 }
 
+/// Counts the payloads on the watched keys until `stop` is set or the
+/// watch's duration is over, and nothing else: the reference a monitor's
+/// cost is measured against (BENCHMARKS.md, "A fleet through one router"),
+/// the same subscriptions through the same link, with no copy, decoding or
+/// writing.
+pub fn count(zenoh: &ZenohArgs, watch: &Watch, stop: &AtomicBool) -> anyhow::Result<u64> {
+    let session = net::open(zenoh).context("opening the Zenoh session")?;
+    let counted = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let mut subscribers = Vec::new();
+    for key in watch.key_exprs() {
+        let counted = counted.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(&key)
+                .callback(move |_| {
+                    counted.fetch_add(1, Ordering::Relaxed);
+                })
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
+        );
+    }
+    let started = Instant::now();
+    while !(stop.load(Ordering::SeqCst) || watch.duration.is_some_and(|d| started.elapsed() >= d)) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(subscribers);
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the session: {e}"))?;
+    Ok(counted.load(Ordering::Relaxed))
+}
+
 /// What a live view (terminal or web) is fed from Zenoh.
 pub trait LiveSink: Send + 'static {
     /// A payload received on one of the watched cranes' keys.
