@@ -13,8 +13,8 @@
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -26,7 +26,7 @@ use protocol::Message;
 use serde::Serialize;
 
 use crate::channel::{self, ChannelId};
-use crate::subscribe::Watch;
+use crate::subscribe::{subscribe_queued, Queued, Watch};
 
 /// What a served session carried, printed when it stops.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
@@ -67,32 +67,18 @@ pub fn serve(
     listening(SocketAddr::new(bind.ip(), server.port()));
 
     let session = net::open(zenoh).context("opening the Zenoh session")?;
-    let (tx, rx) = sync_channel::<(u64, Vec<u8>)>(65_536);
-    let dropped = Arc::new(AtomicU64::new(0));
-    let mut subscribers = Vec::new();
-    for key in watch.key_exprs() {
-        let (tx, dropped) = (tx.clone(), dropped.clone());
-        subscribers.push(
-            session
-                .declare_subscriber(&key)
-                .callback(move |sample| {
-                    let bytes = sample.payload().to_bytes().into_owned();
-                    if tx.try_send((protocol::unix_now_ns(), bytes)).is_err() {
-                        dropped.fetch_add(1, Ordering::Relaxed);
-                    }
-                })
-                .wait()
-                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
-        );
-    }
-    drop(tx);
+    let Queued {
+        subscribers,
+        rx,
+        dropped,
+    } = subscribe_queued(&session, watch)?;
 
     let mut channels = Channels::new(context);
     let mut served = Served::default();
     let started = std::time::Instant::now();
     while !(stop.load(Ordering::SeqCst) || watch.duration.is_some_and(|d| started.elapsed() >= d)) {
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok((received_ns, bytes)) => match Message::decode_any(&bytes) {
+            Ok((_key, received_ns, bytes)) => match Message::decode_any(&bytes) {
                 Ok(message) => {
                     channels.log(&message, received_ns)?;
                     served.messages += 1;

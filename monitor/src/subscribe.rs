@@ -38,16 +38,20 @@ impl Watch {
     }
 }
 
-/// Records until `stop` is set or the watch's duration is over. Messages
-/// are taken from Zenoh's callback into a bounded queue; one that finds it
-/// full is counted as dropped, never blocks Zenoh.
-pub fn record(
-    zenoh: &ZenohArgs,
-    watch: &Watch,
-    options: RecordingOptions,
-    stop: &AtomicBool,
-) -> anyhow::Result<(RecordingSummary, u64)> {
-    let session = net::open(zenoh).context("opening the Zenoh session")?;
+/// The watched keys' payloads, taken from Zenoh's callback into a bounded
+/// queue: a payload that finds it full is counted as dropped, and never
+/// blocks Zenoh. Dropping the subscribers ends the queue.
+pub struct Queued {
+    /// The subscriptions.
+    pub subscribers: Vec<net::zenoh::pubsub::Subscriber<()>>,
+    /// Key, receive time (Unix ns) and payload, in arrival order.
+    pub rx: std::sync::mpsc::Receiver<(String, u64, Vec<u8>)>,
+    /// Payloads dropped because the queue was full.
+    pub dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+/// Subscribes to the watch's keys into a [`Queued`].
+pub fn subscribe_queued(session: &net::zenoh::Session, watch: &Watch) -> anyhow::Result<Queued> {
     let (tx, rx) = sync_channel::<(String, u64, Vec<u8>)>(65_536);
     let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let mut subscribers = Vec::new();
@@ -68,7 +72,27 @@ pub fn record(
                 .map_err(|e| anyhow!("subscribing to {key}: {e}"))?,
         );
     }
-    drop(tx);
+    Ok(Queued {
+        subscribers,
+        rx,
+        dropped,
+    })
+}
+
+/// Records until `stop` is set or the watch's duration is over, from a
+/// [`Queued`] subscription.
+pub fn record(
+    zenoh: &ZenohArgs,
+    watch: &Watch,
+    options: RecordingOptions,
+    stop: &AtomicBool,
+) -> anyhow::Result<(RecordingSummary, u64)> {
+    let session = net::open(zenoh).context("opening the Zenoh session")?;
+    let Queued {
+        subscribers,
+        rx,
+        dropped,
+    } = subscribe_queued(&session, watch)?;
     let mut recording = Recording::create(options)?;
     let started = Instant::now();
     let mut flushed = Instant::now();
