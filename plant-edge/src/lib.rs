@@ -13,6 +13,12 @@
 //! - [`impairment`]: the seeded network impairment model (`[impairment]`),
 //!   applied at the edge in simulated time so that a run under impairment
 //!   replays exactly.
+//! - [`period`]: the small trait an edge implements for the loop matrix
+//!   (offer a command, run a step) and the impaired period in simulated
+//!   time that every lockstep run shares.
+//! - `matrix` (feature `service`): the loop matrix (lockstep or real
+//!   time, direct or impaired) written once, around any edge that
+//!   implements its small trait; plant-sim and the gateway both run it.
 //! - [`rate_estimator`]: the filter from quantized encoder angles to angle
 //!   and angular rate that both edges publish.
 //! - [`summary`]: what an edge tells of a run (its summary line, and what
@@ -28,6 +34,9 @@
 
 pub mod acceptance;
 pub mod impairment;
+#[cfg(feature = "service")]
+pub mod matrix;
+pub mod period;
 pub mod rate_estimator;
 #[cfg(feature = "service")]
 pub mod service;

@@ -113,12 +113,56 @@ impl DirectEdge {
         Ok(tick)
     }
 
-    /// Real time: one period in which commands take effect at the physics
-    /// step they arrive in. Before each step, `at_step(i, gate, latest)` may
-    /// offer the commands that have arrived (through [`Self::offer_to`]);
-    /// the gate then ramps for one physics step. The watchdog runs at the
-    /// period's end.
-    pub fn advance_live(
+    /// A period stepped one physics step at a time (real time, and behind
+    /// impaired links): the next step's start, ns after the period's
+    /// start, `None` once every step ran. A command offered before a step
+    /// ([`DirectEdge::offer`]) acts from that step.
+    pub fn next_step_ns(&self) -> Option<u64> {
+        let step_ns = self.sim.period_ns() / u64::from(self.sim.substeps());
+        self.sim.next_step().map(|i| u64::from(i) * step_ns)
+    }
+
+    /// Runs the period's next physics step: the gate ramps for one step
+    /// toward what it accepted, through the actuation delay line.
+    pub fn step(&mut self) -> Result<(), SimError> {
+        if self.sim.next_step().is_none() {
+            return Ok(());
+        }
+        let h = self.sim.period_s() / f64::from(self.sim.substeps());
+        let mut u = self.gate.ramp(h);
+        if !self.in_flight.is_empty() {
+            self.in_flight.push_back(u);
+            u = self
+                .in_flight
+                .pop_front()
+                .expect("a delay line is never empty");
+        }
+        self.sim.step([u, -u])
+    }
+
+    /// Ends a stepped period: the steps not yet run, then the watchdog
+    /// (at the period's end, as in [`DirectEdge::advance`]); sample k + 1
+    /// is taken.
+    pub fn finish_steps(&mut self) -> Result<Tick, SimError> {
+        while self.sim.next_step().is_some() {
+            self.step()?;
+        }
+        self.sim.finish_period()?;
+        let watchdog_tripped = self.gate.end_period();
+        if watchdog_tripped {
+            self.watchdog_trips += 1;
+        }
+        Ok(Tick {
+            applied_m: self.gate.applied_m(),
+            watchdog_tripped,
+        })
+    }
+
+    /// The period as one call, a closure before each physics step (what
+    /// [`DirectEdge::step`] does a step at a time): the reference the
+    /// stepped period is tested against.
+    #[cfg(test)]
+    pub(crate) fn advance_live(
         &mut self,
         mut at_step: impl FnMut(u32, &mut CommandGate, u64),
     ) -> Result<Tick, SimError> {
@@ -136,9 +180,6 @@ impl DirectEdge {
             [u, -u]
         })?;
         let watchdog_tripped = self.gate.end_period();
-        if watchdog_tripped {
-            self.watchdog_trips += 1;
-        }
         Ok(Tick {
             applied_m: self.gate.applied_m(),
             watchdog_tripped,
@@ -169,5 +210,27 @@ impl DirectEdge {
     /// Watchdog trips so far.
     pub fn watchdog_trips(&self) -> u64 {
         self.watchdog_trips
+    }
+}
+
+/// The loop matrix's view of the simulated crane: its gate, and its
+/// physics steps within a period.
+impl plant_edge::period::Steps for DirectEdge {
+    type Error = SimError;
+
+    fn offer(&mut self, cmd: &ActuatorCommand) -> plant_edge::acceptance::Verdict {
+        DirectEdge::offer(self, cmd)
+    }
+
+    fn steps_per_period(&self) -> u32 {
+        self.sim.substeps()
+    }
+
+    fn next_step_ns(&self) -> Option<u64> {
+        DirectEdge::next_step_ns(self)
+    }
+
+    fn step(&mut self) -> Result<(), SimError> {
+        DirectEdge::step(self)
     }
 }

@@ -24,9 +24,10 @@
 //! arrives in, as on a real network, so a zero-delay impaired run differs
 //! from an unimpaired one by the ramp's discretisation only.
 
-use plant_edge::acceptance::Tick;
+use plant_edge::acceptance::{Tick, Verdict};
 pub use plant_edge::impairment::ImpairmentReport;
-use plant_edge::impairment::{ImpairedNetwork, LinkImpairment};
+use plant_edge::impairment::{DeliveredState, ImpairedNetwork, LinkImpairment};
+use plant_edge::period::ImpairedSide;
 use protocol::{ActuatorCommand, StateSample};
 
 use crate::edge::DirectEdge;
@@ -70,35 +71,42 @@ impl ImpairedEdge {
         let sample = self.edge.state_sample(0);
         let t0 = sample.sample_time_ns;
         self.net.send_state(t0, sample);
-        let step_ns =
-            self.edge.simulation().period_ns() / u64::from(self.edge.simulation().substeps());
-        let net = &mut self.net;
-        let mut failure = None;
-        let tick = self.edge.advance_live(|i, gate, latest| {
-            if failure.is_some() {
-                return;
-            }
-            let now = t0 + u64::from(i) * step_ns;
-            for delivered in net.deliver_states(now) {
-                if !delivered.fresh {
-                    continue;
-                }
-                match answer(&delivered.state) {
-                    Ok(command) => net.answer(now, command),
-                    Err(e) => {
-                        failure = Some(e);
-                        return;
-                    }
-                }
-            }
-            for command in net.deliver_commands(now) {
-                net.count_offer(gate.offer(&command, latest));
-            }
-        });
-        if let Some(e) = failure {
-            return Err(e);
+        let period_ns = self.edge.simulation().period_ns();
+        plant_edge::period::impaired_lockstep(
+            &mut self.edge,
+            &mut self.net,
+            (t0, period_ns, sample.seq),
+            &mut InProcess(&mut answer, std::marker::PhantomData),
+        )?;
+        Ok(self.edge.finish_steps()?)
+    }
+}
+
+/// The in-process controller as the impaired period's other side: asked
+/// about fresh states only; the gate's verdicts are the network's count.
+struct InProcess<F, E>(F, std::marker::PhantomData<E>);
+
+impl<F, E> ImpairedSide<DirectEdge> for InProcess<F, E>
+where
+    F: FnMut(&StateSample) -> Result<Option<ActuatorCommand>, E>,
+    E: From<SimError>,
+{
+    type Error = E;
+
+    fn state(
+        &mut self,
+        _: &mut DirectEdge,
+        delivered: &DeliveredState,
+        _: &mut Vec<ActuatorCommand>,
+    ) -> Result<Option<ActuatorCommand>, E> {
+        match delivered.fresh {
+            true => (self.0)(&delivered.state),
+            false => Ok(None),
         }
-        Ok(tick?)
+    }
+
+    fn deliver(&mut self, edge: &mut DirectEdge, command: &ActuatorCommand) -> Result<Verdict, E> {
+        Ok(edge.offer(command))
     }
 }
 
@@ -137,6 +145,78 @@ mod tests {
             applied.push(tick.applied_m);
         }
         (applied, edge.report())
+    }
+
+    /// The controller of [`stepped_period_is_the_physics_step_grid`]: a
+    /// setpoint from the state it answers, so the physics feels each
+    /// command's timing.
+    fn answer_of(state: &StateSample) -> ActuatorCommand {
+        ActuatorCommand {
+            crane_id: 1,
+            seq: state.seq + 1,
+            answers_state_seq: state.seq,
+            state_receive_unix_ns: 0,
+            publish_unix_ns: 0,
+            skew_displacement_m: (0.05 + 3.0 * state.twist_angle_rad).clamp(-0.3, 0.3),
+            mode: CommandMode::Track,
+        }
+    }
+
+    /// The period as it was written before the loop matrix (each physics
+    /// step t_k + i h: the states due delivered and answered, the commands
+    /// due offered, then the step), against which the stepped period
+    /// ([`plant_edge::period::impaired_lockstep`]) must agree bit for bit.
+    fn grid_period(edge: &mut DirectEdge, net: &mut ImpairedNetwork) -> Tick {
+        let sample = edge.state_sample(0);
+        let t0 = sample.sample_time_ns;
+        net.send_state(t0, sample);
+        let step_ns = edge.simulation().period_ns() / u64::from(edge.simulation().substeps());
+        edge.advance_live(|i, gate, latest| {
+            let now = t0 + u64::from(i) * step_ns;
+            for delivered in net.deliver_states(now) {
+                if delivered.fresh {
+                    net.answer(now, Some(answer_of(&delivered.state)));
+                }
+            }
+            for command in net.deliver_commands(now) {
+                net.count_offer(gate.offer(&command, latest));
+            }
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn stepped_period_is_the_physics_step_grid() {
+        let s = scenario();
+        for seed in 0..8 {
+            let link = LinkImpairment {
+                seed,
+                delay_ms: 2.0,
+                jitter_ms: 3.0,
+                loss: 0.05,
+                duplicate: 0.05,
+                reorder: 0.05,
+                reorder_ms: 7.0,
+                ..LinkImpairment::default()
+            };
+            let mut stepped = ImpairedEdge::new(DirectEdge::new(&s, 1), &link);
+            let mut reference = DirectEdge::new(&s, 1);
+            let mut net = ImpairedNetwork::new(&link);
+            for k in 0..300 {
+                let a = stepped
+                    .period(|state| -> Result<_, SimError> { Ok(Some(answer_of(state))) })
+                    .unwrap();
+                let b = grid_period(&mut reference, &mut net);
+                assert_eq!(
+                    a.applied_m.to_bits(),
+                    b.applied_m.to_bits(),
+                    "seed {seed}, period {k}"
+                );
+                assert_eq!(a.watchdog_tripped, b.watchdog_tripped);
+                assert_eq!(stepped.edge().state_sample(0), reference.state_sample(0));
+            }
+            assert_eq!(stepped.report(), net.report(), "seed {seed}");
+        }
     }
 
     #[test]

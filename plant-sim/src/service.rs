@@ -27,18 +27,21 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use net::zenoh::pubsub::Publisher;
 use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{keys, CraneId, NodeState, Role, StatusBits};
 
 use net::health::Health;
-use plant_edge::service::{wait_handling, Accounting, CommandInbox};
+use plant_edge::impairment::ImpairedNetwork;
+use plant_edge::matrix::{
+    self, EdgeIo, LoopEdge, LoopFlags, Payload, PeriodOutcome, Record, Taken,
+};
+use plant_edge::period::Steps;
+use plant_edge::service::{Accounting, CommandInbox};
 
 use crate::config::PlantScenario;
 use crate::edge::DirectEdge;
-use crate::impaired::ImpairedEdge;
 
 /// `rtg-plant-sim serve` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -246,24 +249,34 @@ fn serve_crane(
     }
     let mut run = Accounting::new(crane, record);
     let impairment = scenario.impairment.as_ref().filter(|l| !l.is_perfect());
-    let cx = LoopContext {
-        args,
-        scenario,
+    let flags = LoopFlags {
+        lockstep: !args.realtime,
+        deadline: Duration::from_millis(args.deadline_ms),
+        give_up_after_s: Some(args.give_up_after_s),
+        last_period: scenario.sample_count(),
+        answer_last: false,
+        start_delay: Duration::from_millis(10),
+        record: Record::Wire,
+        spin: Duration::from_micros(args.spin_us),
+    };
+    let mut edge = SimEdge {
+        edge,
         rx: &rx,
+        stepped: args.realtime || impairment.is_some(),
+    };
+    let mut io = EdgeIo {
+        run: &mut run,
+        health: &mut health,
         state_pub: &state_pub,
         loop_pub: &loop_pub,
-        health: &mut health,
-        run: &mut run,
     };
-    let outcome = if let (Some(link), true) = (impairment, args.realtime) {
-        realtime_impaired_loop(cx, &mut edge, link).map(|report| take_report(&mut run, report))
-    } else if let Some(link) = impairment {
-        impaired_lockstep_loop(cx, edge.clone(), link).map(|report| take_report(&mut run, report))
-    } else if args.realtime {
-        realtime_loop(cx, &mut edge)
-    } else {
-        lockstep_loop(cx, &mut edge)
-    };
+    let outcome = matrix::run(
+        &mut edge,
+        &flags,
+        impairment.map(ImpairedNetwork::new),
+        &mut io,
+    )
+    .map(|report| report.map(|r| take_report(&mut run, r)));
     if outcome.is_err() {
         health.publish(NodeState::Stopping, None);
     }
@@ -280,72 +293,85 @@ fn serve_crane(
     Ok(summary)
 }
 
-/// What every serve loop works with: its flags and scenario, the command
-/// channel, the publishers, the health reporter and the run's accounting.
-struct LoopContext<'a, 'z> {
-    args: &'a ServeArgs,
-    scenario: &'a PlantScenario,
-    rx: &'a Receiver<(Vec<u8>, u64)>,
-    state_pub: &'a Publisher<'z>,
-    loop_pub: &'a Publisher<'z>,
-    health: &'a mut Health<'z>,
-    run: &'a mut Accounting,
+/// The simulated crane as the loop matrix drives it. `stepped`: in real
+/// time and behind impaired links a command acts from the physics step it
+/// arrives in; in direct lockstep from the period's start, as in the
+/// in-process run.
+struct SimEdge<'a> {
+    edge: DirectEdge,
+    rx: &'a Receiver<Payload>,
+    stepped: bool,
 }
 
-/// The edge's current sample, flagged when the last deadline was missed.
-fn sample_of(edge: &DirectEdge, missed_last: bool) -> protocol::StateSample {
-    let mut sample = edge.state_sample(0);
-    sample.status.set(StatusBits::DEADLINE_MISSED, missed_last);
-    sample
-}
+impl Steps for SimEdge<'_> {
+    type Error = anyhow::Error;
 
-/// Lockstep: publish sample k, wait for the command answering it (up to the
-/// deadline), then one period of physics.
-fn lockstep_loop(cx: LoopContext<'_, '_>, edge: &mut DirectEdge) -> anyhow::Result<()> {
-    let LoopContext {
-        args,
-        scenario,
-        rx,
-        state_pub,
-        loop_pub,
-        health,
-        run,
-    } = cx;
-    let deadline = Duration::from_millis(args.deadline_ms);
-    let samples = scenario.sample_count();
-    let started = Instant::now();
-    let mut missed_last = false;
-    for k in 0..=samples {
-        run.publish(sample_of(edge, missed_last), state_pub)?;
-        if k == samples {
-            break;
-        }
-        let until = Instant::now() + deadline;
-        let mut answered = false;
-        while !answered {
-            match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
-                Ok((bytes, received)) => {
-                    let answers = run.command(&bytes, received, health, |c| edge.offer(c))?;
-                    answered = answers.answers() == Some(k);
-                }
-                Err(RecvTimeoutError::Timeout) => break,
-                Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
-            }
-        }
-        missed_last = !answered;
-        if !answered {
-            run.missed(k, args.give_up_after_s, health)?;
-        }
-        let tick = edge
-            .advance()
-            .with_context(|| format!("simulating period {k}"))?;
-        if tick.watchdog_tripped {
-            run.tripped(run.summary.crane_id, k, health);
-        }
-        run.maybe_report(k + 1, loop_pub);
+    fn offer(&mut self, cmd: &protocol::ActuatorCommand) -> plant_edge::acceptance::Verdict {
+        self.edge.offer(cmd)
     }
-    run.summary.loop_wall_s = started.elapsed().as_secs_f64();
-    Ok(())
+
+    fn steps_per_period(&self) -> u32 {
+        self.edge.simulation().substeps()
+    }
+
+    fn next_step_ns(&self) -> Option<u64> {
+        self.edge.next_step_ns()
+    }
+
+    fn step(&mut self) -> anyhow::Result<()> {
+        Ok(self.edge.step()?)
+    }
+}
+
+impl LoopEdge for SimEdge<'_> {
+    fn sample(
+        &mut self,
+        _k: u64,
+        previous: &PeriodOutcome,
+        _io: &mut EdgeIo<'_, '_>,
+    ) -> anyhow::Result<Taken> {
+        let mut sample = self.edge.state_sample(0);
+        sample
+            .status
+            .set(StatusBits::DEADLINE_MISSED, previous.missed);
+        Ok(Taken {
+            sample: Some(sample),
+            watchdog_tripped: false,
+        })
+    }
+
+    fn next_payload(
+        &mut self,
+        until: Instant,
+        _io: &mut EdgeIo<'_, '_>,
+    ) -> anyhow::Result<Option<Payload>> {
+        match self
+            .rx
+            .recv_timeout(until.saturating_duration_since(Instant::now()))
+        {
+            Ok(payload) => Ok(Some(payload)),
+            Err(RecvTimeoutError::Timeout) => Ok(None),
+            Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
+        }
+    }
+
+    fn advance(
+        &mut self,
+        k: u64,
+        _outcome: &PeriodOutcome,
+        _io: &mut EdgeIo<'_, '_>,
+    ) -> anyhow::Result<bool> {
+        let tick = match self.stepped {
+            true => self.edge.finish_steps(),
+            false => self.edge.advance(),
+        };
+        let tick = tick.with_context(|| format!("simulating period {k}"))?;
+        Ok(tick.watchdog_tripped)
+    }
+
+    fn period_ns(&self) -> u64 {
+        self.edge.simulation().period_ns()
+    }
 }
 
 /// Under `[impairment]` the gate's verdicts are counted by the links'
@@ -356,259 +382,4 @@ fn take_report(run: &mut Accounting, report: plant_edge::impairment::ImpairmentR
     run.summary.commands_rejected_by_reason = report.rejected.clone();
     run.summary.commands_clamped = report.clamped;
     run.summary.impairment = Some(report);
-}
-
-/// Lockstep behind `[impairment]` ([`ImpairedEdge`]): each state the
-/// impaired link delivers (at its simulated instant) is published and its
-/// answer waited for, up to the deadline; the answer then crosses the
-/// command link and meets the gate when simulated time says. The
-/// controller sees the states the in-process run's controller sees, at the
-/// same instants, so the two runs agree bit for bit.
-fn impaired_lockstep_loop(
-    cx: LoopContext<'_, '_>,
-    edge: DirectEdge,
-    link: &plant_edge::impairment::LinkImpairment,
-) -> anyhow::Result<plant_edge::impairment::ImpairmentReport> {
-    let LoopContext {
-        args,
-        scenario,
-        rx,
-        state_pub,
-        loop_pub,
-        health,
-        run,
-    } = cx;
-    let deadline = Duration::from_millis(args.deadline_ms);
-    let samples = scenario.sample_count();
-    let mut edge = ImpairedEdge::new(edge, link);
-    let started = Instant::now();
-    for k in 0..samples {
-        let tick = edge
-            .period(
-                |state| -> anyhow::Result<Option<protocol::ActuatorCommand>> {
-                    run.publish(*state, state_pub)?;
-                    let until = Instant::now() + deadline;
-                    loop {
-                        match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
-                            Ok((bytes, received)) => match run.arrived(&bytes, received)? {
-                                Some(cmd) if cmd.answers_state_seq == state.seq => {
-                                    return Ok(Some(cmd))
-                                }
-                                // An answer after its deadline, or not a
-                                // command: counted, not waited for.
-                                _ => {}
-                            },
-                            Err(RecvTimeoutError::Timeout) => {
-                                run.missed(state.seq, args.give_up_after_s, health)?;
-                                return Ok(None);
-                            }
-                            Err(RecvTimeoutError::Disconnected) => {
-                                bail!("the command subscription closed")
-                            }
-                        }
-                    }
-                },
-            )
-            .with_context(|| format!("period {k}"))?;
-        if tick.watchdog_tripped {
-            run.tripped(run.summary.crane_id, k, health);
-        }
-        run.maybe_report(k + 1, loop_pub);
-    }
-    // The last sample, as the unimpaired loop ends: published, not waited
-    // for.
-    run.publish(edge.edge().state_sample(0), state_pub)?;
-    run.summary.loop_wall_s = started.elapsed().as_secs_f64();
-    Ok(edge.report())
-}
-
-/// Real time behind `[impairment]`: the links run on the plant's simulated
-/// clock, which the wall clock paces (sample k at t_k, physics step i at
-/// t_k + i h). Each sample enters the state link when taken and is
-/// published at the instant the link delivers it; each command that
-/// arrives enters the command link at the instant it arrived and meets the
-/// gate at the first physics step at or after its delivery (the gate, like
-/// the physics, is stepped). A period whose gate accepted no command is a missed
-/// deadline. Seeded like the lockstep path, but the arrival times are the
-/// network's, so a real-time run does not repeat exactly. Which delivered
-/// state a command answers is the gate's business here, so the report's
-/// answered count stays 0; its unanswered count is the stale copies
-/// (duplicates, overtaken states), published all the same, that the
-/// controller's seq filter drops.
-fn realtime_impaired_loop(
-    cx: LoopContext<'_, '_>,
-    edge: &mut DirectEdge,
-    link: &plant_edge::impairment::LinkImpairment,
-) -> anyhow::Result<plant_edge::impairment::ImpairmentReport> {
-    let LoopContext {
-        args,
-        scenario,
-        rx,
-        state_pub,
-        loop_pub,
-        health,
-        run,
-    } = cx;
-    use plant_edge::impairment::ImpairedNetwork;
-    let samples = scenario.sample_count();
-    let period = Duration::from_nanos(edge.simulation().period_ns());
-    let substeps = edge.simulation().substeps();
-    let step = period / substeps;
-    let step_ns = edge.simulation().period_ns() / u64::from(substeps);
-    let spin = Duration::from_micros(args.spin_us);
-    let mut net = ImpairedNetwork::new(link);
-    let start = Instant::now() + Duration::from_millis(10);
-    for k in 0..=samples {
-        let due = start + period * (k as u32);
-        let t0 = edge.simulation().sample().sample_time_ns;
-        // The simulated instant of a wall-clock one (t0 at `due`): a command
-        // enters the link when it arrived, a state is published when due,
-        // not at the next physics step (which only the gate waits for).
-        let sim_ns = |at: Instant| match at.checked_duration_since(due) {
-            Some(after) => t0 + after.as_nanos() as u64,
-            None => t0.saturating_sub(due.duration_since(at).as_nanos() as u64),
-        };
-        let wall = |ns: u64| due + Duration::from_nanos(ns.saturating_sub(t0));
-        wait_handling(due, spin, rx, |bytes, received| {
-            if let Some(cmd) = run.arrived(&bytes, received)? {
-                net.send_command(sim_ns(Instant::now()).min(t0), cmd);
-            }
-            Ok(())
-        })?;
-        if Instant::now() > due + step {
-            run.summary.overruns += 1;
-        }
-        net.send_state(t0, sample_of(edge, false));
-        for delivered in net.deliver_states(t0) {
-            run.publish(delivered.state, state_pub)?;
-        }
-        if k == samples {
-            break;
-        }
-        let mut accepted_now = 0u64;
-        let mut failure = None;
-        let tick = edge.advance_live(|i, gate, latest| {
-            if failure.is_some() {
-                return;
-            }
-            let now = t0 + u64::from(i) * step_ns;
-            if i > 0 {
-                // Each state due before this step at its instant, then the
-                // step itself; what arrives meanwhile enters the link.
-                loop {
-                    let next = net.next_state_due_ns().filter(|d| *d < now).unwrap_or(now);
-                    let waited =
-                        wait_handling(wall(next), Duration::ZERO, rx, |bytes, received| {
-                            if let Some(cmd) = run.arrived(&bytes, received)? {
-                                net.send_command(sim_ns(Instant::now()).min(next), cmd);
-                            }
-                            Ok(())
-                        })
-                        .and_then(|()| {
-                            for delivered in net.deliver_states(next) {
-                                run.publish(delivered.state, state_pub)?;
-                            }
-                            Ok(())
-                        });
-                    if let Err(e) = waited {
-                        failure = Some(e);
-                        return;
-                    }
-                    if next == now {
-                        break;
-                    }
-                }
-            }
-            for command in net.deliver_commands(now) {
-                accepted_now += u64::from(net.count_offer(gate.offer(&command, latest)));
-            }
-        });
-        if let Some(e) = failure {
-            return Err(e);
-        }
-        let tick = tick.with_context(|| format!("simulating period {k}"))?;
-        if accepted_now == 0 {
-            run.missed(k, args.give_up_after_s, health)?;
-        }
-        if tick.watchdog_tripped {
-            run.tripped(run.summary.crane_id, k, health);
-        }
-        run.maybe_report(k + 1, loop_pub);
-    }
-    run.summary.loop_wall_s = start.elapsed().as_secs_f64();
-    Ok(net.report())
-}
-
-/// Real time: samples published on the wall clock's period; physics stepped
-/// on the wall clock too, each command taking effect at the first physics
-/// step after it arrives; a command not arrived when the next sample is due
-/// is a missed deadline, and the plant holds the last accepted command.
-fn realtime_loop(cx: LoopContext<'_, '_>, edge: &mut DirectEdge) -> anyhow::Result<()> {
-    let LoopContext {
-        args,
-        scenario,
-        rx,
-        state_pub,
-        loop_pub,
-        health,
-        run,
-    } = cx;
-    let samples = scenario.sample_count();
-    let period = Duration::from_nanos(edge.simulation().period_ns());
-    let substeps = edge.simulation().substeps();
-    let step = period / substeps;
-    let spin = Duration::from_micros(args.spin_us);
-    let start = Instant::now() + Duration::from_millis(10);
-    let mut answered_previous = true;
-    for k in 0..=samples {
-        let due = start + period * (k as u32);
-        let mut answered = false;
-        wait_handling(due, spin, rx, |bytes, received| {
-            // The newest published sample is k - 1 until k leaves.
-            let latest = k.saturating_sub(1);
-            let answers = run.command(&bytes, received, health, |c| {
-                edge.gate_mut().offer(c, latest)
-            })?;
-            answered |= answers.answers() == Some(k.wrapping_sub(1));
-            Ok(())
-        })?;
-        if k > 0 && !(answered_previous || answered) {
-            run.missed(k - 1, args.give_up_after_s, health)?;
-        }
-        if Instant::now() > due + step {
-            run.summary.overruns += 1;
-        }
-        let missed = k > 0 && !(answered_previous || answered);
-        run.publish(sample_of(edge, missed), state_pub)?;
-        if k == samples {
-            break;
-        }
-        // Physics on the wall clock: before each step, take what arrived.
-        let mut answered_now = false;
-        let mut failure = None;
-        let tick = edge.advance_live(|i, gate, latest| {
-            if failure.is_some() || i == 0 {
-                return;
-            }
-            let at = due + step * i;
-            if let Err(e) = wait_handling(at, Duration::ZERO, rx, |bytes, received| {
-                let answers = run.command(&bytes, received, health, |c| gate.offer(c, latest))?;
-                answered_now |= answers.answers() == Some(k);
-                Ok(())
-            }) {
-                failure = Some(e);
-            }
-        });
-        if let Some(e) = failure {
-            return Err(e);
-        }
-        let tick = tick.with_context(|| format!("simulating period {k}"))?;
-        if tick.watchdog_tripped {
-            run.tripped(run.summary.crane_id, k, health);
-        }
-        answered_previous = answered_now;
-        run.maybe_report(k + 1, loop_pub);
-    }
-    run.summary.loop_wall_s = start.elapsed().as_secs_f64();
-    Ok(())
 }

@@ -74,6 +74,9 @@ pub struct Simulation {
     seq: u64,
     period_ns: u64,
     substeps: u32,
+    /// A period being stepped ([`Simulation::step`]): the state after the
+    /// steps run so far, their count, and the last step's setpoints.
+    stepping: Option<(State, u32, [f64; 2])>,
     last_sample: PlantSample,
 }
 
@@ -108,6 +111,7 @@ impl Simulation {
             seq: 0,
             period_ns,
             substeps,
+            stepping: None,
             last_sample: PlantSample {
                 seq: 0,
                 sample_time_ns: 0,
@@ -180,18 +184,51 @@ impl Simulation {
         &mut self,
         mut setpoints_at: impl FnMut(u32) -> [f64; 2],
     ) -> Result<&PlantSample, SimError> {
-        let t0 = self.time_s();
-        let h = self.period_s() / f64::from(self.substeps);
-        let mut y = self.state;
-        for i in 0..self.substeps {
-            let setpoints = setpoints_at(i).map(|x| self.servo.limit_travel(x));
-            if self.servo.is_ideal() {
-                y[2] = setpoints[0];
-                y[3] = setpoints[1];
-            }
-            let t = t0 + f64::from(i) * h;
-            y = self.rk4_step(t, h, y, setpoints)?;
+        while let Some(i) = self.next_step() {
+            self.step(setpoints_at(i))?;
         }
+        self.finish_period()
+    }
+
+    /// The index of the period's next physics step, `None` once all of
+    /// them ran (then [`Simulation::finish_period`] takes the sample).
+    pub fn next_step(&self) -> Option<u32> {
+        let done = self.stepping.map_or(0, |(_, i, _)| i);
+        (done < self.substeps).then_some(done)
+    }
+
+    /// Runs the period's next physics step toward `setpoints_m`: a period
+    /// stepped one physics step at a time, so that whatever drives the
+    /// plant (a command arriving in real time, an impaired link's
+    /// delivery) acts between two steps. [`Simulation::advance_with`] is
+    /// the same steps in one call.
+    pub fn step(&mut self, setpoints_m: [f64; 2]) -> Result<(), SimError> {
+        let (mut y, i, _) = self.stepping.unwrap_or((self.state, 0, setpoints_m));
+        if i >= self.substeps {
+            return Ok(());
+        }
+        let h = self.period_s() / f64::from(self.substeps);
+        let setpoints = setpoints_m.map(|x| self.servo.limit_travel(x));
+        if self.servo.is_ideal() {
+            y[2] = setpoints[0];
+            y[3] = setpoints[1];
+        }
+        let t = self.time_s() + f64::from(i) * h;
+        y = self.rk4_step(t, h, y, setpoints)?;
+        self.stepping = Some((y, i + 1, setpoints_m));
+        Ok(())
+    }
+
+    /// Ends the period: sample k + 1 is taken. Steps not yet run hold the
+    /// last step's setpoints (the trolleys' positions if none ran).
+    pub fn finish_period(&mut self) -> Result<&PlantSample, SimError> {
+        while self.next_step().is_some() {
+            let held = self
+                .stepping
+                .map_or([self.state[2], self.state[3]], |(_, _, u)| u);
+            self.step(held)?;
+        }
+        let (y, _, _) = self.stepping.take().unwrap_or((self.state, 0, [0.0; 2]));
         self.seq += 1;
         let time_s = self.time_s();
         if !y.iter().all(|v| v.is_finite()) {
