@@ -47,6 +47,9 @@ use protocol::{ActuatorCommand, FaultCode, NodeRef, Role, StateSample, StatusBit
 
 use crate::config::GatewayConfig;
 
+mod frames;
+mod operator;
+
 /// The four nodes, in this order everywhere: drive 1, drive 2, encoder,
 /// hoist.
 const NODES: usize = 4;
@@ -484,172 +487,6 @@ impl Cycle {
         self.last_states[i] == Some(State::OperationEnabled)
     }
 
-    /// A frame seen on the bus at `t_ns`; returns the safety events it
-    /// raised (an EMCY, a restarted node).
-    pub fn on_frame(&mut self, frame: &CanFrame, t_ns: u64) -> Vec<SafetyEvent> {
-        let events = self.take_frame(frame, t_ns);
-        if self.completed_ns.is_none() && self.syncs > 0 && self.complete() {
-            self.completed_ns = Some(t_ns);
-        }
-        events
-    }
-
-    fn take_frame(&mut self, frame: &CanFrame, t_ns: u64) -> Vec<SafetyEvent> {
-        let mut events = Vec::new();
-        self.counts.frames += 1;
-        if let Some(e) = protocol::can::error::BusError::decode(frame) {
-            self.counts.bus_errors += 1;
-            // Bus-off: the gateway's controller has left the bus; its
-            // frames reach no node, and the drives' own timeouts stop
-            // them. Latched on the gateway, named.
-            if e.bus_off {
-                self.counts.bus_off += 1;
-                self.latch_about(self.own_node(), FaultCode::BusOff, &mut events);
-            }
-            return events;
-        }
-        if !frame.is_extended() && !frame.is_remote() {
-            for i in 0..2 {
-                if frame.id() == self.tpdo_cobs[i] {
-                    match self.tpdo.unpack(frame.data()) {
-                        Ok(values) => {
-                            let mut sw = None;
-                            let mut pos = None;
-                            for (o, v) in self.tpdo.objects().iter().zip(values) {
-                                if *o == STATUSWORD {
-                                    sw = Some(v as u16);
-                                } else if *o == POSITION_ACTUAL {
-                                    pos = Some(v as i32);
-                                }
-                            }
-                            if let (Some(sw), Some(pos)) = (sw, pos) {
-                                self.collected.drives[i] = Some((sw, pos));
-                                self.positions[i] = (pos, self.syncs);
-                                self.last_heard_ns[i] = t_ns;
-                                self.last_tpdo_sync[i] = self.syncs;
-                            }
-                        }
-                        Err(_) => self.counts.invalid += 1,
-                    }
-                    return events;
-                }
-            }
-            let [_, _, encoder_cob, hoist_cob] = self.tpdo_cobs;
-            if frame.id() == encoder_cob || frame.id() == hoist_cob {
-                match position_from_payload(frame.data()).filter(|_| frame.len() == 4) {
-                    Some(p) if frame.id() == encoder_cob => {
-                        self.collected.encoder = Some(p);
-                        self.last_heard_ns[ENCODER] = t_ns;
-                        self.last_tpdo_sync[ENCODER] = self.syncs;
-                    }
-                    Some(p) => {
-                        self.collected.hoist = Some(p);
-                        self.last_heard_ns[HOIST] = t_ns;
-                        self.last_tpdo_sync[HOIST] = self.syncs;
-                    }
-                    None => self.counts.invalid += 1,
-                }
-                return events;
-            }
-        }
-        match Message::decode(frame) {
-            Ok(Message::Heartbeat { node, state }) => match self.node_index(node.get()) {
-                None if node.get() == self.config.gateway.node_id => {
-                    self.counts.own_heartbeats += 1;
-                }
-                Some(n) => {
-                    self.counts.heartbeats += 1;
-                    self.last_heard_ns[n] = t_ns;
-                    match state {
-                        NmtState::Operational => {}
-                        // Boot-up, or back in pre-operational: it rebooted
-                        // (power glitch, watchdog) with its defaults, so it
-                        // must be configured again before it is used.
-                        NmtState::BootUp | NmtState::PreOperational => {
-                            self.rebooted[n] = true;
-                            if n < 2 {
-                                self.last_states[n] = None;
-                                self.joined[n] = false;
-                            }
-                            self.latch(n, FaultCode::NodeRebooted, &mut events);
-                        }
-                        NmtState::Stopped => self.latch(n, FaultCode::NodeLost, &mut events),
-                    }
-                }
-                None => self.counts.unknown += 1,
-            },
-            Ok(Message::Emcy {
-                node,
-                error_code,
-                error_register,
-                ..
-            }) => match self.node_index(node.get()) {
-                Some(n) => {
-                    self.counts.emergencies += 1;
-                    // Error code 0x0000 is "error reset / no error".
-                    if error_code != 0 {
-                        self.latch(
-                            n,
-                            FaultCode::Emergency {
-                                error_code,
-                                error_register,
-                            },
-                            &mut events,
-                        );
-                    }
-                }
-                None => self.counts.unknown += 1,
-            },
-            Ok(_) => self.counts.unknown += 1,
-            Err(_) => {
-                // A known service's identifier with a bad shape (an empty
-                // heartbeat, a short EMCY) is invalid; anything else is
-                // simply not ours.
-                let id = frame.id();
-                if !frame.is_extended()
-                    && (canopen::HEARTBEAT_BASE..canopen::HEARTBEAT_BASE + 0x80).contains(&id)
-                    || (canopen::EMCY_BASE + 1..canopen::EMCY_BASE + 0x80).contains(&id)
-                {
-                    self.counts.invalid += 1;
-                } else {
-                    self.counts.unknown += 1;
-                }
-            }
-        }
-        events
-    }
-
-    /// Whether this SYNC's TPDOs have all arrived, a lost node's aside
-    /// (nothing is waited for from a node already declared lost).
-    pub fn complete(&self) -> bool {
-        let c = &self.collected;
-        [
-            c.drives[0].is_some(),
-            c.drives[1].is_some(),
-            c.encoder.is_some(),
-            c.hoist.is_some(),
-        ]
-        .iter()
-        .zip(self.lost)
-        .all(|(present, lost)| *present || lost)
-    }
-
-    /// Each bus node as the cycle sees it (for the status query).
-    pub fn node_statuses(&self) -> Vec<protocol::NodeStatus> {
-        (0..NODES)
-            .map(|n| protocol::NodeStatus {
-                node: self.node_ref(n),
-                lost: self.lost[n],
-                statusword: self.last_statuswords.get(n).copied().flatten(),
-            })
-            .collect()
-    }
-
-    /// Whether any node is still awaited (not declared lost).
-    pub fn awaits_a_node(&self) -> bool {
-        self.lost.iter().any(|l| !l)
-    }
-
     /// The SYNC's sample, after the safety checks at bus time `now_ns`
     /// (the collection's end); `None` when its TPDOs are incomplete.
     pub fn sample(&mut self, now_ns: u64) -> (Option<StateSample>, Vec<SafetyEvent>) {
@@ -779,48 +616,6 @@ impl Cycle {
         self.reenable.iter().any(Option::is_some) || !self.joined.iter().all(|j| *j)
     }
 
-    /// Nodes that rebooted and wait to be configured again, by index
-    /// (drive 1, drive 2, encoder, hoist) with their CANopen ids.
-    pub fn rebooted_nodes(&self) -> Vec<u8> {
-        (0..NODES)
-            .filter(|n| self.rebooted[*n])
-            .filter_map(|n| self.node_ref(n).canopen_node_id)
-            .collect()
-    }
-
-    /// The service configured and started a rebooted node again (its SDO
-    /// configuration and NMT start, as at bring-up): an acknowledge may now
-    /// clear its fault.
-    pub fn reconfigured(&mut self, node_id: u8) {
-        if let Some(n) = self.node_index(node_id) {
-            self.rebooted[n] = false;
-            // Its loss is timed from now: its TPDOs resume at the next SYNC.
-            self.missed_tpdos[n] = 0;
-        }
-    }
-
-    /// The operator's disable: the couple ramps to zero at the rate limit,
-    /// then the drives are told "disable operation" and commands are
-    /// refused until [`Cycle::enable`].
-    pub fn disable(&mut self) {
-        self.disabled = true;
-        self.gate.safe_stop();
-    }
-
-    /// The operator's enable after a disable: the drives are brought back
-    /// to Operation enabled over the next SYNCs, from where they stand.
-    /// Refused while a fault is latched (that needs an acknowledge).
-    pub fn enable(&mut self) -> Result<(), Rejection> {
-        if !self.latched.is_empty() {
-            return Err(Rejection::FaultLatched);
-        }
-        if self.disabled {
-            self.disabled = false;
-            self.restart_from_rest();
-        }
-        Ok(())
-    }
-
     /// Periods a re-enabled drive is given to confirm Operation enabled
     /// after the sequence: its bring-up budget.
     fn confirm_syncs(&self) -> usize {
@@ -828,8 +623,6 @@ impl Cycle {
         budget_ns.div_ceil(self.period_ns.max(1)) as usize
     }
 
-    /// SYNCs without a node's TPDO that make it lost: the node loss time
-    /// in periods.
     /// Whether this period's frames all went out (the service tells, after
     /// sending what [`Cycle::next_sync`] returned). Frames the interface
     /// refused are dropped, not queued: the next period sends fresh ones.
@@ -849,67 +642,10 @@ impl Cycle {
         events
     }
 
+    /// SYNCs without a node's TPDO that make it lost: the node loss time
+    /// in periods.
     fn loss_syncs(&self) -> u64 {
         let loss_ns = u64::from(self.config.gateway.node_loss_ms) * 1_000_000;
         loss_ns.div_ceil(self.period_ns.max(1)).max(1)
-    }
-
-    /// Whether an operator disabled the drives.
-    pub fn disabled(&self) -> bool {
-        self.disabled
-    }
-
-    /// Starts the re-enable of every drive not in Operation enabled; a drive
-    /// that is enabled keeps following (its controlword stays "enable
-    /// operation", so a healthy drive is never switched off by the
-    /// acknowledge of its partner's fault).
-    fn restart_from_rest(&mut self) {
-        for i in 0..2 {
-            if !self.drive_enabled(i) {
-                self.reenable[i] = Some(0);
-                self.joined[i] = false;
-            }
-        }
-    }
-
-    /// The operator's acknowledge: clears the latched faults and re-enables
-    /// the drives that are not enabled over the next SYNCs (fault reset,
-    /// shutdown, switch on, enable), each from where it stands. Refused,
-    /// touching nothing, while a node is missing or a rebooted node is not
-    /// configured again. Returns the cleared faults.
-    pub fn acknowledge(&mut self) -> Result<Vec<SafetyEvent>, AckRefused> {
-        if self.untransmitted_periods > 0 {
-            self.counts.acknowledges_refused += 1;
-            return Err(AckRefused::TransmitFailing);
-        }
-        if self.syncs > 0 {
-            for n in 0..NODES {
-                let node = self.node_ref(n);
-                let (role, node_id) = (node.role, node.canopen_node_id.unwrap_or(0));
-                if self.rebooted[n] {
-                    self.counts.acknowledges_refused += 1;
-                    return Err(AckRefused::NotReconfigured { role, node_id });
-                }
-                // Missing: no TPDO for the node loss time, counted from its
-                // latest TPDO whenever it came (a lost node's come after
-                // the sample, which does not wait for it).
-                let since = self.syncs.saturating_sub(self.last_tpdo_sync[n]);
-                if u64::from(self.missed_tpdos[n]).min(since) >= self.loss_syncs() {
-                    self.counts.acknowledges_refused += 1;
-                    return Err(AckRefused::NodeMissing { role, node_id });
-                }
-            }
-        }
-        let cleared: Vec<SafetyEvent> = self
-            .latched
-            .drain(..)
-            .map(|e| SafetyEvent { active: false, ..e })
-            .collect();
-        self.lost = [false; NODES];
-        self.missed_tpdos = [0; NODES];
-        self.frozen = (None, 0);
-        self.disabled = false;
-        self.restart_from_rest();
-        Ok(cleared)
     }
 }

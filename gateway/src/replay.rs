@@ -318,81 +318,13 @@ pub fn replay(
     let own_heartbeat = canopen::HEARTBEAT_BASE + u32::from(config.gateway.node_id);
     let is_rpdo = |f: &CanFrame| !f.is_extended() && rpdo_cobs.contains(&f.id());
 
-    // Periods: each begins with its RPDOs, sent just before its SYNC.
-    let syncs: Vec<usize> = (0..lines.len())
-        .filter(|&i| lines[i].sent && is_sync(&lines[i].frame))
-        .collect();
-    let starts: Vec<usize> = syncs
-        .iter()
-        .map(|&s| {
-            // Exactly the cycle's two RPDOs: RPDOs sent again before
-            // them (kept going during a node's reconfiguration) belong to
-            // the period before. Frames received between them are skipped:
-            // a log of the bus (candump -l) has them in the bus's order,
-            // where the gateway's own log has them after the SYNC, when it
-            // read them.
-            let (mut start, mut rpdos, mut i) = (s, 0, s);
-            while i > 0 && rpdos < 2 {
-                i -= 1;
-                if !lines[i].sent {
-                    continue;
-                }
-                if !is_rpdo(&lines[i].frame) {
-                    break;
-                }
-                rpdos += 1;
-                start = i;
-            }
-            start
-        })
-        .collect();
+    let (syncs, starts) = periods_of(&lines, is_rpdo);
     let first = *starts.first().ok_or(ReplayError::NoSync)?;
     let positions = bring_up_positions(config, &lines[..first])?;
     let sync_times: Vec<u64> = syncs.iter().map(|&s| lines[s].time_ns).collect();
 
-    // The record's commands and acknowledges, by the period whose wait
-    // (commands) or start (acknowledges) handled them.
     let periods = syncs.len();
-    let mut commands: Vec<Vec<ActuatorCommand>> = vec![Vec::new(); periods];
-    let mut operator: Vec<Vec<OperatorAction>> = vec![Vec::new(); periods];
-    let mut expected: VecDeque<StateSample> = VecDeque::new();
-    // The seq of the next recorded sample after each entry.
-    let mut next_sample = vec![None; recorded.len()];
-    let mut after = None;
-    for (i, r) in recorded.iter().enumerate().rev() {
-        next_sample[i] = after;
-        if let Recorded::Sample(s) = r {
-            after = Some(s.seq as usize);
-        }
-    }
-    let last_period = periods.saturating_sub(1);
-    let mut last_sample = 0;
-    for (i, r) in recorded.iter().enumerate() {
-        match r {
-            Recorded::Sample(s) => {
-                last_sample = s.seq as usize;
-                expected.push_back(*s);
-            }
-            Recorded::Command(received, c) => {
-                // Handled in the wait of the period it arrived in, but never
-                // before the sample the record has before it, nor at or
-                // after the one it has after it.
-                let by_time = sync_times
-                    .partition_point(|&t| t <= *received)
-                    .saturating_sub(1);
-                let high = next_sample[i].map_or(last_period, |n| n.saturating_sub(1));
-                let p = by_time.min(high).max(last_sample).min(last_period);
-                commands[p].push(*c);
-            }
-            Recorded::Operator(at, action) => {
-                // Taken between two periods, before the first SYNC after it.
-                let p = sync_times.partition_point(|&t| t <= *at);
-                if p < periods {
-                    operator[p].push(*action);
-                }
-            }
-        }
-    }
+    let (commands, operator, expected) = by_period(&recorded, &sync_times, periods);
 
     let mut summary = ReplaySummary {
         lines: lines.len() as u64,
@@ -414,28 +346,14 @@ pub fn replay(
     let mut started: Vec<u8> = Vec::new();
     let mut starting: Vec<u8> = Vec::new();
     for p in 0..periods {
-        for action in &operator[p] {
-            match action {
-                OperatorAction::AcknowledgeFault => {
-                    // The live gateway configured these rebooted nodes
-                    // again just before the acknowledge: its NMT start to
-                    // each is in the log.
-                    for node in started.drain(..) {
-                        cycle.reconfigured(node);
-                    }
-                    // A refused acknowledge touched nothing live, and here.
-                    if let Ok(cleared) = cycle.acknowledge() {
-                        events.extend(cleared.into_iter().map(|e| (p as u64, e)));
-                    }
-                    summary.acknowledges += 1;
-                }
-                OperatorAction::Disable => cycle.disable(),
-                OperatorAction::Enable => {
-                    let _ = cycle.enable();
-                }
-            }
-            summary.operator_commands += 1;
-        }
+        take_operator(
+            &mut cycle,
+            &operator[p],
+            p,
+            &mut started,
+            &mut events,
+            &mut summary,
+        );
         let (frames, raised) = cycle.next_sync(sync_times[p]);
         events.extend(raised.into_iter().map(|e| (p as u64, e)));
         setpoints_m.push(cycle.gate().applied_m());
@@ -491,31 +409,14 @@ pub fn replay(
                 summary.received_frames += 1;
                 let raised = cycle.on_frame(&line.frame, line.time_ns);
                 events.extend(raised.into_iter().map(|e| (p as u64, e)));
-            } else if line.frame.id() == own_heartbeat && !line.frame.is_extended() {
-                summary.own_heartbeats += 1;
-            } else if let Ok(CanMessage::Nmt {
-                command: canopen::NmtCommand::Start,
-                node: Some(node),
-            }) = CanMessage::decode(&line.frame)
-            {
-                summary.reconfiguration_sent += 1;
-                starting.push(node.get());
-            } else if !line.frame.is_extended()
-                && (canopen::SDO_RX_BASE + 1..canopen::SDO_RX_BASE + 0x80)
-                    .contains(&line.frame.id())
-            {
-                summary.reconfiguration_sent += 1;
-            } else if is_rpdo(&line.frame) {
-                if rpdos.contains(&line.frame) {
-                    summary.repeated_rpdos += 1;
-                } else if p + 1 == syncs.len() {
-                    summary.unsynced_tail_rpdos += 1;
-                } else {
-                    summary.repeated_rpdos += 1;
-                    summary.rpdo_mismatches += 1;
-                }
             } else {
-                summary.other_sent += 1;
+                count_sent(
+                    &line.frame,
+                    (own_heartbeat, &is_rpdo, &rpdos),
+                    p + 1 == syncs.len(),
+                    &mut starting,
+                    &mut summary,
+                );
             }
         }
         if !sampled {
@@ -550,6 +451,167 @@ pub fn replay(
 
 /// Takes period `k`'s sample as the live loop does, then offers the
 /// commands the run accepted in that period's wait; returns the next
+/// The log's periods: each SYNC the gateway sent, and where its period
+/// begins (with its RPDOs, sent just before the SYNC).
+fn periods_of(lines: &[Line], is_rpdo: impl Fn(&CanFrame) -> bool) -> (Vec<usize>, Vec<usize>) {
+    let syncs: Vec<usize> = (0..lines.len())
+        .filter(|&i| lines[i].sent && is_sync(&lines[i].frame))
+        .collect();
+    let starts: Vec<usize> = syncs
+        .iter()
+        .map(|&s| {
+            // Exactly the cycle's two RPDOs: RPDOs sent again before
+            // them (kept going during a node's reconfiguration) belong to
+            // the period before. Frames received between them are skipped:
+            // a log of the bus (candump -l) has them in the bus's order,
+            // where the gateway's own log has them after the SYNC, when it
+            // read them.
+            let (mut start, mut rpdos, mut i) = (s, 0, s);
+            while i > 0 && rpdos < 2 {
+                i -= 1;
+                if !lines[i].sent {
+                    continue;
+                }
+                if !is_rpdo(&lines[i].frame) {
+                    break;
+                }
+                rpdos += 1;
+                start = i;
+            }
+            start
+        })
+        .collect();
+    (syncs, starts)
+}
+
+/// The record's commands and acknowledges, by the period whose wait
+/// (commands) or start (acknowledges) handled them, and its samples.
+fn by_period(
+    recorded: &[Recorded],
+    sync_times: &[u64],
+    periods: usize,
+) -> (
+    Vec<Vec<ActuatorCommand>>,
+    Vec<Vec<OperatorAction>>,
+    VecDeque<StateSample>,
+) {
+    let mut commands: Vec<Vec<ActuatorCommand>> = vec![Vec::new(); periods];
+    let mut operator: Vec<Vec<OperatorAction>> = vec![Vec::new(); periods];
+    let mut expected: VecDeque<StateSample> = VecDeque::new();
+    // The seq of the next recorded sample after each entry.
+    let mut next_sample = vec![None; recorded.len()];
+    let mut after = None;
+    for (i, r) in recorded.iter().enumerate().rev() {
+        next_sample[i] = after;
+        if let Recorded::Sample(s) = r {
+            after = Some(s.seq as usize);
+        }
+    }
+    let last_period = periods.saturating_sub(1);
+    let mut last_sample = 0;
+    for (i, r) in recorded.iter().enumerate() {
+        match r {
+            Recorded::Sample(s) => {
+                last_sample = s.seq as usize;
+                expected.push_back(*s);
+            }
+            Recorded::Command(received, c) => {
+                // Handled in the wait of the period it arrived in, but never
+                // before the sample the record has before it, nor at or
+                // after the one it has after it.
+                let by_time = sync_times
+                    .partition_point(|&t| t <= *received)
+                    .saturating_sub(1);
+                let high = next_sample[i].map_or(last_period, |n| n.saturating_sub(1));
+                let p = by_time.min(high).max(last_sample).min(last_period);
+                commands[p].push(*c);
+            }
+            Recorded::Operator(at, action) => {
+                // Taken between two periods, before the first SYNC after it.
+                let p = sync_times.partition_point(|&t| t <= *at);
+                if p < periods {
+                    operator[p].push(*action);
+                }
+            }
+        }
+    }
+    (commands, operator, expected)
+}
+
+/// The operator commands the live gateway took before period `p`'s SYNC,
+/// taken here alike.
+fn take_operator(
+    cycle: &mut Cycle,
+    actions: &[OperatorAction],
+    p: usize,
+    started: &mut Vec<u8>,
+    events: &mut Vec<(u64, SafetyEvent)>,
+    summary: &mut ReplaySummary,
+) {
+    for action in actions {
+        match action {
+            OperatorAction::AcknowledgeFault => {
+                // The live gateway configured these rebooted nodes
+                // again just before the acknowledge: its NMT start to
+                // each is in the log.
+                for node in started.drain(..) {
+                    cycle.reconfigured(node);
+                }
+                // A refused acknowledge touched nothing live, and here.
+                if let Ok(cleared) = cycle.acknowledge() {
+                    events.extend(cleared.into_iter().map(|e| (p as u64, e)));
+                }
+                summary.acknowledges += 1;
+            }
+            OperatorAction::Disable => cycle.disable(),
+            OperatorAction::Enable => {
+                let _ = cycle.enable();
+            }
+        }
+        summary.operator_commands += 1;
+    }
+}
+
+/// What tells the gateway's own frames apart: its heartbeat's COB-ID, the
+/// RPDO test, and the period's RPDOs as the cycle made them.
+type OwnFrames<'a> = (u32, &'a dyn Fn(&CanFrame) -> bool, &'a [CanFrame]);
+
+/// Counts a frame the gateway sent within a period (its heartbeat, a
+/// rebooted node's reconfiguration, a repeated RPDO, anything else).
+fn count_sent(
+    frame: &CanFrame,
+    (own_heartbeat, is_rpdo, rpdos): OwnFrames<'_>,
+    last_period: bool,
+    starting: &mut Vec<u8>,
+    summary: &mut ReplaySummary,
+) {
+    if frame.id() == own_heartbeat && !frame.is_extended() {
+        summary.own_heartbeats += 1;
+    } else if let Ok(CanMessage::Nmt {
+        command: canopen::NmtCommand::Start,
+        node: Some(node),
+    }) = CanMessage::decode(frame)
+    {
+        summary.reconfiguration_sent += 1;
+        starting.push(node.get());
+    } else if !frame.is_extended()
+        && (canopen::SDO_RX_BASE + 1..canopen::SDO_RX_BASE + 0x80).contains(&frame.id())
+    {
+        summary.reconfiguration_sent += 1;
+    } else if is_rpdo(frame) {
+        if rpdos.contains(frame) {
+            summary.repeated_rpdos += 1;
+        } else if last_period {
+            summary.unsynced_tail_rpdos += 1;
+        } else {
+            summary.repeated_rpdos += 1;
+            summary.rpdo_mismatches += 1;
+        }
+    } else {
+        summary.other_sent += 1;
+    }
+}
+
 /// sample's DEADLINE_MISSED bit.
 #[allow(clippy::too_many_arguments)]
 fn take_sample(

@@ -27,7 +27,7 @@ use net::zenoh::Wait;
 use net::{percentiles, Flow, ZenohArgs};
 use plant_edge::impairment::ImpairedNetwork;
 use plant_edge::service::{Accounting, CommandInbox};
-use plant_edge::summary::{EdgeSummary, Handled};
+use plant_edge::summary::EdgeSummary;
 use protocol::record::{RecordClock, RecordWriter, RunHeader};
 use protocol::{keys, ActuatorCommand, Fault, NodeState, OperatorAction, Role, StatusBits};
 use serde::Serialize;

@@ -24,8 +24,8 @@
 //! - [`summary`]: what an edge tells of a run (its summary line, and what
 //!   became of each payload on the command key).
 //! - `service` (feature `service`, on by default): the edge as a Zenoh
-//!   service, the accounting of every sample and command, the command
-//!   inbox and the wait for commands until a deadline.
+//!   service, the accounting of every sample and command and the command
+//!   inbox.
 //!
 //! Without its `service` feature the crate is pure (no Zenoh, no I/O, no
 //! clock of its own), so the fuzz targets and firmware can use the gate.

@@ -174,10 +174,11 @@ pub fn run<E: LoopEdge>(
             at: started + period * (k as u32),
         };
         if !flags.lockstep {
-            // Up to the period's instant (the previous period's wait ends
-            // there: this is period 0's start, or the tail of a late one).
-            let mut before = PeriodOutcome::default();
-            wait.until(wait.at, network.as_mut(), k, (false, &mut before))?;
+            // Up to the period's instant (the previous period's wait ended
+            // there: this is period 0's start, or the time its end took).
+            // What arrives meanwhile waits for the sample to go out, so
+            // that it counts toward this period, as a replay counts it.
+            pace_until(wait.at, flags.spin);
             let overrun_after = period / wait.edge.steps_per_period().max(1);
             if Instant::now() > wait.at + overrun_after {
                 wait.io.run.summary.overruns += 1;
@@ -214,6 +215,20 @@ pub fn run<E: LoopEdge>(
     }
     io.run.summary.loop_wall_s = started.elapsed().as_secs_f64();
     Ok(network.map(|n| n.report()))
+}
+
+/// Sleeps until `spin` before `at`, then polls the clock to it (a thread
+/// woken from sleep at the period boundary would start the period a
+/// scheduler tick late).
+fn pace_until(at: Instant, spin: Duration) {
+    let sleep_until = at.checked_sub(spin).unwrap_or(at);
+    let now = Instant::now();
+    if sleep_until > now {
+        std::thread::sleep(sleep_until - now);
+    }
+    while Instant::now() < at {
+        std::hint::spin_loop();
+    }
 }
 
 /// One period's traffic between the edge and the network.
@@ -275,7 +290,10 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
             published,
             ..PeriodOutcome::default()
         };
+        // Real time: until the next period's instant, less the stretch
+        // the loop polls the clock through before it.
         let next = self.at + Duration::from_nanos(self.edge.period_ns());
+        let next = next.checked_sub(self.flags.spin).unwrap_or(next);
         match (network, self.flags.lockstep) {
             (None, true) => {
                 // A period without a sample has no answer to wait for.
@@ -289,7 +307,7 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
                 outcome.missed = published && !outcome.answered;
             }
             (None, false) => {
-                self.until(next, None, k, (true, &mut outcome))?;
+                self.until(next, None, k, &mut outcome)?;
                 outcome.missed = published && !outcome.answered;
             }
             (Some(network), true) => {
@@ -306,7 +324,7 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
                 )?;
             }
             (Some(network), false) => {
-                self.until(next, Some(network), k, (true, &mut outcome))?;
+                self.until(next, Some(network), k, &mut outcome)?;
                 outcome.missed = published && !outcome.offered.accepted_any;
             }
         }
@@ -333,31 +351,8 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
         Ok(())
     }
 
-    /// The next payload before `wake`; the last `flags.spin` before the
-    /// period's `next` instant polled, not slept (a thread woken at the
-    /// boundary would start the period a scheduler tick late).
-    fn next_payload(&mut self, wake: Instant, next: Instant) -> anyhow::Result<Option<Payload>> {
-        let spin = self.flags.spin;
-        if spin.is_zero() || wake < next {
-            return self.edge.next_payload(wake, self.io);
-        }
-        if let Some(p) = self
-            .edge
-            .next_payload(wake.checked_sub(spin).unwrap_or(wake), self.io)?
-        {
-            return Ok(Some(p));
-        }
-        while Instant::now() < wake {
-            if let Some(p) = self.edge.next_payload(Instant::now(), self.io)? {
-                return Ok(Some(p));
-            }
-            std::hint::spin_loop();
-        }
-        Ok(None)
-    }
-
-    /// Real time until `until`, the edge's steps on the wall clock if
-    /// `stepping` (not before the period's sample). On a direct network
+    /// Real time until `until`, the edge's steps on the wall clock. On a
+    /// direct network
     /// each payload goes to the gate as it arrives; behind an impaired
     /// one each command enters the command link at its arrival, and
     /// states and commands are delivered at their instants (the commands
@@ -367,14 +362,13 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
         until: Instant,
         mut network: Option<&mut ImpairedNetwork>,
         k: u64,
-        (stepping, outcome): (bool, &mut PeriodOutcome),
+        outcome: &mut PeriodOutcome,
     ) -> anyhow::Result<()> {
         let stepped = self.edge.steps_per_period() > 0;
         loop {
             let step_at = self
                 .edge
                 .next_step_ns()
-                .filter(|_| stepping)
                 .map(|s| self.at + Duration::from_nanos(s));
             let due = network.as_ref().and_then(|n| match stepped {
                 true => n.next_state_due_ns(),
@@ -389,7 +383,7 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
             .flatten()
             .min()
             .unwrap_or(until);
-            if let Some(payload) = self.next_payload(wake, until)? {
+            if let Some(payload) = self.edge.next_payload(wake, self.io)? {
                 match network.as_deref_mut() {
                     None => self.direct(payload, k, outcome)?,
                     Some(network) => {

@@ -2,12 +2,13 @@
 //! every edge (plant-sim's direct mode, the gateway) does around its loop,
 //! so both count, record and report alike (round trips, controller
 //! residence, misses, refusals, the run record, loop telemetry once a
-//! second), the command inbox, and waiting for commands until a deadline.
+//! second) and the command inbox. The loop around them is
+//! [`crate::matrix`].
 
 use std::fs::File;
 use std::io::BufWriter;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -325,38 +326,6 @@ impl Accounting {
         self.window = (0, 0, 0, 0);
         self.last_report = Instant::now();
     }
-}
-
-/// Waits until `until`: blocks on the command channel until `spin` before
-/// it, handling each command as it arrives, then busy-polls to `until` (a
-/// thread woken from sleep at the period boundary would start the period a
-/// scheduler tick late).
-pub fn wait_handling(
-    until: Instant,
-    spin: Duration,
-    rx: &Receiver<(Vec<u8>, u64)>,
-    mut handle: impl FnMut(Vec<u8>, u64) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
-    let block_until = until.checked_sub(spin).unwrap_or(until);
-    loop {
-        let now = Instant::now();
-        if now >= block_until {
-            break;
-        }
-        match rx.recv_timeout(block_until - now) {
-            Ok((bytes, received)) => handle(bytes, received)?,
-            Err(RecvTimeoutError::Timeout) => break,
-            Err(RecvTimeoutError::Disconnected) => bail!("the command subscription closed"),
-        }
-    }
-    while Instant::now() < until {
-        match rx.try_recv() {
-            Ok((bytes, received)) => handle(bytes, received)?,
-            Err(TryRecvError::Empty) => std::hint::spin_loop(),
-            Err(TryRecvError::Disconnected) => bail!("the command subscription closed"),
-        }
-    }
-    Ok(())
 }
 
 /// The commands of `crane` as a plant edge takes them: Zenoh's receive
