@@ -1,14 +1,16 @@
 //! `rtg-plant-sim serve`: the simulated crane as a Zenoh service, in
-//! lockstep.
+//! lockstep or in real time, behind a direct or an impaired network: the
+//! loop matrix of [`plant_edge::matrix`], which the gateway runs too, with
+//! the crane as its edge (`SimEdge`: its physics steps).
 //!
-//! The plant publishes sample k on `rtg/<crane>/state` and waits for the
-//! command that answers it on `rtg/<crane>/cmd`, up to a deadline. Every
-//! command that arrives goes through protocol's acceptance gate (via
-//! [`DirectEdge`]), exactly as in the in-process harness, so a lockstep run
-//! reproduces the in-process run bit for bit. A missed deadline holds the
-//! last accepted command, is counted, and makes the run non-deterministic
-//! (reported); after `watchdog_periods` misses the gate's watchdog ramps the
-//! trolleys to zero and a fault is published.
+//! In lockstep the plant publishes sample k on `rtg/<crane>/state` and
+//! waits for the command that answers it on `rtg/<crane>/cmd`, up to a
+//! deadline. Every command that arrives goes through the acceptance gate
+//! (via [`DirectEdge`]), exactly as in the in-process harness, so a
+//! lockstep run reproduces the in-process run bit for bit. A missed
+//! deadline holds the last accepted command, is counted, and makes the run
+//! non-deterministic (reported); after `watchdog_periods` misses the gate's
+//! watchdog ramps the trolleys to zero and a fault is published.
 //!
 //! Threads: Zenoh's receive thread runs the command callback, which only
 //! copies the payload into a bounded channel (never blocks: a full channel
