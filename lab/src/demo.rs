@@ -299,6 +299,29 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         }
         return result;
     }
+    let result = lockstep_comparison(
+        args,
+        &launcher,
+        (&scenario, &scenario_path),
+        &laws,
+        &work_dir,
+    );
+    if temporary {
+        let _ = std::fs::remove_dir_all(&work_dir);
+    }
+    result
+}
+
+/// Every law in lockstep, each as plant-sim + controller processes over
+/// Zenoh: the table of the paper's metrics, and the figure and report if
+/// asked for.
+fn lockstep_comparison(
+    args: &DemoArgs,
+    launcher: &Launcher,
+    (scenario, scenario_path): (&Scenario, &std::path::Path),
+    laws: &[LawName],
+    work_dir: &std::path::Path,
+) -> anyhow::Result<()> {
     let mut runs = Vec::new();
     let mut rows = Vec::new();
     let mut round_trips = Vec::new();
@@ -309,7 +332,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     );
     for (i, law) in laws.iter().enumerate() {
         let spec = LoopSpec {
-            scenario: scenario_path.clone(),
+            scenario: scenario_path.to_path_buf(),
             law: *law,
             cranes: vec![1],
             deadline_ms: args.deadline_ms,
@@ -322,7 +345,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             via_router: None,
         };
         let started = std::time::Instant::now();
-        let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(600))
+        let outcome = distributed::run_lockstep(launcher, &spec, Duration::from_secs(600))
             .with_context(|| format!("the {} loop", law.key()))?;
         let wall = started.elapsed().as_secs_f64();
         let run = distributed::run_from_records(
@@ -341,34 +364,7 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         round_trips.push(distributed::round_trips(&spec.record(1))?);
         runs.push(run);
     }
-    println!(
-        "{:<10} {:>12} {:>11} {:>10} {:>14} {:>10} {:>8} {:>13} {:>9}",
-        "controller",
-        "max|phi|/deg",
-        "settling/s",
-        "max|u|/m",
-        "overshoot/deg",
-        "IAE/deg s",
-        "misses",
-        "deterministic",
-        "rtt p50/us"
-    );
-    for (run, (plant, _)) in runs.iter().zip(&rows) {
-        let m = &run.metrics;
-        println!(
-            "{:<10} {:>12.3} {:>11} {:>10.3} {:>14.3} {:>10.3} {:>8} {:>13} {:>9.1}",
-            run.law.key(),
-            m.max_abs_phi_deg,
-            m.settling_time_s
-                .map_or("never".to_owned(), |t| format!("{t:.2}")),
-            m.max_abs_u_m,
-            m.overshoot_deg,
-            m.iae_deg_s,
-            plant.missed_deadlines,
-            if plant.deterministic { "yes" } else { "NO" },
-            plant.round_trip.p50_ns as f64 / 1000.0,
-        );
-    }
+    print_table(&runs, &rows);
     if let Some(path) = &args.plot {
         crate::plot::draw(
             path,
@@ -395,10 +391,40 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         )?;
         println!("report written to {}", path.display());
     }
-    if temporary {
-        let _ = std::fs::remove_dir_all(&work_dir);
-    }
     Ok(())
+}
+
+/// The lockstep runs' table: the paper's metrics, misses, determinism and
+/// the loop's round trip.
+fn print_table(runs: &[crate::experiment::Run], rows: &[(plant_sim::service::ServeSummary, f64)]) {
+    println!(
+        "{:<10} {:>12} {:>11} {:>10} {:>14} {:>10} {:>8} {:>13} {:>9}",
+        "controller",
+        "max|phi|/deg",
+        "settling/s",
+        "max|u|/m",
+        "overshoot/deg",
+        "IAE/deg s",
+        "misses",
+        "deterministic",
+        "rtt p50/us"
+    );
+    for (run, (plant, _)) in runs.iter().zip(rows) {
+        let m = &run.metrics;
+        println!(
+            "{:<10} {:>12.3} {:>11} {:>10.3} {:>14.3} {:>10.3} {:>8} {:>13} {:>9.1}",
+            run.law.key(),
+            m.max_abs_phi_deg,
+            m.settling_time_s
+                .map_or("never".to_owned(), |t| format!("{t:.2}")),
+            m.max_abs_u_m,
+            m.overshoot_deg,
+            m.iae_deg_s,
+            plant.missed_deadlines,
+            if plant.deterministic { "yes" } else { "NO" },
+            plant.round_trip.p50_ns as f64 / 1000.0,
+        );
+    }
 }
 
 /// One controller live: the services on the wall clock, watched through a

@@ -95,6 +95,18 @@ pub enum Command {
         /// named `operator`.
         #[arg(long = "operator", value_name = "NAME")]
         operators: Vec<String>,
+        /// The two-level layout (a terminal's): each crane's PC runs a
+        /// router of its own, written into crane-N/ (copy it to the
+        /// crane's PC), which its loop's services reach by its Unix socket
+        /// and which links to this site's router over TLS; monitors and
+        /// consoles connect to the site router only. Needs --crane.
+        #[arg(long, requires = "cranes")]
+        crane_routers: bool,
+        /// With --crane-routers: the rate each crane's state and controller
+        /// telemetry cross the site link at, Hz (Zenoh's downsampling on
+        /// the crane router's TLS link).
+        #[arg(long, default_value_t = site::DEFAULT_MONITOR_HZ, requires = "crane_routers")]
+        monitor_hz: f64,
     },
     /// Renew the router's TLS certificate (two years from today) with the
     /// site's CA: clients keep their ca.crt and configs; restart the
@@ -145,6 +157,8 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             runtime_dir,
             ca_key,
             operators,
+            crane_routers,
+            monitor_hz,
         } => {
             let kept_here = ca_key.is_none();
             let site = site::make_site(&site::SiteSpec {
@@ -157,6 +171,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 runtime_dir,
                 ca_key_out: ca_key,
                 operators,
+                crane_routers: crane_routers.then_some(site::CraneRouters { monitor_hz }),
             })?;
             if kept_here {
                 eprintln!(
@@ -189,22 +204,44 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
         }
         Command::AddCrane { dir, crane } => {
             let site = site::add_crane(&dir, crane)?;
-            println!(
-                "crane {crane} added to the site in {}: clients {}; restart the router (systemctl restart rtg-router) for its new rules",
-                site.dir.display(),
-                site::CRANE_ROLES.map(|r| format!("{}.json5", site::crane_user(r, crane))).join(", ")
-            );
+            let clients = site::CRANE_ROLES
+                .map(|r| {
+                    let config = site.crane_client_config(r, crane);
+                    config.display().to_string()
+                })
+                .join(", ");
+            match site.crane_routers {
+                Some(_) => println!(
+                    "crane {crane} added to the site in {}: its router {} and clients {clients} (copy {} to the crane's PC); restart the site router (systemctl restart rtg-router) for its new rules",
+                    site.dir.display(),
+                    site.crane_router_config(crane).display(),
+                    site.crane_dir(crane).display(),
+                ),
+                None => println!(
+                    "crane {crane} added to the site in {}: clients {clients}; restart the router (systemctl restart rtg-router) for its new rules",
+                    site.dir.display(),
+                ),
+            }
             Ok(())
         }
     }
 }
 
 fn clients(site: &site::Site) -> String {
-    site.users()
+    let mut clients: Vec<String> = site
+        .users()
         .iter()
+        .filter(|u| !u.starts_with("crane-router-"))
         .map(|u| format!("{u}.json5"))
-        .collect::<Vec<_>>()
-        .join(", ")
+        .collect();
+    if site.crane_routers.is_some() {
+        for crane in &site.cranes {
+            clients.push(format!(
+                "crane-{crane}/ (its router and services: copy it to the crane's PC)"
+            ));
+        }
+    }
+    clients.join(", ")
 }
 
 /// Runs the router from `config` until SIGINT or SIGTERM. The config and

@@ -41,6 +41,14 @@ use thiserror::Error;
 pub const ROUTER_TEMPLATE: &str = include_str!("../../deploy/zenoh/router.json5");
 /// Every role's client template (deploy/zenoh/client.json5).
 pub const CLIENT_TEMPLATE: &str = include_str!("../../deploy/zenoh/client.json5");
+/// A crane's own router's template, in the two-level layout
+/// (deploy/zenoh/crane-router.json5).
+pub const CRANE_ROUTER_TEMPLATE: &str = include_str!("../../deploy/zenoh/crane-router.json5");
+
+/// The rate a crane's state and telemetry cross the site link at, in the
+/// two-level layout, Hz (monitoring, not control: a tenth of a 100 Hz
+/// loop).
+pub const DEFAULT_MONITOR_HZ: f64 = 10.0;
 
 /// The roles the router's access control knows, each a user of its own.
 pub const ROLES: [&str; 4] = ["gateway", "controller", "operator", "monitor"];
@@ -88,6 +96,22 @@ pub struct SiteSpec {
     /// gateways check operator commands against (operators.toml). None:
     /// one operator named `operator` (a try on one machine).
     pub operators: Vec<String>,
+    /// The two-level layout (the terminal's): each crane's PC runs a
+    /// router of its own, which its loop's services reach by its Unix
+    /// socket and which links to this site's router over TLS as the user
+    /// `crane-router-N`; the crane's files go in `crane-N/`, to be copied
+    /// to its PC. None: one router for every crane (the IPC of one crane,
+    /// a test bench).
+    pub crane_routers: Option<CraneRouters>,
+}
+
+/// The two-level layout's choices.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CraneRouters {
+    /// The rate each crane's state and telemetry cross the site link at,
+    /// Hz (Zenoh's downsampling on the crane router's TLS link); its
+    /// health, loop telemetry, queries and operator commands pass whole.
+    pub monitor_hz: f64,
 }
 
 /// Why a site cannot be made.
@@ -163,9 +187,23 @@ pub struct Site {
     pub cranes: Vec<CraneId>,
     /// Its operators' names.
     pub operators: Vec<String>,
+    /// The two-level layout's choices, if the site has crane routers.
+    pub crane_routers: Option<CraneRouters>,
 }
 
 impl Site {
+    /// A crane's directory in the two-level layout (its router's config
+    /// and dictionary, its services' client configs, the site's CA and
+    /// operator roster): what is copied to the crane's PC.
+    pub fn crane_dir(&self, crane: CraneId) -> PathBuf {
+        self.dir.join(format!("crane-{crane}"))
+    }
+
+    /// A crane's router's config in the two-level layout.
+    pub fn crane_router_config(&self, crane: CraneId) -> PathBuf {
+        self.crane_dir(crane).join("router.json5")
+    }
+
     /// The router's config.
     pub fn router_config(&self) -> PathBuf {
         self.dir.join("router.json5")
@@ -182,6 +220,9 @@ impl Site {
     pub fn crane_client_config(&self, role: &str, crane: CraneId) -> PathBuf {
         if self.cranes.is_empty() || !CRANE_ROLES.contains(&role) {
             self.client_config(role)
+        } else if self.crane_routers.is_some() {
+            self.crane_dir(crane)
+                .join(format!("{}.json5", crane_user(role, crane)))
         } else {
             self.client_config(&crane_user(role, crane))
         }
@@ -190,7 +231,7 @@ impl Site {
     /// Every user of the site (the dictionary may list them in another
     /// order: add-crane appends).
     pub fn users(&self) -> Vec<String> {
-        users_of(&self.cranes, &self.operators)
+        users_of(&self.cranes, &self.operators, self.crane_routers.is_some())
     }
 
     /// The roster of the site's operators' public keys, which the gateways
@@ -231,12 +272,15 @@ fn operator_user(name: &str) -> String {
     }
 }
 
-/// The users a site has: per crane its crane roles', then the other
-/// roles' (an operator role user per operator).
-fn users_of(cranes: &[CraneId], operators: &[String]) -> Vec<String> {
-    let per_crane = cranes
-        .iter()
-        .flat_map(|c| CRANE_ROLES.iter().map(move |r| crane_user(r, *c)));
+/// The users a site's router has: per crane its crane roles' (or, with
+/// crane routers, the crane's router's: its services are its own
+/// router's users), then the other roles' (an operator role user per
+/// operator).
+fn users_of(cranes: &[CraneId], operators: &[String], crane_routers: bool) -> Vec<String> {
+    let per_crane = cranes.iter().flat_map(move |c| match crane_routers {
+        true => vec![crane_router_user(*c)],
+        false => CRANE_ROLES.iter().map(|r| crane_user(r, *c)).collect(),
+    });
     // Without cranes, the crane roles are site-wide users too.
     let site_wide = ROLES
         .iter()
@@ -246,6 +290,11 @@ fn users_of(cranes: &[CraneId], operators: &[String]) -> Vec<String> {
             role => vec![role.to_string()],
         });
     per_crane.chain(site_wide).collect()
+}
+
+/// The user a crane's router is to the site's router: `crane-router-41`.
+pub fn crane_router_user(crane: CraneId) -> String {
+    format!("crane-router-{crane}")
 }
 
 /// What a site's configs are rendered from, kept beside them (site.toml).
@@ -263,6 +312,9 @@ struct SiteParams {
     /// were named has the default one).
     #[serde(default = "default_operators")]
     operators: Vec<String>,
+    /// Absent in a site of one router.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    crane_routers: Option<CraneRouters>,
 }
 
 fn default_operators() -> Vec<String> {
@@ -306,9 +358,21 @@ fn write_configs(
         .map(|o| format!("{:?}", operator_user(o)))
         .collect::<Vec<_>>()
         .join(", ");
+    // With crane routers the crane's services are their own router's
+    // users, and the site router knows each crane by its router.
+    let (local, routed): (&[CraneId], &[CraneId]) = match params.crane_routers {
+        None => (&params.cranes, &[]),
+        Some(_) => (&[], &params.cranes),
+    };
+    let expanded = expand_scopes(
+        ROUTER_TEMPLATE,
+        "EACH_SCOPE",
+        local,
+        params.cranes.is_empty(),
+    );
     let router_text = render(
         "router",
-        &expand_scopes(ROUTER_TEMPLATE, &params.cranes),
+        &expand_scopes(&expanded, "EACH_CRANE_ROUTER", routed, false),
         &[
             ("ROUTER_ENDPOINT", &listen),
             ("LOCAL_ENDPOINT", &local_endpoint),
@@ -318,7 +382,11 @@ fn write_configs(
         ],
     )?;
     write(&dir.join("router.json5"), &router_text, 0o600)?;
-    for (user, pw) in passwords {
+    // A crane router's credentials live in its crane's directory only.
+    let clients = passwords
+        .iter()
+        .filter(|(user, _)| !user.starts_with("crane-router-"));
+    for (user, pw) in clients {
         let role = user.split('-').next().unwrap_or(user);
         let reach = if CRANE_ROLES.contains(&role) {
             &local_endpoint
@@ -337,6 +405,15 @@ fn write_configs(
         )?;
         write(&dir.join(format!("{user}.json5")), &text, 0o600)?;
     }
+    if let Some(layout) = params.crane_routers {
+        for crane in &params.cranes {
+            let router_pw = passwords
+                .iter()
+                .find(|(u, _)| *u == crane_router_user(*crane))
+                .map_or_else(password, |(_, pw)| pw.clone());
+            write_crane_dir(dir, params, *crane, (&endpoint, &router_pw), layout)?;
+        }
+    }
     let params_text = toml::to_string(params).map_err(|e| SiteError::Params {
         path: dir.join(PARAMS_FILE),
         reason: e.to_string(),
@@ -348,7 +425,115 @@ fn write_configs(
         local_endpoint,
         cranes: params.cranes.clone(),
         operators: params.operators.clone(),
+        crane_routers: params.crane_routers,
     })
+}
+
+/// A crane's directory in the two-level layout: its router's config and
+/// dictionary, its services' client configs (its router's Unix socket),
+/// and copies of the site's CA (which identifies the site router to the
+/// crane's) and operator roster (which its gateway checks operator
+/// commands against). Its services keep their passwords when it is
+/// written again (add-crane).
+fn write_crane_dir(
+    site_dir: &Path,
+    params: &SiteParams,
+    crane: CraneId,
+    (site_endpoint, router_password): (&str, &str),
+    layout: CraneRouters,
+) -> Result<(), SiteError> {
+    use std::os::unix::fs::DirBuilderExt;
+    let dir = site_dir.join(format!("crane-{crane}"));
+    if !dir.exists() {
+        fs::DirBuilder::new()
+            .mode(SITE_DIR_MODE)
+            .create(&dir)
+            .map_err(|source| SiteError::Io {
+                path: dir.clone(),
+                source,
+            })?;
+    }
+    let crane_dir = dir.display().to_string();
+    let socket_dir = params
+        .runtime_dir
+        .as_ref()
+        .map_or_else(|| crane_dir.clone(), |d| d.display().to_string());
+    let local_endpoint = format!("unixsock-stream/{socket_dir}/router.sock");
+    for file in ["ca.crt", ROSTER_FILE] {
+        let from = site_dir.join(file);
+        let text = fs::read_to_string(&from).map_err(|source| SiteError::Io {
+            path: from.clone(),
+            source,
+        })?;
+        write(&dir.join(file), &text, 0o644)?;
+    }
+    let kept = read_dictionary(&dir.join("users.txt")).unwrap_or_default();
+    let passwords: Vec<(String, String)> = CRANE_ROLES
+        .iter()
+        .map(|role| {
+            let user = crane_user(role, crane);
+            let pw = kept
+                .iter()
+                .find(|(u, _)| *u == user)
+                .map_or_else(password, |(_, pw)| pw.clone());
+            (user, pw)
+        })
+        .collect();
+    let users: String = passwords
+        .iter()
+        .map(|(user, pw)| format!("{user}:{pw}\n"))
+        .collect();
+    write(&dir.join("users.txt"), &users, 0o600)?;
+    let crane_text = crane.to_string();
+    let monitor_hz = format!("{:?}", layout.monitor_hz);
+    let router_text = render(
+        "crane router",
+        CRANE_ROUTER_TEMPLATE,
+        &[
+            ("LOCAL_ENDPOINT", &local_endpoint),
+            ("SITE_ENDPOINT", site_endpoint),
+            ("CRANE_DIR", &crane_dir),
+            ("CRANE", &crane_text),
+            ("CRANE_ROUTER_PASSWORD", router_password),
+            ("MONITOR_HZ", &monitor_hz),
+        ],
+    )?;
+    write(&dir.join("router.json5"), &router_text, 0o600)?;
+    for (user, pw) in &passwords {
+        let text = render(
+            "client",
+            CLIENT_TEMPLATE,
+            &[
+                ("ROUTER_ENDPOINT", &local_endpoint),
+                ("SITE_DIR", &crane_dir),
+                ("USER", user),
+                ("PASSWORD", pw),
+            ],
+        )?;
+        write(&dir.join(format!("{user}.json5")), &text, 0o600)?;
+    }
+    Ok(())
+}
+
+/// A dictionary's `user:password` lines.
+fn read_dictionary(path: &Path) -> Result<Vec<(String, String)>, SiteError> {
+    let text = fs::read_to_string(path).map_err(|source| SiteError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (number, line) in text.lines().enumerate() {
+        if line.is_empty() {
+            continue;
+        }
+        // The line holds a password: the error names its number only.
+        let (user, pw) = line.split_once(':').ok_or_else(|| SiteError::Params {
+            path: path.to_owned(),
+            reason: format!("line {} is not user:password", number + 1),
+        })?;
+        out.push((user.to_owned(), pw.to_owned()));
+    }
+    Ok(out)
 }
 
 /// Draws each operator's signing key and writes it (0600, beside the
@@ -375,11 +560,12 @@ fn write_operator_keys(dir: &Path, operators: &[String]) -> Result<(), SiteError
     )
 }
 
-/// The template with each `@EACH_SCOPE@` ... `@END_EACH_SCOPE@` block
-/// written once per crane scope: `rtg/N/` with users suffixed `-N` per
-/// crane, or `rtg/*/` with the roles' own users when there are no cranes.
-fn expand_scopes(template: &str, cranes: &[CraneId]) -> String {
-    let scopes: Vec<(String, String)> = if cranes.is_empty() {
+/// The template with each `@MARKER@` ... `@END_MARKER@` block written
+/// once per crane scope: `rtg/N/` with users suffixed `-N` per crane in
+/// `cranes`, or, when `every_crane`, once as `rtg/*/` with the roles' own
+/// users (a site made without cranes); no crane, no block.
+fn expand_scopes(template: &str, marker: &str, cranes: &[CraneId], every_crane: bool) -> String {
+    let scopes: Vec<(String, String)> = if every_crane {
         vec![("*".into(), String::new())]
     } else {
         cranes
@@ -387,12 +573,13 @@ fn expand_scopes(template: &str, cranes: &[CraneId]) -> String {
             .map(|c| (c.to_string(), format!("-{c}")))
             .collect()
     };
+    let (open, close) = (format!("// @{marker}@"), format!("// @END_{marker}@"));
     let mut out = String::with_capacity(template.len() * (scopes.len() + 1));
     let mut block: Option<Vec<&str>> = None;
     for line in template.lines() {
         match (line.trim(), block.as_mut()) {
-            ("// @EACH_SCOPE@", None) => block = Some(Vec::new()),
-            ("// @END_EACH_SCOPE@", Some(lines)) => {
+            (l, None) if l == open => block = Some(Vec::new()),
+            (l, Some(lines)) if l == close => {
                 for (scope, suffix) in &scopes {
                     for l in lines.iter() {
                         out.push_str(&l.replace("@SCOPE@", scope).replace("@SUFFIX@", suffix));
@@ -673,11 +860,16 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         cranes: spec.cranes.clone(),
         runtime_dir: spec.runtime_dir.clone(),
         operators,
+        crane_routers: spec.crane_routers,
     };
-    let passwords: Vec<(String, String)> = users_of(&params.cranes, &params.operators)
-        .into_iter()
-        .map(|u| (u, password()))
-        .collect();
+    let passwords: Vec<(String, String)> = users_of(
+        &params.cranes,
+        &params.operators,
+        params.crane_routers.is_some(),
+    )
+    .into_iter()
+    .map(|u| (u, password()))
+    .collect();
     write_operator_keys(&dir, &params.operators)?;
     write_configs(&dir, &params, &passwords)
 }
@@ -707,20 +899,13 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
     if params.cranes.contains(&crane) {
         return Err(SiteError::CraneTwice(crane));
     }
-    let mut passwords = Vec::new();
-    for (number, line) in read("users.txt")?.lines().enumerate() {
-        if line.is_empty() {
-            continue;
-        }
-        // The line holds a password: the error names its number only.
-        let (user, pw) = line.split_once(':').ok_or_else(|| SiteError::Params {
-            path: dir.join("users.txt"),
-            reason: format!("line {} is not user:password", number + 1),
-        })?;
-        passwords.push((user.to_owned(), pw.to_owned()));
-    }
+    let mut passwords = read_dictionary(&dir.join("users.txt"))?;
     params.cranes.push(crane);
-    for user in users_of(&params.cranes, &params.operators) {
+    for user in users_of(
+        &params.cranes,
+        &params.operators,
+        params.crane_routers.is_some(),
+    ) {
         if !passwords.iter().any(|(u, _)| *u == user) {
             passwords.push((user, password()));
         }
@@ -729,193 +914,4 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn spec(tmp: &tempfile::TempDir, cranes: Vec<CraneId>) -> SiteSpec {
-        SiteSpec {
-            dir: tmp.path().join("site"),
-            host: "127.0.0.1".into(),
-            port: 7447,
-            listen_address: "127.0.0.1".into(),
-            force: false,
-            cranes,
-            runtime_dir: None,
-            ca_key_out: None,
-            operators: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn a_site_has_every_file_its_configs_load_and_no_field_is_left() {
-        let tmp = tempfile::tempdir().unwrap();
-        let spec = spec(&tmp, Vec::new());
-        let site = make_site(&spec).unwrap();
-        for f in ["ca.crt", "ca.key", "router.crt", "router.key", "users.txt"] {
-            assert!(site.dir.join(f).exists(), "{f}");
-        }
-        net::zenoh::Config::from_file(site.router_config()).unwrap();
-        for role in ROLES {
-            net::zenoh::Config::from_file(site.client_config(role)).unwrap();
-        }
-        let users = fs::read_to_string(site.dir.join("users.txt")).unwrap();
-        assert_eq!(users.lines().count(), ROLES.len());
-        use std::os::unix::fs::PermissionsExt;
-        let mode = fs::metadata(site.dir.join("users.txt"))
-            .unwrap()
-            .permissions()
-            .mode();
-        assert_eq!(mode & 0o077, 0, "the dictionary is private");
-        assert!(!fs::read_to_string(site.router_config())
-            .unwrap()
-            .contains("-41"));
-        assert!(matches!(make_site(&spec), Err(SiteError::Exists(_))));
-        assert!(matches!(
-            add_crane(&site.dir, 41),
-            Err(SiteError::NotPerCrane(_))
-        ));
-        make_site(&SiteSpec {
-            force: true,
-            ..spec
-        })
-        .unwrap();
-    }
-
-    /// The CA's key can be made off the site (the crane's PC keeps no key
-    /// that signs router certificates), and renews from there.
-    #[test]
-    fn the_ca_key_kept_elsewhere_renews_the_router_certificate() {
-        let tmp = tempfile::tempdir().unwrap();
-        let vault = tmp.path().join("vault.key");
-        let site = make_site(&SiteSpec {
-            ca_key_out: Some(vault.clone()),
-            ..spec(&tmp, vec![41])
-        })
-        .unwrap();
-        assert!(!site.dir.join("ca.key").exists());
-        assert!(vault.exists());
-        assert!(renew_router_certificate(&site.dir, None).is_err());
-        renew_router_certificate(&site.dir, Some(&vault)).unwrap();
-        // A second site does not overwrite the first one's key.
-        let other = tempfile::tempdir().unwrap();
-        assert!(make_site(&SiteSpec {
-            ca_key_out: Some(vault),
-            ..spec(&other, vec![41])
-        })
-        .is_err());
-    }
-
-    #[test]
-    fn civil_dates_and_a_renewal_that_keeps_the_ca() {
-        use super::time_date::{civil, Date};
-        assert_eq!(
-            civil(0),
-            Date {
-                year: 1970,
-                month: 1,
-                day: 1
-            }
-        );
-        assert_eq!(
-            civil(19_723),
-            Date {
-                year: 2024,
-                month: 1,
-                day: 1
-            }
-        );
-        assert_eq!(
-            civil(20_513),
-            Date {
-                year: 2026,
-                month: 3,
-                day: 1
-            }
-        );
-        let tmp = tempfile::tempdir().unwrap();
-        let site = make_site(&spec(&tmp, Vec::new())).unwrap();
-        let (ca, router) = (
-            fs::read_to_string(site.dir.join("ca.crt")).unwrap(),
-            fs::read_to_string(site.dir.join("router.crt")).unwrap(),
-        );
-        let until = renew_router_certificate(&site.dir, None).unwrap();
-        let d = date_in(ROUTER_CERTIFICATE_LIFETIME_DAYS);
-        assert_eq!(until, format!("{:04}-{:02}-{:02}", d.year, d.month, d.day));
-        assert_eq!(fs::read_to_string(site.dir.join("ca.crt")).unwrap(), ca);
-        assert_ne!(
-            fs::read_to_string(site.dir.join("router.crt")).unwrap(),
-            router
-        );
-    }
-
-    #[test]
-    fn a_site_for_its_cranes_has_users_per_crane_and_takes_one_more() {
-        let tmp = tempfile::tempdir().unwrap();
-        let spec = spec(&tmp, vec![41, 42]);
-        let site = make_site(&spec).unwrap();
-        let users = |site: &Site| fs::read_to_string(site.dir.join("users.txt")).unwrap();
-        let names = |text: &str| -> Vec<String> {
-            text.lines()
-                .map(|l| l.split(':').next().unwrap().to_owned())
-                .collect()
-        };
-        assert_eq!(
-            names(&users(&site)),
-            [
-                "gateway-41",
-                "controller-41",
-                "gateway-42",
-                "controller-42",
-                "operator",
-                "monitor"
-            ]
-        );
-        let router = fs::read_to_string(site.router_config()).unwrap();
-        assert!(
-            router.contains(r#"key_exprs: ["rtg/42/cmd", "rtg/42/telemetry", "rtg/42/health"]"#)
-        );
-        assert!(
-            !router.contains("rtg/*/cmd\", \"rtg/*/telemetry"),
-            "no controller rule for every crane"
-        );
-        net::zenoh::Config::from_file(site.router_config()).unwrap();
-        for user in site.users() {
-            net::zenoh::Config::from_file(site.client_config(&user)).unwrap();
-        }
-        assert_eq!(
-            site.crane_client_config("gateway", 42),
-            site.client_config("gateway-42")
-        );
-        assert_eq!(
-            site.crane_client_config("monitor", 42),
-            site.client_config("monitor")
-        );
-
-        let before = users(&site);
-        let grown = add_crane(&site.dir, 43).unwrap();
-        let after = users(&grown);
-        assert!(after.starts_with(&before), "every other password stays");
-        assert_eq!(names(&after).len(), 8);
-        assert!(fs::read_to_string(grown.router_config())
-            .unwrap()
-            .contains("\"rtg/43/state\""));
-        net::zenoh::Config::from_file(grown.router_config()).unwrap();
-        net::zenoh::Config::from_file(grown.client_config("controller-43")).unwrap();
-        assert!(matches!(
-            add_crane(&site.dir, 43),
-            Err(SiteError::CraneTwice(43))
-        ));
-        assert!(matches!(
-            make_site(&SiteSpec {
-                cranes: vec![7, 7],
-                dir: tmp.path().join("other"),
-                ..spec
-            }),
-            Err(SiteError::CraneTwice(7))
-        ));
-        assert!(
-            !tmp.path().join("other").exists(),
-            "nothing is made for a bad list"
-        );
-    }
-}
+mod tests;

@@ -62,6 +62,7 @@ impl TestSite {
             runtime_dir: None,
             ca_key_out: None,
             operators: operators.iter().map(|o| o.to_string()).collect(),
+            crane_routers: None,
         })?;
         Ok(TestSite { site, _dir: dir })
     }

@@ -1,0 +1,393 @@
+//! The two-level deployment (`rtg-router make-site --crane-routers`)
+//! across network namespaces made by the test (tests/src/mesh.rs): each
+//! crane's PC a namespace with its own router and its loop (plant-sim
+//! standing in for the gateway, and the controller) on that router's Unix
+//! socket; the site's router in a namespace of its own, linked to each
+//! crane's router over TLS on a veth pair; the test's sessions remote
+//! consoles on the site router. Real processes, the shipped templates.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use lab::distributed::{read_record, Children};
+use net::zenoh::Wait;
+use net::ZenohArgs;
+use protocol::{ActuatorCommand, CraneId, StateSample};
+use router::site::{make_site, CraneRouters, Site, SiteSpec};
+use rtg_tests::mesh::{Mesh, SITE_ADDRESS};
+
+fn demo() -> &'static Path {
+    Path::new(env!("CARGO_BIN_EXE_rtg-testbed"))
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+/// The monitoring rate of the site link, Hz.
+const MONITOR_HZ: f64 = 10.0;
+
+/// When each crane's state samples reached a remote console.
+#[derive(Default)]
+struct Seen(Mutex<Vec<(CraneId, u64, Instant)>>);
+
+impl Seen {
+    fn of(&self, crane: CraneId) -> Vec<(u64, Instant)> {
+        let seen = self.0.lock().unwrap();
+        seen.iter()
+            .filter(|(c, _, _)| *c == crane)
+            .map(|(_, seq, at)| (*seq, *at))
+            .collect()
+    }
+
+    /// Waits until a sample of `crane` arrives after `after`.
+    fn wait_after(&self, crane: CraneId, after: Instant, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if self.of(crane).iter().any(|(_, at)| *at > after) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
+    }
+}
+
+/// A remote console on the site router with a site user's credentials,
+/// noting every state sample it receives.
+fn console(site: &Site, user: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, impl Drop) {
+    let session = net::open(&ZenohArgs {
+        config: Some(site.client_config(user)),
+        ..Default::default()
+    })
+    .expect("a console connects to the site router");
+    let seen = seen.clone();
+    let subscriber = session
+        .declare_subscriber("rtg/*/state")
+        .callback(move |sample| {
+            if let Ok(s) = protocol::decode::<StateSample>(&sample.payload().to_bytes()) {
+                seen.0
+                    .lock()
+                    .unwrap()
+                    .push((s.crane_id, s.seq, Instant::now()));
+            }
+        })
+        .wait()
+        .expect("subscribing");
+    (session, subscriber)
+}
+
+/// A client config for the site's `user` whose password is in the site's
+/// dictionary: the monitor's, with the user and password swapped (a crane
+/// router's credentials used as a client's, as a compromised crane's PC
+/// could).
+fn config_as(site: &Site, user: &str) -> PathBuf {
+    let users = std::fs::read_to_string(site.dir.join("users.txt")).unwrap();
+    let password = |name: &str| {
+        users
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("{name}:")))
+            .unwrap()
+            .to_owned()
+    };
+    let text = std::fs::read_to_string(site.client_config("monitor"))
+        .unwrap()
+        .replace(
+            &format!("user: \"monitor\", password: \"{}\"", password("monitor")),
+            &format!("user: \"{user}\", password: \"{}\"", password(user)),
+        );
+    assert!(
+        text.contains(user),
+        "the client template's usrpwd line changed"
+    );
+    let path = site.dir.join(format!("as-{user}.json5"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A router in `ns` from `config`, waited for until it runs.
+fn start_router(mesh: &Mesh, children: &mut Children, ns: &str, config: &Path) -> usize {
+    let child = mesh
+        .command(ns, demo())
+        .args(["router", "run", "--config"])
+        .arg(config)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let index = children.push(&format!("router in {ns}"), child);
+    children
+        .wait_for_stderr_line(index, "router ", Duration::from_secs(20))
+        .unwrap();
+    index
+}
+
+/// A record's samples and commands without what differs between two
+/// cranes' runs of one scenario (the crane's id, the wall-clock stamps).
+fn run_of(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
+    let (states, commands) = read_record(record).unwrap();
+    let states = states
+        .into_iter()
+        .map(|mut s| {
+            s.crane_id = 0;
+            s.publish_unix_ns = 0;
+            s
+        })
+        .collect();
+    let commands = commands
+        .iter()
+        .map(|c: &ActuatorCommand| (c.answers_state_seq, c.skew_displacement_m.to_bits()))
+        .collect();
+    (states, commands)
+}
+
+/// Two cranes' loops in lockstep on their own PCs, monitored from the
+/// site. Crane 81's site link is cut for two seconds mid-run, and later the
+/// site router is killed and started again; meanwhile a console with the
+/// monitor's credentials forges commands for crane 81, and a session with
+/// crane 81's router's credentials (a compromised crane PC) subscribes to
+/// everything and forges commands for both cranes: it receives nothing but
+/// what the site sends crane 81 (its operator key). Each crane's loop
+/// is untouched: both runs deterministic, no deadline missed, no command
+/// refused, and crane 81's samples and commands bit for bit crane 82's
+/// (the run without the cut). The consoles see both cranes at the
+/// monitoring rate, nothing of crane 81 while its link is cut, and both
+/// again once the link and the router are back.
+#[test]
+#[ignore = "needs root and iproute2 (ip netns): ./test.sh sets it up"]
+fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched() {
+    let cranes: [CraneId; 2] = [81, 82];
+    let mesh = Mesh::new("cut", &cranes).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let site = make_site(&SiteSpec {
+        dir: tmp.path().join("site"),
+        host: SITE_ADDRESS.into(),
+        port: 7447,
+        listen_address: "0.0.0.0".into(),
+        force: false,
+        cranes: cranes.to_vec(),
+        runtime_dir: None,
+        ca_key_out: None,
+        operators: Vec::new(),
+        crane_routers: Some(CraneRouters {
+            monitor_hz: MONITOR_HZ,
+        }),
+    })
+    .unwrap();
+    // A run long enough to cut and restart things under it.
+    let scenario = tmp.path().join("long.toml");
+    let text = std::fs::read_to_string(root().join("scenarios/ci-short.toml")).unwrap();
+    assert!(text.contains("duration_s = 6.0"));
+    std::fs::write(
+        &scenario,
+        text.replace("duration_s = 6.0", "duration_s = 120.0"),
+    )
+    .unwrap();
+
+    let mut children = Children::default();
+    let site_ns = mesh.site_ns();
+    let site_router = start_router(&mesh, &mut children, &site_ns, &site.router_config());
+    for crane in cranes {
+        let ns = mesh.crane_ns(crane);
+        start_router(&mesh, &mut children, &ns, &site.crane_router_config(crane));
+    }
+    let seen = Arc::new(Seen::default());
+    let (console_session, console_sub) = console(&site, "monitor", &seen);
+    let mut plants = Vec::new();
+    for crane in cranes {
+        let ns = mesh.crane_ns(crane);
+        let id = crane.to_string();
+        let record = tmp.path().join(format!("plant-{crane}.rtgrun"));
+        let plant = mesh
+            .command(&ns, demo())
+            .args(["plant-sim", "serve", "--crane", &id, "--scenario"])
+            .arg(&scenario)
+            .arg("--record")
+            .arg(&record)
+            .arg("--zenoh-config")
+            .arg(site.crane_client_config("gateway", crane))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        plants.push((
+            crane,
+            children.push(&format!("plant {crane}"), plant),
+            record,
+        ));
+        let controller = mesh
+            .command(&ns, demo())
+            .args([
+                "controller",
+                "--law",
+                "lqr",
+                "--crane",
+                &id,
+                "--until-plants-leave",
+            ])
+            .arg("--config")
+            .arg(&scenario)
+            .arg("--zenoh-config")
+            .arg(site.crane_client_config("controller", crane))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        children.push(&format!("controller {crane}"), controller);
+    }
+    let started = Instant::now();
+    for crane in cranes {
+        assert!(
+            seen.wait_after(crane, started, Duration::from_secs(60)),
+            "the site never saw crane {crane}"
+        );
+    }
+
+    // A site user forges commands for crane 81 while it runs.
+    const FORGED_M: f64 = 0.123_456;
+    let forger = console_session
+        .declare_publisher(protocol::keys::command(81))
+        .wait()
+        .unwrap();
+    let forge = |seq: u64| {
+        let cmd = ActuatorCommand {
+            crane_id: 81,
+            seq,
+            answers_state_seq: seq,
+            state_receive_unix_ns: 0,
+            publish_unix_ns: 0,
+            skew_displacement_m: FORGED_M,
+            mode: protocol::CommandMode::Track,
+        };
+        forger.put(protocol::encode(&cmd)).wait().unwrap();
+    };
+
+    // Crane 81's router's credentials in a session of their own: it sees
+    // none of crane 82's traffic and cannot command either crane.
+    let stolen = net::open(&ZenohArgs {
+        config: Some(config_as(&site, "crane-router-81")),
+        ..Default::default()
+    })
+    .expect("a crane router's user connects to the site router");
+    let stolen_seen = Arc::new(Mutex::new(Vec::<String>::new()));
+    let stolen_sub = {
+        let seen = stolen_seen.clone();
+        // Remote samples only: a session's own puts reach its own
+        // subscriber without leaving it.
+        stolen
+            .declare_subscriber("rtg/**")
+            .allowed_origin(net::zenoh::sample::Locality::Remote)
+            .callback(move |sample| seen.lock().unwrap().push(sample.key_expr().to_string()))
+            .wait()
+            .unwrap()
+    };
+    for crane in cranes {
+        let p = stolen
+            .declare_publisher(protocol::keys::command(crane))
+            .wait()
+            .unwrap();
+        for seq in 0..50 {
+            let cmd = ActuatorCommand {
+                crane_id: crane,
+                seq: 2_000_000 + seq,
+                answers_state_seq: 2_000_000 + seq,
+                state_receive_unix_ns: 0,
+                publish_unix_ns: 0,
+                skew_displacement_m: FORGED_M,
+                mode: protocol::CommandMode::Track,
+            };
+            p.put(protocol::encode(&cmd)).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    // Crane 81's site link cut for 2 s.
+    mesh.set_site_link(81, false).unwrap();
+    let cut = Instant::now();
+    for seq in 0..100 {
+        forge(1_000_000 + seq);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    mesh.set_site_link(81, true).unwrap();
+    let restored = Instant::now();
+    assert!(
+        seen.wait_after(81, restored, Duration::from_secs(30)),
+        "the site's view of crane 81 did not resume"
+    );
+    let during: Vec<_> = seen
+        .of(81)
+        .into_iter()
+        .filter(|(_, at)| *at > cut + Duration::from_millis(500) && *at < restored)
+        .collect();
+    assert!(
+        during.is_empty(),
+        "crane 81 seen through a cut link: {during:?}"
+    );
+    assert!(children.check_running().is_ok(), "a crane's process ended");
+
+    drop(stolen_sub);
+    drop(stolen);
+    let stolen_seen = stolen_seen.lock().unwrap().clone();
+    assert!(
+        stolen_seen.iter().all(|k| k == "rtg/81/operator"),
+        "crane 81's router's user received {stolen_seen:?}"
+    );
+
+    // The site router killed and started again.
+    drop(console_sub);
+    drop(forger);
+    drop(console_session);
+    children.kill(site_router);
+    std::thread::sleep(Duration::from_secs(1));
+    start_router(&mesh, &mut children, &site_ns, &site.router_config());
+    let back = Instant::now();
+    let (_console_again, _sub_again) = console(&site, "monitor", &seen);
+    for crane in cranes {
+        assert!(
+            seen.wait_after(crane, back, Duration::from_secs(30)),
+            "the site did not see crane {crane} again after its router restarted"
+        );
+    }
+
+    let mut runs = Vec::new();
+    for (crane, plant, record) in &plants {
+        let out = children
+            .wait_output(*plant, Duration::from_secs(300))
+            .unwrap();
+        let summary: plant_sim::service::ServeSummary = serde_json::from_str(out.trim()).unwrap();
+        assert!(summary.deterministic, "crane {crane}: {summary:?}");
+        assert_eq!(summary.missed_deadlines, 0, "crane {crane}: {summary:?}");
+        assert_eq!(summary.commands_rejected, 0, "crane {crane}: {summary:?}");
+        assert_eq!(summary.samples, 12_001, "crane {crane}: {summary:?}");
+        let run = run_of(record);
+        assert!(
+            run.1.iter().all(|(_, u)| f64::from_bits(*u) != FORGED_M),
+            "a forged command reached crane {crane}"
+        );
+        runs.push(run);
+    }
+    assert_eq!(runs[0].0.len(), runs[1].0.len());
+    assert!(
+        runs[0].0 == runs[1].0,
+        "crane 81's samples are not crane 82's"
+    );
+    assert!(
+        runs[0].1 == runs[1].1,
+        "crane 81's commands are not crane 82's"
+    );
+
+    // The site link carries the monitoring rate, not the loop's.
+    let elapsed = started.elapsed().as_secs_f64();
+    let of_82 = seen.of(82).len() as f64;
+    eprintln!(
+        "the site saw {} samples of crane 81 and {of_82} of crane 82 in {elapsed:.1} s (12 001 each were published)",
+        seen.of(81).len()
+    );
+    assert!(
+        of_82 <= elapsed * MONITOR_HZ * 1.5 + 10.0,
+        "{of_82} samples of crane 82 in {elapsed:.1} s at {MONITOR_HZ} Hz"
+    );
+}
