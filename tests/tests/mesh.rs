@@ -79,6 +79,22 @@ fn console(site: &Site, user: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, i
     (session, subscriber)
 }
 
+/// The setpoint that marks a forged command.
+const FORGED_M: f64 = 0.123_456;
+
+/// A well-formed command for `crane` that no controller sent.
+fn forged(crane: CraneId, seq: u64) -> ActuatorCommand {
+    ActuatorCommand {
+        crane_id: crane,
+        seq,
+        answers_state_seq: seq,
+        state_receive_unix_ns: 0,
+        publish_unix_ns: 0,
+        skew_displacement_m: FORGED_M,
+        mode: protocol::CommandMode::Track,
+    }
+}
+
 /// A client config for the site's `user` whose password is in the site's
 /// dictionary: the monitor's, with the user and password swapped (a crane
 /// router's credentials used as a client's, as a compromised crane's PC
@@ -247,21 +263,12 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
     }
 
     // A site user forges commands for crane 81 while it runs.
-    const FORGED_M: f64 = 0.123_456;
     let forger = console_session
         .declare_publisher(protocol::keys::command(81))
         .wait()
         .unwrap();
     let forge = |seq: u64| {
-        let cmd = ActuatorCommand {
-            crane_id: 81,
-            seq,
-            answers_state_seq: seq,
-            state_receive_unix_ns: 0,
-            publish_unix_ns: 0,
-            skew_displacement_m: FORGED_M,
-            mode: protocol::CommandMode::Track,
-        };
+        let cmd = forged(81, seq);
         forger.put(protocol::encode(&cmd)).wait().unwrap();
     };
 
@@ -290,15 +297,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
             .wait()
             .unwrap();
         for seq in 0..50 {
-            let cmd = ActuatorCommand {
-                crane_id: crane,
-                seq: 2_000_000 + seq,
-                answers_state_seq: 2_000_000 + seq,
-                state_receive_unix_ns: 0,
-                publish_unix_ns: 0,
-                skew_displacement_m: FORGED_M,
-                mode: protocol::CommandMode::Track,
-            };
+            let cmd = forged(crane, 2_000_000 + seq);
             p.put(protocol::encode(&cmd)).wait().unwrap();
             std::thread::sleep(Duration::from_millis(10));
         }
