@@ -107,6 +107,11 @@ pub enum Command {
         /// the crane router's TLS link).
         #[arg(long, default_value_t = site::DEFAULT_MONITOR_HZ, requires = "crane_routers")]
         monitor_hz: f64,
+        /// With --crane-routers: where each crane's directory is installed
+        /// on its PC (its configs name their files there; the units look
+        /// in /etc/rtg/site). Default: where it is made.
+        #[arg(long, value_name = "DIR", requires = "crane_routers")]
+        crane_install_dir: Option<std::path::PathBuf>,
     },
     /// Renew the router's TLS certificate (two years from today) with the
     /// site's CA: clients keep their ca.crt and configs; restart the
@@ -159,6 +164,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             operators,
             crane_routers,
             monitor_hz,
+            crane_install_dir,
         } => {
             let kept_here = ca_key.is_none();
             let site = site::make_site(&site::SiteSpec {
@@ -171,7 +177,10 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 runtime_dir,
                 ca_key_out: ca_key,
                 operators,
-                crane_routers: crane_routers.then_some(site::CraneRouters { monitor_hz }),
+                crane_routers: crane_routers.then_some(site::CraneRouters {
+                    monitor_hz,
+                    installed_at: crane_install_dir,
+                }),
             })?;
             if kept_here {
                 eprintln!(

@@ -106,12 +106,17 @@ pub struct SiteSpec {
 }
 
 /// The two-level layout's choices.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CraneRouters {
     /// The rate each crane's state and telemetry cross the site link at,
     /// Hz (Zenoh's downsampling on the crane router's TLS link); its
     /// health, loop telemetry, queries and operator commands pass whole.
     pub monitor_hz: f64,
+    /// Where a crane's directory is installed on its PC (the configs name
+    /// their files there: `/etc/rtg/site`, where the units look); none:
+    /// where it is made (a try on one machine, the tests).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub installed_at: Option<PathBuf>,
 }
 
 /// Why a site cannot be made.
@@ -405,13 +410,13 @@ fn write_configs(
         )?;
         write(&dir.join(format!("{user}.json5")), &text, 0o600)?;
     }
-    if let Some(layout) = params.crane_routers {
+    if let Some(layout) = &params.crane_routers {
         for crane in &params.cranes {
             let router_pw = passwords
                 .iter()
                 .find(|(u, _)| *u == crane_router_user(*crane))
                 .map_or_else(password, |(_, pw)| pw.clone());
-            write_crane_dir(dir, params, *crane, (&endpoint, &router_pw), layout)?;
+            write_crane_dir(dir, params, *crane, (&endpoint, &router_pw), &layout)?;
         }
     }
     let params_text = toml::to_string(params).map_err(|e| SiteError::Params {
@@ -425,12 +430,13 @@ fn write_configs(
         local_endpoint,
         cranes: params.cranes.clone(),
         operators: params.operators.clone(),
-        crane_routers: params.crane_routers,
+        crane_routers: params.crane_routers.clone(),
     })
 }
 
 /// A crane's directory in the two-level layout: its router's config and
-/// dictionary, its services' client configs (its router's Unix socket),
+/// dictionary, its services' and a local monitor's client configs (its
+/// router's Unix socket),
 /// and copies of the site's CA (which identifies the site router to the
 /// crane's) and operator roster (which its gateway checks operator
 /// commands against). Its services keep their passwords when it is
@@ -440,7 +446,7 @@ fn write_crane_dir(
     params: &SiteParams,
     crane: CraneId,
     (site_endpoint, router_password): (&str, &str),
-    layout: CraneRouters,
+    layout: &CraneRouters,
 ) -> Result<(), SiteError> {
     use std::os::unix::fs::DirBuilderExt;
     let dir = site_dir.join(format!("crane-{crane}"));
@@ -453,7 +459,12 @@ fn write_crane_dir(
                 source,
             })?;
     }
-    let crane_dir = dir.display().to_string();
+    let crane_dir = layout
+        .installed_at
+        .as_ref()
+        .unwrap_or(&dir)
+        .display()
+        .to_string();
     let socket_dir = params
         .runtime_dir
         .as_ref()
@@ -468,8 +479,10 @@ fn write_crane_dir(
         write(&dir.join(file), &text, 0o644)?;
     }
     let kept = read_dictionary(&dir.join("users.txt")).unwrap_or_default();
+    // Its loop's services, and a monitor on its PC (full rate, read-only).
     let passwords: Vec<(String, String)> = CRANE_ROLES
         .iter()
+        .chain(&["monitor"])
         .map(|role| {
             let user = crane_user(role, crane);
             let pw = kept
@@ -860,7 +873,7 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         cranes: spec.cranes.clone(),
         runtime_dir: spec.runtime_dir.clone(),
         operators,
-        crane_routers: spec.crane_routers,
+        crane_routers: spec.crane_routers.clone(),
     };
     let passwords: Vec<(String, String)> = users_of(
         &params.cranes,

@@ -190,6 +190,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
         operators: Vec::new(),
         crane_routers: Some(CraneRouters {
             monitor_hz: MONITOR_HZ,
+            installed_at: None,
         }),
     })
     .unwrap();
@@ -261,6 +262,40 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
             "the site never saw crane {crane}"
         );
     }
+
+    // A monitor on crane 81's PC (its router's socket) sees the full rate.
+    let local_seen = Arc::new(Seen::default());
+    let local = {
+        let session = net::open(&ZenohArgs {
+            config: Some(site.crane_dir(81).join("monitor-81.json5")),
+            ..Default::default()
+        })
+        .expect("a monitor on the crane's PC connects to its router");
+        let seen = local_seen.clone();
+        let sub = session
+            .declare_subscriber("rtg/81/state")
+            .callback(move |sample| {
+                if let Ok(s) = protocol::decode::<StateSample>(&sample.payload().to_bytes()) {
+                    seen.0
+                        .lock()
+                        .unwrap()
+                        .push((s.crane_id, s.seq, Instant::now()));
+                }
+            })
+            .wait()
+            .unwrap();
+        (session, sub)
+    };
+    let window = Instant::now();
+    std::thread::sleep(Duration::from_secs(1));
+    let at_site = seen.of(81).iter().filter(|(_, at)| *at > window).count();
+    let on_pc = local_seen.of(81).len();
+    drop(local);
+    eprintln!("in 1 s: {on_pc} samples of crane 81 on its PC, {at_site} at the site");
+    assert!(
+        on_pc as f64 > 5.0 * MONITOR_HZ && (at_site as f64) <= 2.0 * MONITOR_HZ,
+        "full rate on the PC, the monitoring rate at the site: {on_pc} and {at_site} in 1 s"
+    );
 
     // A site user forges commands for crane 81 while it runs.
     let forger = console_session

@@ -197,7 +197,10 @@ fn a_site_for_its_cranes_has_users_per_crane_and_takes_one_more() {
 fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
     let tmp = tempfile::tempdir().unwrap();
     let site = make_site(&SiteSpec {
-        crane_routers: Some(CraneRouters { monitor_hz: 5.0 }),
+        crane_routers: Some(CraneRouters {
+            monitor_hz: 5.0,
+            installed_at: None,
+        }),
         ..spec(&tmp, vec![41, 42])
     })
     .unwrap();
@@ -224,6 +227,8 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
             "{text}"
         );
         assert!(text.contains(&site.endpoint), "it dials the site router");
+        let local_monitor = dir.join(format!("monitor-{crane}.json5"));
+        net::zenoh::Config::from_file(&local_monitor).unwrap();
         for role in CRANE_ROLES {
             let config = site.crane_client_config(role, crane);
             assert!(config.starts_with(&dir), "{}", config.display());
@@ -246,4 +251,33 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
     let crane_after = fs::read_to_string(site.crane_dir(41).join("users.txt")).unwrap();
     assert_eq!(crane_users, crane_after, "crane 41's services keep theirs");
     assert!(after.lines().any(|l| l.starts_with("crane-router-43:")));
+}
+
+/// A crane's directory made to be installed elsewhere on its PC names its
+/// files there, and its socket in the runtime directory.
+#[test]
+fn a_crane_directory_names_its_files_where_it_is_installed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let site = make_site(&SiteSpec {
+        runtime_dir: Some("/run/rtg".into()),
+        crane_routers: Some(CraneRouters {
+            monitor_hz: DEFAULT_MONITOR_HZ,
+            installed_at: Some("/etc/rtg/site".into()),
+        }),
+        ..spec(&tmp, vec![41])
+    })
+    .unwrap();
+    let router = fs::read_to_string(site.crane_router_config(41)).unwrap();
+    assert!(router.contains("\"/etc/rtg/site/ca.crt\""), "{router}");
+    assert!(router.contains("\"/etc/rtg/site/users.txt\""), "{router}");
+    assert!(
+        router.contains("unixsock-stream//run/rtg/router.sock"),
+        "{router}"
+    );
+    assert!(
+        !router.contains(&site.dir.display().to_string()),
+        "{router}"
+    );
+    let gateway = fs::read_to_string(site.crane_client_config("gateway", 41)).unwrap();
+    assert!(gateway.contains("/etc/rtg/site/ca.crt") && gateway.contains("/run/rtg/router.sock"));
 }
