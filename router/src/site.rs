@@ -416,7 +416,7 @@ fn write_configs(
                 .iter()
                 .find(|(u, _)| *u == crane_router_user(*crane))
                 .map_or_else(password, |(_, pw)| pw.clone());
-            write_crane_dir(dir, params, *crane, (&endpoint, &router_pw), &layout)?;
+            write_crane_dir(dir, params, *crane, (&endpoint, &router_pw), layout)?;
         }
     }
     let params_text = toml::to_string(params).map_err(|e| SiteError::Params {
