@@ -72,19 +72,20 @@ pub struct HeartbeatProducer {
     thread: Option<JoinHandle<()>>,
 }
 
-/// The heartbeat thread's name (the service gives it the loop's
-/// real-time priority by it).
+/// The heartbeat thread's name.
 pub const THREAD_NAME: &str = "rtg-heartbeat";
 
 impl HeartbeatProducer {
     /// Sends `frame` every `every` on `bus` while `progress` was marked
-    /// within `stall_limit`.
+    /// within `stall_limit`. The thread runs `on_start` first (the service
+    /// gives it the loop's real-time priority there: from outside, by its
+    /// name, it could be looked for before it has one).
     pub fn spawn(
         mut bus: Box<dyn CanBus>,
         frame: CanFrame,
-        every: Duration,
-        stall_limit: Duration,
+        (every, stall_limit): (Duration, Duration),
         progress: Arc<Progress>,
+        on_start: impl FnOnce() + Send + 'static,
     ) -> std::io::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(HeartbeatStats::default());
@@ -92,6 +93,7 @@ impl HeartbeatProducer {
         let thread = std::thread::Builder::new()
             .name(THREAD_NAME.into())
             .spawn(move || {
+                on_start();
                 let mut next = Instant::now();
                 let mut last_sent: Option<Instant> = None;
                 let mut failing = false;
@@ -202,9 +204,9 @@ mod tests {
         let producer = HeartbeatProducer::spawn(
             Box::new(Counting(sent.clone())),
             frame,
-            Duration::from_millis(10),
-            Duration::from_millis(60),
+            (Duration::from_millis(10), Duration::from_millis(60)),
             progress.clone(),
+            || {},
         )
         .unwrap();
         for _ in 0..20 {

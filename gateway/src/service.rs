@@ -35,7 +35,7 @@ use serde::Serialize;
 use crate::bus::{socketcan::SocketCanBus, socketcand::SocketcandBus, CanBus};
 use crate::config::GatewayConfig;
 use crate::cycle::{Cycle, FrameCounts, SafetyEvent};
-use crate::heartbeat::{self, HeartbeatProducer, Progress};
+use crate::heartbeat::{HeartbeatProducer, Progress};
 use crate::link::{log_time_ns, Link};
 use crate::master::Master;
 use crate::operator::{OperatorInbox, Received};
@@ -370,21 +370,21 @@ fn start_heartbeat(
     progress: &std::sync::Arc<Progress>,
 ) -> anyhow::Result<HeartbeatProducer> {
     let own = protocol::can::canopen::NodeId::new(config.gateway.node_id).expect("validated");
+    let priority = args.realtime_priority;
     let heartbeat = HeartbeatProducer::spawn(
         open_bus(&args.bus)
             .context("a second connection to the bus, for the gateway's heartbeat")?,
         protocol::can::canopen::heartbeat(own, protocol::can::canopen::NmtState::Operational),
-        Duration::from_millis(u64::from(config.gateway.heartbeat_ms)),
-        Duration::from_millis(u64::from(config.gateway.drive_consumer_heartbeat_ms)),
+        (
+            Duration::from_millis(u64::from(config.gateway.heartbeat_ms)),
+            Duration::from_millis(u64::from(config.gateway.drive_consumer_heartbeat_ms)),
+        ),
         progress.clone(),
+        move || {
+            net::systemd::realtime_thread_or_warn(priority, None, "the gateway's heartbeat");
+        },
     )
     .context("starting the heartbeat thread")?;
-    if let Some(priority) = args.realtime_priority {
-        match net::systemd::realtime_threads_named(&[heartbeat::THREAD_NAME], priority) {
-            Ok(_) => tracing::info!(priority, "the gateway's heartbeat: SCHED_FIFO"),
-            Err(e) => tracing::warn!("the gateway's heartbeat: normal scheduling: {e}"),
-        }
-    }
     Ok(heartbeat)
 }
 
