@@ -112,6 +112,10 @@ pub enum Command {
         /// in /etc/rtg/site). Default: where it is made.
         #[arg(long, value_name = "DIR", requires = "crane_routers")]
         crane_install_dir: Option<std::path::PathBuf>,
+        /// With --crane-routers: the site link's transport (the site router
+        /// listens for QUIC on UDP, same port, beside its TLS listener).
+        #[arg(long, value_enum, default_value_t = site::SiteLink::Tls, requires = "crane_routers")]
+        site_link: site::SiteLink,
     },
     /// Renew the router's TLS certificate (two years from today) with the
     /// site's CA: clients keep their ca.crt and configs; restart the
@@ -165,6 +169,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             crane_routers,
             monitor_hz,
             crane_install_dir,
+            site_link,
         } => {
             let kept_here = ca_key.is_none();
             let site = site::make_site(&site::SiteSpec {
@@ -180,6 +185,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 crane_routers: crane_routers.then_some(site::CraneRouters {
                     monitor_hz,
                     installed_at: crane_install_dir,
+                    site_link,
                 }),
             })?;
             if kept_here {

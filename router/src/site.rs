@@ -117,6 +117,21 @@ pub struct CraneRouters {
     /// where it is made (a try on one machine, the tests).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub installed_at: Option<PathBuf>,
+    /// The site link's transport.
+    #[serde(default)]
+    pub site_link: SiteLink,
+}
+
+/// The transport a crane's router links to the site's with.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum SiteLink {
+    /// Zenoh's TLS link (TCP, rustls).
+    #[default]
+    Tls,
+    /// Zenoh's QUIC link (UDP, quinn; TLS 1.3 inside): not zenoh 1.10's
+    /// TLS link code (eclipse-zenoh/zenoh#2557), deploy/README.md.
+    Quic,
 }
 
 /// Why a site cannot be made.
@@ -375,10 +390,18 @@ fn write_configs(
         local,
         params.cranes.is_empty(),
     );
+    let quic_listen = match &params.crane_routers {
+        Some(CraneRouters {
+            site_link: SiteLink::Quic,
+            ..
+        }) => format!(", \"quic/{}:{}\"", params.listen_address, params.port),
+        _ => String::new(),
+    };
     let router_text = render(
         "router",
         &expand_scopes(&expanded, "EACH_CRANE_ROUTER", routed, false),
         &[
+            ("QUIC_LISTEN", &quic_listen),
             ("ROUTER_ENDPOINT", &listen),
             ("LOCAL_ENDPOINT", &local_endpoint),
             ("SITE_DIR", &site_dir),
@@ -416,7 +439,11 @@ fn write_configs(
                 .iter()
                 .find(|(u, _)| *u == crane_router_user(*crane))
                 .map_or_else(password, |(_, pw)| pw.clone());
-            write_crane_dir(dir, params, *crane, (&endpoint, &router_pw), layout)?;
+            let site_endpoint = match layout.site_link {
+                SiteLink::Tls => endpoint.clone(),
+                SiteLink::Quic => format!("quic/{}:{}", params.host, params.port),
+            };
+            write_crane_dir(dir, params, *crane, (&site_endpoint, &router_pw), layout)?;
         }
     }
     let params_text = toml::to_string(params).map_err(|e| SiteError::Params {

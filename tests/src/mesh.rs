@@ -8,9 +8,11 @@
 //! when dropped.
 
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use anyhow::{bail, Context};
+use lab::distributed::Children;
 use protocol::CraneId;
 
 /// The site router's address, on the site namespace's loopback.
@@ -144,6 +146,27 @@ impl Mesh {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", ns]).arg(program);
         c
+    }
+
+    /// `program router run --config CONFIG` in namespace `ns`, logging as
+    /// its unit does, waited for until it runs; its index in `children`.
+    pub fn start_router(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        (ns, config): (&str, &Path),
+    ) -> anyhow::Result<usize> {
+        let child = self
+            .command(ns, program)
+            .args(["router", "run", "--config"])
+            .arg(config)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()?;
+        let index = children.push(&format!("router in {ns}"), child);
+        children.wait_for_stderr_line(index, "router ", Duration::from_secs(20))?;
+        Ok(index)
     }
 
     /// Cuts (`up` false) or restores a crane's link to the site: its

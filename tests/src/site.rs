@@ -112,20 +112,7 @@ impl TestSite {
         args: &[&str],
         out: &Path,
     ) -> anyhow::Result<(usize, u32)> {
-        let child = Command::new(program)
-            .args(["monitor", "record"])
-            .args(args)
-            .arg("--zenoh-config")
-            .arg(self.client("monitor"))
-            .arg("--out")
-            .arg(out)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()?;
-        let pid = child.id();
-        let index = children.push("monitor", child);
-        children.wait_for_stderr_line(index, "recording ", Duration::from_secs(20))?;
-        Ok((index, pid))
+        start_recorder(children, program, (&self.client("monitor"), args), out)
     }
 
     /// Stops a recorder started by [`TestSite::start_recorder`] as systemd
@@ -133,19 +120,9 @@ impl TestSite {
     pub fn stop_recorder(
         &self,
         children: &mut Children,
-        (index, pid): (usize, u32),
+        recorder: (usize, u32),
     ) -> anyhow::Result<RecorderSummary> {
-        terminate(pid)?;
-        let printed = children.wait_output(index, Duration::from_secs(20))?;
-        let printed: serde_json::Value = serde_json::from_str(printed.trim())
-            .with_context(|| format!("the recorder's summary: {printed}"))?;
-        Ok(RecorderSummary {
-            recording: serde_json::from_value(printed["recording"].clone())
-                .context("the recorder's summary has no recording")?,
-            dropped: printed["dropped"]
-                .as_u64()
-                .context("the recorder's summary has no dropped count")?,
-        })
+        stop_recorder(children, recorder)
     }
 
     /// Starts `program monitor web ARGS --bind 127.0.0.1:0` with the
@@ -250,6 +227,50 @@ pub struct RecorderSummary {
     pub recording: RecordingSummary,
     /// Messages the full queue dropped before the writer saw them.
     pub dropped: u64,
+}
+
+/// Starts `program monitor record ARGS --out OUT` with the client config
+/// `config` and waits until it subscribes; returns its index and pid (it
+/// stops on SIGTERM, see [`terminate`]).
+pub fn start_recorder(
+    children: &mut Children,
+    program: &Path,
+    (config, args): (&Path, &[&str]),
+    out: &Path,
+) -> anyhow::Result<(usize, u32)> {
+    let child = Command::new(program)
+        .args(["monitor", "record"])
+        .args(args)
+        .arg("--zenoh-config")
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let pid = child.id();
+    let index = children.push("monitor", child);
+    children.wait_for_stderr_line(index, "recording ", Duration::from_secs(20))?;
+    Ok((index, pid))
+}
+
+/// Stops a recorder started by [`start_recorder`] as systemd does
+/// (SIGTERM) and reads the summary it prints.
+pub fn stop_recorder(
+    children: &mut Children,
+    (index, pid): (usize, u32),
+) -> anyhow::Result<RecorderSummary> {
+    terminate(pid)?;
+    let printed = children.wait_output(index, Duration::from_secs(20))?;
+    let printed: serde_json::Value = serde_json::from_str(printed.trim())
+        .with_context(|| format!("the recorder's summary: {printed}"))?;
+    Ok(RecorderSummary {
+        recording: serde_json::from_value(printed["recording"].clone())
+            .context("the recorder's summary has no recording")?,
+        dropped: printed["dropped"]
+            .as_u64()
+            .context("the recorder's summary has no dropped count")?,
+    })
 }
 
 /// Asks a process to stop as systemd does (SIGTERM).

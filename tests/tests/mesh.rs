@@ -15,7 +15,7 @@ use lab::distributed::{read_record, Children};
 use net::zenoh::Wait;
 use net::ZenohArgs;
 use protocol::{ActuatorCommand, CraneId, StateSample};
-use router::site::{make_site, CraneRouters, Site, SiteSpec};
+use router::site::{make_site, CraneRouters, Site, SiteLink, SiteSpec};
 use rtg_tests::mesh::{Mesh, SITE_ADDRESS};
 
 fn demo() -> &'static Path {
@@ -123,24 +123,6 @@ fn config_as(site: &Site, user: &str) -> PathBuf {
     path
 }
 
-/// A router in `ns` from `config`, waited for until it runs.
-fn start_router(mesh: &Mesh, children: &mut Children, ns: &str, config: &Path) -> usize {
-    let child = mesh
-        .command(ns, demo())
-        .args(["router", "run", "--config"])
-        .arg(config)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let index = children.push(&format!("router in {ns}"), child);
-    children
-        .wait_for_stderr_line(index, "router ", Duration::from_secs(20))
-        .unwrap();
-    index
-}
-
 /// A record's samples and commands without what differs between two
 /// cranes' runs of one scenario (the crane's id, the wall-clock stamps).
 fn run_of(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
@@ -191,6 +173,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
         crane_routers: Some(CraneRouters {
             monitor_hz: MONITOR_HZ,
             installed_at: None,
+            site_link: SiteLink::Tls,
         }),
     })
     .unwrap();
@@ -206,11 +189,31 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
 
     let mut children = Children::default();
     let site_ns = mesh.site_ns();
-    let site_router = start_router(&mesh, &mut children, &site_ns, &site.router_config());
+    let site_router = mesh
+        .start_router(&mut children, demo(), (&site_ns, &site.router_config()))
+        .unwrap();
     for crane in cranes {
         let ns = mesh.crane_ns(crane);
-        start_router(&mesh, &mut children, &ns, &site.crane_router_config(crane));
+        mesh.start_router(
+            &mut children,
+            demo(),
+            (&ns, &site.crane_router_config(crane)),
+        )
+        .unwrap();
     }
+    // A recording monitor (rtg-monitor record), a remote one on the site
+    // router, for the whole run.
+    let recording = tmp.path().join("recording");
+    let recorder = rtg_tests::site::start_recorder(
+        &mut children,
+        demo(),
+        (
+            &site.client_config("monitor"),
+            &["--crane", "81", "--crane", "82"],
+        ),
+        &recording,
+    )
+    .unwrap();
     let seen = Arc::new(Seen::default());
     let (console_session, console_sub) = console(&site, "monitor", &seen);
     let mut plants = Vec::new();
@@ -376,7 +379,8 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
     drop(console_session);
     children.kill(site_router);
     std::thread::sleep(Duration::from_secs(1));
-    start_router(&mesh, &mut children, &site_ns, &site.router_config());
+    mesh.start_router(&mut children, demo(), (&site_ns, &site.router_config()))
+        .unwrap();
     let back = Instant::now();
     let (_console_again, _sub_again) = console(&site, "monitor", &seen);
     for crane in cranes {
@@ -402,6 +406,23 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
             "a forged command reached crane {crane}"
         );
         runs.push(run);
+    }
+    // The recorder rode out the cut and the site router's restart, and
+    // recorded both cranes.
+    let recorded = rtg_tests::site::stop_recorder(&mut children, recorder).unwrap();
+    for crane in cranes {
+        let topic = format!("/rtg/{crane}/state");
+        let state = recorded
+            .recording
+            .channels
+            .iter()
+            .find(|c| c.topic == topic)
+            .unwrap_or_else(|| panic!("no {topic} in {recorded:?}"));
+        eprintln!(
+            "the recorder: {} of crane {crane}'s states, {} seqs skipped (the site link's {MONITOR_HZ} Hz, the cut, the restart)",
+            state.messages, state.missing
+        );
+        assert!(state.messages > 50, "{state:?}");
     }
     assert_eq!(runs[0].0.len(), runs[1].0.len());
     assert!(

@@ -200,6 +200,7 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
         crane_routers: Some(CraneRouters {
             monitor_hz: 5.0,
             installed_at: None,
+            site_link: SiteLink::Tls,
         }),
         ..spec(&tmp, vec![41, 42])
     })
@@ -254,7 +255,8 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
 }
 
 /// A crane's directory made to be installed elsewhere on its PC names its
-/// files there, and its socket in the runtime directory.
+/// files there, and its socket in the runtime directory; a QUIC site link
+/// is dialled and listened for.
 #[test]
 fn a_crane_directory_names_its_files_where_it_is_installed() {
     let tmp = tempfile::tempdir().unwrap();
@@ -263,6 +265,7 @@ fn a_crane_directory_names_its_files_where_it_is_installed() {
         crane_routers: Some(CraneRouters {
             monitor_hz: DEFAULT_MONITOR_HZ,
             installed_at: Some("/etc/rtg/site".into()),
+            site_link: SiteLink::Quic,
         }),
         ..spec(&tmp, vec![41])
     })
@@ -277,6 +280,15 @@ fn a_crane_directory_names_its_files_where_it_is_installed() {
     assert!(
         !router.contains(&site.dir.display().to_string()),
         "{router}"
+    );
+    assert!(
+        router.contains("\"quic/127.0.0.1:7447\""),
+        "it dials the site over QUIC"
+    );
+    let site_router = fs::read_to_string(site.router_config()).unwrap();
+    assert!(
+        site_router.contains(", \"quic/127.0.0.1:7447\"]"),
+        "the site listens for QUIC"
     );
     let gateway = fs::read_to_string(site.crane_client_config("gateway", 41)).unwrap();
     assert!(gateway.contains("/etc/rtg/site/ca.crt") && gateway.contains("/run/rtg/router.sock"));
