@@ -112,9 +112,10 @@ pub enum Command {
         /// in /etc/rtg/site). Default: where it is made.
         #[arg(long, value_name = "DIR", requires = "crane_routers")]
         crane_install_dir: Option<std::path::PathBuf>,
-        /// With --crane-routers: the site link's transport (the site router
-        /// listens for QUIC on UDP, same port, beside its TLS listener).
-        #[arg(long, value_enum, default_value_t = site::SiteLink::Tls, requires = "crane_routers")]
+        /// With --crane-routers: the site link's transport (for QUIC the
+        /// site router listens on UDP, same port, beside its TLS listener;
+        /// deploy/README.md says why QUIC is the default).
+        #[arg(long, value_enum, default_value_t = site::SiteLink::Quic, requires = "crane_routers")]
         site_link: site::SiteLink,
     },
     /// Renew the router's TLS certificate (two years from today) with the

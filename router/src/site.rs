@@ -123,14 +123,24 @@ pub struct CraneRouters {
 }
 
 /// The transport a crane's router links to the site's with.
+///
+/// Chosen: QUIC. The crane's router carries the crane's loop on its Unix
+/// socket in the same process as the site link, and zenoh 1.10's TLS link
+/// reads and writes one rustls connection from two tasks
+/// (eclipse-zenoh/zenoh#2557, open; an abort was seen here under two-way
+/// traffic): an abort there would take the loop's router down with the
+/// site link. Zenoh's QUIC link is other code (quinn), and measured on the
+/// mesh it costs what the run-to-run noise does (BENCHMARKS.md, "The site
+/// link": p50 0.65-1.04 ms against 0.63-0.83 ms, the site router's CPU
+/// 4.5-6.9 % against 4.0-5.0 % for two cranes' every sample).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum SiteLink {
-    /// Zenoh's TLS link (TCP, rustls).
-    #[default]
+    /// Zenoh's TLS link (TCP, rustls), where UDP cannot pass.
     Tls,
-    /// Zenoh's QUIC link (UDP, quinn; TLS 1.3 inside): not zenoh 1.10's
-    /// TLS link code (eclipse-zenoh/zenoh#2557), deploy/README.md.
+    /// Zenoh's QUIC link (UDP, quinn; TLS 1.3 inside), on the site
+    /// router's port.
+    #[default]
     Quic,
 }
 

@@ -183,7 +183,8 @@ fn run(link: SiteLink, seconds: u64, tag: &str) -> anyhow::Result<Measured> {
             .timeout(Duration::from_millis(100))
             .wait()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        while let Ok(Some(_)) = replies.try_recv() {
+        // Until the query is answered (or its timeout ends it).
+        while replies.recv().is_ok() {
             answers += 1;
         }
         std::thread::sleep(Duration::from_millis(100));
