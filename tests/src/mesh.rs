@@ -191,5 +191,11 @@ impl Drop for Mesh {
         for ns in self.namespaces.drain(..).rev() {
             let _ = ip(&["netns", "del", &ns]);
         }
+        // `ip netns add` made /run/netns a mount point of its own: the
+        // host is left as it was once no namespace is left in it.
+        let empty = std::fs::read_dir("/run/netns").is_ok_and(|mut d| d.next().is_none());
+        if empty {
+            let _ = Command::new("umount").arg("/run/netns").status();
+        }
     }
 }
