@@ -250,7 +250,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
     let tmp = tempfile::tempdir().unwrap();
     let site = two_level_site(tmp.path(), &cranes, SiteLink::Quic);
     // A run long enough to cut and restart things under it.
-    let scenario = scenario_of(tmp.path(), 120);
+    let scenario = scenario_of(tmp.path(), 300);
     let mut children = Children::default();
     let site_ns = mesh.site_ns();
     let site_router = mesh
@@ -426,7 +426,15 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
         "crane 81's router's user received {stolen_seen:?}"
     );
 
-    // The site router killed and started again.
+    // The site router killed and started again, while the loops still run
+    // (in lockstep they run as fast as the machine: 30 000 periods took
+    // 12-30 s here).
+    for (crane, plant, _) in &plants {
+        assert!(
+            !children.has_exited(*plant),
+            "crane {crane}'s run ended before the site router's restart: lengthen it"
+        );
+    }
     drop(console_sub);
     drop(forger);
     drop(console_session);
@@ -452,7 +460,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
         assert!(summary.deterministic, "crane {crane}: {summary:?}");
         assert_eq!(summary.missed_deadlines, 0, "crane {crane}: {summary:?}");
         assert_eq!(summary.commands_rejected, 0, "crane {crane}: {summary:?}");
-        assert_eq!(summary.samples, 12_001, "crane {crane}: {summary:?}");
+        assert_eq!(summary.samples, 30_001, "crane {crane}: {summary:?}");
         let run = run_of(record);
         assert!(
             run.1.iter().all(|(_, u)| f64::from_bits(*u) != FORGED_M),
@@ -491,7 +499,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
     let elapsed = started.elapsed().as_secs_f64();
     let of_82 = seen.of(82).len() as f64;
     eprintln!(
-        "the site saw {} samples of crane 81 and {of_82} of crane 82 in {elapsed:.1} s (12 001 each were published)",
+        "the site saw {} samples of crane 81 and {of_82} of crane 82 in {elapsed:.1} s (30 001 each were published)",
         seen.of(81).len()
     );
     assert!(
