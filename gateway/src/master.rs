@@ -249,9 +249,11 @@ impl<'a> Master<'a> {
     }
 
     /// Sends `frames` again every `every` while it waits (mid-run work:
-    /// the loop's last RPDOs).
+    /// the loop's last RPDOs), the first time at its first wait: the
+    /// drives' RPDO timeout has run since the loop last sent them, so a
+    /// first repeat only `every` later could come after it.
     pub fn with_keepalive(mut self, frames: Vec<CanFrame>, every: Duration) -> Self {
-        self.keepalive = Some((frames, every, Instant::now() + every));
+        self.keepalive = Some((frames, every, Instant::now()));
         self
     }
 
