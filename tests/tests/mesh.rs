@@ -66,14 +66,19 @@ impl Seen {
 /// A remote console on the site router with a site user's credentials,
 /// noting every state sample it receives.
 fn console(site: &Site, user: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, impl Drop) {
+    watcher(&site.client_config(user), "rtg/*/state", seen)
+}
+
+/// A session from `config` noting every state sample on `key` it receives.
+fn watcher(config: &Path, key: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, impl Drop) {
     let session = net::open(&ZenohArgs {
-        config: Some(site.client_config(user)),
+        config: Some(config.to_owned()),
         ..Default::default()
     })
-    .expect("a console connects to the site router");
+    .expect("a watcher connects to its router");
     let seen = seen.clone();
     let subscriber = session
-        .declare_subscriber("rtg/*/state")
+        .declare_subscriber(key.to_owned())
         .callback(move |sample| {
             if let Ok(s) = protocol::decode::<StateSample>(&sample.payload().to_bytes()) {
                 seen.0
@@ -321,27 +326,11 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
 
     // A monitor on crane 81's PC (its router's socket) sees the full rate.
     let local_seen = Arc::new(Seen::default());
-    let local = {
-        let session = net::open(&ZenohArgs {
-            config: Some(site.crane_dir(81).join("monitor-81.json5")),
-            ..Default::default()
-        })
-        .expect("a monitor on the crane's PC connects to its router");
-        let seen = local_seen.clone();
-        let sub = session
-            .declare_subscriber("rtg/81/state")
-            .callback(move |sample| {
-                if let Ok(s) = protocol::decode::<StateSample>(&sample.payload().to_bytes()) {
-                    seen.0
-                        .lock()
-                        .unwrap()
-                        .push((s.crane_id, s.seq, Instant::now()));
-                }
-            })
-            .wait()
-            .unwrap();
-        (session, sub)
-    };
+    let local = watcher(
+        &site.crane_dir(81).join("monitor-81.json5"),
+        "rtg/81/state",
+        &local_seen,
+    );
     let window = Instant::now();
     std::thread::sleep(Duration::from_secs(1));
     let at_site = seen.of(81).iter().filter(|(_, at)| *at > window).count();
