@@ -20,7 +20,7 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let out = Command::new(root().join("tests/vm/run.sh"))
-        .args(["--systemd", "--cpus", "2", "--timeout", "600", "--rwdir"])
+        .args(["--systemd", "--cpus", "2", "--timeout", "720", "--rwdir"])
         .arg(&dir)
         .arg("--")
         .arg(root().join("tests/vm/units.sh"))
@@ -35,10 +35,12 @@ fn the_shipped_units_start_the_loop_under_systemd_and_ride_out_a_router_restart(
     let read = |name: &str| std::fs::read_to_string(dir.join(name)).unwrap_or_default();
     let context = || {
         format!(
-            "console:\n{console}\nunits:\n{}{}\njournal:\n{}",
+            "console:\n{console}\nphases (s since boot):\n{}\nunits:\n{}{}\njournal:\n{}{}",
+            read("progress.txt"),
             read("units-started.txt"),
             read("units-resumed.txt"),
-            read("journal.txt")
+            read("journal.txt"),
+            read("journal-at-timer.txt")
         )
     };
     assert!(out.status.success(), "{}", context());

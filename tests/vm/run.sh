@@ -96,8 +96,19 @@ chmod +x "$guest"
 
 vng_args=(--disable-kvm --cpus "$cpus" -m 1G --run "$kernel" --rwdir="$rwdir")
 if [ "$systemd" = 1 ]; then
+  # Masked: what a guest without devices or network only waits for under
+  # software emulation. systemd-tmpfiles-setup empties /tmp at boot, and
+  # the guest's /tmp is the host's over 9p: it walked every file of it (a
+  # CI clone's target directory: 110 s of a 165 s boot, and a units test
+  # killed by its timeout); a test that needs /tmp mounts its own. udev's
+  # coldplug loads a module for every emulated device; time sync fails
+  # and restarts without a network. vcan and the rest are loaded by name.
+  # They go on SYSTEMD_PROC_CMDLINE (the generators read that, not the
+  # kernel's), quoted: the kernel splits its command line at spaces.
+  masks="systemd.mask=systemd-tmpfiles-setup.service systemd.mask=systemd-udev-trigger.service"
+  masks+=" systemd.mask=systemd-timesyncd.service"
   vng_args+=(--systemd --append "container="
-    --append "systemd.setenv=SYSTEMD_PROC_CMDLINE=systemd.run=$guest systemd.run_success_action=poweroff systemd.run_failure_action=poweroff")
+    --append "systemd.setenv=\"SYSTEMD_PROC_CMDLINE=systemd.run=$guest systemd.run_success_action=poweroff systemd.run_failure_action=poweroff $masks\"")
 else
   vng_args+=(--exec "$guest")
 fi

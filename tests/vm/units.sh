@@ -82,18 +82,31 @@ for u in rtg-gateway@ rtg-controller@ rtg-router; do
   printf '[Service]\nWatchdogSec=10s\n' > "/etc/systemd/system/$u.service.d/emulation.conf"
 done
 
+# Each phase's start, seconds since boot, for the host to read even when
+# the VM is killed by its timeout (the test prints it).
+phase() { echo "$(cut -d' ' -f1 /proc/uptime) $*" >> "$out/progress.txt"; }
+phase installed
+# The journal, taken early enough for a VM about to be killed by the
+# host's timeout (720 s) to leave it: a hung phase is read there.
+(sleep 560; phase "journal taken by the timer"; journalctl --no-pager -o short-monotonic \
+  | tail -300 > "$out/journal-at-timer.txt" 2>&1) &
+timer=$!
+
 units="rtg-router.service rtg-plant-sim@$crane.service rtg-gateway@$crane.service rtg-controller@$crane.service"
 alice=/etc/rtg/site/operator-alice.json5
-ctl() { rtg-ctl status --crane $crane --zenoh-config $alice 2>&1 || true; }
+# Each rtg-ctl bounded: one that hangs says so instead of eating the VM's
+# whole timeout.
+ctl() { timeout 60 rtg-ctl status --crane $crane --zenoh-config $alice 2>&1 || true; }
 # Waits (up to $1 s) until the status names every service alive, the
 # gateway running and both drives enabled; leaves the status in $status.
 wait_running() {
   local until=$((SECONDS + $1))
   while [ $SECONDS -lt $until ]; do
     # A unit that gave up (its start limit) will not come up.
-    for u in $units; do
-      if systemctl is-failed -q "$u"; then status="$u failed"; return 1; fi
-    done
+    if systemctl is-failed -q $units; then
+      status="failed: $(systemctl is-failed $units | paste -sd' ')"
+      return 1
+    fi
     status=$(ctl)
     # rtg-ctl is a whole Zenoh session over TLS: seconds of emulated CPU.
     if grep -q "(Running)" <<<"$status" && grep -q "alive: controller, gateway, plant" <<<"$status" \
@@ -104,11 +117,16 @@ wait_running() {
   done
   return 1
 }
+# One line per unit, from one systemctl call (each call is a second or
+# more of emulated CPU).
 show() {
-  for u in $units; do
-    p() { systemctl show -p "$1" --value "$u"; }
-    echo "$u pid=$(p MainPID) restarts=$(p NRestarts) state=$(p ActiveState)/$(p SubState) status=$(p StatusText)"
-  done
+  systemctl show -p Id,MainPID,NRestarts,ActiveState,SubState,StatusText $units | awk -F= '
+    function unit() { if (id != "") print id " pid=" pid " restarts=" n " state=" a "/" sub_ " status=" st; id = "" }
+    { v = substr($0, length($1) + 2) }
+    $1 == "Id" { id = v } $1 == "MainPID" { pid = v } $1 == "NRestarts" { n = v }
+    $1 == "ActiveState" { a = v } $1 == "SubState" { sub_ = v } $1 == "StatusText" { st = v }
+    /^$/ { unit() }
+    END { unit() }'
 }
 
 collect() {
@@ -117,11 +135,14 @@ collect() {
   done
   journalctl --no-pager -o short-monotonic -u rtg-router -u "rtg-gateway@$crane" \
     -u "rtg-controller@$crane" -u "rtg-plant-sim@$crane" > "$out/journal.txt" 2>&1 || true
+  kill "$timer" 2>/dev/null || true
+  phase collected
   echo done > "$out/done"
 }
 
 # Section 3: enable and start.
 systemctl daemon-reload
+phase start
 systemctl start $units || echo "systemctl start: $?" >> "$out/failures.txt"
 if ! wait_running 120; then
   echo "$status" > "$out/status-started.txt"
@@ -129,6 +150,7 @@ if ! wait_running 120; then
   collect
   exit 0
 fi
+phase started
 echo started > "$out/started"
 echo "$status" > "$out/status-started.txt"
 show > "$out/units-started.txt"
@@ -136,35 +158,42 @@ ls -la /run/rtg > "$out/runtime-dir.txt" 2>&1 || true
 # Each unit's threads and their scheduling, as its sandbox let it set
 # them (the real-time ones: class FF and their priority).
 for u in $units; do
-  ps -L -o tid=,cls=,rtprio=,comm= -p "$(systemctl show -p MainPID --value "$u")" \
-    | sed "s/^/$u /" >> "$out/threads.txt" || true
+  pid=$(awk -v u="$u" '$1 == u { sub("pid=", "", $2); print $2 }' "$out/units-started.txt")
+  ps -L -o tid=,cls=,rtprio=,comm= -p "$pid" | sed "s/^/$u /" >> "$out/threads.txt" || true
 done
 syncs_before=$(sed -n 's/.*), \([0-9]*\) SYNCs.*/\1/p' <<<"$status" | head -1)
 
 # A router restart: the loop rides it out (nothing else restarted).
+phase restart
 date +%s%N > "$out/restart-ns"
 systemctl restart rtg-router.service || echo "systemctl restart: $?" >> "$out/failures.txt"
 sleep 2
 if wait_running 120; then echo resumed > "$out/resumed"; fi
+phase resumed
 echo "$status" > "$out/status-resumed.txt"
 show > "$out/units-resumed.txt"
 echo "${syncs_before:-0}" > "$out/syncs-before-restart"
 # Operator commands after the restart: Alice's, signed with the key
 # beside her config, taken; her config without the key, refused.
-rtg-ctl disable --crane $crane --timeout-s 30 --zenoh-config $alice > "$out/disable.txt" 2>&1 || true
-rtg-ctl enable --crane $crane --timeout-s 30 --zenoh-config $alice > "$out/enable.txt" 2>&1 || true
+timeout 60 rtg-ctl disable --crane $crane --timeout-s 30 --zenoh-config $alice > "$out/disable.txt" 2>&1 || true
+timeout 60 rtg-ctl enable --crane $crane --timeout-s 30 --zenoh-config $alice > "$out/enable.txt" 2>&1 || true
 cp $alice /tmp/unsigned.json5
-rtg-ctl disable --crane $crane --timeout-s 30 --zenoh-config /tmp/unsigned.json5 > "$out/unsigned.txt" 2>&1 || true
+timeout 60 rtg-ctl disable --crane $crane --timeout-s 30 --zenoh-config /tmp/unsigned.json5 > "$out/unsigned.txt" 2>&1 || true
+phase operator-commands-done
 # The services' user reads none of the site's secrets: each service got
 # its own client config from systemd.
-for f in users.txt router.key gateway-$crane.json5 controller-$crane.json5 operator-alice.key operators.toml ca.crt; do
-  if runuser -u rtg -- cat /etc/rtg/site/$f > /dev/null 2>&1; then echo "$f readable"; else echo "$f denied"; fi
-done > "$out/as-rtg.txt"
+# (One runuser for all: each is seconds of emulated PAM.)
+runuser -u rtg -- sh -c 'for f in "$@"; do
+    if cat "/etc/rtg/site/$f" > /dev/null 2>&1; then echo "$f readable"; else echo "$f denied"; fi
+  done' sh users.txt router.key gateway-$crane.json5 controller-$crane.json5 operator-alice.key \
+  operators.toml ca.crt > "$out/as-rtg.txt"
 # The loop ran on after them: let it run a little, then stop the gateway
 # so that its record is whole.
 sleep 5
+phase stop
 systemctl stop rtg-controller@$crane.service rtg-gateway@$crane.service || true
 cp /var/lib/rtg/$crane/run.rtgrun /var/lib/rtg/$crane/can.log "$out/" 2>/dev/null || true
 systemctl stop rtg-plant-sim@$crane.service rtg-router.service || true
+phase stopped
 
 collect
