@@ -155,6 +155,33 @@ fn tail(text: &str, n: usize) -> String {
     lines[lines.len().saturating_sub(n)..].join("\n")
 }
 
+/// What a failed child said: its warnings and errors from the whole run
+/// (the cause of an exit is often logged long before the last lines,
+/// which a busy service fills with its routine), then the last `n` lines.
+fn failure_report(text: &str, n: usize) -> String {
+    const MOST_WARNINGS: usize = 60;
+    let lines: Vec<&str> = text.lines().collect();
+    let last = lines.len().saturating_sub(n);
+    let warnings: Vec<&str> = lines[..last]
+        .iter()
+        .filter(|l| l.contains(" WARN ") || l.contains(" ERROR "))
+        .copied()
+        .collect();
+    let mut report = String::new();
+    if !warnings.is_empty() {
+        let skipped = warnings.len().saturating_sub(MOST_WARNINGS);
+        report.push_str("warnings and errors before the last lines");
+        if skipped > 0 {
+            report.push_str(&format!(" (the first {skipped} left out)"));
+        }
+        report.push_str(":\n");
+        report.push_str(&warnings[skipped..].join("\n"));
+        report.push_str("\n--- the last lines:\n");
+    }
+    report.push_str(&lines[last..].join("\n"));
+    report
+}
+
 /// Child processes that are killed when this guard goes (normal end, error,
 /// or a panic in a test), so nothing outlives its run. Their stdout and
 /// stderr are read as they come (see [`Captured`]); a failure or an overrun
@@ -243,7 +270,7 @@ impl Children {
             if let Some(status) = child.try_wait()? {
                 let (out, err) = captured.finish();
                 if !status.success() {
-                    bail!("{name} failed ({status}):\n{}", tail(&err, 40));
+                    bail!("{name} failed ({status}):\n{}", failure_report(&err, 40));
                 }
                 return Ok(out);
             }
@@ -264,15 +291,16 @@ impl Children {
     fn stderr_tails(&mut self) -> String {
         let mut report = String::new();
         for (name, child, _, captured) in &mut self.children {
-            let state = match child.try_wait() {
-                Ok(Some(status)) => format!("exited ({status})"),
-                Ok(None) => "running".to_owned(),
-                Err(e) => format!("unknown ({e})"),
+            let err = captured.stderr_now();
+            let (state, said) = match child.try_wait() {
+                Ok(Some(status)) if !status.success() => {
+                    (format!("failed ({status})"), failure_report(&err, 40))
+                }
+                Ok(Some(status)) => (format!("exited ({status})"), tail(&err, 20)),
+                Ok(None) => ("running".to_owned(), tail(&err, 20)),
+                Err(e) => (format!("unknown ({e})"), tail(&err, 20)),
             };
-            report.push_str(&format!(
-                "--- {name}: {state}; stderr ends:\n{}\n",
-                tail(&captured.stderr_now(), 20)
-            ));
+            report.push_str(&format!("--- {name}: {state}; stderr:\n{said}\n"));
         }
         report
     }
@@ -287,7 +315,7 @@ impl Children {
             if let Some(status) = child.try_wait()? {
                 if !status.success() {
                     let (_, err) = captured.finish();
-                    bail!("{name} failed ({status}):\n{}", tail(&err, 40));
+                    bail!("{name} failed ({status}):\n{}", failure_report(&err, 40));
                 }
             }
         }
@@ -685,4 +713,28 @@ pub fn scenario_at(dir: &Path, period_s: f64, duration_s: f64) -> anyhow::Result
     ));
     std::fs::write(&path, text)?;
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::failure_report;
+
+    #[test]
+    fn a_failure_report_keeps_the_early_warnings_and_the_last_lines() {
+        let log: String = (0..200)
+            .map(|i| match i {
+                10 => "t  WARN gateway: node 3 rebooted\n".to_owned(),
+                11 => "t ERROR gateway: acknowledge refused\n".to_owned(),
+                _ => format!("t  INFO gateway: period {i}\n"),
+            })
+            .collect::<String>()
+            + "Error: the loop stopped\n";
+        let report = failure_report(&log, 5);
+        assert!(report.contains("node 3 rebooted"), "{report}");
+        assert!(report.contains("acknowledge refused"), "{report}");
+        assert!(report.ends_with("Error: the loop stopped"), "{report}");
+        assert!(!report.contains("period 100"), "{report}");
+        // A short log is given whole, without a heading.
+        assert_eq!(failure_report("a\nb", 40), "a\nb");
+    }
 }
