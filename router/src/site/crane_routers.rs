@@ -13,6 +13,16 @@ pub const CRANE_ROUTER_TEMPLATE: &str = include_str!("../../../deploy/zenoh/cran
 /// loop).
 pub const DEFAULT_MONITOR_HZ: f64 = 10.0;
 
+/// The downsampling rule's rate over the monitoring rate. Zenoh's rule
+/// passes a message if at least 1/freq has gone since the last one it
+/// passed; at freq = the monitoring rate, a stream published at exactly
+/// that rate (the controller's 10 Hz telemetry) lost every message that
+/// came a little early (measured: 6.4 of 10 Hz crossed, bench site_scale),
+/// and a 100 Hz state crossed every 10th or 11th sample (9.5 Hz). A tenth
+/// above it, a stream at the monitoring rate crosses whole unless it is
+/// 9 ms early, and a faster one at the monitoring rate.
+pub const RULE_OVER_MONITOR_HZ: f64 = 1.1;
+
 /// The two-level layout's choices.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CraneRouters {
@@ -122,6 +132,10 @@ pub(super) fn write_crane_dir(
     write(&dir.join("users.txt"), &users, 0o600)?;
     let crane_text = crane.to_string();
     let monitor_hz = format!("{:?}", layout.monitor_hz);
+    let rule_hz = format!(
+        "{:?}",
+        (layout.monitor_hz * RULE_OVER_MONITOR_HZ * 1000.0).round() / 1000.0
+    );
     let router_text = render(
         "crane router",
         CRANE_ROUTER_TEMPLATE,
@@ -132,6 +146,7 @@ pub(super) fn write_crane_dir(
             ("CRANE", &crane_text),
             ("CRANE_ROUTER_PASSWORD", router_password),
             ("MONITOR_HZ", &monitor_hz),
+            ("RULE_HZ", &rule_hz),
         ],
     )?;
     write(&dir.join("router.json5"), &router_text, 0o600)?;

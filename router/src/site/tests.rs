@@ -223,8 +223,9 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
         }
         let text = fs::read_to_string(site.crane_router_config(crane)).unwrap();
         net::zenoh::Config::from_file(site.crane_router_config(crane)).unwrap();
+        // 5 Hz monitoring: the rule a tenth above it (RULE_OVER_MONITOR_HZ).
         assert!(
-            text.contains(&format!("\"rtg/{crane}/state\", freq: 5.0")),
+            text.contains(&format!("\"rtg/{crane}/state\", freq: 5.5")),
             "{text}"
         );
         assert!(text.contains(&site.endpoint), "it dials the site router");
