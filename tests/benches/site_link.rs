@@ -27,6 +27,7 @@ use net::ZenohArgs;
 use protocol::{CraneId, StateSample};
 use router::site::{make_site, CraneRouters, SiteLink, SiteSpec};
 use rtg_tests::mesh::{Mesh, SITE_ADDRESS};
+use rtg_tests::site::cpu_s;
 
 fn demo() -> &'static Path {
     Path::new(env!("CARGO_BIN_EXE_rtg-testbed"))
@@ -46,20 +47,6 @@ struct Measured {
     latency_us: Histogram<u64>,
     router_cpu_percent: f64,
     liveliness_answers: u64,
-}
-
-/// A process's CPU time so far (user + system), s.
-fn cpu_s(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    // After the command's name in parentheses: utime and stime are the
-    // 12th and 13th fields.
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = [11, 12]
-        .iter()
-        .filter_map(|i| fields.get(*i).and_then(|f| f.parse::<f64>().ok()))
-        .sum();
-    ticks / 100.0
 }
 
 fn run(link: SiteLink, seconds: u64, tag: &str) -> anyhow::Result<Measured> {

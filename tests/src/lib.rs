@@ -8,3 +8,4 @@ pub mod external;
 pub mod mesh;
 pub mod proxy;
 pub mod site;
+pub mod stand_in;

@@ -273,6 +273,20 @@ pub fn stop_recorder(
     })
 }
 
+/// A process's CPU time so far (user + system), s (0 once it is gone).
+pub fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // After the command's name in parentheses: utime and stime are the
+    // 12th and 13th fields.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = [11, 12]
+        .iter()
+        .filter_map(|i| fields.get(*i).and_then(|f| f.parse::<f64>().ok()))
+        .sum();
+    ticks / 100.0
+}
+
 /// Asks a process to stop as systemd does (SIGTERM).
 pub fn terminate(pid: u32) -> anyhow::Result<()> {
     let status = Command::new("kill")

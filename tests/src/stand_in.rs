@@ -1,0 +1,236 @@
+//! A crane's PC as the site sees it, for the scale bench (issue 23, item
+//! 6; tests/benches/site_scale.rs): what its gateway and controller
+//! publish, at their real rates and QoS, without the loop behind them
+//! (200 control loops do not fit on 2 cores; 200 of these do). One
+//! process per crane (`rtg-stand-in`), as on a terminal: one process for
+//! many cranes' sessions dropped a tenth of their samples in its own
+//! queues (measured: a counting subscriber on the router saw the same
+//! gaps as the monitor), which no crane's PC does.
+//!
+//! State and commands 100 Hz on the loop's flow, controller telemetry
+//! 10 Hz, loop telemetry 1 Hz, the controller's health every 5 s; the
+//! gateway's messages on the gateway's user, the controller's on the
+//! controller's.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use net::{Flow, ZenohArgs};
+use protocol::{
+    keys, ActuatorCommand, CommandMode, ControllerTelemetry, CraneId, HealthEvent, IrlOutcome,
+    LawKind, LoopTelemetry, NodeRef, NodeState, Role, StateSample, StatusBits,
+};
+use serde::Serialize;
+
+/// The loop's period: state and commands at 100 Hz.
+pub const PERIOD: Duration = Duration::from_millis(10);
+/// Controller telemetry every this many periods (the controller's default).
+pub const TELEMETRY_EVERY: u64 = 10;
+/// Loop telemetry once a second.
+pub const LOOP_EVERY: u64 = 100;
+/// The controller's health every 5 s.
+pub const HEALTH_EVERY: u64 = 500;
+
+/// One crane's stand-in: the publishers of its gateway and controller.
+struct StandIn {
+    crane: CraneId,
+    state: net::zenoh::pubsub::Publisher<'static>,
+    loop_telemetry: net::zenoh::pubsub::Publisher<'static>,
+    command: net::zenoh::pubsub::Publisher<'static>,
+    telemetry: net::zenoh::pubsub::Publisher<'static>,
+    health: net::zenoh::pubsub::Publisher<'static>,
+}
+
+impl StandIn {
+    /// Opens the crane's two sessions, as its gateway and its controller
+    /// (their client configs).
+    fn open(
+        crane: CraneId,
+        (gateway_config, controller_config): (&Path, &Path),
+        sessions: &mut Vec<net::zenoh::Session>,
+    ) -> anyhow::Result<Self> {
+        let open = |role: &str, config: &Path| {
+            net::open(&ZenohArgs {
+                config: Some(config.to_owned()),
+                ..Default::default()
+            })
+            .with_context(|| format!("crane {crane}'s {role} session"))
+        };
+        let gateway = open("gateway", gateway_config)?;
+        let controller = open("controller", controller_config)?;
+        let stand_in = StandIn {
+            crane,
+            state: net::publisher(&gateway, keys::state(crane), Flow::Loop)?,
+            loop_telemetry: net::publisher(&gateway, keys::loop_telemetry(crane), Flow::Telemetry)?,
+            command: net::publisher(&controller, keys::command(crane), Flow::Loop)?,
+            telemetry: net::publisher(&controller, keys::telemetry(crane), Flow::Telemetry)?,
+            health: net::publisher(&controller, keys::health(crane), Flow::Event)?,
+        };
+        sessions.extend([gateway, controller]);
+        Ok(stand_in)
+    }
+
+    /// Everything the crane publishes in period `k` at `rates`; the
+    /// messages put.
+    fn publish(&self, k: u64, rates: Rates) -> anyhow::Result<u64> {
+        use net::zenoh::Wait;
+        let put = |p: &net::zenoh::pubsub::Publisher<'static>, bytes: Vec<u8>| {
+            p.put(bytes).wait().map_err(|e| anyhow::anyhow!("{e}"))
+        };
+        let now = protocol::unix_now_ns;
+        let crane_id = self.crane;
+        let state_seq = match rates {
+            Rates::Loop => k,
+            Rates::SiteLink if k.is_multiple_of(TELEMETRY_EVERY) => k / TELEMETRY_EVERY,
+            Rates::SiteLink => return Ok(0),
+        };
+        put(
+            &self.state,
+            protocol::encode(&StateSample {
+                crane_id,
+                seq: state_seq,
+                sample_time_ns: k * PERIOD.as_nanos() as u64,
+                publish_unix_ns: now(),
+                twist_angle_rad: 0.01,
+                twist_rate_rad_s: 0.0,
+                rope_length_m: 20.0,
+                skew_position_1_m: 0.0,
+                skew_position_2_m: 0.0,
+                status: StatusBits::empty(),
+            }),
+        )?;
+        let mut put_count = 1;
+        if rates == Rates::Loop {
+            put_count += 1;
+            put(
+                &self.command,
+                protocol::encode(&ActuatorCommand {
+                    crane_id,
+                    seq: k,
+                    answers_state_seq: k,
+                    state_receive_unix_ns: now(),
+                    publish_unix_ns: now(),
+                    skew_displacement_m: 0.0,
+                    mode: CommandMode::Track,
+                }),
+            )?;
+        }
+        if k.is_multiple_of(TELEMETRY_EVERY) {
+            put(
+                &self.telemetry,
+                protocol::encode(&ControllerTelemetry {
+                    crane_id,
+                    seq: k / TELEMETRY_EVERY,
+                    answers_state_seq: k,
+                    sample_time_ns: k * PERIOD.as_nanos() as u64,
+                    publish_unix_ns: now(),
+                    law: LawKind::Irl,
+                    feedback_gain_f: [1.0, 0.5],
+                    feedforward_gain_g: 0.1,
+                    lyapunov_p: [1.0, 0.0, 1.0],
+                    irl_updates_accepted: 0,
+                    irl_updates_rejected: 0,
+                    irl_last_outcome: IrlOutcome::NoAttempt,
+                    saturated: false,
+                    step_time_ns: 20_000,
+                    residence_ns: 50_000,
+                }),
+            )?;
+            put_count += 1;
+        }
+        if k.is_multiple_of(LOOP_EVERY) {
+            put(
+                &self.loop_telemetry,
+                protocol::encode(&LoopTelemetry {
+                    crane_id,
+                    seq: k / LOOP_EVERY,
+                    publish_unix_ns: now(),
+                    first_state_seq: k.saturating_sub(LOOP_EVERY),
+                    samples: LOOP_EVERY as u32,
+                    round_trip: Default::default(),
+                    controller_residence: Default::default(),
+                    missed_deadlines: 0,
+                    commands_rejected: 0,
+                    commands_malformed: 0,
+                }),
+            )?;
+            put_count += 1;
+        }
+        if k.is_multiple_of(HEALTH_EVERY) {
+            put(
+                &self.health,
+                protocol::encode(&HealthEvent {
+                    crane_id,
+                    seq: k / HEALTH_EVERY,
+                    time_unix_ns: now(),
+                    node: NodeRef {
+                        role: Role::Controller,
+                        canopen_node_id: None,
+                    },
+                    state: NodeState::Running,
+                    fault: None,
+                    version: "site_scale".into(),
+                    config_hash: 0,
+                }),
+            )?;
+            put_count += 1;
+        }
+        Ok(put_count)
+    }
+}
+
+/// What a stand-in publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Rates {
+    /// As its gateway and controller do: the loop's rate, into its own
+    /// router (or a one-router site).
+    Loop,
+    /// What its router passes to the site link (state at the monitoring
+    /// rate, seq counting those; no commands; telemetry, loop telemetry
+    /// and health whole): the site's load without the crane PC's own
+    /// full-rate traffic, which runs on the crane's PC, not on this
+    /// machine's two cores.
+    SiteLink,
+}
+
+/// What a stand-in did, printed as JSON when it ends.
+#[derive(Debug, Default, Serialize, serde::Deserialize)]
+pub struct Published {
+    /// Messages put.
+    pub messages: u64,
+    /// Periods begun more than a period late (the stand-in could not keep
+    /// the crane's rate: its numbers are then not a crane's).
+    pub late_periods: u64,
+}
+
+/// Publishes crane `crane`'s messages at `rates` through the two
+/// sessions' configs, from the Unix time `start_unix_ns` for `duration`.
+pub fn run(
+    crane: CraneId,
+    configs: (&Path, &Path),
+    (rates, start_unix_ns, duration): (Rates, u64, Duration),
+) -> anyhow::Result<Published> {
+    let mut sessions = Vec::new();
+    let stand_in = StandIn::open(crane, configs, &mut sessions)?;
+    let mut published = Published::default();
+    // Every stand-in starts at the same instant plus its own phase, once
+    // all of them are open: the start-up of a few hundred processes is
+    // not the terminal's steady state.
+    let wait_ns = start_unix_ns.saturating_sub(protocol::unix_now_ns());
+    std::thread::sleep(Duration::from_nanos(wait_ns));
+    let start = Instant::now();
+    let mut k = 0u64;
+    while start.elapsed() < duration {
+        let due = start + PERIOD * k as u32;
+        let now = Instant::now();
+        if now < due {
+            std::thread::sleep(due - now);
+        } else if now - due > PERIOD {
+            published.late_periods += 1;
+        }
+        published.messages += stand_in.publish(k, rates)?;
+        k += 1;
+    }
+    Ok(published)
+}
