@@ -46,6 +46,22 @@ const PATIENT: [(&str, &str); 6] = [
     ("sdo_timeout_ms", "1000"),
 ];
 
+/// The lockstep chain's: more patient still (as the units test's crane,
+/// tests/vm/units.sh). On a slow host the guest's lockstep periods took
+/// 0.55-0.75 s of wall time (a CI run's bus log): past PATIENT's 500 ms,
+/// both drives raised EMCY 0x8250 (RPDO timeout) at the third SYNC, and
+/// the run differed from the host's from its third sample. The samples do
+/// not depend on these while nothing trips.
+const LOCKSTEP_PATIENT: [(&str, &str); 7] = [
+    ("heartbeat_ms", "100"),
+    ("node_heartbeat_ms", "100"),
+    ("node_loss_ms", "3000"),
+    ("drive_consumer_heartbeat_ms", "3000"),
+    ("drive_rpdo_timeout_ms", "3000"),
+    ("sdo_timeout_ms", "3000"),
+    ("bring_up_budget_ms", "4000"),
+];
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -85,7 +101,7 @@ fn samples(record: &Path) -> (Vec<StateSample>, Vec<(u64, u64)>) {
 }
 
 /// Lockstep on paper-digital (a short run: software emulation is slow;
-/// the full-size CAN file with patient timeouts, [`PATIENT`]), through the
+/// the full-size CAN file with patient timeouts, [`LOCKSTEP_PATIENT`]), through the
 /// gateway's SocketCAN backend and the emulated crane on the
 /// guest's vcan0: the same state samples (every field: seq, sample time,
 /// twist angle and rate, rope length, both skew positions, status) and the
@@ -109,7 +125,7 @@ fn the_hil_chain_over_the_kernels_vcan0_equals_the_socketcand_run() {
     )
     .unwrap();
     let demo = env!("CARGO_BIN_EXE_rtg-testbed");
-    let can = can_file(&dir, &PATIENT);
+    let can = can_file(&dir, &LOCKSTEP_PATIENT);
     let args = |keep: &Path| {
         format!(
             "{demo} --scenario {} --hil {} --controller irl --deadline-ms 30000 --keep {}",
