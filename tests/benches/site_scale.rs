@@ -6,20 +6,33 @@
 //! comparison, in the one-router layout (every crane a client of the one
 //! router, the monitor receiving everything at the loop's rate).
 //!
-//! The cranes' PCs are stand-ins (rtg_tests::stand_in, a process per
-//! crane): 200 control loops do not fit on 2 cores, and neither do 200
-//! crane routers each carrying its crane's loop (measured: about 4 % of a
-//! core per crane router at the loop's rate, and the stand-ins late from
-//! 50 cranes on). In the two-level layout each stand-in therefore
-//! publishes, through its crane's own router (a real `rtg-router` per
-//! crane, its config as make-site writes it, over QUIC to the site
-//! router), what that router passes to the site link: state and
-//! controller telemetry at the monitoring rate, loop telemetry and health
-//! whole; the crane PC's full-rate traffic stays on its PC. In the
-//! one-router layout each publishes what its gateway and controller do at
-//! the loop's rate (state and commands 100 Hz), all of which today's
-//! monitor receives. Everything shares this machine's 2 cores: the crane
-//! routers' and the stand-ins' CPU is reported beside the site's.
+//! The cranes' PCs are stand-ins (rtg_tests::stand_in): 200 control
+//! loops do not fit on 2 cores, and neither do 200 crane routers each
+//! carrying its crane's loop (measured: about 4 % of a core per crane
+//! router at the loop's rate, and the stand-ins late from 50 cranes on).
+//! In the two-level layouts each stand-in therefore publishes what the
+//! crane's router passes to the site link: state and controller telemetry
+//! at the monitoring rate, loop telemetry and health whole; the crane PC's
+//! full-rate traffic stays on its PC. Two ways:
+//! - `two-level`: through its crane's own router, a real `rtg-router`
+//!   process per crane (its config as make-site writes it, over QUIC to
+//!   the site router), a stand-in process per crane. Each router process
+//!   costs about 1 % of a core even at this rate, so from 50 cranes on the
+//!   crane side saturates this machine before the site does.
+//! - `two-level-hosted`: the crane routers themselves hosted by the
+//!   stand-ins, `RTG_SCALE_CRANES_PER_PROCESS` (default 25) to a process:
+//!   each crane a router-mode session opened from its crane router's own
+//!   config (its user, access control, downsampling rule, QUIC link),
+//!   publishing in it. The site router sees the same links from the same
+//!   users; the crane side costs this machine a fraction of a router
+//!   process per crane, so the site's figures can be read at 100 and 200
+//!   cranes.
+//!
+//! In the one-router layout each stand-in publishes what its gateway and
+//! controller do at the loop's rate (state and commands 100 Hz), all of
+//! which today's monitor receives. Everything shares this machine's 2
+//! cores: the crane routers' and the stand-ins' CPU is reported beside the
+//! site's.
 //!
 //! Measured per run: the site router's and the monitor's CPU per crane,
 //! the latency from a message's publication (its `publish_unix_ns`) to the
@@ -29,7 +42,8 @@
 //!
 //! `cargo bench -p rtg-tests --bench site_scale`; `RTG_SCALE_CRANES`
 //! (default `10,50,100,200`), `RTG_SCALE_SECONDS` (default 20),
-//! `RTG_SCALE_LAYOUTS` (default `two-level,one-router`).
+//! `RTG_SCALE_LAYOUTS` (default `two-level-hosted,two-level,one-router`),
+//! `RTG_SCALE_CRANES_PER_PROCESS` (default 25, for two-level-hosted).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -41,7 +55,9 @@ use hdrhistogram::Histogram;
 use lab::distributed::Children;
 use protocol::CraneId;
 use router::site::{make_site, CraneRouters, SiteLink, SiteSpec};
-use rtg_tests::site::{cpu_s, start_recorder, stop_recorder, RecorderSummary};
+use rtg_tests::site::{
+    cpu_s, free_port, start_recorder, start_router, stop_recorder, RecorderSummary,
+};
 use rtg_tests::stand_in::Published;
 
 /// The site link's monitoring rate (make-site's default).
@@ -59,7 +75,10 @@ fn stand_in() -> &'static Path {
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 enum Layout {
+    /// A crane router process and a stand-in process per crane.
     TwoLevel,
+    /// The crane routers hosted by the stand-ins, this many to a process.
+    TwoLevelHosted(usize),
     OneRouter,
 }
 
@@ -67,21 +86,10 @@ impl Layout {
     fn name(self) -> &'static str {
         match self {
             Layout::TwoLevel => "two-level",
+            Layout::TwoLevelHosted(_) => "two-level-hosted",
             Layout::OneRouter => "one-router",
         }
     }
-}
-
-/// A free port for both TCP (the site's TLS) and UDP (its QUIC).
-fn free_port() -> anyhow::Result<u16> {
-    for _ in 0..50 {
-        let tcp = std::net::TcpListener::bind("127.0.0.1:0")?;
-        let port = tcp.local_addr()?.port();
-        if std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok() {
-            return Ok(port);
-        }
-    }
-    anyhow::bail!("no port free for both TCP and UDP")
 }
 
 /// What one run measured.
@@ -145,33 +153,22 @@ fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
         runtime_dir: None,
         ca_key_out: None,
         operators: Vec::new(),
-        crane_routers: (layout == Layout::TwoLevel).then_some(CraneRouters {
+        crane_routers: (layout != Layout::OneRouter).then_some(CraneRouters {
             monitor_hz: MONITOR_HZ,
             installed_at: None,
             site_link: SiteLink::Quic,
         }),
     })?;
     let mut children = Children::default();
-    let start_router = |children: &mut Children, name: &str, config: &Path| {
-        let child = std::process::Command::new(demo())
-            .args(["router", "run", "--config"])
-            .arg(config)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()?;
-        let index = children.push(name, child);
-        children.wait_for_stderr_line(index, "router ", Duration::from_secs(30))?;
-        anyhow::Ok(index)
+    let router = |children: &mut Children, name: &str, config: &Path| {
+        start_router(children, std::process::Command::new(demo()), (name, config))
     };
-    let site_router = start_router(&mut children, "site router", &site.router_config())?;
+    let site_router = router(&mut children, "site router", &site.router_config())?;
     let mut crane_routers = Vec::new();
     if layout == Layout::TwoLevel {
         for crane in &ids {
-            let i = start_router(
-                &mut children,
-                &format!("crane {crane}'s router"),
-                &site.crane_router_config(*crane),
-            )?;
+            let name = format!("crane {crane}'s router");
+            let i = router(&mut children, &name, &site.crane_router_config(*crane))?;
             crane_routers.push(children.pid(i));
         }
     }
@@ -183,39 +180,56 @@ fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
         &out,
     )?;
     // Each crane's PC: its stand-in, publishing through its router (or the
-    // one router) from its own start, over the window and a little after.
+    // one router, or as its router) from its own start, over the window
+    // and a little after.
     let publishing = WARM_UP + Duration::from_secs(seconds + 1);
     // Once all are open (about 50 ms of start-up each here), each at its
     // own phase of the slowest stream's period (cranes' PCs keep their
     // own clocks).
     let start_unix_ns = protocol::unix_now_ns() + 2_000_000_000 + u64::from(cranes) * 50_000_000;
-    let phase_ns = |i: usize| {
-        let period_ns = match layout {
-            Layout::TwoLevel => 1e9 / MONITOR_HZ,
-            Layout::OneRouter => 1e7,
-        };
-        (period_ns * i as f64 / f64::from(cranes)) as u64
+    let period_ns = match layout {
+        Layout::OneRouter => 1e7,
+        _ => 1e9 / MONITOR_HZ,
+    };
+    let phase_step_ns = (period_ns / f64::from(cranes)) as u64;
+    let per_process = match layout {
+        Layout::TwoLevelHosted(k) => k.max(1),
+        _ => 1,
     };
     let mut stand_ins = Vec::new();
-    for (i, crane) in ids.iter().enumerate() {
-        let child = std::process::Command::new(stand_in())
-            .args(["--crane", &crane.to_string(), "--rates"])
+    for (p, group) in ids.chunks(per_process).enumerate() {
+        let mut command = std::process::Command::new(stand_in());
+        command
+            .arg("--rates")
             .arg(match layout {
-                Layout::TwoLevel => "site-link",
                 Layout::OneRouter => "loop",
+                _ => "site-link",
             })
             .arg("--start-unix-ns")
-            .arg((start_unix_ns + phase_ns(i)).to_string())
+            .arg((start_unix_ns + (p * per_process) as u64 * phase_step_ns).to_string())
+            .arg("--phase-step-ns")
+            .arg(phase_step_ns.to_string())
             .arg("--seconds")
-            .arg(publishing.as_secs_f64().to_string())
-            .arg("--gateway-config")
-            .arg(site.crane_client_config("gateway", *crane))
-            .arg("--controller-config")
-            .arg(site.crane_client_config("controller", *crane))
+            .arg(publishing.as_secs_f64().to_string());
+        for crane in group {
+            command.args(["--crane", &crane.to_string()]);
+            if let Layout::TwoLevelHosted(_) = layout {
+                command
+                    .arg("--crane-router-config")
+                    .arg(site.crane_router_config(*crane));
+            } else {
+                command
+                    .arg("--gateway-config")
+                    .arg(site.crane_client_config("gateway", *crane))
+                    .arg("--controller-config")
+                    .arg(site.crane_client_config("controller", *crane));
+            }
+        }
+        let child = command
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()?;
-        let i = children.push(&format!("crane {crane}'s stand-in"), child);
+        let i = children.push(&format!("stand-ins from crane {}", group[0]), child);
         stand_ins.push((i, children.pid(i)));
     }
     let until_start = start_unix_ns.saturating_sub(protocol::unix_now_ns());
@@ -345,15 +359,21 @@ fn main() -> anyhow::Result<()> {
         .map(|s| s.parse().context("RTG_SCALE_SECONDS"))
         .transpose()?
         .unwrap_or(20);
+    let per_process: usize = std::env::var("RTG_SCALE_CRANES_PER_PROCESS")
+        .ok()
+        .map(|s| s.parse().context("RTG_SCALE_CRANES_PER_PROCESS"))
+        .transpose()?
+        .unwrap_or(25);
     let layouts: Vec<Layout> = std::env::var("RTG_SCALE_LAYOUTS")
-        .unwrap_or_else(|_| "two-level,one-router".into())
+        .unwrap_or_else(|_| "two-level-hosted,two-level,one-router".into())
         .split(',')
         .map(|l| match l.trim() {
             "two-level" => Ok(Layout::TwoLevel),
+            "two-level-hosted" => Ok(Layout::TwoLevelHosted(per_process)),
             "one-router" => Ok(Layout::OneRouter),
-            other => {
-                anyhow::bail!("RTG_SCALE_LAYOUTS: {other:?} is neither two-level nor one-router")
-            }
+            other => anyhow::bail!(
+                "RTG_SCALE_LAYOUTS: {other:?} is none of two-level-hosted, two-level, one-router"
+            ),
         })
         .collect::<anyhow::Result<_>>()?;
     let (p50, p99) = wake_up_overshoot_us();
@@ -372,12 +392,16 @@ fn main() -> anyhow::Result<()> {
                 .iter()
                 .map(|(s, (r, gaps))| format!("{s} {r:.1} ({gaps} gaps)"))
                 .collect();
+            let crane_routers = match layout {
+                Layout::TwoLevel => format!("{:.1} %", m.crane_routers_cpu),
+                Layout::TwoLevelHosted(_) => "in the stand-ins".into(),
+                Layout::OneRouter => "-".into(),
+            };
             println!(
-                "| {} | {n} | {:.3} % | {:.3} % | {:.1} % | {:.1} % | {} | {} | {} | {} | {} / {} | {} | {} | {} |",
+                "| {} | {n} | {:.3} % | {:.3} % | {crane_routers} | {:.1} % | {} | {} | {} | {} | {} / {} | {} | {} | {} |",
                 layout.name(),
                 m.site_router_cpu / n as f64,
                 m.monitor_cpu / n as f64,
-                m.crane_routers_cpu,
                 m.stand_ins_cpu,
                 m.published,
                 m.received,

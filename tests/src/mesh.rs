@@ -8,8 +8,7 @@
 //! when dropped.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 use anyhow::{bail, Context};
 use lab::distributed::Children;
@@ -156,17 +155,11 @@ impl Mesh {
         program: &Path,
         (ns, config): (&str, &Path),
     ) -> anyhow::Result<usize> {
-        let child = self
-            .command(ns, program)
-            .args(["router", "run", "--config"])
-            .arg(config)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()?;
-        let index = children.push(&format!("router in {ns}"), child);
-        children.wait_for_stderr_line(index, "router ", Duration::from_secs(20))?;
-        Ok(index)
+        crate::site::start_router(
+            children,
+            self.command(ns, program),
+            (&format!("router in {ns}"), config),
+        )
     }
 
     /// Cuts (`up` false) or restores a crane's link to the site: its

@@ -21,12 +21,42 @@ pub struct TestSite {
     _dir: tempfile::TempDir,
 }
 
-/// A free TCP port on loopback (bound, read, released: a router started
-/// right after takes it).
-fn free_port() -> std::io::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
+/// A port on loopback free for both TCP (a site router's TLS) and UDP
+/// (its QUIC): bound, read, released, so a router started right after
+/// takes it.
+pub fn free_port() -> std::io::Result<u16> {
+    for _ in 0..50 {
+        let tcp = std::net::TcpListener::bind("127.0.0.1:0")?;
+        let port = tcp.local_addr()?.port();
+        if std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok() {
+            return Ok(port);
+        }
+    }
+    Err(std::io::Error::new(
+        std::io::ErrorKind::AddrInUse,
+        "no loopback port free for both TCP and UDP in 50 tries",
+    ))
+}
+
+/// Runs `router run --config CONFIG` on `program` (a prepared command:
+/// the test binary, or it inside a namespace), logging as its unit does,
+/// and waits until it runs; its index in `children`, under `name`.
+pub fn start_router(
+    children: &mut Children,
+    mut program: Command,
+    (name, config): (&str, &Path),
+) -> anyhow::Result<usize> {
+    let child = program
+        .args(["router", "run", "--config"])
+        .arg(config)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {name}"))?;
+    let index = children.push(name, child);
+    children.wait_for_stderr_line(index, "router ", Duration::from_secs(30))?;
+    Ok(index)
 }
 
 impl TestSite {

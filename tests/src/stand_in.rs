@@ -1,18 +1,26 @@
 //! A crane's PC as the site sees it, for the scale bench (issue 23, item
 //! 6; tests/benches/site_scale.rs): what its gateway and controller
 //! publish, at their real rates and QoS, without the loop behind them
-//! (200 control loops do not fit on 2 cores; 200 of these do). One
-//! process per crane (`rtg-stand-in`), as on a terminal: one process for
-//! many cranes' sessions dropped a tenth of their samples in its own
-//! queues (measured: a counting subscriber on the router saw the same
-//! gaps as the monitor), which no crane's PC does.
+//! (200 control loops do not fit on 2 cores; 200 of these do).
+//!
+//! Two ways to reach the site ([`Via`]). As the crane's gateway and
+//! controller, clients of the crane's own router process: one stand-in
+//! process per crane, as on a terminal (one process for many cranes'
+//! client sessions dropped a tenth of their samples in its own queues at
+//! the loop's rate; measured: a counting subscriber on the router saw the
+//! same gaps as the monitor). Or as the crane's router itself: a session
+//! opened from the crane router's own config, publishing in it, several
+//! cranes' routers to a process; the site router then sees each crane's
+//! link as it is (router to router, over QUIC, the crane router's user,
+//! its access control and downsampling rule) while the crane side costs
+//! this machine a fraction of a router process per crane.
 //!
 //! State and commands 100 Hz on the loop's flow, controller telemetry
 //! 10 Hz, loop telemetry 1 Hz, the controller's health every 5 s; the
 //! gateway's messages on the gateway's user, the controller's on the
 //! controller's.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -42,12 +50,29 @@ struct StandIn {
     health: net::zenoh::pubsub::Publisher<'static>,
 }
 
+/// How a stand-in's messages reach the site.
+#[derive(Debug, Clone)]
+pub enum Via {
+    /// As the crane's gateway and controller: two client sessions, from
+    /// their configs, of the crane's router (or of the one router).
+    Clients {
+        /// The gateway's client config.
+        gateway: PathBuf,
+        /// The controller's client config.
+        controller: PathBuf,
+    },
+    /// As the crane's router: one session from the crane router's own
+    /// config (router mode, its access control, its downsampling rule, its
+    /// link to the site), the gateway's and the controller's publishers in
+    /// it.
+    CraneRouter(PathBuf),
+}
+
 impl StandIn {
-    /// Opens the crane's two sessions, as its gateway and its controller
-    /// (their client configs).
+    /// Opens the crane's sessions `via`.
     fn open(
         crane: CraneId,
-        (gateway_config, controller_config): (&Path, &Path),
+        via: &Via,
         sessions: &mut Vec<net::zenoh::Session>,
     ) -> anyhow::Result<Self> {
         let open = |role: &str, config: &Path| {
@@ -57,8 +82,16 @@ impl StandIn {
             })
             .with_context(|| format!("crane {crane}'s {role} session"))
         };
-        let gateway = open("gateway", gateway_config)?;
-        let controller = open("controller", controller_config)?;
+        let (gateway, controller) = match via {
+            Via::Clients {
+                gateway,
+                controller,
+            } => (open("gateway", gateway)?, open("controller", controller)?),
+            Via::CraneRouter(router) => {
+                let session = open("router", router)?;
+                (session.clone(), session)
+            }
+        };
         let stand_in = StandIn {
             crane,
             state: net::publisher(&gateway, keys::state(crane), Flow::Loop)?,
@@ -204,18 +237,54 @@ pub struct Published {
     pub late_periods: u64,
 }
 
-/// Publishes crane `crane`'s messages at `rates` through the two
-/// sessions' configs, from the Unix time `start_unix_ns` for `duration`.
+/// Publishes each crane's messages at `rates` `via` its sessions, crane
+/// `i` of `cranes` from the Unix time `start_unix_ns + i * phase_step_ns`,
+/// for `duration`, a thread per crane; what they put, summed.
 pub fn run(
-    crane: CraneId,
-    configs: (&Path, &Path),
-    (rates, start_unix_ns, duration): (Rates, u64, Duration),
+    cranes: &[(CraneId, Via)],
+    rates: Rates,
+    (start_unix_ns, phase_step_ns, duration): (u64, u64, Duration),
 ) -> anyhow::Result<Published> {
     let mut sessions = Vec::new();
-    let stand_in = StandIn::open(crane, configs, &mut sessions)?;
+    let stand_ins = cranes
+        .iter()
+        .map(|(crane, via)| StandIn::open(*crane, via, &mut sessions))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let published = std::thread::scope(|scope| {
+        let threads: Vec<_> = stand_ins
+            .iter()
+            .enumerate()
+            .map(|(i, stand_in)| {
+                let start = start_unix_ns + i as u64 * phase_step_ns;
+                scope.spawn(move || publish_for(stand_in, rates, (start, duration)))
+            })
+            .collect();
+        threads
+            .into_iter()
+            .map(|t| {
+                t.join()
+                    .map_err(|_| anyhow::anyhow!("a stand-in's thread panicked"))?
+            })
+            .collect::<anyhow::Result<Vec<_>>>()
+    })?;
+    drop(sessions);
+    Ok(published
+        .into_iter()
+        .fold(Published::default(), |sum, p| Published {
+            messages: sum.messages + p.messages,
+            late_periods: sum.late_periods + p.late_periods,
+        }))
+}
+
+/// One crane's periods from `start_unix_ns` for `duration`.
+fn publish_for(
+    stand_in: &StandIn,
+    rates: Rates,
+    (start_unix_ns, duration): (u64, Duration),
+) -> anyhow::Result<Published> {
     let mut published = Published::default();
     // Every stand-in starts at the same instant plus its own phase, once
-    // all of them are open: the start-up of a few hundred processes is
+    // all of them are open: the start-up of a few hundred sessions is
     // not the terminal's steady state.
     let wait_ns = start_unix_ns.saturating_sub(protocol::unix_now_ns());
     std::thread::sleep(Duration::from_nanos(wait_ns));

@@ -95,15 +95,9 @@ impl Devices {
 }
 
 fn ctl(verb: &str, endpoint: &str) -> Result<String, String> {
-    let out = demo()
-        .args(["ctl", verb, "--crane", "1", "--connect", endpoint])
-        .output()
-        .unwrap();
-    if out.status.success() {
-        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
-    } else {
-        Err(String::from_utf8_lossy(&out.stderr).into_owned())
-    }
+    let mut command = demo();
+    command.args(["ctl", verb, "--crane", "1", "--connect", endpoint]);
+    rtg_tests::emulated::console_output(command)
 }
 
 /// Polls `rtg-ctl status` until it contains `text`.

@@ -137,8 +137,9 @@ fn config_as(site: &Site, user: &str) -> PathBuf {
 }
 
 /// A two-level site for `cranes` in `dir`, the site router on
-/// [`SITE_ADDRESS`], its link `link`, monitoring at [`MONITOR_HZ`].
-fn two_level_site(dir: &Path, cranes: &[CraneId], link: SiteLink) -> Site {
+/// [`SITE_ADDRESS`], its link `link`, monitoring at [`MONITOR_HZ`], with
+/// the named `operators`.
+fn two_level_site(dir: &Path, cranes: &[CraneId], link: SiteLink, operators: &[&str]) -> Site {
     make_site(&SiteSpec {
         dir: dir.join("site"),
         host: SITE_ADDRESS.into(),
@@ -148,7 +149,7 @@ fn two_level_site(dir: &Path, cranes: &[CraneId], link: SiteLink) -> Site {
         cranes: cranes.to_vec(),
         runtime_dir: None,
         ca_key_out: None,
-        operators: Vec::new(),
+        operators: operators.iter().map(|o| o.to_string()).collect(),
         crane_routers: Some(CraneRouters {
             monitor_hz: MONITOR_HZ,
             installed_at: None,
@@ -253,7 +254,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
     let cranes: [CraneId; 2] = [81, 82];
     let mesh = Mesh::new("cut", &cranes).unwrap();
     let tmp = tempfile::tempdir().unwrap();
-    let site = two_level_site(tmp.path(), &cranes, SiteLink::Quic);
+    let site = two_level_site(tmp.path(), &cranes, SiteLink::Quic, &[]);
     // A run long enough to cut and restart things under it.
     let scenario = scenario_of(tmp.path(), 300);
     let mut children = Children::default();
@@ -507,7 +508,7 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
     let cranes: [CraneId; 2] = [83, 84];
     let mesh = Mesh::new("tls", &cranes).unwrap();
     let tmp = tempfile::tempdir().unwrap();
-    let site = two_level_site(tmp.path(), &cranes, SiteLink::Tls);
+    let site = two_level_site(tmp.path(), &cranes, SiteLink::Tls, &[]);
     let router = std::fs::read_to_string(site.crane_router_config(83)).unwrap();
     assert!(router.contains(&format!("\"tls/{SITE_ADDRESS}:7447\"")));
     let scenario = scenario_of(tmp.path(), 30);
@@ -558,4 +559,125 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
         );
     }
     assert!(run_of(&plants[0].1) == run_of(&plants[1].1));
+}
+
+/// `rtg-ctl VERB --crane CRANE --zenoh-config CONFIG [EXTRA]` from the
+/// test's namespace (a remote console on the site router): its stdout, or
+/// its stderr as the error.
+fn ctl(verb: &str, crane: CraneId, config: &Path, extra: &[&str]) -> Result<String, String> {
+    let mut command = std::process::Command::new(demo());
+    command
+        .args(["ctl", verb, "--crane", &crane.to_string()])
+        .args(["--timeout-s", "20", "--zenoh-config"])
+        .arg(config)
+        .args(extra);
+    rtg_tests::emulated::console_output(command)
+}
+
+/// The gateway's status through the site: (operator commands counted,
+/// whether the drives are disabled, the last outcome's detail).
+fn status_of(crane: CraneId, config: &Path) -> (u64, bool, String) {
+    let json = ctl("status", crane, config, &["--json"]).unwrap();
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    let s = &v["status"];
+    (
+        s["operator_commands"].as_u64().unwrap(),
+        s["disabled"].as_bool().unwrap(),
+        s["last_operator_outcome"]["detail"]
+            .as_str()
+            .unwrap_or("")
+            .to_owned(),
+    )
+}
+
+/// An operator's signed command from a remote console crosses the site
+/// router and the crane's router (over QUIC) to the crane's real gateway,
+/// on its PC against plant-sim's emulated CAN crane, with the roster its
+/// crane directory carries: the gateway acts on it under the operator's
+/// name, and its status answers back the same way. The same signed
+/// command sent with a monitor's credentials never reaches the gateway
+/// (the site's access control), and the gateway counts nothing of it.
+#[test]
+#[ignore = "needs root and iproute2 (ip netns): ./test.sh sets it up"]
+fn an_operators_signed_command_crosses_both_routers_to_the_cranes_gateway() {
+    let _serial = serial();
+    let crane: CraneId = 85;
+    let mesh = Mesh::new("op", &[crane]).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let site = two_level_site(tmp.path(), &[crane], SiteLink::Quic, &["alice"]);
+    let mut children = Children::default();
+    mesh.start_router(
+        &mut children,
+        demo(),
+        (&mesh.site_ns(), &site.router_config()),
+    )
+    .unwrap();
+    let ns = mesh.crane_ns(crane);
+    mesh.start_router(
+        &mut children,
+        demo(),
+        (&ns, &site.crane_router_config(crane)),
+    )
+    .unwrap();
+    let on_crane = rtg_tests::emulated::start_gateway(
+        &mut children,
+        || mesh.command(&ns, demo()),
+        (tmp.path(), crane),
+        (
+            &site.crane_client_config("gateway", crane),
+            &site.crane_dir(crane).join(router::site::ROSTER_FILE),
+        ),
+    )
+    .unwrap();
+    let alice = site.client_config(&site.operator_user("alice"));
+
+    let out = ctl("disable", crane, &alice, &[]).unwrap();
+    assert!(out.contains("Disable delivered"), "{out}");
+    let (counted, disabled, detail) = status_of(crane, &alice);
+    assert_eq!(counted, 1, "{detail}");
+    assert!(
+        disabled,
+        "the drives are not disabled after Alice's command: {detail}"
+    );
+
+    // Alice's key, the monitor's credentials: the site router passes no
+    // operator command of the monitor's, so no gateway is seen to listen.
+    let key = site.operator_key("alice");
+    let err = ctl(
+        "enable",
+        crane,
+        &site.client_config("monitor"),
+        &["--operator-key", key.to_str().unwrap()],
+    )
+    .unwrap_err();
+    assert!(
+        err.contains("no gateway subscribes to operator commands"),
+        "{err}"
+    );
+    let (counted, disabled, _) = status_of(crane, &alice);
+    assert!(
+        counted == 1 && disabled,
+        "the monitor's command reached the gateway"
+    );
+
+    let out = ctl("enable", crane, &alice, &[]).unwrap();
+    assert!(out.contains("Enable delivered"), "{out}");
+    let (counted, disabled, detail) = status_of(crane, &alice);
+    assert!(counted == 2 && !disabled, "{counted} {disabled} {detail}");
+
+    // The gateway on the crane's PC logged who acted, from the signature.
+    children.check_running().unwrap();
+    let log = children.stderr_of(on_crane.gateway);
+    let acted: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("operator command") && !l.contains("refused"))
+        .collect();
+    for action in ["Disable", "Enable"] {
+        assert!(
+            acted
+                .iter()
+                .any(|l| l.contains("alice") && l.contains(action)),
+            "no {action} by alice in the gateway's log:\n{log}"
+        );
+    }
 }

@@ -9,7 +9,7 @@
 
 use std::os::unix::fs::PermissionsExt as _;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use lab::distributed::Children;
@@ -29,25 +29,13 @@ fn root() -> std::path::PathBuf {
 /// `rtg-ctl VERB --crane 1 --zenoh-config CONFIG [EXTRA]`: its stdout, or
 /// its stderr as the error.
 fn ctl(verb: &str, config: &Path, extra: &[&str]) -> Result<String, String> {
-    let out = Command::new(demo())
-        .args([
-            "ctl",
-            verb,
-            "--crane",
-            "1",
-            "--timeout-s",
-            "10",
-            "--zenoh-config",
-        ])
+    let mut command = Command::new(demo());
+    command
+        .args(["ctl", verb, "--crane", "1", "--timeout-s", "10"])
+        .arg("--zenoh-config")
         .arg(config)
-        .args(extra)
-        .output()
-        .unwrap();
-    if out.status.success() {
-        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
-    } else {
-        Err(String::from_utf8_lossy(&out.stderr).into_owned())
-    }
+        .args(extra);
+    rtg_tests::emulated::console_output(command)
 }
 
 /// The gateway's status as JSON: (operator commands counted, the last
@@ -86,77 +74,18 @@ fn only_commands_signed_by_a_named_operator_of_the_site_are_taken_once() {
     let router = test_site
         .start_router(&mut children, Path::new(demo()))
         .unwrap();
-    // The emulated crane for as long as the test takes, with the drives'
-    // and the gateway's timeouts patient (a second, not 100 ms): what is
-    // tested is who may command, and a machine busy with other tests must
-    // not trip the drives meanwhile (it did once: EMCY 0x8250, the RPDO
-    // timeout).
     let tmp = tempfile::tempdir().unwrap();
-    let scenario = tmp.path().join("scenario.toml");
-    let text = std::fs::read_to_string(root().join("scenarios/ci-short.toml")).unwrap();
-    std::fs::write(
-        &scenario,
-        text.replace("duration_s = 6.0", "duration_s = 600.0"),
+    let crane = rtg_tests::emulated::start_gateway(
+        &mut children,
+        || Command::new(demo()),
+        (tmp.path(), 1),
+        (
+            &site.crane_client_config("gateway", 1),
+            &site.operator_roster(),
+        ),
     )
     .unwrap();
-    let can_file = tmp.path().join("can.toml");
-    let mut can = std::fs::read_to_string(root().join("deploy/can/full-size.toml")).unwrap();
-    for (key, value) in [
-        ("node_loss_ms", "1000"),
-        ("drive_consumer_heartbeat_ms", "1000"),
-        ("drive_rpdo_timeout_ms", "1000"),
-        ("bring_up_budget_ms", "4000"),
-        ("sdo_timeout_ms", "1000"),
-    ] {
-        let line = can
-            .lines()
-            .find(|l| l.starts_with(&format!("{key} = ")))
-            .unwrap_or_else(|| panic!("{key} in full-size.toml"))
-            .to_owned();
-        can = can.replace(&line, &format!("{key} = {value}"));
-    }
-    std::fs::write(&can_file, can).unwrap();
-    let crane = Command::new(demo())
-        .args(["plant-sim", "serve-can", "--listen", "127.0.0.1:0"])
-        .arg("--scenario")
-        .arg(&scenario)
-        .arg("--can-config")
-        .arg(&can_file)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let crane = children.push("plant-sim serve-can", crane);
-    let url = children
-        .wait_for_stderr_line(crane, "emulated crane on ", Duration::from_secs(20))
-        .unwrap();
-    // Real time, no controller: the gateway's watchdog holds the couple;
-    // disable and enable work all the same.
-    let gateway = Command::new(demo())
-        .args(["gateway", "run", "--crane", "1"])
-        .arg("--config")
-        .arg(&can_file)
-        .args(["--bus", url.trim()])
-        .arg("--zenoh-config")
-        .arg(site.crane_client_config("gateway", 1))
-        .arg("--operators")
-        .arg(site.operator_roster())
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let gateway = children.push("gateway", gateway);
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !children
-        .stderr_of(gateway)
-        .contains("drives in Operation enabled")
-    {
-        children.check_running().unwrap();
-        assert!(Instant::now() < deadline, "the gateway did not come up");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let gateway = crane.gateway;
     let alice = site.client_config(&site.operator_user("alice"));
     let bob = site.client_config(&site.operator_user("bob"));
 
