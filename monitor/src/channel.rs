@@ -56,6 +56,10 @@ pub fn schema(kind: MessageKind) -> (&'static str, String) {
             schemars::schema_for!(OperatorCommand),
         ),
         MessageKind::Status => ("rtg.GatewayStatus", schemars::schema_for!(GatewayStatus)),
+        MessageKind::SiteLink => (
+            "rtg.SiteLinkTelemetry",
+            schemars::schema_for!(SiteLinkTelemetry),
+        ),
     };
     (name, schema.as_value().to_string())
 }
@@ -71,6 +75,7 @@ pub fn to_json(message: &Message) -> Value {
         Message::Health(m) => serde_json::to_value(m),
         Message::Operator(m) => serde_json::to_value(m),
         Message::Status(m) => serde_json::to_value(m),
+        Message::SiteLink(m) => serde_json::to_value(m),
     };
     // Every message is plain data: serialization cannot fail.
     value.unwrap_or(Value::Null)
@@ -86,6 +91,7 @@ pub fn stream_seq(message: &Message) -> Option<u64> {
         Message::Command(m) => Some(m.seq),
         Message::ControllerTelemetry(m) => Some(m.seq),
         Message::LoopTelemetry(m) => Some(m.seq),
+        Message::SiteLink(m) => Some(m.seq),
         Message::Health(_) | Message::Operator(_) | Message::Status(_) => None,
     }
 }

@@ -9,6 +9,8 @@
 //! - [`web`]: `rtg-monitor web`, the dashboard in a browser;
 //! - [`foxglove`]: `rtg-monitor foxglove`, the cranes live in the Foxglove
 //!   app (its WebSocket protocol, read-only);
+//! - [`site_link`]: what crossed each crane's site link, against what its
+//!   router put and its downsampling rule dropped;
 //! - [`channel`]: channels, schemas and CSV columns.
 //!
 //! It runs with the deployment's monitor credentials: the router lets that
@@ -22,6 +24,7 @@ mod fixtures;
 pub mod foxglove;
 pub mod live;
 pub mod recording;
+pub mod site_link;
 pub mod subscribe;
 pub mod tui;
 pub mod web;

@@ -122,7 +122,7 @@ impl CraneView {
                     }
                 }
             }
-            Message::Operator(_) | Message::Status(_) => {}
+            Message::Operator(_) | Message::Status(_) | Message::SiteLink(_) => {}
         }
     }
 }

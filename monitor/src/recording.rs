@@ -16,6 +16,7 @@ use protocol::Message;
 use serde::Serialize;
 
 use crate::channel::{self, ChannelId, Columns};
+use crate::site_link::{SiteLinkAccount, SiteLinkLedger};
 
 /// Why a recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -133,6 +134,10 @@ pub struct RecordingSummary {
     pub crossed: u64,
     /// Every file written, in order.
     pub files: Vec<PathBuf>,
+    /// Each crane's site link, where its router reported it (two-level
+    /// layout): what was put, dropped by the rule, received and lost.
+    #[serde(default)]
+    pub site_links: Vec<SiteLinkAccount>,
 }
 
 struct CsvFile {
@@ -162,6 +167,7 @@ pub struct Recording {
     malformed: u64,
     crossed: u64,
     files: Vec<PathBuf>,
+    site_links: SiteLinkLedger,
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RecordingError + '_ {
@@ -196,6 +202,7 @@ impl Recording {
             malformed: 0,
             crossed: 0,
             files: Vec::new(),
+            site_links: SiteLinkLedger::default(),
         })
     }
 
@@ -240,6 +247,7 @@ impl Recording {
         message: &Message,
     ) -> Result<(), RecordingError> {
         let id = ChannelId::of(message);
+        self.site_links.observe(message);
         if let Some(seq) = channel::stream_seq(message) {
             self.gaps.entry(id).or_default().observe(seq);
             let range = self.seq_ranges.entry(id).or_insert((seq, seq));
@@ -410,6 +418,7 @@ impl Recording {
             malformed: self.malformed,
             crossed: self.crossed,
             files: self.files.clone(),
+            site_links: self.site_links.accounts(),
         }
     }
 
@@ -430,6 +439,7 @@ fn publish_ns(message: &Message) -> Option<u64> {
         Message::Health(m) => Some(m.time_unix_ns),
         Message::Operator(m) => Some(m.time_unix_ns),
         Message::Status(m) => Some(m.time_unix_ns),
+        Message::SiteLink(m) => Some(m.publish_unix_ns),
     }
     .filter(|&t| t > 0)
 }

@@ -23,6 +23,8 @@ pub const HEALTH: &str = "health";
 pub const OPERATOR: &str = "operator";
 /// Gateway -> `rtg-ctl`, on query: [`crate::GatewayStatus`].
 pub const STATUS: &str = "status";
+/// A crane's router -> the site's monitors: [`crate::SiteLinkTelemetry`].
+pub const SITE_LINK: &str = "site_link";
 /// Liveliness tokens: `rtg/<crane>/alive/<role>`.
 pub const ALIVE: &str = "alive";
 /// The liveliness role of a crane's plant edge, whichever it is (plant-sim's
@@ -57,6 +59,11 @@ pub fn loop_telemetry(crane: CraneId) -> String {
 /// `rtg/<crane>/health`.
 pub fn health(crane: CraneId) -> String {
     key(crane, HEALTH)
+}
+
+/// `rtg/<crane>/site_link`.
+pub fn site_link(crane: CraneId) -> String {
+    key(crane, SITE_LINK)
 }
 
 /// `rtg/<crane>/operator`.
@@ -105,6 +112,7 @@ mod tests {
         assert_eq!(loop_telemetry(7), "rtg/7/loop");
         assert_eq!(health(7), "rtg/7/health");
         assert_eq!(operator(7), "rtg/7/operator");
+        assert_eq!(site_link(7), "rtg/7/site_link");
         assert_eq!(alive(7, "controller"), "rtg/7/alive/controller");
         assert_eq!(fleet(STATE), "rtg/*/state");
         assert_eq!(all_of(7), "rtg/7/**");

@@ -46,11 +46,14 @@ pub enum MessageKind {
     /// [`crate::GatewayStatus`], gateway -> `rtg-ctl status` (a query's
     /// answer).
     Status = 7,
+    /// [`crate::SiteLinkTelemetry`], a crane's router -> the site's
+    /// monitors.
+    SiteLink = 8,
 }
 
 impl MessageKind {
     /// All kinds, in tag order.
-    pub const ALL: [MessageKind; 7] = [
+    pub const ALL: [MessageKind; 8] = [
         MessageKind::State,
         MessageKind::Command,
         MessageKind::ControllerTelemetry,
@@ -58,6 +61,7 @@ impl MessageKind {
         MessageKind::Health,
         MessageKind::Operator,
         MessageKind::Status,
+        MessageKind::SiteLink,
     ];
 
     /// The kind for a tag byte, if it is one.
@@ -75,6 +79,7 @@ impl MessageKind {
             MessageKind::Health => "health",
             MessageKind::Operator => "operator",
             MessageKind::Status => "status",
+            MessageKind::SiteLink => "site_link",
         }
     }
 }

@@ -14,6 +14,7 @@
 
 pub mod audit;
 pub mod site;
+pub mod site_link;
 pub mod trust;
 
 use std::path::Path;
@@ -301,6 +302,7 @@ pub fn run(
         );
     }
     let listen = cfg.get_json("listen/endpoints").unwrap_or_default();
+    let crane = site_link::crane_of_config(&cfg);
     check_socket_dirs(config, &net::config_strings(&cfg, "listen/endpoints"))?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -316,7 +318,23 @@ pub fn run(
     eprintln!("router {} listening on {listen}", session.zid());
     net::systemd::ready(&format!("routing on {listen}"));
     let mut watchdog = net::systemd::Watchdog::from_env();
+    // A crane's router accounts for its site link; a failed report is
+    // logged, not fatal: the router carries the crane's loop.
+    let mut reporter = crane.and_then(|c| {
+        site_link::Reporter::new(&session, c)
+            .map_err(|e| tracing::warn!("the site link will not be reported: {e:#}"))
+            .ok()
+    });
+    let mut next_report = std::time::Instant::now() + site_link::REPORT_EVERY;
     while !stop.load(Ordering::SeqCst) {
+        if let Some(r) = reporter.as_mut() {
+            if std::time::Instant::now() >= next_report {
+                next_report += site_link::REPORT_EVERY;
+                if let Err(e) = r.report(&session) {
+                    tracing::warn!("reporting the site link: {e:#}");
+                }
+            }
+        }
         // Listing its sessions goes through the transport manager (and
         // Zenoh's runtime): a router stuck there stops feeding the watchdog.
         let _sessions = session.info().peers_zid().wait().count();

@@ -105,6 +105,9 @@ struct Measured {
     lost: u64,
     /// Dropped in the monitor's own queue before its writer.
     recorder_dropped: u64,
+    /// The site links' accounts (their routers' reports, two-level
+    /// layouts): dropped by the rule, and lost beyond it, over all cranes.
+    site_links: Option<(u64, i64)>,
     /// State samples: publication to the monitor, us.
     state_latency_us: Histogram<u64>,
     /// Every message with a publication time, us.
@@ -317,6 +320,13 @@ fn measured(
         received,
         lost,
         recorder_dropped: summary.dropped,
+        site_links: (!summary.recording.site_links.is_empty()).then(|| {
+            let accounts = &summary.recording.site_links;
+            (
+                accounts.iter().map(|a| a.rule_dropped).sum(),
+                accounts.iter().map(|a| a.lost).sum(),
+            )
+        }),
         state_latency_us,
         all_latency_us,
         rates: per_stream
@@ -380,9 +390,9 @@ fn main() -> anyhow::Result<()> {
     println!("this machine now: a 1 ms sleep overshoots by {p50} us (p50), {p99} us (p99)");
     println!("{seconds} s measured per run; CPU in % of one core, per crane; latency: publication to the monitor's receipt");
     println!(
-        "| layout | cranes | site router CPU / crane | monitor CPU / crane | crane routers (all) | stand-ins (all) | published | received | lost | monitor queue drops | state p50 / p99 (us) | all p99 (us) | late periods | at the monitor: msg/s per crane (seq gaps) |"
+        "| layout | cranes | site router CPU / crane | monitor CPU / crane | crane routers (all) | stand-ins (all) | published | received | lost | site links: rule dropped / lost beyond it | monitor queue drops | state p50 / p99 (us) | all p99 (us) | late periods | at the monitor: msg/s per crane (seq gaps) |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     for layout in layouts {
         for &n in &cranes {
             let m = run(layout, n, seconds)
@@ -392,13 +402,17 @@ fn main() -> anyhow::Result<()> {
                 .iter()
                 .map(|(s, (r, gaps))| format!("{s} {r:.1} ({gaps} gaps)"))
                 .collect();
+            let site_links = match m.site_links {
+                Some((rule, lost)) => format!("{rule} / {lost}"),
+                None => "-".into(),
+            };
             let crane_routers = match layout {
                 Layout::TwoLevel => format!("{:.1} %", m.crane_routers_cpu),
                 Layout::TwoLevelHosted(_) => "in the stand-ins".into(),
                 Layout::OneRouter => "-".into(),
             };
             println!(
-                "| {} | {n} | {:.3} % | {:.3} % | {crane_routers} | {:.1} % | {} | {} | {} | {} | {} / {} | {} | {} | {} |",
+                "| {} | {n} | {:.3} % | {:.3} % | {crane_routers} | {:.1} % | {} | {} | {} | {site_links} | {} | {} / {} | {} | {} | {} |",
                 layout.name(),
                 m.site_router_cpu / n as f64,
                 m.monitor_cpu / n as f64,

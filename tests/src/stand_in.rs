@@ -48,6 +48,9 @@ struct StandIn {
     command: net::zenoh::pubsub::Publisher<'static>,
     telemetry: net::zenoh::pubsub::Publisher<'static>,
     health: net::zenoh::pubsub::Publisher<'static>,
+    /// Hosting the crane's router: its site link's report, once a second,
+    /// as `rtg-router` makes it.
+    site_link: Option<(router::site_link::Reporter, net::zenoh::Session)>,
 }
 
 /// How a stand-in's messages reach the site.
@@ -82,14 +85,19 @@ impl StandIn {
             })
             .with_context(|| format!("crane {crane}'s {role} session"))
         };
-        let (gateway, controller) = match via {
+        let (gateway, controller, site_link) = match via {
             Via::Clients {
                 gateway,
                 controller,
-            } => (open("gateway", gateway)?, open("controller", controller)?),
+            } => (
+                open("gateway", gateway)?,
+                open("controller", controller)?,
+                None,
+            ),
             Via::CraneRouter(router) => {
                 let session = open("router", router)?;
-                (session.clone(), session)
+                let reporter = router::site_link::Reporter::new(&session, crane)?;
+                (session.clone(), session.clone(), Some((reporter, session)))
             }
         };
         let stand_in = StandIn {
@@ -99,6 +107,7 @@ impl StandIn {
             command: net::publisher(&controller, keys::command(crane), Flow::Loop)?,
             telemetry: net::publisher(&controller, keys::telemetry(crane), Flow::Telemetry)?,
             health: net::publisher(&controller, keys::health(crane), Flow::Event)?,
+            site_link,
         };
         sessions.extend([gateway, controller]);
         Ok(stand_in)
@@ -106,7 +115,7 @@ impl StandIn {
 
     /// Everything the crane publishes in period `k` at `rates`; the
     /// messages put.
-    fn publish(&self, k: u64, rates: Rates) -> anyhow::Result<u64> {
+    fn publish(&mut self, k: u64, rates: Rates) -> anyhow::Result<u64> {
         use net::zenoh::Wait;
         let put = |p: &net::zenoh::pubsub::Publisher<'static>, bytes: Vec<u8>| {
             p.put(bytes).wait().map_err(|e| anyhow::anyhow!("{e}"))
@@ -190,6 +199,11 @@ impl StandIn {
             )?;
             put_count += 1;
         }
+        if let Some((reporter, session)) = self.site_link.as_mut() {
+            if k.is_multiple_of(LOOP_EVERY) {
+                reporter.report(session)?;
+            }
+        }
         if k.is_multiple_of(HEALTH_EVERY) {
             put(
                 &self.health,
@@ -246,13 +260,13 @@ pub fn run(
     (start_unix_ns, phase_step_ns, duration): (u64, u64, Duration),
 ) -> anyhow::Result<Published> {
     let mut sessions = Vec::new();
-    let stand_ins = cranes
+    let mut stand_ins = cranes
         .iter()
         .map(|(crane, via)| StandIn::open(*crane, via, &mut sessions))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let published = std::thread::scope(|scope| {
         let threads: Vec<_> = stand_ins
-            .iter()
+            .iter_mut()
             .enumerate()
             .map(|(i, stand_in)| {
                 let start = start_unix_ns + i as u64 * phase_step_ns;
@@ -278,7 +292,7 @@ pub fn run(
 
 /// One crane's periods from `start_unix_ns` for `duration`.
 fn publish_for(
-    stand_in: &StandIn,
+    stand_in: &mut StandIn,
     rates: Rates,
     (start_unix_ns, duration): (u64, Duration),
 ) -> anyhow::Result<Published> {

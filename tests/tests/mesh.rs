@@ -69,7 +69,8 @@ fn console(site: &Site, user: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, i
     watcher(&site.client_config(user), "rtg/*/state", seen)
 }
 
-/// A session from `config` noting every state sample on `key` it receives.
+/// A session from `config` noting every message of a stream on `key` it
+/// receives (its crane and seq).
 fn watcher(config: &Path, key: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, impl Drop) {
     let session = net::open(&ZenohArgs {
         config: Some(config.to_owned()),
@@ -80,11 +81,10 @@ fn watcher(config: &Path, key: &str, seen: &Arc<Seen>) -> (net::zenoh::Session, 
     let subscriber = session
         .declare_subscriber(key.to_owned())
         .callback(move |sample| {
-            if let Ok(s) = protocol::decode::<StateSample>(&sample.payload().to_bytes()) {
-                seen.0
-                    .lock()
-                    .unwrap()
-                    .push((s.crane_id, s.seq, Instant::now()));
+            let message = protocol::Message::decode_any(&sample.payload().to_bytes());
+            if let Some(seq) = message.as_ref().ok().and_then(monitor::channel::stream_seq) {
+                let crane = message.as_ref().map(|m| m.crane_id()).unwrap_or_default();
+                seen.0.lock().unwrap().push((crane, seq, Instant::now()));
             }
         })
         .wait()
@@ -474,6 +474,19 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
             state.messages, state.missing
         );
         assert!(state.messages > 10, "{state:?}");
+        // What the rule dropped, counted apart from what the cut and the
+        // restart lost (the recorder's own session was away meanwhile).
+        let account = recorded
+            .recording
+            .site_links
+            .iter()
+            .find(|a| a.crane == crane);
+        eprintln!("crane {crane}'s site link: {account:?}");
+        let account = account.unwrap_or_else(|| panic!("no account of crane {crane}'s site link"));
+        assert!(
+            account.rule_dropped > 20_000 && account.lost >= 0,
+            "{account:?}"
+        );
     }
     assert_eq!(runs[0].0.len(), runs[1].0.len());
     assert!(
@@ -500,7 +513,11 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
 
 /// The site link over TLS (`make-site --site-link tls`, where UDP cannot
 /// pass): the site sees each crane at the monitoring rate, and each
-/// crane's loop is its own.
+/// crane's loop is its own. With nothing cut, nothing is lost beyond what
+/// the downsampling rule drops, and both are counted: a recording monitor
+/// at the site holds what it received against each crane router's own
+/// counts (its site link reports), exactly, the loops quiet at both ends
+/// of the window.
 #[test]
 #[ignore = "needs root and iproute2 (ip netns): ./test.sh sets it up"]
 fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
@@ -527,8 +544,30 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
         )
         .unwrap();
     }
+    let recording = tmp.path().join("recording");
+    let recorder = rtg_tests::site::start_recorder(
+        &mut children,
+        demo(),
+        (&site.client_config("monitor"), &["--mcap-only"]),
+        &recording,
+    )
+    .unwrap();
+    // The recorder has each crane router's report from before the loops.
+    let reports = Arc::new(Seen::default());
+    let (_reports_session, _reports_sub) = watcher(
+        &site.client_config("monitor"),
+        &protocol::keys::fleet(protocol::keys::SITE_LINK),
+        &reports,
+    );
+    let before_loops = Instant::now();
+    for crane in cranes {
+        assert!(
+            reports.wait_after(crane, before_loops, Duration::from_secs(30)),
+            "crane {crane}'s router reported no site link"
+        );
+    }
     let seen = Arc::new(Seen::default());
-    let (_console, _sub) = console(&site, "monitor", &seen);
+    let (console_session, _sub) = console(&site, "monitor", &seen);
     let started = Instant::now();
     let plants: Vec<_> = cranes
         .iter()
@@ -559,6 +598,47 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
         );
     }
     assert!(run_of(&plants[0].1) == run_of(&plants[1].1));
+
+    // A crane router's counters are its own: the site's consoles cannot
+    // read its admin space (nor any other router's).
+    let replies = console_session
+        .get("@/*/router?_stats=true")
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .unwrap();
+    let answered: Vec<String> = std::iter::from_fn(|| replies.recv().ok())
+        .filter_map(|r| r.result().ok().map(|s| s.key_expr().to_string()))
+        .collect();
+    assert!(
+        answered.is_empty(),
+        "admin space read from the site: {answered:?}"
+    );
+
+    // The loops are over: a report of each crane from after them, then the
+    // recording's account of each site link.
+    let after_loops = Instant::now();
+    for crane in cranes {
+        assert!(reports.wait_after(
+            crane,
+            after_loops + Duration::from_secs(1),
+            Duration::from_secs(30)
+        ));
+    }
+    let recorded = rtg_tests::site::stop_recorder(&mut children, recorder).unwrap();
+    for crane in cranes {
+        let account = recorded
+            .recording
+            .site_links
+            .iter()
+            .find(|a| a.crane == crane)
+            .unwrap_or_else(|| panic!("no site link account of crane {crane}: {recorded:?}"));
+        eprintln!("crane {crane}'s site link over TLS: {account:?}");
+        // 3001 states and 301 telemetry reports at least, put; most
+        // states dropped by the rule (the loop ran faster than 10 Hz).
+        assert!(account.from_crane >= 3302, "{account:?}");
+        assert!(account.rule_dropped > 2500, "{account:?}");
+        assert_eq!(account.lost, 0, "lost beyond the rule: {account:?}");
+    }
 }
 
 /// `rtg-ctl VERB --crane CRANE --zenoh-config CONFIG [EXTRA]` from the

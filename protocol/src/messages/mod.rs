@@ -16,7 +16,9 @@ pub use health::{
     OperatorAction, OperatorCommand, OperatorOutcome, Role, MAX_OPERATOR_NAME,
 };
 pub use state::{StateSample, StatusBits};
-pub use telemetry::{ControllerTelemetry, IrlOutcome, LawKind, LoopTelemetry, Percentiles};
+pub use telemetry::{
+    ControllerTelemetry, IrlOutcome, LawKind, LoopTelemetry, Percentiles, SiteLinkTelemetry,
+};
 
 use crate::wire::{decode, encode, peek_kind, DecodeError, MessageKind};
 
@@ -41,6 +43,8 @@ pub enum Message {
     Operator(OperatorCommand),
     /// A gateway's status (a query's answer).
     Status(GatewayStatus),
+    /// A crane router's account of its site link.
+    SiteLink(SiteLinkTelemetry),
 }
 
 impl Message {
@@ -54,6 +58,7 @@ impl Message {
             MessageKind::Health => Message::Health(decode(bytes)?),
             MessageKind::Operator => Message::Operator(decode(bytes)?),
             MessageKind::Status => Message::Status(decode(bytes)?),
+            MessageKind::SiteLink => Message::SiteLink(decode(bytes)?),
         })
     }
 
@@ -67,6 +72,7 @@ impl Message {
             Message::Health(m) => encode(m),
             Message::Operator(m) => encode(m),
             Message::Status(m) => encode(m),
+            Message::SiteLink(m) => encode(m),
         }
     }
 
@@ -80,6 +86,7 @@ impl Message {
             Message::Health(m) => m.crane_id,
             Message::Operator(m) => m.crane_id,
             Message::Status(m) => m.crane_id,
+            Message::SiteLink(m) => m.crane_id,
         }
     }
 
@@ -93,6 +100,7 @@ impl Message {
             Message::Health(_) => MessageKind::Health,
             Message::Operator(_) => MessageKind::Operator,
             Message::Status(_) => MessageKind::Status,
+            Message::SiteLink(_) => MessageKind::SiteLink,
         }
     }
 }

@@ -130,3 +130,43 @@ pub struct LoopTelemetry {
 impl WireMessage for LoopTelemetry {
     const KIND: MessageKind = MessageKind::LoopTelemetry;
 }
+
+/// A crane's router's account of its site link, in the two-level layout
+/// (deploy/README.md, section 8), once a second on `rtg/<crane>/site_link`:
+/// what the crane's services put on each stream that crosses to the site,
+/// and what the site link's downsampling rule dropped, both counted by
+/// Zenoh itself in the crane's router (its `stats`), cumulative since the
+/// router started. A monitor at the site holds what it received against
+/// them: what is neither received nor dropped by the rule was lost on the
+/// way (a cut link, a restarted site router, a queue that overflowed),
+/// counted apart from what the rule dropped by design.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub struct SiteLinkTelemetry {
+    /// The crane.
+    pub crane_id: CraneId,
+    /// Report number, contiguous from 0 (from the router's start).
+    pub seq: u64,
+    /// Wall clock at publication, ns since the epoch.
+    pub publish_unix_ns: u64,
+    /// State samples the router received from the crane's gateway.
+    pub state_from_crane: u64,
+    /// Controller telemetry the router received from the controller.
+    pub telemetry_from_crane: u64,
+    /// Loop telemetry the router received from the gateway.
+    pub loop_from_crane: u64,
+    /// Health events the router received from the crane's services.
+    pub health_from_crane: u64,
+    /// Puts the site link's downsampling rule dropped (its streams, state
+    /// and controller telemetry, together: Zenoh counts them per link).
+    pub rule_dropped: u64,
+    /// Puts the router queued to the site link and then dropped (its
+    /// congestion control, or no link left to send on).
+    pub queue_dropped: u64,
+    /// Whether a link to the site router is open now.
+    pub site_link_up: bool,
+}
+
+impl WireMessage for SiteLinkTelemetry {
+    const KIND: MessageKind = MessageKind::SiteLink;
+}

@@ -205,7 +205,8 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
         ..spec(&tmp, vec![41, 42])
     })
     .unwrap();
-    net::zenoh::Config::from_file(site.router_config()).unwrap();
+    let config = net::zenoh::Config::from_file(site.router_config()).unwrap();
+    assert_eq!(crate::site_link::crane_of_config(&config), None);
     let router = fs::read_to_string(site.router_config()).unwrap();
     assert!(router.contains("\"crane-router-41\"") && router.contains("\"crane-router-42\""));
     assert!(
@@ -222,7 +223,9 @@ fn a_site_with_crane_routers_has_a_directory_per_crane_and_its_configs_load() {
             assert!(dir.join(f).exists(), "crane {crane}: {f}");
         }
         let text = fs::read_to_string(site.crane_router_config(crane)).unwrap();
-        net::zenoh::Config::from_file(site.crane_router_config(crane)).unwrap();
+        let config = net::zenoh::Config::from_file(site.crane_router_config(crane)).unwrap();
+        // It reports its crane's site link; the site router reports none.
+        assert_eq!(crate::site_link::crane_of_config(&config), Some(crane));
         // 5 Hz monitoring: the rule a tenth above it (RULE_OVER_MONITOR_HZ).
         assert!(
             text.contains(&format!("\"rtg/{crane}/state\", freq: 5.5")),
