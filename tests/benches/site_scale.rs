@@ -43,7 +43,8 @@
 //! `cargo bench -p rtg-tests --bench site_scale`; `RTG_SCALE_CRANES`
 //! (default `10,50,100,200`), `RTG_SCALE_SECONDS` (default 20),
 //! `RTG_SCALE_LAYOUTS` (default `two-level-hosted,two-level,one-router`),
-//! `RTG_SCALE_CRANES_PER_PROCESS` (default 25, for two-level-hosted).
+//! `RTG_SCALE_CRANES_PER_PROCESS` (default 25, for two-level-hosted),
+//! `RTG_SCALE_SITE_LINK` (`quic`, the default, or `tls`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -62,8 +63,18 @@ use rtg_tests::stand_in::Published;
 
 /// The site link's monitoring rate (make-site's default).
 const MONITOR_HZ: f64 = 10.0;
-/// From the stand-ins' start to the measured window.
+/// From the stand-ins' start to the measured window, unless
+/// `RTG_SCALE_WARM_UP_S` says otherwise.
 const WARM_UP: Duration = Duration::from_secs(2);
+
+fn warm_up() -> anyhow::Result<Duration> {
+    match std::env::var("RTG_SCALE_WARM_UP_S") {
+        Err(_) => Ok(WARM_UP),
+        Ok(s) => Ok(Duration::from_secs(
+            s.parse().context("RTG_SCALE_WARM_UP_S")?,
+        )),
+    }
+}
 
 fn demo() -> &'static Path {
     Path::new(env!("CARGO_BIN_EXE_rtg-testbed"))
@@ -100,14 +111,18 @@ struct Measured {
     stand_ins_cpu: f64,
     published: u64,
     late_periods: u64,
+    /// The latest stand-in process's sessions opened this long after the
+    /// common start, ms.
+    opened_late_ms: u64,
     received: u64,
     /// Seq gaps at the monitor (every stream crosses whole).
     lost: u64,
     /// Dropped in the monitor's own queue before its writer.
     recorder_dropped: u64,
     /// The site links' accounts (their routers' reports, two-level
-    /// layouts): dropped by the rule, and lost beyond it, over all cranes.
-    site_links: Option<(u64, i64)>,
+    /// layouts): dropped by the rule, dropped in the crane routers' send
+    /// queues, and lost beyond the rule, over all cranes.
+    site_links: Option<(u64, u64, i64)>,
     /// State samples: publication to the monitor, us.
     state_latency_us: Histogram<u64>,
     /// Every message with a publication time, us.
@@ -143,7 +158,7 @@ fn stream_of(topic: &str) -> &str {
     topic.rsplit('/').next().unwrap_or(topic)
 }
 
-fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
+fn run(layout: Layout, site_link: SiteLink, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
     let ids: Vec<CraneId> = (0..cranes).map(|i| 1001 + i as CraneId).collect();
     let tmp = tempfile::tempdir()?;
     let site = make_site(&SiteSpec {
@@ -159,7 +174,7 @@ fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
         crane_routers: (layout != Layout::OneRouter).then_some(CraneRouters {
             monitor_hz: MONITOR_HZ,
             installed_at: None,
-            site_link: SiteLink::Quic,
+            site_link,
         }),
     })?;
     let mut children = Children::default();
@@ -185,7 +200,8 @@ fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
     // Each crane's PC: its stand-in, publishing through its router (or the
     // one router, or as its router) from its own start, over the window
     // and a little after.
-    let publishing = WARM_UP + Duration::from_secs(seconds + 1);
+    let warm_up = warm_up()?;
+    let publishing = warm_up + Duration::from_secs(seconds + 1);
     // Once all are open (about 50 ms of start-up each here), each at its
     // own phase of the slowest stream's period (cranes' PCs keep their
     // own clocks).
@@ -236,7 +252,7 @@ fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
         stand_ins.push((i, children.pid(i)));
     }
     let until_start = start_unix_ns.saturating_sub(protocol::unix_now_ns());
-    std::thread::sleep(Duration::from_nanos(until_start) + WARM_UP);
+    std::thread::sleep(Duration::from_nanos(until_start) + warm_up);
     let cpu = |children: &Children| {
         (
             cpu_s(children.pid(site_router)),
@@ -256,6 +272,7 @@ fn run(layout: Layout, cranes: u32, seconds: u64) -> anyhow::Result<Measured> {
             .with_context(|| format!("a stand-in's summary: {printed}"))?;
         published.messages += p.messages;
         published.late_periods += p.late_periods;
+        published.opened_late_ms = published.opened_late_ms.max(p.opened_late_ms);
     }
     children.check_running()?;
     std::thread::sleep(Duration::from_secs(1));
@@ -317,6 +334,7 @@ fn measured(
         stand_ins_cpu: cpu[3],
         published: published.messages,
         late_periods: published.late_periods,
+        opened_late_ms: published.opened_late_ms,
         received,
         lost,
         recorder_dropped: summary.dropped,
@@ -324,6 +342,7 @@ fn measured(
             let accounts = &summary.recording.site_links;
             (
                 accounts.iter().map(|a| a.rule_dropped).sum(),
+                accounts.iter().map(|a| a.queue_dropped).sum(),
                 accounts.iter().map(|a| a.lost).sum(),
             )
         }),
@@ -374,6 +393,11 @@ fn main() -> anyhow::Result<()> {
         .map(|s| s.parse().context("RTG_SCALE_CRANES_PER_PROCESS"))
         .transpose()?
         .unwrap_or(25);
+    let site_link = match std::env::var("RTG_SCALE_SITE_LINK").as_deref() {
+        Err(_) | Ok("quic") => SiteLink::Quic,
+        Ok("tls") => SiteLink::Tls,
+        Ok(other) => anyhow::bail!("RTG_SCALE_SITE_LINK: {other:?} is neither quic nor tls"),
+    };
     let layouts: Vec<Layout> = std::env::var("RTG_SCALE_LAYOUTS")
         .unwrap_or_else(|_| "two-level-hosted,two-level,one-router".into())
         .split(',')
@@ -388,23 +412,30 @@ fn main() -> anyhow::Result<()> {
         .collect::<anyhow::Result<_>>()?;
     let (p50, p99) = wake_up_overshoot_us();
     println!("this machine now: a 1 ms sleep overshoots by {p50} us (p50), {p99} us (p99)");
-    println!("{seconds} s measured per run; CPU in % of one core, per crane; latency: publication to the monitor's receipt");
+    println!("site link {site_link:?}; {seconds} s measured per run; CPU in % of one core, per crane; latency: publication to the monitor's receipt");
     println!(
-        "| layout | cranes | site router CPU / crane | monitor CPU / crane | crane routers (all) | stand-ins (all) | published | received | lost | site links: rule dropped / lost beyond it | monitor queue drops | state p50 / p99 (us) | all p99 (us) | late periods | at the monitor: msg/s per crane (seq gaps) |"
+        "| layout | cranes | site router CPU / crane | monitor CPU / crane | crane routers (all) | stand-ins (all) | published | received | lost | site links: rule dropped / queues dropped / lost beyond the rule | monitor queue drops | state p50 / p99 (us) | all p99 (us) | late periods | opened late (ms) | at the monitor: msg/s per crane (seq gaps) |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     for layout in layouts {
         for &n in &cranes {
-            let m = run(layout, n, seconds)
+            let m = run(layout, site_link, n, seconds)
                 .with_context(|| format!("{} with {n} cranes", layout.name()))?;
             let rates: Vec<String> = m
                 .rates
                 .iter()
                 .map(|(s, (r, gaps))| format!("{s} {r:.1} ({gaps} gaps)"))
                 .collect();
-            let site_links = match m.site_links {
-                Some((rule, lost)) => format!("{rule} / {lost}"),
-                None => "-".into(),
+            // Zenoh counts the puts its router receives over links: a
+            // hosted router's own puts are not among them, so there what
+            // is lost beyond the rule is the seq gaps less the rule's drops
+            // (the stand-ins' seqs are contiguous at the site link's rate).
+            let site_links = match (layout, m.site_links) {
+                (Layout::TwoLevelHosted(_), Some((rule, queue, _))) => {
+                    format!("{rule} / {queue} / {}", m.lost as i64 - rule as i64)
+                }
+                (_, Some((rule, queue, lost))) => format!("{rule} / {queue} / {lost}"),
+                (_, None) => "-".into(),
             };
             let crane_routers = match layout {
                 Layout::TwoLevel => format!("{:.1} %", m.crane_routers_cpu),
@@ -412,7 +443,7 @@ fn main() -> anyhow::Result<()> {
                 Layout::OneRouter => "-".into(),
             };
             println!(
-                "| {} | {n} | {:.3} % | {:.3} % | {crane_routers} | {:.1} % | {} | {} | {} | {site_links} | {} | {} / {} | {} | {} | {} |",
+                "| {} | {n} | {:.3} % | {:.3} % | {crane_routers} | {:.1} % | {} | {} | {} | {site_links} | {} | {} / {} | {} | {} | {} | {} |",
                 layout.name(),
                 m.site_router_cpu / n as f64,
                 m.monitor_cpu / n as f64,
@@ -425,6 +456,7 @@ fn main() -> anyhow::Result<()> {
                 m.state_latency_us.value_at_quantile(0.99),
                 m.all_latency_us.value_at_quantile(0.99),
                 m.late_periods,
+                m.opened_late_ms,
                 rates.join(", "),
             );
         }

@@ -249,6 +249,10 @@ pub struct Published {
     /// Periods begun more than a period late (the stand-in could not keep
     /// the crane's rate: its numbers are then not a crane's).
     pub late_periods: u64,
+    /// Its sessions opened this long after the common start, ms (0: in
+    /// time).
+    #[serde(default)]
+    pub opened_late_ms: u64,
 }
 
 /// Publishes each crane's messages at `rates` `via` its sessions, crane
@@ -264,6 +268,7 @@ pub fn run(
         .iter()
         .map(|(crane, via)| StandIn::open(*crane, via, &mut sessions))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let opened_late_ms = protocol::unix_now_ns().saturating_sub(start_unix_ns) / 1_000_000;
     let published = std::thread::scope(|scope| {
         let threads: Vec<_> = stand_ins
             .iter_mut()
@@ -282,12 +287,17 @@ pub fn run(
             .collect::<anyhow::Result<Vec<_>>>()
     })?;
     drop(sessions);
-    Ok(published
-        .into_iter()
-        .fold(Published::default(), |sum, p| Published {
+    Ok(published.into_iter().fold(
+        Published {
+            opened_late_ms,
+            ..Default::default()
+        },
+        |sum, p| Published {
             messages: sum.messages + p.messages,
             late_periods: sum.late_periods + p.late_periods,
-        }))
+            ..sum
+        },
+    ))
 }
 
 /// One crane's periods from `start_unix_ns` for `duration`.
