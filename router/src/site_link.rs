@@ -61,7 +61,10 @@ impl Reporter {
             .wait()
             .map_err(|e| anyhow::anyhow!("asking the router's admin space: {e}"))?;
         let reply = replies.recv().map_err(|_| {
-            anyhow::anyhow!("the router's admin space did not answer {}", self.admin)
+            anyhow::anyhow!(
+                "the router's admin space did not answer {} (is adminspace.enabled true in its config?)",
+                self.admin
+            )
         })?;
         let sample = reply.result().map_err(|e| {
             anyhow::anyhow!("the router's admin space refused {}: {e:?}", self.admin)
