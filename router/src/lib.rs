@@ -325,28 +325,9 @@ pub fn run(
             .map_err(|e| tracing::warn!("the site link will not be reported: {e:#}"))
             .ok()
     });
-    let mut next_report = std::time::Instant::now() + site_link::REPORT_EVERY;
-    // A report that keeps failing the same way is logged once, not every
-    // second; its recovery is logged too.
-    let mut failing: Option<String> = None;
     while !stop.load(Ordering::SeqCst) {
         if let Some(r) = reporter.as_mut() {
-            if std::time::Instant::now() >= next_report {
-                next_report += site_link::REPORT_EVERY;
-                match r.report(&session) {
-                    Ok(_) if failing.take().is_some() => {
-                        tracing::info!("the site link is reported again")
-                    }
-                    Ok(_) => {}
-                    Err(e) => {
-                        let e = format!("{e:#}");
-                        if failing.as_ref() != Some(&e) {
-                            tracing::warn!("reporting the site link: {e}");
-                            failing = Some(e);
-                        }
-                    }
-                }
-            }
+            r.tick(&session);
         }
         // Listing its sessions goes through the transport manager (and
         // Zenoh's runtime): a router stuck there stops feeding the watchdog.

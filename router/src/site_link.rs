@@ -40,6 +40,9 @@ pub struct Reporter {
     seq: u64,
     admin: String,
     publisher: net::zenoh::pubsub::Publisher<'static>,
+    next_report: std::time::Instant,
+    /// The error the last reports failed with, logged once.
+    failing: Option<String>,
 }
 
 impl Reporter {
@@ -50,7 +53,32 @@ impl Reporter {
             seq: 0,
             admin: format!("@/{}/router?_stats=true", session.zid()),
             publisher: net::publisher(session, keys::site_link(crane), Flow::Telemetry)?,
+            next_report: std::time::Instant::now() + REPORT_EVERY,
+            failing: None,
         })
+    }
+
+    /// Reports if one is due ([`REPORT_EVERY`]). A failure is logged, not
+    /// returned (the router carries the crane's loop), and once while it
+    /// repeats the same way; the recovery is logged too.
+    pub fn tick(&mut self, session: &Session) {
+        if std::time::Instant::now() < self.next_report {
+            return;
+        }
+        self.next_report += REPORT_EVERY;
+        match self.report(session) {
+            Ok(_) if self.failing.take().is_some() => {
+                tracing::info!("the site link is reported again")
+            }
+            Ok(_) => {}
+            Err(e) => {
+                let e = format!("{e:#}");
+                if self.failing.as_ref() != Some(&e) {
+                    tracing::warn!("reporting the site link: {e}");
+                    self.failing = Some(e);
+                }
+            }
+        }
     }
 
     /// Reads the router's counters now and publishes them; the report.

@@ -162,6 +162,23 @@ impl Mesh {
         )
     }
 
+    /// The site's router in its namespace and each crane's router in its
+    /// PC's, from `site`'s configs; the site router's index.
+    pub fn start_routers(
+        &self,
+        children: &mut Children,
+        program: &Path,
+        site: &router::site::Site,
+    ) -> anyhow::Result<usize> {
+        let site_router =
+            self.start_router(children, program, (&self.site_ns(), &site.router_config()))?;
+        for crane in &self.cranes {
+            let config = site.crane_router_config(*crane);
+            self.start_router(children, program, (&self.crane_ns(*crane), &config))?;
+        }
+        Ok(site_router)
+    }
+
     /// Cuts (`up` false) or restores a crane's link to the site: its
     /// site-side interface down or up, as a pulled or replugged cable.
     pub fn set_site_link(&self, crane: CraneId, up: bool) -> anyhow::Result<()> {

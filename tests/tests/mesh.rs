@@ -259,18 +259,7 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
     let scenario = scenario_of(tmp.path(), 300);
     let mut children = Children::default();
     let site_ns = mesh.site_ns();
-    let site_router = mesh
-        .start_router(&mut children, demo(), (&site_ns, &site.router_config()))
-        .unwrap();
-    for crane in cranes {
-        let ns = mesh.crane_ns(crane);
-        mesh.start_router(
-            &mut children,
-            demo(),
-            (&ns, &site.crane_router_config(crane)),
-        )
-        .unwrap();
-    }
+    let site_router = mesh.start_routers(&mut children, demo(), &site).unwrap();
     // A recording monitor (rtg-monitor record), a remote one on the site
     // router, for the whole run.
     let recording = tmp.path().join("recording");
@@ -530,20 +519,7 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
     assert!(router.contains(&format!("\"tls/{SITE_ADDRESS}:7447\"")));
     let scenario = scenario_of(tmp.path(), 30);
     let mut children = Children::default();
-    mesh.start_router(
-        &mut children,
-        demo(),
-        (&mesh.site_ns(), &site.router_config()),
-    )
-    .unwrap();
-    for crane in cranes {
-        mesh.start_router(
-            &mut children,
-            demo(),
-            (&mesh.crane_ns(crane), &site.crane_router_config(crane)),
-        )
-        .unwrap();
-    }
+    mesh.start_routers(&mut children, demo(), &site).unwrap();
     let recording = tmp.path().join("recording");
     let recorder = rtg_tests::site::start_recorder(
         &mut children,
@@ -686,19 +662,8 @@ fn an_operators_signed_command_crosses_both_routers_to_the_cranes_gateway() {
     let tmp = tempfile::tempdir().unwrap();
     let site = two_level_site(tmp.path(), &[crane], SiteLink::Quic, &["alice"]);
     let mut children = Children::default();
-    mesh.start_router(
-        &mut children,
-        demo(),
-        (&mesh.site_ns(), &site.router_config()),
-    )
-    .unwrap();
+    mesh.start_routers(&mut children, demo(), &site).unwrap();
     let ns = mesh.crane_ns(crane);
-    mesh.start_router(
-        &mut children,
-        demo(),
-        (&ns, &site.crane_router_config(crane)),
-    )
-    .unwrap();
     let on_crane = rtg_tests::emulated::start_gateway(
         &mut children,
         || mesh.command(&ns, demo()),
