@@ -50,6 +50,57 @@ pub struct GatewaySettings {
     /// container under a displaced trolley cannot hold its angle to the
     /// count.
     pub encoder_freeze_min_skew_m: f64,
+    /// A drive back from a reboot farther than this from where it stood
+    /// before it, beyond what its trolley can move at the rate limit from
+    /// its last report to the reboot, has lost its position (an
+    /// incremental encoder, a lost homing), m: latched, and enabled only
+    /// after an operator's signed confirmation. It covers the trolley's
+    /// brake distance and the sensor's noise.
+    #[serde(default = "default_position_loss_tolerance_m")]
+    pub position_loss_tolerance_m: f64,
+    /// The container's width, m (ISO: 2.438 for every length): it bounds
+    /// the twist a held couple can make, 2 a / (a^2 + b^2) <= 1 / b per
+    /// metre of x_s1 with ropes at the corners, for any container length a
+    /// (the sensor continuity bound, docs/safety.md).
+    #[serde(default = "default_container_width_m")]
+    pub container_width_m: f64,
+    /// What the continuity bound on the twist encoder allows beyond the
+    /// crane's free motion, rad: the rate tracker's error and a gust
+    /// during the outage. The encoder's resolution is added to it.
+    #[serde(default = "default_twist_continuity_margin_rad")]
+    pub twist_continuity_margin_rad: f64,
+    /// The hoist's rated top speed, m/s: the rope length can change at
+    /// most this fast (the continuity bound on the hoist's sensor).
+    #[serde(default = "default_hoist_speed_max_m_s")]
+    pub hoist_speed_max_m_s: f64,
+    /// What the continuity bound on the rope length allows beyond the
+    /// hoist's top speed, m (its drum's resolution is added to it).
+    #[serde(default = "default_rope_continuity_margin_m")]
+    pub rope_continuity_margin_m: f64,
+}
+
+/// A drive's jog and its bring-inside move at most this share of the
+/// configured rate limit: slow enough to watch, and to stop by hand.
+pub const JOG_RATE_SHARE: f64 = 0.25;
+
+fn default_position_loss_tolerance_m() -> f64 {
+    0.002
+}
+
+fn default_container_width_m() -> f64 {
+    2.438
+}
+
+fn default_twist_continuity_margin_rad() -> f64 {
+    0.2_f64.to_radians()
+}
+
+fn default_hoist_speed_max_m_s() -> f64 {
+    1.0
+}
+
+fn default_rope_continuity_margin_m() -> f64 {
+    0.05
 }
 
 /// A crane's CAN file as the gateway reads it.
@@ -82,6 +133,20 @@ impl GatewayConfig {
         require_positive(
             "gateway.encoder_freeze_min_skew_m",
             g.encoder_freeze_min_skew_m,
+        )?;
+        require_positive(
+            "gateway.position_loss_tolerance_m",
+            g.position_loss_tolerance_m,
+        )?;
+        require_positive("gateway.container_width_m", g.container_width_m)?;
+        require_positive(
+            "gateway.twist_continuity_margin_rad",
+            g.twist_continuity_margin_rad,
+        )?;
+        require_positive("gateway.hoist_speed_max_m_s", g.hoist_speed_max_m_s)?;
+        require_positive(
+            "gateway.rope_continuity_margin_m",
+            g.rope_continuity_margin_m,
         )?;
         let own = g.node_id;
         if protocol::can::canopen::NodeId::new(own).is_none()

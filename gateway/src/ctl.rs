@@ -45,6 +45,15 @@ pub enum Verb {
     /// Acknowledge the latched faults: the drives' faults are reset and
     /// they are enabled again, from where they stand.
     Ack(ZenohVerb),
+    /// Confirm that a node's position sensor was checked (a drive's lost
+    /// position, the twist encoder's or the hoist's jump): its reading
+    /// becomes the reference, and the faults are acknowledged. Signed, as
+    /// every operator command: a plain acknowledge never clears these.
+    Confirm(NodeVerb),
+    /// Bring a drive standing outside the travel inside it: the gateway
+    /// enables it where it stands and moves it alone, at the jog's speed,
+    /// to the travel, then enables the couple (acknowledging the faults).
+    BringInside(NodeVerb),
     /// Enable the drives after a disable.
     Enable(ZenohVerb),
     /// Ramp the couple to zero and switch the drives off (commands refused
@@ -89,6 +98,17 @@ pub struct ZenohVerb {
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+}
+
+/// Flags of the operator verbs about one node.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NodeVerb {
+    /// The node's CANopen id (as the gateway's status names it).
+    #[arg(long)]
+    pub node: u8,
+    /// The gateway and who asks.
+    #[command(flatten)]
+    pub zenoh: ZenohVerb,
 }
 
 /// Flags of the verbs that talk to the bus.
@@ -164,7 +184,7 @@ pub struct JogVerb {
 /// The jog's share of the configured travel and rate limits.
 pub const JOG_TRAVEL_SHARE: f64 = 0.5;
 /// The jog's largest share of the configured rate limit.
-pub const JOG_RATE_SHARE: f64 = 0.25;
+pub use crate::config::JOG_RATE_SHARE;
 
 fn parse_hex_u16(s: &str) -> Result<u16, String> {
     let digits = s.trim_start_matches("0x").trim_start_matches("0X");
@@ -196,6 +216,11 @@ pub fn run(verb: &Verb) -> anyhow::Result<String> {
     match verb {
         Verb::Status(v) => status(v),
         Verb::Ack(v) => operator(v, OperatorAction::AcknowledgeFault),
+        Verb::Confirm(v) => operator(&v.zenoh, OperatorAction::ConfirmSensor { node_id: v.node }),
+        Verb::BringInside(v) => operator(
+            &v.zenoh,
+            OperatorAction::BringInsideTravel { node_id: v.node },
+        ),
         Verb::Enable(v) => operator(v, OperatorAction::Enable),
         Verb::Disable(v) => operator(v, OperatorAction::Disable),
         Verb::Scan(v) => scan(v),
@@ -389,7 +414,9 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
                 );
             }
             let done = match action {
-                OperatorAction::AcknowledgeFault => {
+                OperatorAction::AcknowledgeFault
+                | OperatorAction::ConfirmSensor { .. }
+                | OperatorAction::BringInsideTravel { .. } => {
                     now.latched.is_empty() && drives_enabled(&now) && !now.disabled
                 }
                 OperatorAction::Enable => !now.disabled && drives_enabled(&now),
@@ -598,6 +625,14 @@ fn jog(v: &JogVerb) -> anyhow::Result<String> {
         .bring_up()
         .context("bringing the drives up for the jog")?;
     let mut cycle = Cycle::new(config.clone(), report.drive_positions);
+    // A drive outside the jog's travel was not enabled: a jog would step
+    // it. Said, and nothing moves.
+    if let Some(e) = cycle.latched().first() {
+        bail!(
+            "jog refused: {} (the jog's travel is ±{travel:.3} m, half the crane's; `rtg-ctl bring-inside` on the running gateway brings a drive in)",
+            cycle.fault_detail(e.node, e.code).unwrap_or("a drive is not enabled")
+        );
+    }
     let period = Duration::from_nanos(config.period_ns());
     let window = period.as_nanos() as u64;
     let target = v.to.clamp(-travel, travel);

@@ -23,18 +23,28 @@
 //! The command watchdog (k periods without a valid fresh command) is not
 //! latched: a fresh valid stream resumes, bumpless.
 //!
-//! The targets sent to the drives obey two rules whatever happens (docs/
+//! The targets sent to the drives obey three rules whatever happens (docs/
 //! safety.md; a property test holds them over random fault sequences):
 //! - no target steps by more than the rate limit times the period (rounded
-//!   up to a whole count) from the one before it, and none leaves the
-//!   travel: a per-drive limiter after the gate, so that a drive re-enabled
-//!   where it stands, apart from its partner, ramps to the couple instead of
-//!   jumping to it;
+//!   up to a whole count) from the one before it: a per-drive limiter after
+//!   the gate, so that a drive re-enabled where it stands, apart from its
+//!   partner, ramps to the couple instead of jumping to it;
 //! - a drive that is not in Operation enabled is told to stay at its own
 //!   position actual (0x6064) from this period's TPDO, never at a position
-//!   from before a fault, and is told to enable only toward such a fresh
-//!   target. Commands are refused ([`Rejection::Enabling`]) until both
-//!   drives follow the couple again.
+//!   from before a fault and never clamped into the travel, and is told to
+//!   enable only toward such a fresh target. Commands are refused
+//!   ([`Rejection::Enabling`]) until both drives follow the couple again;
+//! - no target leaves the travel, and one outside it (a drive that stood
+//!   outside) only moves toward it: a drive standing outside the travel is
+//!   not enabled ([`FaultCode::OutsideTravel`]) unless an operator's signed
+//!   bring-inside asks, and then it alone moves, at the jog's speed, until
+//!   it is inside ([`Cycle::bring_inside`]).
+//!
+//! A drive back from a reboot at another position than before
+//! ([`FaultCode::PositionLost`]) and a sensor reading the crane could not
+//! have reached ([`FaultCode::SensorJump`], `continuity`) are latched
+//! until an operator's signed confirmation ([`Cycle::confirm_sensor`]): a
+//! plain acknowledge would close the loop on a reading in doubt.
 
 use plant_edge::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection};
 use plant_edge::rate_estimator::RateEstimator;
@@ -47,8 +57,11 @@ use protocol::{ActuatorCommand, FaultCode, NodeRef, Role, StateSample, StatusBit
 
 use crate::config::GatewayConfig;
 
+pub mod continuity;
 mod frames;
 mod operator;
+
+use continuity::{RopeReference, TwistReference};
 
 /// The four nodes, in this order everywhere: drive 1, drive 2, encoder,
 /// hoist.
@@ -103,7 +116,7 @@ pub struct FrameCounts {
 }
 
 /// Why an acknowledge was refused: it touched no drive and cleared nothing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum AckRefused {
     /// A node has sent no TPDO for the node loss time: re-enabling now
     /// would enable toward positions nobody reported, and its loss would
@@ -128,6 +141,38 @@ pub enum AckRefused {
         /// The node's role.
         role: Role,
         /// Its CANopen node id.
+        node_id: u8,
+    },
+    /// A sensor's reading is in doubt ([`FaultCode::PositionLost`],
+    /// [`FaultCode::SensorJump`]): only an operator's signed confirmation
+    /// that it was checked clears it.
+    #[error("{detail}: nothing was reset; check it, then confirm it with `rtg-ctl confirm --node {node_id}` (signed)")]
+    NeedsConfirmation {
+        /// Its CANopen node id.
+        node_id: u8,
+        /// The fault in words, with its readings.
+        detail: String,
+    },
+    /// A drive stands outside the travel: enabling it would step its
+    /// target, or leave it where the couple cannot be.
+    #[error("{detail}: nothing was reset; bring it inside with `rtg-ctl bring-inside --node {node_id}` (signed: the gateway moves it alone, at the jog's speed) or move it by hand")]
+    OutsideTravel {
+        /// Its CANopen node id.
+        node_id: u8,
+        /// Where it stands, in words.
+        detail: String,
+    },
+    /// A confirmation for a node with nothing to confirm.
+    #[error("node {node_id} has no lost position or sensor jump latched: nothing to confirm, nothing was reset")]
+    NothingToConfirm {
+        /// The node named.
+        node_id: u8,
+    },
+    /// A bring-inside for a node that is not a drive standing outside the
+    /// travel.
+    #[error("node {node_id} is not a drive standing outside the travel: nothing was moved, nothing was reset")]
+    NotOutsideTravel {
+        /// The node named.
         node_id: u8,
     },
 }
@@ -199,6 +244,22 @@ pub struct Cycle {
     off_state: [u32; 2],
     /// An operator disabled the drives.
     disabled: bool,
+    /// Each drive's last position actual before its reboot, counts, and
+    /// for how long its trolley may have moved after it, s, until its first
+    /// one after it (a lost position is latched then).
+    before_reboot: [Option<(i32, f64)>; 2],
+    /// The twist encoder's last good reading (continuity's reference).
+    twist_ref: Option<TwistReference>,
+    /// The rope length's last good reading.
+    rope_ref: Option<RopeReference>,
+    /// Each latched fault's words, where the code alone does not say
+    /// enough (the readings in metres and degrees, the bound).
+    details: Vec<(NodeRef, FaultCode, String)>,
+    /// The drive an operator's bring-inside is moving, alone.
+    bringing_inside: Option<usize>,
+    /// A drive the bring-inside has brought inside, until the service has
+    /// restored its software limits ([`Cycle::take_brought_inside`]).
+    brought_inside: Option<usize>,
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
     lockstep: bool,
     counts: FrameCounts,
@@ -217,10 +278,23 @@ impl Cycle {
             max_age_samples: g.command_max_age_samples,
             watchdog_periods: g.watchdog_periods,
         });
-        gate.hold_at(config.can.drive_metres(0, positions[0]));
+        // The couple held where a drive inside the travel stands (a drive
+        // outside it is not enabled, below).
+        let inside = |i: usize| {
+            let (low, high) = config.can.drive_limits_counts(i);
+            (low..=high).contains(&positions[i])
+        };
+        let hold_m = if inside(0) {
+            config.can.drive_metres(0, positions[0])
+        } else if inside(1) {
+            -config.can.drive_metres(1, positions[1])
+        } else {
+            0.0
+        };
+        gate.hold_at(hold_m);
         let step_m = g.skew_rate_limit_m_s * period_ns as f64 * 1e-9;
         let step_counts = (step_m * config.can.drive_counts_per_m).ceil().max(1.0) as i64;
-        Cycle {
+        let mut cycle = Cycle {
             rpdo: config.can.rpdo_mapping().expect("validated mapping"),
             tpdo: config.can.tpdo_mapping().expect("validated mapping"),
             scaling: config.can.encoder_scaling(),
@@ -254,10 +328,79 @@ impl Cycle {
             last_tpdo_sync: [0; NODES],
             off_state: [0; 2],
             disabled: false,
+            before_reboot: [None; 2],
+            twist_ref: None,
+            rope_ref: None,
+            details: Vec::new(),
+            bringing_inside: None,
+            brought_inside: None,
             lockstep: false,
             counts: FrameCounts::default(),
             config,
+        };
+        // The master enabled no drive standing outside the travel
+        // (`MasterError::OutsideTravel`): latched here, named.
+        for (i, at) in positions.into_iter().enumerate() {
+            if cycle.outside_travel(i, at) {
+                cycle.last_states[i] = None;
+                let mut events = Vec::new();
+                cycle.latch_outside_travel(i, at, &mut events);
+            }
         }
+        cycle
+    }
+
+    /// Whether drive `i` at `counts` stands outside the travel.
+    fn outside_travel(&self, i: usize, counts: i32) -> bool {
+        let (low, high) = self.config.can.drive_limits_counts(i);
+        !(low..=high).contains(&counts)
+    }
+
+    /// Latches [`FaultCode::OutsideTravel`] on drive `i`, with its words.
+    fn latch_outside_travel(&mut self, i: usize, counts: i32, events: &mut Vec<SafetyEvent>) {
+        let code = FaultCode::OutsideTravel {
+            position_counts: counts,
+        };
+        let detail = self.outside_travel_words(i, counts);
+        tracing::warn!(detail, "drive not enabled");
+        self.latch_with(i, code, detail, events);
+    }
+
+    fn outside_travel_words(&self, i: usize, counts: i32) -> String {
+        format!(
+            "drive node {} stands at {:+.3} m ({counts} counts), outside the travel ±{:.3} m",
+            self.config.can.drive_node_ids[i],
+            self.config.can.drive_metres(i, counts),
+            self.config.can.drive_limit_m,
+        )
+    }
+
+    /// Latches `code` on node `n` with its words (shown in the status and
+    /// in a refused acknowledge).
+    fn latch_with(
+        &mut self,
+        n: usize,
+        code: FaultCode,
+        detail: String,
+        events: &mut Vec<SafetyEvent>,
+    ) {
+        let node = self.node_ref(n);
+        if !self
+            .latched
+            .iter()
+            .any(|e| e.node == node && e.code == code)
+        {
+            self.details.push((node, code, detail));
+        }
+        self.latch(n, code, events);
+    }
+
+    /// The words of a latched fault, where it has more than its code.
+    pub fn fault_detail(&self, node: NodeRef, code: FaultCode) -> Option<&str> {
+        self.details
+            .iter()
+            .find(|(n, c, _)| *n == node && *c == code)
+            .map(|(_, _, d)| d.as_str())
     }
 
     /// Lockstep: a period lasts as long as the chain takes to answer, so
@@ -349,6 +492,8 @@ impl Cycle {
         self.latched.push(event);
         self.gate.safe_stop();
         self.reenable = [None; 2];
+        // A drive being brought inside stops where it is.
+        self.bringing_inside = None;
         events.push(event);
     }
 
@@ -398,10 +543,40 @@ impl Cycle {
             0x000F
         };
         let u = self.gate.applied_m();
+        if let Some(r) = self.twist_ref.as_mut() {
+            let (lo, hi) = r.couple_range_m;
+            r.couple_range_m = (lo.min(u), hi.max(u));
+        }
+        // A drive about to be told "enable operation" toward where it
+        // stands, outside the travel, is not enabled (unless an operator is
+        // bringing it inside).
+        for i in 0..2 {
+            if self.reenable[i] == Some(ENABLE_STEP) && self.bringing_inside != Some(i) {
+                if let Some(p) = self
+                    .fresh_position(i)
+                    .filter(|p| self.outside_travel(i, *p))
+                {
+                    self.latch_outside_travel(i, p, &mut events);
+                }
+            }
+        }
         let mut frames = Vec::with_capacity(3);
         for (i, x) in [u, -u].into_iter().enumerate() {
             let (controlword, target) = self.drive_output(i, x, base);
             frames.push(self.rpdo_frame(i, controlword, target));
+        }
+        // An enabled drive held outside the travel (its bring-inside was
+        // stopped by a fault) is named: commands wait for it.
+        for i in 0..2 {
+            let target = self.targets[i];
+            if self.drive_enabled(i)
+                && self.bringing_inside != Some(i)
+                && self.outside_travel(i, target)
+                && !self.latched_kind(i, "OutsideTravel")
+            {
+                let at = self.fresh_position(i).unwrap_or(target);
+                self.latch_outside_travel(i, at, &mut events);
+            }
         }
         frames.push(canopen::sync(None));
         if self.syncs == 0 {
@@ -465,19 +640,34 @@ impl Cycle {
             None => base_controlword,
         };
         let (low, high) = self.config.can.drive_limits_counts(i);
+        let (low, high) = (i64::from(low), i64::from(high));
         let following = self.drive_enabled(i) && self.reenable[i].is_none();
         let target = if following {
-            let desired = i64::from(self.config.can.drive_counts(i, couple_m));
             let previous = i64::from(self.targets[i]);
-            let step = self.step_counts;
+            let outside = !(low..=high).contains(&previous);
+            let (desired, step) = if self.bringing_inside == Some(i) {
+                // The nearest end of the travel, at the jog's speed.
+                let jog = (self.step_counts as f64 * crate::config::JOG_RATE_SHARE).ceil();
+                (previous.clamp(low, high), (jog as i64).max(1))
+            } else if outside {
+                // Outside the travel and not brought in: held where it is.
+                (previous, self.step_counts)
+            } else {
+                let desired = i64::from(self.config.can.drive_counts(i, couple_m));
+                (desired, self.step_counts)
+            };
             let target = previous + (desired - previous).clamp(-step, step);
-            self.joined[i] |= target == desired;
-            target.clamp(i64::from(low), i64::from(high)) as i32
+            if self.bringing_inside != Some(i) && !outside {
+                self.joined[i] |= target == desired;
+            }
+            // Never further out than it stood.
+            target.clamp(low.min(previous), high.max(previous)) as i32
         } else {
-            // Not enabled: stay where it stands (a drive keeps its target
-            // for its enable; without a fresh reading, the last target).
+            // Not enabled: stay where it stands, wherever that is (a drive
+            // keeps its target for its enable; without a fresh reading, the
+            // last target).
             self.joined[i] = false;
-            fresh.unwrap_or(self.targets[i]).clamp(low, high)
+            fresh.unwrap_or(self.targets[i])
         };
         self.targets[i] = target;
         (controlword, target)
@@ -564,6 +754,26 @@ impl Cycle {
                 self.latch(ENCODER, FaultCode::EncoderSilent, &mut events);
             }
         }
+        // The rope first: the twist's bound takes its length.
+        if let Some(count) = c.hoist {
+            self.check_rope(count, &mut events);
+        }
+        if let Some(count) = c.encoder {
+            self.check_twist(count, &mut events);
+        }
+        if let Some(i) = self.bringing_inside {
+            let (low, high) = self.config.can.drive_limits_counts(i);
+            let inside = |p: i32| (low..=high).contains(&p);
+            if self.fresh_position(i).is_some_and(inside) && inside(self.targets[i]) {
+                tracing::info!(
+                    node = self.config.can.drive_node_ids[i],
+                    "drive brought inside the travel: the couple is enabled"
+                );
+                self.bringing_inside = None;
+                self.brought_inside = Some(i);
+                self.restart_from_rest();
+            }
+        }
         let seq = self.syncs.saturating_sub(1);
         let (Some((_, p1)), Some((_, p2)), Some(enc), Some(hoist)) =
             (c.drives[0], c.drives[1], c.encoder, c.hoist)
@@ -591,6 +801,120 @@ impl Cycle {
             status,
         };
         (Some(sample), events)
+    }
+
+    /// Whether `code`'s kind is latched on node `n`.
+    fn latched_kind(&self, n: usize, kind: &str) -> bool {
+        let node = self.node_ref(n);
+        self.latched
+            .iter()
+            .any(|e| e.node == node && e.code.kind() == kind)
+    }
+
+    /// Sensor continuity on the twist encoder's reading `count`
+    /// (`continuity`): one the crane could not have reached since the
+    /// last good one latches [`FaultCode::SensorJump`] and does not become
+    /// the reference.
+    fn check_twist(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
+        if self.latched_kind(ENCODER, "SensorJump") {
+            return;
+        }
+        let angle_rad = self.scaling.angle_rad(count);
+        let period_s = self.period_ns as f64 * 1e-9;
+        // Without a rope length (the hoist never answered) there is no
+        // frequency to bound the twist with: the reading is the reference.
+        if let (Some(r), Some(rope)) = (self.twist_ref, self.rope_ref) {
+            let g = &self.config.gateway;
+            let outage_s = self.syncs.saturating_sub(r.sync) as f64 * period_s;
+            let rope_m = rope.length_m;
+            let resolution =
+                continuity::encoder_resolution_rad(self.config.can.encoder_counts_per_revolution);
+            let bound = continuity::twist_bound(
+                &r,
+                rope_m,
+                g.container_width_m,
+                outage_s,
+                (resolution, g.twist_continuity_margin_rad),
+            );
+            if !continuity::twist_possible(&r, angle_rad, &bound) {
+                let how = if outage_s > period_s * 1.5 {
+                    format!("came back after {outage_s:.2} s")
+                } else {
+                    "jumped in one period".to_owned()
+                };
+                let detail = format!(
+                    "encoder node {} {how} at {:+.2} deg; the twist since the last reading at {:+.2} deg can be at most ±{:.2} deg and change by at most {:.2} deg: preset lost, encoder changed or a glitch?",
+                    self.config.can.encoder_node_id,
+                    angle_rad.to_degrees(),
+                    r.angle_rad.to_degrees(),
+                    bound.max_abs_rad.to_degrees(),
+                    bound.max_change_rad.to_degrees(),
+                );
+                tracing::error!(detail, "sensor fault");
+                let code = FaultCode::SensorJump {
+                    before_counts: r.counts,
+                    after_counts: count,
+                };
+                self.latch_with(ENCODER, code, detail, events);
+                return;
+            }
+        }
+        let u = self.gate.applied_m();
+        self.twist_ref = Some(TwistReference {
+            counts: count,
+            angle_rad,
+            rate_rad_s: self.estimator.estimate().1,
+            sync: self.syncs,
+            couple_range_m: (u, u),
+        });
+    }
+
+    /// Sensor continuity on the hoist's reading `count`: the rope moves at
+    /// most at the hoist's top speed.
+    fn check_rope(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
+        if self.latched_kind(HOIST, "SensorJump") {
+            return;
+        }
+        let length_m = self.config.can.hoist_metres(count);
+        if let Some(r) = self.rope_ref {
+            let g = &self.config.gateway;
+            let outage_s = self.syncs.saturating_sub(r.sync) as f64 * self.period_ns as f64 * 1e-9;
+            let resolution = 1.0 / self.config.can.hoist_counts_per_m;
+            let bound = continuity::rope_bound(
+                g.hoist_speed_max_m_s,
+                outage_s,
+                (resolution, g.rope_continuity_margin_m),
+            );
+            if (length_m - r.length_m).abs() > bound {
+                let detail = format!(
+                    "hoist node {} read a rope of {length_m:.3} m {outage_s:.2} s after {:.3} m; at most {:.1} m/s it can have changed by {bound:.3} m: drum encoder reset or changed?",
+                    self.config.can.hoist_node_id, r.length_m, g.hoist_speed_max_m_s,
+                );
+                tracing::error!(detail, "sensor fault");
+                let code = FaultCode::SensorJump {
+                    before_counts: r.counts,
+                    after_counts: count,
+                };
+                self.latch_with(HOIST, code, detail, events);
+                return;
+            }
+        }
+        self.rope_ref = Some(RopeReference {
+            counts: count,
+            length_m,
+            sync: self.syncs,
+        });
+    }
+
+    /// A drive the bring-inside brought inside the travel, once: the
+    /// service restores its software limits (0x607D) then.
+    pub fn take_brought_inside(&mut self) -> Option<usize> {
+        self.brought_inside.take()
+    }
+
+    /// The drive an operator's bring-inside is moving, if any.
+    pub fn bringing_inside(&self) -> Option<usize> {
+        self.bringing_inside
     }
 
     /// Offers a command received while sample `latest_seq` is the newest

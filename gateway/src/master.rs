@@ -116,6 +116,20 @@ pub enum MasterError {
         /// The file's.
         wants: String,
     },
+    /// A drive stands outside the travel: it is not enabled (a target
+    /// toward the travel would step it), and only an operator's signed
+    /// bring-inside moves it (docs/safety.md).
+    #[error("drive {node} stands at {position_counts} counts, outside the travel {low}..={high} counts: it is not enabled; bring it inside with `rtg-ctl bring-inside --node {node}` (signed) or move it by hand")]
+    OutsideTravel {
+        /// The drive.
+        node: u8,
+        /// Its position actual (0x6064), counts.
+        position_counts: i32,
+        /// The travel's lower end, counts.
+        low: i32,
+        /// Its upper end, counts.
+        high: i32,
+    },
     /// A drive's mode of operation is not CSP.
     #[error("drive {node}: mode of operation is {got}, not 8 (CSP)")]
     WrongMode {
@@ -151,7 +165,9 @@ pub struct Master<'a> {
 pub struct BringUpReport {
     /// Per drive, from its configuration's first SDO to Operation enabled.
     pub drive_times: [Duration; 2],
-    /// The drives' position actual values at enable, counts.
+    /// The drives' position actual values at enable, counts (a drive
+    /// outside the travel is left not enabled, at this position: the
+    /// cycle latches it, [`crate::cycle::Cycle::new`]).
     pub drive_positions: [i32; 2],
     /// The optional objects a drive does not have, by node id.
     pub missing: Vec<(u8, Missing)>,
@@ -571,6 +587,15 @@ impl<'a> Master<'a> {
             return Err(MasterError::DriveInFault { node: node.get() });
         }
         let actual = self.read_u32(node, 0x6064, 0)? as i32;
+        let (low, high) = self.config.can.drive_limits_counts(i);
+        if !(low..=high).contains(&actual) {
+            return Err(MasterError::OutsideTravel {
+                node: node.get(),
+                position_counts: actual,
+                low,
+                high,
+            });
+        }
         self.sdo_write(node, 0x607A, 0, &actual.to_le_bytes())?;
         let mut at = state.unwrap_or(State::SwitchOnDisabled);
         for command in cia402::path_to_operation_enabled(at) {
@@ -592,6 +617,34 @@ impl<'a> Master<'a> {
             at = expected;
         }
         Ok(actual)
+    }
+
+    /// Writes drive `i`'s software position limits (0x607D:1 and :2),
+    /// counts, the lower first when it widens them and the upper first
+    /// when it narrows them from above, so that min <= max holds between
+    /// the two writes (a drive refuses crossed limits). A drive without
+    /// them (abort 0x06020000) is no error: it has no limit to clamp to.
+    pub fn set_software_limits(
+        &mut self,
+        i: usize,
+        (min, max): (i32, i32),
+    ) -> Result<(), MasterError> {
+        let node = self.config.can.drive_node(i);
+        let now_min = self.read_u32(node, 0x607D, 1);
+        let lower_first = match now_min {
+            Ok(now) => min <= now as i32,
+            Err(MasterError::Aborted { .. }) => return Ok(()),
+            Err(e) => return Err(e),
+        };
+        let writes = if lower_first {
+            [(1, min), (2, max)]
+        } else {
+            [(2, max), (1, min)]
+        };
+        for (sub, value) in writes {
+            self.sdo_write(node, 0x607D, sub, &value.to_le_bytes())?;
+        }
+        Ok(())
     }
 
     /// A node that rebooted mid-run, configured and started again as at the
@@ -673,7 +726,14 @@ impl<'a> Master<'a> {
         let mut drive_positions = [0; 2];
         for i in 0..2 {
             let started = Instant::now();
-            drive_positions[i] = self.enable_drive(i, reset_fault)?;
+            drive_positions[i] = match self.enable_drive(i, reset_fault) {
+                Ok(actual) => actual,
+                // Not enabled: the cycle starts with it latched.
+                Err(MasterError::OutsideTravel {
+                    position_counts, ..
+                }) => position_counts,
+                Err(e) => return Err(e),
+            };
             drive_times[i] += started.elapsed();
             if drive_times[i] > budget {
                 return Err(MasterError::OverBudget {

@@ -550,15 +550,17 @@ fn take_operator(
 ) {
     for action in actions {
         match action {
-            OperatorAction::AcknowledgeFault => {
+            OperatorAction::AcknowledgeFault
+            | OperatorAction::ConfirmSensor { .. }
+            | OperatorAction::BringInsideTravel { .. } => {
                 // The live gateway configured these rebooted nodes
-                // again just before the acknowledge: its NMT start to
+                // again just before it acknowledged: its NMT start to
                 // each is in the log.
                 for node in started.drain(..) {
                     cycle.reconfigured(node);
                 }
                 // A refused acknowledge touched nothing live, and here.
-                if let Ok(cleared) = cycle.acknowledge() {
+                if let Some(Ok(cleared)) = cycle.acknowledging(*action) {
                     events.extend(cleared.into_iter().map(|e| (p as u64, e)));
                 }
                 summary.acknowledges += 1;

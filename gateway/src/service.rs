@@ -293,6 +293,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         cycle = cycle.in_lockstep();
     }
     let mut tally = Tally::default();
+    // A drive the bring-up left not enabled (outside the travel) is latched
+    // from the start, and said.
+    for e in cycle.latched() {
+        tracing::warn!(node = ?e.node, code = ?e.code, detail = cycle.fault_detail(e.node, e.code), "fault at start");
+        tally.faults.push(format!("{:?} {:?}", e.node, e.code));
+        health.publish_about(e.node, NodeState::SafeStop, Some(event_fault(e)));
+    }
+    status.show_period(&cycle, None);
     let outcome = run_loop(
         LoopContext {
             args,

@@ -116,7 +116,19 @@ fn show_cycle(s: &mut GatewayStatus, cycle: &Cycle) {
     s.syncs = cycle.syncs();
     s.disabled = cycle.disabled();
     s.applied_skew_m = cycle.gate().applied_m();
-    s.latched = cycle.latched().iter().map(|e| (e.node, e.code)).collect();
+    let latched: Vec<_> = cycle.latched().iter().map(|e| (e.node, e.code)).collect();
+    // The words of what is latched (a sensor's readings, a drive's
+    // position), refreshed only when the latches change: no string work
+    // in the loop otherwise.
+    if latched != s.latched {
+        s.warnings.retain(|w| !w.starts_with("fault: "));
+        for (node, code) in &latched {
+            if let Some(detail) = cycle.fault_detail(*node, *code) {
+                s.warnings.push(format!("fault: {detail}"));
+            }
+        }
+        s.latched = latched;
+    }
     s.nodes = cycle.node_statuses();
     s.state = if s.latched.is_empty() && !s.disabled {
         NodeState::Running

@@ -20,8 +20,10 @@ use thiserror::Error;
 /// a message's fields or their order (the golden vectors will tell you).
 ///
 /// History: 1, the first layout; 2, `LoopTelemetry` gained
-/// `controller_residence`; 3, `OperatorCommand` gained `signature`.
-pub const WIRE_VERSION: u8 = 3;
+/// `controller_residence`; 3, `OperatorCommand` gained `signature`; 4,
+/// `OperatorAction` gained `ConfirmSensor` and `BringInsideTravel`,
+/// `FaultCode` gained `OutsideTravel`, `PositionLost` and `SensorJump`.
+pub const WIRE_VERSION: u8 = 4;
 
 /// Bytes taken by the envelope header (version and kind).
 pub const HEADER_LEN: usize = 2;

@@ -1,14 +1,18 @@
 """An operator command signed and verified by an implementation we did not
 write: the PyPI `cryptography` package's Ed25519 (OpenSSL), and the
 message layout written here from the protocol's documents, not from our
-code: the envelope (protocol/src/wire.rs: version 3, kind 6) and
+code: the envelope (protocol/src/wire.rs: version 4, kind 6) and
 postcard's wire format (https://postcard.jamesmunns.com/wire-format:
 unsigned integers as LEB128 varints, a string as a varint length and its
-bytes, an enum as its variant's index, an Option as 0 or 1 and the value).
+bytes, an enum as its variant's index and then its fields (a u8 as its
+byte), an Option as 0 or 1 and the value).
 The signed bytes are the context string followed by the command's fields
 but the signature, in order (protocol/src/operator_auth.rs).
 
-    operator_signature.py sign SEED_HEX CRANE SEQ TIME_NS NAME ACTION_INDEX
+    operator_signature.py sign SEED_HEX CRANE SEQ TIME_NS NAME ACTION
+        ACTION: the variant's index (0 acknowledge, 1 enable, 2 disable), or
+        INDEX:NODE_ID for the actions about a node (3 confirm a sensor,
+        4 bring a drive inside the travel)
         prints the encoded, signed command as hex
     operator_signature.py verify PUBLIC_KEY_BASE64 PAYLOAD_HEX
         prints "valid NAME" or "invalid"
@@ -24,7 +28,9 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import (
 )
 
 CONTEXT = b"rtg operator command, v1"
-WIRE_VERSION = 3
+WIRE_VERSION = 4
+# The actions with a node id (a u8) after their index.
+ACTIONS_WITH_NODE = (3, 4)
 KIND_OPERATOR = 6
 
 
@@ -53,12 +59,16 @@ def read_varint(data, i):
 
 def fields(crane, seq, time_ns, name, action):
     name = name.encode()
-    return varint(crane) + varint(seq) + varint(time_ns) + varint(len(name)) + name + varint(action)
+    index, _, node = str(action).partition(":")
+    encoded = varint(int(index))
+    if int(index) in ACTIONS_WITH_NODE:
+        encoded += bytes([int(node)])
+    return varint(crane) + varint(seq) + varint(time_ns) + varint(len(name)) + name + encoded
 
 
 def sign(seed_hex, crane, seq, time_ns, name, action):
     key = Ed25519PrivateKey.from_private_bytes(bytes.fromhex(seed_hex))
-    body = fields(int(crane), int(seq), int(time_ns), name, int(action))
+    body = fields(int(crane), int(seq), int(time_ns), name, action)
     signature = key.sign(CONTEXT + body)
     payload = bytes([WIRE_VERSION, KIND_OPERATOR]) + body + b"\x01" + varint(len(signature)) + signature
     public = key.public_key().public_bytes_raw()
@@ -74,7 +84,9 @@ def verify(public_b64, payload_hex):
     length, i = read_varint(data, i)
     name = data[i : i + length].decode()
     i += length
-    _, i = read_varint(data, i)  # action
+    action, i = read_varint(data, i)
+    if action in ACTIONS_WITH_NODE:
+        i += 1  # its node id
     body_end = i
     if data[i] != 1:
         print("invalid")

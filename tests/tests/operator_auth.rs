@@ -285,4 +285,39 @@ fn an_independent_ed25519_signs_what_ours_takes_and_verifies_what_ours_signs() {
         run(&["verify".into(), public.into(), hex(&ours)]),
         "invalid"
     );
+    // The actions about a node (wire version 4) carry its id after the
+    // variant's index: signed there, taken here, and the other way.
+    let printed = run(&[
+        "sign".into(),
+        seed.iter().map(|b| format!("{b:02x}")).collect(),
+        "41".into(),
+        "11".into(),
+        now.to_string(),
+        "alice".into(),
+        "3:5".into(),
+    ]);
+    let payload_hex = printed.split_once(' ').unwrap().0;
+    let mut confirm = OperatorCommand {
+        seq: 11,
+        action: OperatorAction::ConfirmSensor { node_id: 5 },
+        ..ours.clone()
+    };
+    key.sign(&mut confirm);
+    assert_eq!(hex(&confirm), payload_hex, "the same bytes");
+    let mut bring_inside = OperatorCommand {
+        seq: 12,
+        action: OperatorAction::BringInsideTravel { node_id: 3 },
+        ..ours.clone()
+    };
+    key.sign(&mut bring_inside);
+    assert_eq!(
+        run(&["verify".into(), public.into(), hex(&bring_inside)]),
+        "valid alice"
+    );
+    bring_inside.action = OperatorAction::BringInsideTravel { node_id: 2 };
+    assert_eq!(
+        run(&["verify".into(), public.into(), hex(&bring_inside)]),
+        "invalid",
+        "the node id is signed"
+    );
 }

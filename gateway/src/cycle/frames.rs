@@ -43,6 +43,14 @@ impl Cycle {
                                 }
                             }
                             if let (Some(sw), Some(pos)) = (sw, pos) {
+                                if let Some((before, moving_s)) = self.before_reboot[i].take() {
+                                    self.check_position_kept(
+                                        i,
+                                        (before, moving_s),
+                                        pos,
+                                        &mut events,
+                                    );
+                                }
                                 self.collected.drives[i] = Some((sw, pos));
                                 self.positions[i] = (pos, self.syncs);
                                 self.last_heard_ns[i] = t_ns;
@@ -90,6 +98,17 @@ impl Cycle {
                             if n < 2 {
                                 self.last_states[n] = None;
                                 self.joined[n] = false;
+                                // Its first position after the reboot is
+                                // held against its last before it.
+                                // The trolley may have moved at the rate
+                                // limit from its last report to the
+                                // reboot (one period and more).
+                                if self.before_reboot[n].is_none() {
+                                    let (at, sync) = self.positions[n];
+                                    let periods = self.syncs.saturating_sub(sync) + 1;
+                                    let moving_s = periods as f64 * self.period_ns as f64 * 1e-9;
+                                    self.before_reboot[n] = Some((at, moving_s));
+                                }
                             }
                             self.latch(n, FaultCode::NodeRebooted, &mut events);
                         }
@@ -137,6 +156,40 @@ impl Cycle {
             }
         }
         events
+    }
+
+    /// A drive's first position after its reboot against its last before
+    /// it (`moving_s` before the reboot): farther than its trolley could
+    /// have moved at the rate limit meanwhile, plus the file's tolerance
+    /// (its brake, its sensor), it lost its position.
+    fn check_position_kept(
+        &mut self,
+        i: usize,
+        (before, moving_s): (i32, f64),
+        after: i32,
+        events: &mut Vec<SafetyEvent>,
+    ) {
+        let can = &self.config.can;
+        let g = &self.config.gateway;
+        let tolerance_m = g.position_loss_tolerance_m + g.skew_rate_limit_m_s * moving_s;
+        let moved_m = (i64::from(after) - i64::from(before)).abs() as f64 / can.drive_counts_per_m;
+        if moved_m <= tolerance_m {
+            return;
+        }
+        let detail = format!(
+            "drive node {} came back from its reboot at {:+.4} m; it stood at {:+.4} m before ({:.1} mm away; moving at most at the rate limit before it, at most {:.1} mm): position lost?",
+            can.drive_node_ids[i],
+            can.drive_metres(i, after),
+            can.drive_metres(i, before),
+            moved_m * 1e3,
+            tolerance_m * 1e3,
+        );
+        tracing::error!(detail, "drive position lost");
+        let code = FaultCode::PositionLost {
+            before_counts: before,
+            after_counts: after,
+        };
+        self.latch_with(i, code, detail, events);
     }
 
     /// Whether this SYNC's TPDOs have all arrived, a lost node's aside

@@ -41,29 +41,12 @@ fn reconfigure_rebooted(
     cycle: &mut Cycle,
     last_frames: &[protocol::can::CanFrame],
     progress: &std::sync::Arc<Progress>,
-    health: &mut Health<'_>,
-    faults: &mut Vec<String>,
+    (health, faults): (&mut Health<'_>, &mut Vec<String>),
 ) {
-    let config = cycle.config().clone();
-    let every = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms)) / 2;
-    // The RPDOs only: a SYNC sent meanwhile would step the crane.
-    let keepalive: Vec<protocol::can::CanFrame> = last_frames
-        .iter()
-        .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
-        .copied()
-        .collect();
     for node in cycle.rebooted_nodes() {
-        link.capture();
         let started = Instant::now();
-        let result = Master::new(link, &config)
-            .with_progress(progress.clone())
-            .with_keepalive(keepalive.clone(), every)
-            .reconfigure_node(node);
-        for r in link.take_captured() {
-            let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
-            report(health, events, faults);
-        }
-        match result {
+        let between = (last_frames, progress, &mut *health, &mut *faults);
+        match with_master_between_periods(link, cycle, between, |m| m.reconfigure_node(node)) {
             Ok(()) => {
                 tracing::info!(
                     node,
@@ -73,6 +56,69 @@ fn reconfigure_rebooted(
                 cycle.reconfigured(node);
             }
             Err(e) => tracing::warn!(node, error = %e, "configuring a rebooted node failed"),
+        }
+    }
+}
+
+/// Runs `work` with the master between two periods: the loop's last RPDOs
+/// repeated meanwhile, so that the drives' RPDO timeout holds off (a SYNC
+/// would step the crane: none is sent), and every frame received
+/// meanwhile handed to the cycle afterwards, in order, so that the cycle
+/// (and a replay of the CAN log) sees the whole bus.
+fn with_master_between_periods<T>(
+    link: &mut Link,
+    cycle: &mut Cycle,
+    (last_frames, progress, health, faults): (
+        &[protocol::can::CanFrame],
+        &std::sync::Arc<Progress>,
+        &mut Health<'_>,
+        &mut Vec<String>,
+    ),
+    work: impl FnOnce(&mut Master<'_>) -> T,
+) -> T {
+    let config = cycle.config().clone();
+    let every = Duration::from_millis(u64::from(config.gateway.drive_rpdo_timeout_ms)) / 2;
+    let keepalive: Vec<protocol::can::CanFrame> = last_frames
+        .iter()
+        .filter(|f| f.id() != protocol::can::canopen::SYNC_COB)
+        .copied()
+        .collect();
+    link.capture();
+    let result = {
+        let mut master = Master::new(link, &config)
+            .with_progress(progress.clone())
+            .with_keepalive(keepalive, every);
+        work(&mut master)
+    };
+    for r in link.take_captured() {
+        let events = cycle.on_frame(&r.frame, log_time_ns(r.time));
+        report(health, events, faults);
+    }
+    result
+}
+
+/// A drive brought inside the travel by an operator's bring-inside gets
+/// its software limits (0x607D) back to the travel.
+fn restore_software_limits(
+    link: &mut Link,
+    cycle: &mut Cycle,
+    last_frames: &[protocol::can::CanFrame],
+    progress: &std::sync::Arc<Progress>,
+    (health, faults): (&mut Health<'_>, &mut Vec<String>),
+) {
+    let Some(i) = cycle.take_brought_inside() else {
+        return;
+    };
+    let travel = cycle.config().can.drive_limits_counts(i);
+    let between = (last_frames, progress, &mut *health, &mut *faults);
+    match with_master_between_periods(link, cycle, between, |m| m.set_software_limits(i, travel)) {
+        Ok(()) => tracing::info!(drive = i + 1, ?travel, "software limits back to the travel"),
+        Err(e) => {
+            tracing::error!(drive = i + 1, error = %e, "restoring the software limits failed: the drive's own limits stay widened");
+            faults.push(format!(
+                "drive {}: software limits not restored: {e}",
+                i + 1
+            ));
         }
     }
 }
@@ -128,6 +174,7 @@ fn take_operator_commands(
     let answer = |action, taken, detail, cycle: &Cycle| {
         status.answer_operator(action, taken, detail, Some(cycle));
     };
+    restore_software_limits(link, cycle, last_frames, progress, (health, faults));
     while let Some(received) = operators.recv(Duration::ZERO)? {
         let (op, bytes) = match received {
             Received::Taken { command, bytes } => (command, bytes),
@@ -141,21 +188,40 @@ fn take_operator_commands(
         }
         tracing::info!(operator = op.operator, action = ?op.action, "operator command");
         let (taken, detail) = match op.action {
-            OperatorAction::AcknowledgeFault => {
+            OperatorAction::AcknowledgeFault
+            | OperatorAction::ConfirmSensor { .. }
+            | OperatorAction::BringInsideTravel { .. } => {
                 *acknowledges += 1;
-                reconfigure_rebooted(link, cycle, last_frames, progress, health, faults);
-                match cycle.acknowledge() {
-                    Ok(cleared) => {
+                reconfigure_rebooted(link, cycle, last_frames, progress, (health, faults));
+                let widened = match op.action {
+                    OperatorAction::BringInsideTravel { node_id } => {
+                        let between = (last_frames, progress, &mut *health, &mut *faults);
+                        widen_software_limits(link, cycle, node_id, between)
+                    }
+                    _ => Ok(None),
+                };
+                match widened.map(|w| (w, cycle.acknowledging(op.action))) {
+                    Ok((_, Some(Ok(cleared)))) => {
                         let n = cleared.len();
                         report(health, cleared, faults);
-                        (
-                            true,
-                            format!("{n} faults cleared, drives re-enabled from where they stand"),
-                        )
+                        (true, acknowledged_words(op.action, n, cycle))
                     }
-                    Err(refused) => {
+                    Ok((widened, Some(Err(refused)))) => {
                         tracing::warn!(operator = op.operator, %refused, "acknowledge refused");
+                        if let Some(i) = widened {
+                            // Nothing moves: the drive's limits back as they were.
+                            let travel = cycle.config().can.drive_limits_counts(i);
+                            let between = (last_frames, progress, &mut *health, &mut *faults);
+                            let _ = with_master_between_periods(link, cycle, between, |m| {
+                                m.set_software_limits(i, travel)
+                            });
+                        }
                         (false, refused.to_string())
+                    }
+                    Ok((_, None)) => unreachable!("an acknowledging action"),
+                    Err(e) => {
+                        tracing::warn!(operator = op.operator, error = %e, "bring-inside refused");
+                        (false, e)
                     }
                 }
             }
@@ -181,6 +247,52 @@ fn take_operator_commands(
         answer(op.action, taken, detail, cycle);
     }
     Ok(())
+}
+
+/// Before a bring-inside of drive `node_id`: its software limits (0x607D)
+/// widened to take in where it stands, or a CSP drive clamps its first
+/// target to them and jumps to the end of its travel. Returns the drive
+/// widened (`None`: not a drive standing outside, which the cycle then
+/// refuses by name), or why the drive's limits could not be written.
+fn widen_software_limits(
+    link: &mut Link,
+    cycle: &mut Cycle,
+    node_id: u8,
+    between: (
+        &[protocol::can::CanFrame],
+        &std::sync::Arc<Progress>,
+        &mut Health<'_>,
+        &mut Vec<String>,
+    ),
+) -> Result<Option<usize>, String> {
+    let Some((i, at)) = cycle.drive_outside_travel(node_id) else {
+        return Ok(None);
+    };
+    let (low, high) = cycle.config().can.drive_limits_counts(i);
+    let widened = (low.min(at), high.max(at));
+    with_master_between_periods(link, cycle, between, |m| m.set_software_limits(i, widened))
+        .map(|()| {
+            tracing::info!(node_id, ?widened, "software limits widened for the bring-inside");
+            Some(i)
+        })
+        .map_err(|e| format!("drive node {node_id}'s software limits (0x607D) could not be widened to where it stands ({e}): nothing was moved, nothing was reset"))
+}
+
+/// What an acknowledging action that was taken did, in words.
+fn acknowledged_words(action: OperatorAction, cleared: usize, cycle: &Cycle) -> String {
+    match action {
+        OperatorAction::ConfirmSensor { node_id } => format!(
+            "node {node_id}'s reading confirmed as its new reference; {cleared} faults cleared, drives re-enabled from where they stand"
+        ),
+        OperatorAction::BringInsideTravel { node_id } => {
+            let g = &cycle.config().gateway;
+            format!(
+                "{cleared} faults cleared; drive node {node_id} is enabled where it stands and moves alone at {:.3} m/s to the travel, then the couple is enabled",
+                g.skew_rate_limit_m_s * crate::config::JOG_RATE_SHARE
+            )
+        }
+        _ => format!("{cleared} faults cleared, drives re-enabled from where they stand"),
+    }
 }
 
 /// Collects a SYNC's TPDOs into the cycle until all are in or the window

@@ -105,6 +105,11 @@ pub struct Cia402Drive {
     rpdo_last_ns: Option<u64>,
     last_sync_ns: Option<u64>,
     emcy_pending: Vec<u16>,
+    /// Targets taken while enabled in CSP that lay outside the software
+    /// limits: the drive clamps them (and jumps to its limit), a master
+    /// must never send one. Counted so that a test can fail on them
+    /// instead of reading a position the clamp has already made safe.
+    targets_outside_limits: u64,
 }
 
 impl Cia402Drive {
@@ -143,7 +148,14 @@ impl Cia402Drive {
             rpdo_last_ns: None,
             last_sync_ns: None,
             emcy_pending: Vec::new(),
+            targets_outside_limits: 0,
         }
+    }
+
+    /// Targets a master sent outside the software limits while the drive
+    /// was enabled in CSP (each one a jump to the limit on a real drive).
+    pub fn targets_outside_limits(&self) -> u64 {
+        self.targets_outside_limits
     }
 
     /// The CiA 402 state.
@@ -255,11 +267,13 @@ impl Cia402Drive {
             self.speed_counts_per_s,
             self.actual,
             self.silent,
+            self.targets_outside_limits,
         );
         *self = Cia402Drive::new(keep.0, keep.1 .1, keep.2);
         self.limits = keep.1;
         self.actual = keep.3;
         self.silent = keep.4;
+        self.targets_outside_limits = keep.5;
         self.boot(now_ns)
     }
 
@@ -435,7 +449,14 @@ impl Cia402Drive {
         if let Some(mode) = pending.mode {
             self.mode = mode;
         }
-        if self.state.is_enabled() && self.mode == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
+        let csp = self.state.is_enabled() && self.mode == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION;
+        if csp
+            && pending.target.is_some()
+            && !(self.limits.0..=self.limits.1).contains(&self.target)
+        {
+            self.targets_outside_limits += 1;
+        }
+        if csp {
             let step = (self.speed_counts_per_s * dt).round() as i64;
             let error = i64::from(self.setpoint()) - i64::from(self.actual);
             self.actual += error.clamp(-step, step) as i32;

@@ -42,17 +42,27 @@ pub struct EmulatedCrane {
     queued: Vec<Fault>,
     /// Faults applied so far, with the SYNC they were applied at.
     applied: Vec<(u64, Fault)>,
+    /// What each node's sensor reads beyond the truth through the crane
+    /// file, counts (drive 1, drive 2, encoder, hoist): a sensor whose
+    /// zero is not the file's (a drive powered up anywhere, an incremental
+    /// encoder back from a reboot, a preset lost).
+    offsets: [i64; 4],
 }
 
 impl EmulatedCrane {
     /// The crane of a simulation with its CAN side.
     pub fn new(sim: Simulation, config: CraneBusConfig) -> Self {
-        // The drives' own speed model is not used: the plant's servo model
-        // moves the trolleys, and each SYNC sets the drives' positions. Their
+        // The drives' own speed model is not used (speed 0): the plant's
+        // servo model moves the trolleys, and each SYNC sets the drives'
+        // positions, so a drive's position actual is its trolley's, lagging
+        // its target as a real servo's does (with an infinite speed the
+        // drives reported their targets as their positions, and a drive
+        // rebooted mid-move came back where its trolley was, millimetres
+        // from the last position it had reported). Their
         // software limits are the crane's travel, as commissioned (a master
         // may write them again through 0x607D).
         let drive = |i| {
-            let mut d = Cia402Drive::new(config.drive_node(i), 0, f64::MAX);
+            let mut d = Cia402Drive::new(config.drive_node(i), 0, 0.0);
             d.set_limits(config.drive_limits_counts(i));
             d
         };
@@ -69,22 +79,65 @@ impl EmulatedCrane {
             schedule: Vec::new(),
             queued: Vec::new(),
             applied: Vec::new(),
+            offsets: [0; 4],
         };
         crane.measure();
         crane
     }
 
+    /// Drive `i`'s sensor reads `counts` where the crane stands now (a
+    /// drive that powers up anywhere in its sensor range: an incremental
+    /// encoder, a lost homing); the physics is untouched, and the drive's
+    /// targets are read through the same offset.
+    pub fn power_drive_up_at(&mut self, i: usize, counts: i32) {
+        let i = i.min(1);
+        let truth = self
+            .config
+            .drive_counts(i, self.sim.sample().skew_positions_m[i]);
+        self.offsets[i] = i64::from(counts) - i64::from(truth);
+        self.measure();
+    }
+
+    /// What each node's sensor reads beyond the truth, counts (drive 1,
+    /// drive 2, encoder, hoist).
+    pub fn sensor_offsets(&self) -> [i64; 4] {
+        self.offsets
+    }
+
+    /// Targets the drives were sent outside their software limits while
+    /// enabled, in all (docs/safety.md: every test that uses the emulated
+    /// crane requires none).
+    pub fn targets_outside_limits(&self) -> u64 {
+        self.drives
+            .iter()
+            .map(Cia402Drive::targets_outside_limits)
+            .sum()
+    }
+
+    fn node_index(n: Node) -> usize {
+        match n {
+            Node::Drive(i) => i.min(1),
+            Node::Encoder => 2,
+            Node::Hoist => 3,
+        }
+    }
+
     /// Sets every node's measured value from the plant state.
     fn measure(&mut self) {
         let s = *self.sim.sample();
-        for i in 0..2 {
-            let c = self.config.drive_counts(i, s.skew_positions_m[i]);
-            self.drives[i].set_position(c);
+        let o = self.offsets;
+        for (i, (drive, offset)) in self.drives.iter_mut().zip(o).enumerate() {
+            let c = i64::from(self.config.drive_counts(i, s.skew_positions_m[i])) + offset;
+            drive.set_position(c.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32);
         }
+        // A rotary encoder's count wraps at its revolution; the hoist's
+        // drum count wraps at its 32 bits.
+        let revolution = i64::from(self.config.encoder_counts_per_revolution.max(1));
+        let twist = i64::from(self.scaling.position(s.true_twist_angle_rad)) + o[2];
         self.encoder
-            .set_position(self.scaling.position(s.true_twist_angle_rad));
-        self.hoist
-            .set_position(self.config.hoist_counts(s.rope_length_m));
+            .set_position(twist.rem_euclid(revolution) as u32);
+        let rope = i64::from(self.config.hoist_counts(s.rope_length_m)) + o[3];
+        self.hoist.set_position(rope as u32);
     }
 
     /// SYNCs handled (control periods simulated).
@@ -154,11 +207,17 @@ impl EmulatedCrane {
                         Node::Hoist => self.hoist.silence(silent),
                     }
                 }
-                Fault::Reboot(n) => out.extend(match n {
-                    Node::Drive(i) => self.drives[i.min(1)].reboot(now_ns),
-                    Node::Encoder => self.encoder.reboot(),
-                    Node::Hoist => self.hoist.reboot(),
-                }),
+                Fault::Reboot(n) | Fault::RebootShifted(n, _) => {
+                    if let Fault::RebootShifted(_, by) = f {
+                        self.offsets[Self::node_index(n)] += i64::from(by);
+                    }
+                    out.extend(match n {
+                        Node::Drive(i) => self.drives[i.min(1)].reboot(now_ns),
+                        Node::Encoder => self.encoder.reboot(),
+                        Node::Hoist => self.hoist.reboot(),
+                    })
+                }
+                Fault::Shift(n, by) => self.offsets[Self::node_index(n)] += i64::from(by),
                 Fault::DriveFault(i) => self.drives[i.min(1)].inject_fault(),
                 Fault::Freeze => self.encoder.freeze(true),
                 Fault::Thaw => self.encoder.freeze(false),
@@ -190,7 +249,9 @@ impl BusDevice for EmulatedCrane {
             let setpoints: [f64; 2] = std::array::from_fn(|i| {
                 let d = &self.drives[i];
                 if d.state().is_enabled() && d.mode() == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
-                    self.config.drive_metres(i, d.setpoint())
+                    // The drive's target, read through its sensor's offset.
+                    let truth = i64::from(d.setpoint()) - self.offsets[i];
+                    self.config.drive_metres(i, truth as i32)
                 } else {
                     s.skew_positions_m[i]
                 }

@@ -34,6 +34,14 @@ pub enum Fault {
     /// pre-operational with its defaults (no heartbeat, PDO mappings and
     /// modes as shipped) until a master configures and starts it again.
     Reboot(Node),
+    /// The node reboots as [`Fault::Reboot`] and comes back reading this
+    /// many counts off the truth: a drive whose incremental sensor lost
+    /// its position, an encoder whose preset was lost or that was
+    /// replaced.
+    RebootShifted(Node, i32),
+    /// The node's reading jumps by this many counts while it stays
+    /// present (a glitch, a wrap): what the bus does not show as a reboot.
+    Shift(Node, i32),
     /// The drive trips (CiA 402 Fault, EMCY 0x5000).
     DriveFault(usize),
     /// The encoder's value stops changing (its PDOs keep coming).
@@ -62,7 +70,7 @@ const CAN_ERR_PROT_FORM: u8 = 0x02;
 
 /// Why a fault's text does not parse.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown fault {0:?}: expected silence|restore|reboot NODE, fault drive1|drive2, freeze|thaw encoder, bus-error, malformed, flood N (NODE: drive1, drive2, encoder, hoist)")]
+#[error("unknown fault {0:?}: expected silence|restore|reboot NODE, reboot NODE shifted COUNTS, shift NODE COUNTS, fault drive1|drive2, freeze|thaw encoder, bus-error, malformed, flood N (NODE: drive1, drive2, encoder, hoist)")]
 pub struct FaultParseError(pub String);
 
 impl FromStr for Node {
@@ -97,6 +105,14 @@ impl FromStr for Fault {
             ["silence", node] => Fault::Silence(node.parse().map_err(|_| bad())?),
             ["restore", node] => Fault::Restore(node.parse().map_err(|_| bad())?),
             ["reboot", node] => Fault::Reboot(node.parse().map_err(|_| bad())?),
+            ["reboot", node, "shifted", by] => Fault::RebootShifted(
+                node.parse().map_err(|_| bad())?,
+                by.parse().map_err(|_| bad())?,
+            ),
+            ["shift", node, by] => Fault::Shift(
+                node.parse().map_err(|_| bad())?,
+                by.parse().map_err(|_| bad())?,
+            ),
             ["fault", node] => match node.parse().map_err(|_| bad())? {
                 Node::Drive(i) => Fault::DriveFault(i),
                 _ => return Err(bad()),
@@ -117,6 +133,8 @@ impl fmt::Display for Fault {
             Fault::Silence(n) => write!(f, "silence {n}"),
             Fault::Restore(n) => write!(f, "restore {n}"),
             Fault::Reboot(n) => write!(f, "reboot {n}"),
+            Fault::RebootShifted(n, by) => write!(f, "reboot {n} shifted {by}"),
+            Fault::Shift(n, by) => write!(f, "shift {n} {by}"),
             Fault::DriveFault(i) => write!(f, "fault drive{}", i + 1),
             Fault::Freeze => f.write_str("freeze encoder"),
             Fault::Thaw => f.write_str("thaw encoder"),
@@ -200,6 +218,9 @@ mod tests {
             "malformed",
             "flood 400",
             "silence hoist",
+            "reboot encoder shifted 1000",
+            "reboot drive2 shifted -50000",
+            "shift hoist 20000",
         ] {
             assert_eq!(text.parse::<Fault>().unwrap().to_string(), text);
         }

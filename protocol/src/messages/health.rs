@@ -100,6 +100,38 @@ pub enum FaultCode {
     /// it has left the bus, and nothing it sends reaches a node. Latched;
     /// an acknowledge clears it.
     BusOff,
+    /// A drive stands outside the configured travel (its position actual,
+    /// counts as it reported them): it is not enabled, since a target
+    /// toward the travel would step it. Latched; cleared only by an
+    /// operator's signed [`OperatorAction::BringInsideTravel`] (the gateway
+    /// moves it inside alone, slowly) or once it stands inside again.
+    OutsideTravel {
+        /// Its position actual (0x6064), counts.
+        position_counts: i32,
+    },
+    /// A drive came back from a reboot at another position than it stood
+    /// at before it, by more than the crane file's tolerance: its position
+    /// sensor lost its reference (an incremental encoder, a lost homing).
+    /// Latched; cleared only by an operator's signed
+    /// [`OperatorAction::ConfirmSensor`].
+    PositionLost {
+        /// Its last position actual before the reboot, counts.
+        before_counts: i32,
+        /// Its first one after it, counts.
+        after_counts: i32,
+    },
+    /// A position sensor the loop closes on (the twist encoder, the
+    /// hoist's rope length) read a value the crane could not have reached
+    /// since its last good reading (after a reboot or a loss, or from one
+    /// period to the next): a preset lost, an encoder changed, a glitch.
+    /// Latched; cleared only by an operator's signed
+    /// [`OperatorAction::ConfirmSensor`].
+    SensorJump {
+        /// The last good reading, counts.
+        before_counts: u32,
+        /// The reading the crane could not have reached, counts.
+        after_counts: u32,
+    },
 }
 
 impl FaultCode {
@@ -121,7 +153,21 @@ impl FaultCode {
             FaultCode::GatewayHeartbeatLate => "GatewayHeartbeatLate",
             FaultCode::TransmitFailed => "TransmitFailed",
             FaultCode::BusOff => "BusOff",
+            FaultCode::OutsideTravel { .. } => "OutsideTravel",
+            FaultCode::PositionLost { .. } => "PositionLost",
+            FaultCode::SensorJump { .. } => "SensorJump",
         }
+    }
+
+    /// Whether only an operator's signed confirmation clears it (a plain
+    /// acknowledge is refused while it is latched): the sensor's reading
+    /// itself is in doubt, so closing the loop on it needs a person who
+    /// checked it.
+    pub fn needs_confirmation(&self) -> bool {
+        matches!(
+            self,
+            FaultCode::PositionLost { .. } | FaultCode::SensorJump { .. }
+        )
     }
 }
 
@@ -175,6 +221,25 @@ pub enum OperatorAction {
     Enable,
     /// Disable: ramp to zero skew and hold with the drives disabled.
     Disable,
+    /// The operator checked node `node_id`'s position sensor (a drive's
+    /// position after it lost it, the twist encoder's or the hoist's zero
+    /// after a jump): its [`FaultCode::PositionLost`] or
+    /// [`FaultCode::SensorJump`] is cleared, its present reading becomes the
+    /// reference, and the faults are acknowledged as by
+    /// [`OperatorAction::AcknowledgeFault`].
+    ConfirmSensor {
+        /// The CANopen node id of the sensor checked.
+        node_id: u8,
+    },
+    /// Drive `node_id` stands outside the travel
+    /// ([`FaultCode::OutsideTravel`]): the gateway enables it where it
+    /// stands and moves it alone, at the jog's reduced speed, until it is
+    /// inside, then enables the couple. Acknowledges the other faults as
+    /// [`OperatorAction::AcknowledgeFault`] does.
+    BringInsideTravel {
+        /// The CANopen node id of the drive.
+        node_id: u8,
+    },
 }
 
 /// An operator command, on `rtg/<crane>/operator` (allowed to the operator

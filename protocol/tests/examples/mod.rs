@@ -121,6 +121,37 @@ pub fn signed_operator() -> OperatorCommand {
     cmd
 }
 
+/// An operator's confirmation that the twist encoder (node 5) was
+/// checked, signed by the same key as [`signed_operator`] (wire version 4:
+/// an action that carries a node id).
+pub fn confirm_sensor() -> OperatorCommand {
+    let mut cmd = OperatorCommand {
+        seq: 2,
+        action: OperatorAction::ConfirmSensor { node_id: 5 },
+        ..operator()
+    };
+    protocol::operator_auth::OperatorKey::from_seed("op1", [7; 32])
+        .unwrap()
+        .sign(&mut cmd);
+    cmd
+}
+
+/// A drive's lost position, as the gateway reports it (wire version 4: a
+/// fault that carries counts).
+pub fn position_lost() -> HealthEvent {
+    HealthEvent {
+        fault: Some(Fault {
+            code: FaultCode::PositionLost {
+                before_counts: 50_000,
+                after_counts: 0,
+            },
+            latched: true,
+            active: true,
+        }),
+        ..health()
+    }
+}
+
 /// Every example, encoded, with its name.
 pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
     vec![
@@ -131,5 +162,7 @@ pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
         ("health", encode(&health())),
         ("operator", encode(&operator())),
         ("signed_operator", encode(&signed_operator())),
+        ("confirm_sensor", encode(&confirm_sensor())),
+        ("position_lost", encode(&position_lost())),
     ]
 }
