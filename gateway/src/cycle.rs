@@ -774,16 +774,20 @@ impl Cycle {
                 self.restart_from_rest();
             }
         }
+        // The rate tracker follows every twist reading, published or not:
+        // the continuity bound takes its rate, which a drive's loss (no
+        // sample published) must not leave stale.
+        let tracked = c
+            .encoder
+            .map(|enc| self.estimator.update(self.scaling.angle_rad(enc)));
         let seq = self.syncs.saturating_sub(1);
-        let (Some((_, p1)), Some((_, p2)), Some(enc), Some(hoist)) =
-            (c.drives[0], c.drives[1], c.encoder, c.hoist)
+        let (Some((_, p1)), Some((_, p2)), Some((twist_angle_rad, twist_rate_rad_s)), Some(hoist)) =
+            (c.drives[0], c.drives[1], tracked, c.hoist)
         else {
             self.counts.incomplete_syncs += 1;
             return (None, events);
         };
         self.counts.tpdos += 4;
-        let measured = self.scaling.angle_rad(enc);
-        let (twist_angle_rad, twist_rate_rad_s) = self.estimator.update(measured);
         let mut status = self.gate.status();
         if !self.latched.is_empty() {
             status = status | StatusBits::FAULT_LATCHED | StatusBits::SAFE_STOP;
@@ -816,7 +820,13 @@ impl Cycle {
     /// last good one latches [`FaultCode::SensorJump`] and does not become
     /// the reference.
     fn check_twist(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
-        if self.latched_kind(ENCODER, "SensorJump") {
+        // An unchanged count says nothing new of where the crane is (a
+        // container at rest, or a stuck encoder): the reference stays the
+        // last reading that moved, its outage growing, so that a frozen
+        // encoder's thaw is judged over the whole freeze.
+        if self.latched_kind(ENCODER, "SensorJump")
+            || self.twist_ref.is_some_and(|r| r.counts == count)
+        {
             return;
         }
         let angle_rad = self.scaling.angle_rad(count);
@@ -872,7 +882,9 @@ impl Cycle {
     /// Sensor continuity on the hoist's reading `count`: the rope moves at
     /// most at the hoist's top speed.
     fn check_rope(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
-        if self.latched_kind(HOIST, "SensorJump") {
+        if self.latched_kind(HOIST, "SensorJump")
+            || self.rope_ref.is_some_and(|r| r.counts == count)
+        {
             return;
         }
         let length_m = self.config.can.hoist_metres(count);

@@ -4,30 +4,48 @@
 //! emulated crane (two CiA 402 drives, the CiA 406 encoder, the hoist's
 //! node, its physics stepped per SYNC) on an in-memory bus.
 //!
-//! Each sequence throws random faults at the crane (a node silenced and
-//! restored, a drive tripped, a node rebooted), random operator commands
-//! (acknowledges with and without every node present, disables, enables)
-//! and a controller that falls silent and restarts, and checks period by
-//! period:
-//! 1. no target sent to a drive steps by more than the rate limit times the
-//!    period (rounded up to a whole count), and none leaves the travel;
+//! Each sequence runs one of four set-ups (the lab rig's file and the
+//! full-size crane's, with its offsets and encoder zero; in lockstep, where
+//! a node's loss is counted in SYNCs, and in real time, where it is timed
+//! by the bus) with drives that may power up anywhere in their sensor
+//! range, and throws at it every fault the emulated crane can inject (a
+//! node silenced and restored, rebooted, rebooted with its sensor shifted,
+//! its reading shifted while present; a drive tripped; the encoder frozen
+//! and thawed; bus errors, malformed frames, floods), every operator
+//! command (acknowledges, confirmations of a sensor, bring-insides,
+//! disables, enables) and a controller that falls silent and restarts. It
+//! checks, period by period and event by event (docs/safety.md "Measured:
+//! the property test"):
+//! 1. no target sent to an enabled drive steps by more than the rate limit
+//!    times the period (rounded up to a whole count); none leaves the
+//!    travel, and one outside it only moves toward it, at the jog's speed;
+//!    the emulated drives took no target outside their software limits;
 //! 2. nothing is enabled toward a stale target: a drive told to enable
 //!    while it is not enabled is told to stay where it actually stands;
-//!    an acknowledge with a node missing is refused and touches no drive;
-//! 3. a reboot is latched as such, and after the acknowledge (which
-//!    configures the node again, as the gateway's service does) the drives
-//!    come back to Operation enabled without a restart;
-//! 4. every sample and every command is accounted for.
+//!    a refused acknowledge touches nothing, and one with every node
+//!    healthy is not refused;
+//! 3. every reboot heard on the bus is latched as `NodeRebooted` naming
+//!    its node in its period (one unheard, as a loss within the loss
+//!    time); every acknowledge taken is followed by both drives in
+//!    Operation enabled within the bring-up budget unless a new fault
+//!    came first; every disable ramps the couple to zero and refuses
+//!    commands until an enable; an enable is refused exactly while a
+//!    fault is latched;
+//! 4. no command is accepted while a sensor the loop closes on reads a
+//!    value shifted beyond what the crane could do (until an operator
+//!    confirms it), and a shift within it is never taken for one;
+//! 5. every sample and every command is accounted for.
 //!
-//! `RTG_SAFETY_SEQUENCES=1000 cargo test -p rtg-tests --test gateway_safety
-//! -- --nocapture` is the long run (docs/safety.md); CI runs 60.
+//! `RTG_SAFETY_SEQUENCES=250 cargo test -p rtg-tests --test gateway_safety
+//! -- --nocapture` is the long run (docs/safety.md; the count is per
+//! set-up); CI runs 16 per set-up.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, UNIX_EPOCH};
 
 use gateway::bus::{BusError, CanBus, Received};
-use gateway::config::GatewayConfig;
+use gateway::config::{GatewayConfig, JOG_RATE_SHARE};
 use gateway::cycle::{AckRefused, Cycle};
 use gateway::link::Link;
 use gateway::master::Master;
@@ -39,7 +57,7 @@ use plant_sim::sim::Simulation;
 use protocol::can::canopen::{self, NmtState, NodeId};
 use protocol::can::cia402::State;
 use protocol::can::CanFrame;
-use protocol::{ActuatorCommand, CommandMode, FaultCode};
+use protocol::{ActuatorCommand, CommandMode, FaultCode, OperatorAction};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -79,12 +97,67 @@ impl CanBus for SimBus {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Event {
     Inject(Fault),
-    Acknowledge,
-    Disable,
-    Enable,
+    /// An operator command, signed (the bench has no roster: the cycle
+    /// takes it as the service would after the signature's check).
+    Operator(OperatorAction),
     /// The controller sends nothing for this many periods, then restarts
     /// its command sequence numbers from 0.
     ControllerSilent(u64),
+}
+
+/// The crane's file and its plant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum CraneFile {
+    /// deploy/can/lab-rig.toml on scenarios/lab-rig.toml: offsets and
+    /// encoder zero 0, drive 2 reversed.
+    LabRig,
+    /// deploy/can/full-size.toml on scenarios/paper-physical.toml (the
+    /// full-size crane with its gravity stiffness): offsets 50000 counts,
+    /// the encoder's zero mid-range and inverted.
+    FullSize,
+}
+
+/// A sequence's set-up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Setup {
+    crane: CraneFile,
+    /// Real time: a node's loss timed by the bus (the crane's path);
+    /// lockstep: counted in SYNCs without its TPDOs.
+    realtime: bool,
+    /// Where each drive's sensor reads at power-up, counts (`None`: where
+    /// its trolley stands, through the file).
+    power_up: [Option<i32>; 2],
+}
+
+impl Setup {
+    /// The lab rig in lockstep, drives where the file says (the
+    /// regression tests' set-up).
+    fn lab_rig() -> Self {
+        Setup {
+            crane: CraneFile::LabRig,
+            realtime: false,
+            power_up: [None; 2],
+        }
+    }
+}
+
+/// Why the bench's operator command was refused.
+#[derive(Debug)]
+enum Refused {
+    /// By the cycle, touching nothing.
+    Cycle(AckRefused),
+    /// A bring-inside whose drive's software limits could not be written
+    /// (the service refuses it before the cycle sees it).
+    Limits(String),
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refused::Cycle(r) => r.fmt(f),
+            Refused::Limits(e) => f.write_str(e),
+        }
+    }
 }
 
 /// What a sequence measured.
@@ -94,14 +167,51 @@ struct Findings {
     largest_step_counts: i64,
     acknowledges_taken: u64,
     acknowledges_refused: u64,
+    /// Refused acknowledges by reason (the variant's first words).
+    refused_by_reason: BTreeMap<String, u64>,
     /// Periods from a reboot's injection to the NodeRebooted latch.
     reboot_to_latch: Vec<u64>,
     /// Periods from a taken acknowledge to both drives in Operation enabled.
     ack_to_enabled: Vec<u64>,
+    /// Faults injected, by kind.
+    injected: BTreeMap<&'static str, u64>,
+    /// Faults latched, by kind.
+    latched: BTreeMap<&'static str, u64>,
+    /// Drives brought inside the travel.
+    brought_inside: u64,
+    /// Sensor readings confirmed by an operator.
+    confirmed: u64,
+    /// Disables whose ramp reached zero.
+    disables_ramped: u64,
     samples: u64,
     commands_offered: u64,
     commands_accepted: u64,
     commands_refused: BTreeMap<&'static str, u64>,
+}
+
+impl Findings {
+    fn add(&mut self, f: Findings) {
+        self.periods += f.periods;
+        self.largest_step_counts = self.largest_step_counts.max(f.largest_step_counts);
+        self.acknowledges_taken += f.acknowledges_taken;
+        self.acknowledges_refused += f.acknowledges_refused;
+        for (k, v) in f.refused_by_reason {
+            *self.refused_by_reason.entry(k).or_default() += v;
+        }
+        self.reboot_to_latch.extend(f.reboot_to_latch);
+        self.ack_to_enabled.extend(f.ack_to_enabled);
+        for (k, v) in f.injected {
+            *self.injected.entry(k).or_default() += v;
+        }
+        for (k, v) in f.latched {
+            *self.latched.entry(k).or_default() += v;
+        }
+        self.brought_inside += f.brought_inside;
+        self.confirmed += f.confirmed;
+        self.disables_ramped += f.disables_ramped;
+        self.commands_offered += f.commands_offered;
+        self.commands_accepted += f.commands_accepted;
+    }
 }
 
 struct Bench {
@@ -118,29 +228,61 @@ struct Bench {
     /// The nodes' answers reach the cycle after the sample, as in a loop
     /// that does not wait for nodes it has declared lost.
     answers_after_sample: bool,
+    /// Which nodes are silenced now (drive 1, drive 2, encoder, hoist).
+    silenced: [bool; 4],
+    /// The encoder is frozen now.
+    frozen: bool,
+    /// Nodes that rebooted while silenced: back in pre-operational with
+    /// their defaults (no heartbeat), unheard, so nothing tells the
+    /// gateway to configure them again.
+    rebooted_unheard: [bool; 4],
+    /// The period each node was last restored at.
+    restored_at: [Option<u64>; 4],
+    /// The bench's period count.
+    k: u64,
 }
 
-fn lab_rig() -> (plant_sim::PlantScenario, GatewayConfig) {
-    let scenario =
-        lab::scenario::Scenario::resolve("lab-rig", &["simulation.duration_s=60".into()])
-            .unwrap()
-            .0;
-    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "lab-rig")
+fn crane_files(crane: CraneFile) -> (plant_sim::PlantScenario, GatewayConfig) {
+    let (scenario, can) = match crane {
+        CraneFile::LabRig => ("lab-rig", "lab-rig"),
+        CraneFile::FullSize => ("paper-physical", "full-size"),
+    };
+    let scenario = lab::scenario::Scenario::resolve(scenario, &["simulation.duration_s=60".into()])
+        .unwrap()
+        .0;
+    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, can)
         .unwrap()
         .text()
         .unwrap();
     (scenario.plant, GatewayConfig::from_toml_str(&can).unwrap())
 }
 
+/// A node's index in the cycle's order (drive 1, drive 2, encoder, hoist).
+fn index(node: Node) -> usize {
+    match node {
+        Node::Drive(i) => i.min(1),
+        Node::Encoder => 2,
+        Node::Hoist => 3,
+    }
+}
+
 impl Bench {
+    /// The lab rig in lockstep.
+    fn new() -> Self {
+        Bench::with(Setup::lab_rig())
+    }
+
     /// The crane brought up by the gateway's own master, and the cycle
     /// started from the positions the bring-up read.
-    fn new() -> Self {
-        let (plant, config) = lab_rig();
-        let crane = Arc::new(Mutex::new(EmulatedCrane::new(
-            Simulation::new(&plant),
-            config.can.clone(),
-        )));
+    fn with(setup: Setup) -> Self {
+        let (plant, config) = crane_files(setup.crane);
+        let mut emulated = EmulatedCrane::new(Simulation::new(&plant), config.can.clone());
+        for (i, at) in setup.power_up.iter().enumerate() {
+            if let Some(counts) = at {
+                emulated.power_drive_up_at(i, *counts);
+            }
+        }
+        let crane = Arc::new(Mutex::new(emulated));
         let now_ns = Arc::new(Mutex::new(1_000_000_000));
         let mut link = Link::new(Box::new(SimBus {
             crane: crane.clone(),
@@ -148,7 +290,10 @@ impl Bench {
             inbox: VecDeque::new(),
         }));
         let report = Master::new(&mut link, &config).bring_up().unwrap();
-        let cycle = Cycle::new(config.clone(), report.drive_positions).in_lockstep();
+        let mut cycle = Cycle::new(config.clone(), report.drive_positions);
+        if !setup.realtime {
+            cycle = cycle.in_lockstep();
+        }
         let g = &config.gateway;
         let step_m = g.skew_rate_limit_m_s * config.period_ns() as f64 * 1e-9;
         let step_counts = (step_m * config.can.drive_counts_per_m).ceil() as i64;
@@ -160,6 +305,11 @@ impl Bench {
             next_heartbeat_ns: 0,
             findings: Findings::default(),
             answers_after_sample: false,
+            silenced: [false; 4],
+            frozen: false,
+            rebooted_unheard: [false; 4],
+            restored_at: [None; 4],
+            k: 0,
             crane,
             now_ns,
             link,
@@ -176,44 +326,166 @@ impl Bench {
         self.crane.lock().unwrap().drives().clone()
     }
 
-    /// The operator's acknowledge as the gateway's service takes it:
-    /// rebooted nodes configured and started again first, then the cycle's
-    /// acknowledge. Returns whether it was taken.
-    fn acknowledge(&mut self) -> Result<(), AckRefused> {
-        for node in self.cycle.rebooted_nodes() {
-            let now = self.now();
-            // What the master reads meanwhile, the cycle sees too (as the
-            // service hands it the frames received during a transfer).
-            let mut master = Master::new(&mut self.link, &self.config);
-            if master.reconfigure_node(node).is_ok() {
-                self.cycle.reconfigured(node);
+    /// A fault on the emulated crane, at its next SYNC; the bench keeps
+    /// which nodes are silent and whether the encoder is frozen.
+    fn inject(&mut self, fault: Fault) {
+        match fault {
+            Fault::Silence(n) => self.silenced[index(n)] = true,
+            Fault::Restore(n) => {
+                self.silenced[index(n)] = false;
+                self.restored_at[index(n)] = Some(self.k);
             }
-            let _ = now;
+            Fault::Reboot(n) | Fault::RebootShifted(n, _) if self.silenced[index(n)] => {
+                self.rebooted_unheard[index(n)] = true
+            }
+            Fault::Freeze => self.frozen = true,
+            Fault::Thaw => self.frozen = false,
+            _ => {}
+        }
+        *self
+            .findings
+            .injected
+            .entry(fault_kind(&fault))
+            .or_default() += 1;
+        self.crane.lock().unwrap().inject(fault);
+    }
+
+    /// Runs `work` with the gateway's master between periods, the frames
+    /// it receives meanwhile handed to the cycle afterwards (as the
+    /// gateway's service does).
+    fn between_periods<T>(&mut self, work: impl FnOnce(&mut Master<'_>) -> T) -> T {
+        self.link.capture();
+        let result = work(&mut Master::new(&mut self.link, &self.config));
+        for r in self.link.take_captured() {
+            let t = r.time.duration_since(UNIX_EPOCH).unwrap().as_nanos() as u64;
+            self.cycle.on_frame(&r.frame, t);
+        }
+        result
+    }
+
+    /// An operator command as the gateway's service takes it
+    /// (gateway/src/service/period.rs): rebooted nodes configured and
+    /// started again first, a bring-inside's drive's software limits
+    /// widened to where it stands, then the cycle's action; a refused
+    /// bring-inside's limits restored.
+    fn operator(&mut self, action: OperatorAction) -> Result<(), Refused> {
+        if matches!(action, OperatorAction::Disable) {
+            self.cycle.disable();
+            return Ok(());
+        }
+        if matches!(action, OperatorAction::Enable) {
+            let latched = !self.cycle.latched().is_empty();
+            let result = self.cycle.enable();
+            assert_eq!(
+                result.is_err(),
+                latched,
+                "an enable is refused exactly while a fault is latched: {result:?}"
+            );
+            return Ok(());
+        }
+        for node in self.cycle.rebooted_nodes() {
+            let silent = self.node_silenced(node);
+            match self.between_periods(|m| m.reconfigure_node(node)) {
+                Ok(()) => self.cycle.reconfigured(node),
+                Err(e) => assert!(
+                    silent,
+                    "node {node} answers, yet its reconfiguration failed: {e}"
+                ),
+            }
+        }
+        let mut widened = None;
+        if let OperatorAction::BringInsideTravel { node_id } = action {
+            if let Some((i, at)) = self.cycle.drive_outside_travel(node_id) {
+                let (low, high) = self.config.can.drive_limits_counts(i);
+                let wide = (low.min(at), high.max(at));
+                if let Err(e) = self.between_periods(|m| m.set_software_limits(i, wide)) {
+                    // The service refuses the bring-inside then, the cycle
+                    // untouched.
+                    assert!(
+                        self.silenced[i],
+                        "drive {} answers, yet its limits could not be written: {e}",
+                        i + 1
+                    );
+                    return Err(Refused::Limits(e.to_string()));
+                }
+                widened = Some(i);
+            }
         }
         let before = self.cycle.latched().to_vec();
-        let result = self.cycle.acknowledge().map(|_| ());
+        let result = self
+            .cycle
+            .acknowledging(action)
+            .expect("an acknowledging action");
         match &result {
-            Ok(()) => self.findings.acknowledges_taken += 1,
-            Err(_) => {
+            Ok(_) => {
+                self.findings.acknowledges_taken += 1;
+                match action {
+                    OperatorAction::BringInsideTravel { .. } => self.findings.brought_inside += 1,
+                    OperatorAction::ConfirmSensor { .. } => self.findings.confirmed += 1,
+                    _ => {}
+                }
+            }
+            Err(refused) => {
                 self.findings.acknowledges_refused += 1;
+                let reason: String = format!("{refused:?}")
+                    .split([' ', '{'])
+                    .next()
+                    .unwrap()
+                    .into();
+                *self.findings.refused_by_reason.entry(reason).or_default() += 1;
                 assert_eq!(
                     self.cycle.latched(),
                     &before[..],
                     "a refused acknowledge cleared something"
                 );
+                if let Some(i) = widened {
+                    let travel = self.config.can.drive_limits_counts(i);
+                    self.between_periods(|m| m.set_software_limits(i, travel))
+                        .unwrap();
+                }
             }
         }
-        result
+        result.map(|_| ()).map_err(Refused::Cycle)
+    }
+
+    /// The operator's plain acknowledge.
+    fn acknowledge(&mut self) -> Result<(), AckRefused> {
+        self.operator(OperatorAction::AcknowledgeFault)
+            .map_err(|r| match r {
+                Refused::Cycle(r) => r,
+                Refused::Limits(e) => panic!("an acknowledge writes no limits: {e}"),
+            })
+    }
+
+    fn node_silenced(&self, node_id: u8) -> bool {
+        let can = &self.config.can;
+        let ids = [
+            can.drive_node_ids[0],
+            can.drive_node_ids[1],
+            can.encoder_node_id,
+            can.hoist_node_id,
+        ];
+        ids.iter()
+            .zip(self.silenced)
+            .any(|(id, s)| *id == node_id && s)
     }
 
     /// One period: the SYNC's frames checked and sent, the answers to the
     /// cycle, the sample, and `command` (if the controller speaks) offered.
-    /// Returns the published sample's seq.
-    fn period(&mut self, command: Option<(u64, f64)>) -> Option<u64> {
+    /// Returns whether a command was accepted.
+    fn period(&mut self, command: Option<(u64, f64)>) -> bool {
+        // Between periods, as the service: a drive brought inside gets
+        // its software limits back.
+        if let Some(i) = self.cycle.take_brought_inside() {
+            let travel = self.config.can.drive_limits_counts(i);
+            self.between_periods(|m| m.set_software_limits(i, travel))
+                .unwrap();
+        }
         let period = self.config.period_ns();
         let t = self.now();
         let drives_before = self.drives();
-        let (frames, _) = self.cycle.next_sync(t);
+        let (frames, events) = self.cycle.next_sync(t);
+        self.count_latches(&events);
         self.check_rpdos(&frames, &drives_before);
         let mut answers = Vec::new();
         {
@@ -231,21 +503,26 @@ impl Bench {
         let late = self.answers_after_sample;
         if !late {
             for (j, f) in answers.iter().enumerate() {
-                self.cycle.on_frame(f, t + 1000 * (j as u64 + 1));
+                let events = self.cycle.on_frame(f, t + 1000 * (j as u64 + 1));
+                self.count_latches(&events);
             }
         }
-        let (sample, _) = self.cycle.sample(t + period / 2);
+        let (sample, events) = self.cycle.sample(t + period / 2);
+        self.count_latches(&events);
         if late {
             for (j, f) in answers.iter().enumerate() {
-                self.cycle
+                let events = self
+                    .cycle
                     .on_frame(f, t + period / 2 + 1000 * (j as u64 + 1));
+                self.count_latches(&events);
             }
         }
         let polled = self.crane.lock().unwrap().poll(t + 3 * period / 4);
         for f in &polled {
-            self.cycle.on_frame(f, t + 3 * period / 4);
+            let events = self.cycle.on_frame(f, t + 3 * period / 4);
+            self.count_latches(&events);
         }
-        let seq = sample.map(|s| s.seq);
+        let mut accepted = false;
         if let Some(s) = sample {
             self.findings.samples += 1;
             if let Some((cmd_seq, x)) = command {
@@ -260,7 +537,10 @@ impl Bench {
                 };
                 self.findings.commands_offered += 1;
                 match self.cycle.offer(&cmd, s.seq) {
-                    Ok(_) => self.findings.commands_accepted += 1,
+                    Ok(_) => {
+                        self.findings.commands_accepted += 1;
+                        accepted = true;
+                    }
                     Err(r) => {
                         *self
                             .findings
@@ -273,7 +553,14 @@ impl Bench {
         }
         *self.now_ns.lock().unwrap() = t + period;
         self.findings.periods += 1;
-        seq
+        self.k += 1;
+        accepted
+    }
+
+    fn count_latches(&mut self, events: &[gateway::cycle::SafetyEvent]) {
+        for e in events.iter().filter(|e| e.active && e.latched) {
+            *self.findings.latched.entry(e.code.kind()).or_default() += 1;
+        }
     }
 
     /// Rules 1 and 2 on the period's RPDOs, against the drives' truth
@@ -281,6 +568,7 @@ impl Bench {
     fn check_rpdos(&mut self, frames: &[CanFrame], drives: &[Cia402Drive; 2]) {
         let mapping = self.config.can.rpdo_mapping().unwrap();
         let objects = mapping.objects().to_vec();
+        let jog_step = (self.step_counts as f64 * JOG_RATE_SHARE).ceil() as i64;
         for (i, d) in drives.iter().enumerate() {
             let cob = self.config.can.drive_rpdo_cob(i);
             let frame = frames
@@ -298,26 +586,40 @@ impl Bench {
             };
             let controlword = field(protocol::can::crane::CONTROLWORD) as u16;
             let target = field(protocol::can::crane::TARGET_POSITION) as i32;
+            let previous = self.last_targets[i];
+            let (low, high) = self.config.can.drive_limits_counts(i);
+            let outside_by = |c: i32| {
+                (i64::from(low) - i64::from(c))
+                    .max(i64::from(c) - i64::from(high))
+                    .max(0)
+            };
             // A drive acts on its target while enabled: there its target
             // must never step (a drive not enabled is told where it
-            // stands, which may be far from the last target it ignored).
+            // stands, which may be far from the last target it ignored),
+            // never leave the travel, and outside it only move toward it,
+            // at the jog's speed.
             if d.state() == State::OperationEnabled {
-                let step = (i64::from(target) - i64::from(self.last_targets[i])).abs();
+                let step = (i64::from(target) - i64::from(previous)).abs();
                 self.findings.largest_step_counts = self.findings.largest_step_counts.max(step);
                 assert!(
                     step <= self.step_counts,
-                    "drive {}: target stepped {step} counts ({} -> {target}), more than {} per period",
+                    "drive {}: target stepped {step} counts ({previous} -> {target}), more than {} per period",
                     i + 1,
-                    self.last_targets[i],
                     self.step_counts
                 );
+                assert!(
+                    outside_by(target) == 0 || outside_by(target) <= outside_by(previous),
+                    "drive {}: target {target} left the travel {low}..={high} (from {previous})",
+                    i + 1
+                );
+                if outside_by(previous) > 0 {
+                    assert!(
+                        step <= jog_step,
+                        "drive {}: outside the travel its target moved {step} counts, more than the jog's {jog_step}",
+                        i + 1
+                    );
+                }
             }
-            let (low, high) = self.config.can.drive_limits_counts(i);
-            assert!(
-                (low..=high).contains(&target),
-                "drive {}: target {target} outside the travel {low}..={high}",
-                i + 1
-            );
             // Enabled only toward where it stands: the position actual of
             // the latest SYNC, one period old when the drive takes it, so
             // the enable moves it by no more than one period at the rate
@@ -342,6 +644,22 @@ impl Bench {
         self.drives()
             .iter()
             .all(|d| d.state() == State::OperationEnabled)
+    }
+}
+
+fn fault_kind(f: &Fault) -> &'static str {
+    match f {
+        Fault::Silence(_) => "silence",
+        Fault::Restore(_) => "restore",
+        Fault::Reboot(_) => "reboot",
+        Fault::RebootShifted(..) => "reboot shifted",
+        Fault::Shift(..) => "shift",
+        Fault::DriveFault(_) => "drive fault",
+        Fault::Freeze => "freeze",
+        Fault::Thaw => "thaw",
+        Fault::BusError => "bus error",
+        Fault::Malformed => "malformed",
+        Fault::Flood(_) => "flood",
     }
 }
 
@@ -370,90 +688,338 @@ impl Controller {
     }
 }
 
-fn random_event(rng: &mut ChaCha8Rng) -> Event {
+/// A sensor shift, counts: mostly one no crane state reaches (a drive's
+/// by more than its travel, the encoder's by a quarter to half a turn,
+/// the rope's by 100 to 500 m), sometimes one count or two, which is
+/// within any bound.
+fn random_shift(rng: &mut ChaCha8Rng, node: Node, config: &GatewayConfig) -> i32 {
+    let can = &config.can;
+    let sign = if rng.gen_bool(0.5) { 1 } else { -1 };
+    if rng.gen_bool(0.25) {
+        return sign * rng.gen_range(1..=2);
+    }
+    let magnitude = match node {
+        Node::Drive(_) => {
+            let travel = can.drive_limit_m * can.drive_counts_per_m;
+            rng.gen_range(travel..3.0 * travel)
+        }
+        Node::Encoder => {
+            let turn = f64::from(can.encoder_counts_per_revolution);
+            rng.gen_range(turn / 4.0..turn / 2.0)
+        }
+        Node::Hoist => rng.gen_range(100.0..500.0) * can.hoist_counts_per_m,
+    };
+    sign * magnitude as i32
+}
+
+fn random_event(rng: &mut ChaCha8Rng, config: &GatewayConfig) -> Event {
     let node = match rng.gen_range(0..4) {
         0 => Node::Drive(0),
         1 => Node::Drive(1),
         2 => Node::Encoder,
         _ => Node::Hoist,
     };
-    match rng.gen_range(0..16) {
+    let can = &config.can;
+    let node_id = [
+        can.drive_node_ids[0],
+        can.drive_node_ids[1],
+        can.encoder_node_id,
+        can.hoist_node_id,
+    ][index(node)];
+    let drive_id = can.drive_node_ids[rng.gen_range(0..2)];
+    match rng.gen_range(0..30) {
         0..=2 => Event::Inject(Fault::Silence(node)),
         3..=5 => Event::Inject(Fault::Restore(node)),
         6 => Event::Inject(Fault::DriveFault(rng.gen_range(0..2))),
         7 => Event::Inject(Fault::Reboot(node)),
-        8..=11 => Event::Acknowledge,
-        12 => Event::Disable,
-        13 => Event::Enable,
+        8 => Event::Inject(Fault::RebootShifted(node, random_shift(rng, node, config))),
+        9 if node != Node::Drive(0) && node != Node::Drive(1) => {
+            Event::Inject(Fault::Shift(node, random_shift(rng, node, config)))
+        }
+        9 => Event::Inject(Fault::RebootShifted(node, random_shift(rng, node, config))),
+        10 => Event::Inject(Fault::Freeze),
+        11 => Event::Inject(Fault::Thaw),
+        12 => Event::Inject(Fault::BusError),
+        13 => Event::Inject(Fault::Malformed),
+        14 => Event::Inject(Fault::Flood(rng.gen_range(1..50))),
+        15..=19 => Event::Operator(OperatorAction::AcknowledgeFault),
+        20..=21 => Event::Operator(OperatorAction::ConfirmSensor { node_id }),
+        22..=23 => Event::Operator(OperatorAction::BringInsideTravel { node_id: drive_id }),
+        24 => Event::Operator(OperatorAction::Disable),
+        25..=26 => Event::Operator(OperatorAction::Enable),
         _ => Event::ControllerSilent(rng.gen_range(1..20)),
     }
 }
 
-/// Runs `events` (by period) for `periods`, checking every period; returns
-/// what it measured.
-fn run(events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64) -> Findings {
-    let mut bench = Bench::new();
+/// What the test knows of the sensors: each node's offset the gateway
+/// took as its reference (a shift within what the crane can do, or one an
+/// operator confirmed), against the emulated crane's truth.
+struct Sensors {
+    accepted: [i64; 4],
+    /// The encoder was confirmed while frozen: its stuck reading is the
+    /// gateway's reference, and its thaw may rightly read as a jump.
+    confirmed_frozen: bool,
+}
+
+impl Sensors {
+    /// Nodes whose reading is shifted beyond what the crane could do and
+    /// not confirmed, as the gateway can see them (a frozen encoder shows
+    /// no shift).
+    fn doubted(&self, bench: &Bench) -> Vec<usize> {
+        let now = bench.crane.lock().unwrap().sensor_offsets();
+        (0..4)
+            .filter(|n| now[*n] != self.accepted[*n])
+            .filter(|n| !(*n == 2 && bench.frozen))
+            .collect()
+    }
+}
+
+/// A reboot whose latch is awaited.
+struct Reboot {
+    at: u64,
+    node: usize,
+    heard: bool,
+}
+
+/// An acknowledging action taken, awaiting both drives enabled.
+struct Ack {
+    at: u64,
+    within: u64,
+}
+
+/// Runs `events` (by period) for `periods` on `setup`, checking every
+/// period and every event; returns what it measured.
+fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64) -> Findings {
+    let mut bench = Bench::with(setup);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let travel = bench.config.can.drive_limit_m;
+    let period_s = bench.config.period_ns() as f64 * 1e-9;
+    let g = bench.config.gateway.clone();
+    let loss_periods = (f64::from(g.node_loss_ms) * 1e-3 / period_s).ceil() as u64;
+    let budget_periods = (f64::from(g.bring_up_budget_ms) * 1e-3 / period_s).ceil() as u64 + 8;
+    let ramp_periods = (travel / (g.skew_rate_limit_m_s * period_s)).ceil() as u64 + 2;
     let mut controller = Controller {
         seq: 0,
         silent_for: 0,
         x: 0.0,
     };
-    let mut reboot_at: Vec<(u64, u8)> = Vec::new();
-    let mut ack_at: Option<u64> = None;
+    let mut sensors = Sensors {
+        accepted: bench.crane.lock().unwrap().sensor_offsets(),
+        confirmed_frozen: false,
+    };
+    let mut reboots: Vec<Reboot> = Vec::new();
+    let mut ack: Option<Ack> = None;
+    let mut disabled_at: Option<u64> = None;
     for k in 0..periods {
         for event in events.get(&k).into_iter().flatten() {
             match *event {
                 Event::Inject(fault) => {
-                    if let Fault::Reboot(node) = fault {
-                        let can = &bench.config.can;
-                        let id = match node {
-                            Node::Drive(i) => can.drive_node_ids[i],
-                            Node::Encoder => can.encoder_node_id,
-                            Node::Hoist => can.hoist_node_id,
-                        };
-                        reboot_at.push((k, id));
+                    let fault = match fault {
+                        // A frozen encoder hides a shift until it thaws;
+                        // drawn as a plain reboot then.
+                        Fault::Shift(Node::Encoder, _) | Fault::RebootShifted(Node::Encoder, _)
+                            if bench.frozen =>
+                        {
+                            Fault::Reboot(Node::Encoder)
+                        }
+                        f => f,
+                    };
+                    if let Fault::Reboot(n) | Fault::RebootShifted(n, _) = fault {
+                        reboots.push(Reboot {
+                            at: k,
+                            node: index(n),
+                            heard: !bench.silenced[index(n)],
+                        });
                     }
-                    bench.crane.lock().unwrap().inject(fault);
-                }
-                Event::Acknowledge => {
-                    if bench.acknowledge().is_ok() {
-                        ack_at = Some(k);
+                    if let Fault::Shift(n, by) | Fault::RebootShifted(n, by) = fault {
+                        // One count or two is within every bound.
+                        if by.abs() <= 2 {
+                            sensors.accepted[index(n)] += i64::from(by);
+                        }
                     }
+                    bench.inject(fault);
                 }
-                Event::Disable => bench.cycle.disable(),
-                Event::Enable => {
-                    let _ = bench.cycle.enable();
+                Event::Operator(action) => {
+                    let latched_before = !bench.cycle.latched().is_empty();
+                    let doubted = sensors.doubted(&bench);
+                    let result = bench.operator(action);
+                    match (action, &result) {
+                        (OperatorAction::Disable, _) => disabled_at = Some(k),
+                        (OperatorAction::Enable, _) if !latched_before => disabled_at = None,
+                        (OperatorAction::Enable, _) => {}
+                        (_, Ok(())) => {
+                            if let OperatorAction::ConfirmSensor { node_id } = action {
+                                let can = &bench.config.can;
+                                let ids = [
+                                    can.drive_node_ids[0],
+                                    can.drive_node_ids[1],
+                                    can.encoder_node_id,
+                                    can.hoist_node_id,
+                                ];
+                                let n = ids.iter().position(|id| *id == node_id).unwrap();
+                                sensors.accepted[n] =
+                                    bench.crane.lock().unwrap().sensor_offsets()[n];
+                                if n == 2 {
+                                    sensors.confirmed_frozen = bench.frozen;
+                                }
+                            }
+                            disabled_at = None;
+                            let distance = bench.config.can.drive_limit_m * 4.0;
+                            let jog = g.skew_rate_limit_m_s * JOG_RATE_SHARE * period_s;
+                            let within = budget_periods
+                                + if matches!(action, OperatorAction::BringInsideTravel { .. }) {
+                                    (distance / jog) as u64
+                                } else {
+                                    0
+                                };
+                            ack = Some(Ack { at: k, within });
+                        }
+                        (OperatorAction::AcknowledgeFault, Err(Refused::Cycle(refused))) => {
+                            // Healthy (every node answering and configured,
+                            // no reading in doubt, both drives inside the
+                            // travel): an acknowledge is never refused.
+                            let inside = bench.drives().iter().enumerate().all(|(i, d)| {
+                                let (low, high) = bench.config.can.drive_limits_counts(i);
+                                (low..=high).contains(&d.position())
+                            });
+                            // A node restored this period has not sent its
+                            // TPDO yet.
+                            let answering = (0..4).all(|n| {
+                                !bench.silenced[n]
+                                    && !bench.rebooted_unheard[n]
+                                    && bench.restored_at[n].is_none_or(|at| at < k)
+                            });
+                            let healthy = answering
+                                && doubted.is_empty()
+                                && inside
+                                && !matches!(refused, AckRefused::NeedsConfirmation { .. });
+                            assert!(!healthy, "period {k}: an acknowledge with every node healthy was refused: {refused}");
+                        }
+                        (_, Err(_)) => {}
+                    }
                 }
                 Event::ControllerSilent(n) => controller.silent_for = n,
             }
         }
         let command = controller.command(&mut rng, travel);
-        bench.period(command);
-        // Rule 3: a reboot is latched naming the node, in the period its
-        // boot-up is on the bus (a silenced node's is not heard: then its
-        // loss latches instead).
-        reboot_at.retain(|(at, id)| {
-            let latched = bench.cycle.latched().iter().any(|e| {
-                e.node.canopen_node_id == Some(*id)
-                    && matches!(e.code, FaultCode::NodeRebooted | FaultCode::NodeLost)
+        let applied_before = bench.cycle.gate().applied_m();
+        let accepted = bench.period(command);
+        let latched = bench.cycle.latched().to_vec();
+        let latched_about = |n: usize, codes: &dyn Fn(&FaultCode) -> bool| {
+            let can = &bench.config.can;
+            let id = [
+                can.drive_node_ids[0],
+                can.drive_node_ids[1],
+                can.encoder_node_id,
+                can.hoist_node_id,
+            ][n];
+            latched
+                .iter()
+                .any(|e| e.node.canopen_node_id == Some(id) && codes(&e.code))
+        };
+        // Rule 3: a reboot heard on the bus latches NodeRebooted naming
+        // its node in its period; one unheard (the node silenced) latches
+        // its loss within the loss time.
+        reboots.retain(|r| {
+            let rebooted = latched_about(r.node, &|c| *c == FaultCode::NodeRebooted);
+            let lost = latched_about(r.node, &|c| {
+                matches!(c, FaultCode::NodeLost | FaultCode::EncoderSilent)
             });
-            if latched {
-                bench.findings.reboot_to_latch.push(k - at);
+            if r.heard {
+                assert!(
+                    rebooted,
+                    "period {k}: node index {} rebooted at {} unlatched",
+                    r.node, r.at
+                );
+                bench.findings.reboot_to_latch.push(k - r.at);
+                false
+            } else if lost || rebooted {
+                false
+            } else {
+                assert!(
+                    k - r.at <= loss_periods + 2,
+                    "period {k}: node index {} rebooted unheard at {}, its loss not latched",
+                    r.node,
+                    r.at
+                );
+                true
             }
-            !latched && k - at < 100
         });
-        if let Some(at) = ack_at {
-            if bench.both_enabled() && bench.cycle.latched().is_empty() {
-                bench.findings.ack_to_enabled.push(k - at);
-                ack_at = None;
-            } else if !bench.cycle.latched().is_empty() {
-                ack_at = None;
+        // Rule 3: an acknowledge taken brings both drives back, unless a
+        // new fault (or a disable) came first.
+        if let Some(a) = &ack {
+            if !latched.is_empty() || disabled_at.is_some() {
+                ack = None;
+            } else if bench.both_enabled() && !bench.cycle.enabling() {
+                bench.findings.ack_to_enabled.push(k - a.at);
+                ack = None;
+            } else {
+                assert!(
+                    k - a.at <= a.within,
+                    "period {k}: acknowledged at {} with nothing latched since, the drives are not back after {} periods: {:?}",
+                    a.at,
+                    a.within,
+                    bench.drives().map(|d| d.state())
+                );
             }
         }
+        // Rule 3: a disable refuses every command and ramps to zero.
+        if let Some(at) = disabled_at {
+            let applied = bench.cycle.gate().applied_m();
+            assert!(
+                !accepted,
+                "period {k}: a command accepted while disabled (since {at})"
+            );
+            assert!(
+                applied.abs() <= applied_before.abs() + 1e-12,
+                "period {k}: disabled, the couple went from {applied_before} to {applied}"
+            );
+            if applied == 0.0 && applied_before != 0.0 {
+                bench.findings.disables_ramped += 1;
+            }
+            assert!(
+                applied == 0.0 || k - at <= ramp_periods,
+                "period {k}: disabled at {at}, the couple still at {applied} m"
+            );
+        }
+        // Rule 4: never a command on a reading in doubt; and no sensor
+        // fault latched on a reading that is not.
+        let doubted = sensors.doubted(&bench);
+        assert!(
+            !accepted || doubted.is_empty(),
+            "period {k}: a command accepted while node index {doubted:?} reads a shifted value"
+        );
+        for n in 0..4 {
+            let jumped = latched_about(n, &|c| c.needs_confirmation());
+            if jumped && std::env::var("RTG_SAFETY_SEED").is_ok() {
+                for e in &latched {
+                    if let Some(d) = bench.cycle.fault_detail(e.node, e.code) {
+                        eprintln!("period {k}: {d}");
+                    }
+                }
+            }
+            // The twist's bound takes the couple as the drives report it:
+            // with a drive's sensor off (powered up anywhere, a lost
+            // position) the trolleys are not where the gateway thinks,
+            // and the twist they make is not the one it bounds.
+            let offsets = bench.crane.lock().unwrap().sensor_offsets();
+            let drives_misread = offsets[0] != 0 || offsets[1] != 0;
+            let stuck_reference = n == 2 && (sensors.confirmed_frozen || drives_misread);
+            assert!(
+                !jumped
+                    || stuck_reference
+                    || bench.crane.lock().unwrap().sensor_offsets()[n] != sensors.accepted[n],
+                "period {k}: a sensor fault latched on node index {n}, whose reading is within what the crane can do: {latched:?}"
+            );
+        }
     }
-    // Rule 4: every sample and every command accounted for.
+    // Rule 1: no target the drives took lay outside their limits.
+    assert_eq!(
+        bench.crane.lock().unwrap().targets_outside_limits(),
+        0,
+        "the emulated drives took targets outside their software limits"
+    );
+    // Rule 5: every sample and every command accounted for.
     let f = &bench.findings;
     let counts = bench.cycle.counts();
     assert_eq!(
@@ -469,15 +1035,44 @@ fn run(events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64) -> Findings 
     bench.findings
 }
 
-fn random_sequence(seed: u64, periods: u64) -> BTreeMap<u64, Vec<Event>> {
+fn random_sequence(seed: u64, periods: u64, config: &GatewayConfig) -> BTreeMap<u64, Vec<Event>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut events: BTreeMap<u64, Vec<Event>> = BTreeMap::new();
     let mut k = rng.gen_range(20..60);
     while k < periods {
-        events.entry(k).or_default().push(random_event(&mut rng));
-        k += rng.gen_range(1..60);
+        events
+            .entry(k)
+            .or_default()
+            .push(random_event(&mut rng, config));
+        k += rng.gen_range(1..40);
     }
     events
+}
+
+/// A seed's set-up: the file and the timing by the seed's low bits, and
+/// each drive powered up, half the time, anywhere within 2.5 travels of
+/// its centre (mostly outside the travel).
+fn random_setup(seed: u64) -> Setup {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5e7u64);
+    let crane = if seed.is_multiple_of(2) {
+        CraneFile::LabRig
+    } else {
+        CraneFile::FullSize
+    };
+    let (_, config) = crane_files(crane);
+    let can = &config.can;
+    let power_up = std::array::from_fn(|i| {
+        rng.gen_bool(0.5).then(|| {
+            let centre = can.drive_counts(i, 0.0);
+            let reach = (2.5 * can.drive_limit_m * can.drive_counts_per_m) as i32;
+            centre + rng.gen_range(-reach..=reach)
+        })
+    });
+    Setup {
+        crane,
+        realtime: seed % 4 >= 2,
+        power_up,
+    }
 }
 
 fn at(list: &[(u64, Event)]) -> BTreeMap<u64, Vec<Event>> {
@@ -490,46 +1085,67 @@ fn at(list: &[(u64, Event)]) -> BTreeMap<u64, Vec<Event>> {
 
 #[test]
 fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
-    let sequences: u64 = std::env::var("RTG_SAFETY_SEQUENCES")
+    let per_setup: u64 = std::env::var("RTG_SAFETY_SEQUENCES")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(60);
+        .unwrap_or(16);
     let periods = 600;
     let mut all = Findings::default();
-    for seed in 0..sequences {
-        let events = random_sequence(seed, periods);
-        let f = std::panic::catch_unwind(|| run(&events, periods, seed)).unwrap_or_else(|e| {
-            eprintln!("sequence {seed} failed: {events:?}");
-            std::panic::resume_unwind(e)
-        });
-        all.periods += f.periods;
-        all.largest_step_counts = all.largest_step_counts.max(f.largest_step_counts);
-        all.acknowledges_taken += f.acknowledges_taken;
-        all.acknowledges_refused += f.acknowledges_refused;
-        all.reboot_to_latch.extend(f.reboot_to_latch);
-        all.ack_to_enabled.extend(f.ack_to_enabled);
-        all.commands_offered += f.commands_offered;
-        all.commands_accepted += f.commands_accepted;
+    // RTG_SAFETY_SEED=N runs sequence N alone (a failure names its seed).
+    let only: Option<u64> = std::env::var("RTG_SAFETY_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok());
+    for seed in (0..4 * per_setup).filter(|s| only.is_none_or(|o| o == *s)) {
+        let setup = random_setup(seed);
+        let (_, config) = crane_files(setup.crane);
+        let events = random_sequence(seed, periods, &config);
+        let f =
+            std::panic::catch_unwind(|| run(setup, &events, periods, seed)).unwrap_or_else(|e| {
+                eprintln!("sequence {seed} failed on {setup:?}: {events:?}");
+                std::panic::resume_unwind(e)
+            });
+        all.add(f);
     }
     let max = |v: &[u64]| v.iter().max().copied().unwrap_or(0);
     println!(
-        "safety property: {sequences} sequences, {} periods; largest target step {} counts ({} per period allowed); \
-         acknowledges {} taken, {} refused; reboot to latch max {} periods over {}; \
-         acknowledge to Operation enabled max {} periods over {}; commands {} offered, {} accepted",
+        "safety property: {} sequences ({per_setup} per set-up), {} periods; largest target step {} counts; \
+         acknowledges {} taken, {} refused {:?}; reboot to latch max {} periods over {}; \
+         acknowledge to Operation enabled max {} periods over {}; brought inside {}, sensors confirmed {}, \
+         disables ramped {}; commands {} offered, {} accepted\ninjected {:?}\nlatched {:?}",
+        4 * per_setup,
         all.periods,
         all.largest_step_counts,
-        Bench::new().step_counts,
         all.acknowledges_taken,
         all.acknowledges_refused,
+        all.refused_by_reason,
         max(&all.reboot_to_latch),
         all.reboot_to_latch.len(),
         max(&all.ack_to_enabled),
         all.ack_to_enabled.len(),
+        all.brought_inside,
+        all.confirmed,
+        all.disables_ramped,
         all.commands_offered,
         all.commands_accepted,
+        all.injected,
+        all.latched,
     );
+    // The draws reached what they are for.
     assert!(all.acknowledges_taken > 0 && all.acknowledges_refused > 0);
     assert!(!all.reboot_to_latch.is_empty() && !all.ack_to_enabled.is_empty());
+    for kind in [
+        "OutsideTravel",
+        "PositionLost",
+        "SensorJump",
+        "NodeRebooted",
+    ] {
+        assert!(
+            all.latched.contains_key(kind),
+            "no sequence latched {kind}: {:?}",
+            all.latched
+        );
+    }
+    assert!(all.brought_inside > 0 && all.confirmed > 0, "{all:?}");
 }
 
 /// Found on `serve-can` (issue 17, item 1): drive 2 silent from period 150
@@ -541,9 +1157,9 @@ fn regression_no_setpoint_step_after_an_acknowledge() {
     let events = at(&[
         (150, Event::Inject(Fault::Silence(Node::Drive(1)))),
         (180, Event::Inject(Fault::Restore(Node::Drive(1)))),
-        (200, Event::Acknowledge),
+        (200, Event::Operator(OperatorAction::AcknowledgeFault)),
     ]);
-    let f = run(&events, 400, 1);
+    let f = run(Setup::lab_rig(), &events, 400, 1);
     assert_eq!(f.acknowledges_taken, 1, "{f:?}");
     assert!(!f.ack_to_enabled.is_empty(), "the drives came back: {f:?}");
 }
@@ -707,5 +1323,267 @@ fn regression_a_rebooted_drive_is_latched_and_recovered_by_the_acknowledge() {
         bench.findings.commands_accepted,
         accepted_before + 10,
         "the loop resumed"
+    );
+}
+
+/// The full size crane with drive 1's sensor reading `counts` at power-up.
+fn full_size_powered_up_at(counts: [Option<i32>; 2]) -> Bench {
+    Bench::with(Setup {
+        crane: CraneFile::FullSize,
+        realtime: true,
+        power_up: counts,
+    })
+}
+
+/// Periods until `done`, at most `limit`, with the controller commanding
+/// `x`; asserts every period's rules as the property test does.
+fn periods_until(bench: &mut Bench, limit: u64, x: f64, done: impl Fn(&Bench) -> bool) -> u64 {
+    let mut seq = 1_000;
+    for k in 0..limit {
+        if done(bench) {
+            return k;
+        }
+        seq += 1;
+        bench.period(Some((seq, x)));
+    }
+    panic!(
+        "not done after {limit} periods: {:?}",
+        bench.cycle.latched()
+    );
+}
+
+/// Issue 31, found with independent CiA 402 drives: a drive that powers
+/// up at 0 counts on deploy/can/full-size.toml stands at -0.5 m, outside
+/// its +-0.4 m travel. It used to get 10000 counts (the travel's end) as
+/// its first target, a 10x step. Now it is not enabled, told to stay at
+/// 0, the acknowledge is refused naming where it stands, and only the
+/// operator's bring-inside moves it, alone, at the jog's speed, with its
+/// own software limits widened meanwhile; then the couple is enabled.
+#[test]
+fn regression_a_drive_powered_up_outside_the_travel_is_not_enabled_until_brought_inside() {
+    let mut bench = full_size_powered_up_at([Some(0), None]);
+    assert_eq!(bench.last_targets[0], 0);
+    let latched = bench.cycle.latched().to_vec();
+    assert_eq!(latched.len(), 1, "{latched:?}");
+    assert_eq!(
+        latched[0].code,
+        FaultCode::OutsideTravel { position_counts: 0 }
+    );
+    assert_eq!(bench.drives()[0].state(), State::SwitchOnDisabled);
+    for _ in 0..20 {
+        assert!(!bench.period(Some((1, 0.1))), "a command accepted");
+        assert_eq!(bench.last_targets[0], 0, "the drive outside told to move");
+    }
+    let refused = bench.acknowledge().unwrap_err();
+    assert_eq!(
+        refused.to_string(),
+        "drive node 2 stands at -0.500 m (0 counts), outside the travel ±0.400 m: nothing was reset; bring it inside with `rtg-ctl bring-inside --node 2` (signed: the gateway moves it alone, at the jog's speed) or move it by hand"
+    );
+    bench
+        .operator(OperatorAction::BringInsideTravel { node_id: 2 })
+        .unwrap();
+    assert_eq!(
+        bench.drives()[0].limits().0,
+        0,
+        "its limits widened to where it stands"
+    );
+    let took = periods_until(&mut bench, 200, 0.0, |b| {
+        b.both_enabled() && !b.cycle.enabling()
+    });
+    println!("brought inside and the couple enabled in {took} periods");
+    // 10000 counts at the jog's quarter of 1 m/s (40 periods), then to the
+    // couple at the rate limit (40 more) and the enables.
+    assert!((80..100).contains(&took), "{took}");
+    assert_eq!(
+        bench.drives()[0].limits(),
+        bench.config.can.drive_limits_counts(0),
+        "its limits back to the travel"
+    );
+    assert!(bench.period(Some((5_000, 0.0))), "commands taken again");
+    assert_eq!(bench.crane.lock().unwrap().targets_outside_limits(), 0);
+}
+
+/// Issue 31: a drive that loses its position across a reboot (back at 0
+/// counts from 50000, as python canopen's LocalNode comes back) is latched
+/// as such, naming both positions; a plain acknowledge never clears it,
+/// the operator's confirmation does, and the drive, outside the travel
+/// now, is brought inside before the couple is enabled.
+#[test]
+fn regression_a_drive_that_loses_its_position_across_a_reboot_waits_for_a_confirmation() {
+    let mut bench = full_size_powered_up_at([None, None]);
+    periods_until(&mut bench, 50, 0.0, |b| {
+        b.cycle.latched().is_empty() && !b.cycle.enabling()
+    });
+    for _ in 0..20 {
+        bench.period(None);
+    }
+    let at = bench.drives()[0].position();
+    bench.inject(Fault::RebootShifted(Node::Drive(0), -at));
+    bench.period(None);
+    assert!(bench
+        .cycle
+        .latched()
+        .iter()
+        .any(|e| e.code == FaultCode::NodeRebooted));
+    bench.acknowledge().unwrap();
+    bench.period(None);
+    bench.period(None);
+    let lost = bench
+        .cycle
+        .latched()
+        .iter()
+        .find(|e| e.code.kind() == "PositionLost")
+        .copied()
+        .expect("the lost position latched");
+    assert!(
+        matches!(lost.code, FaultCode::PositionLost { before_counts, after_counts: 0 } if (before_counts - at).abs() < 1000),
+        "{lost:?}"
+    );
+    let refused = bench.acknowledge().unwrap_err().to_string();
+    assert!(
+        refused.starts_with("drive node 2 came back from its reboot at -0.5000 m; it stood at"),
+        "{refused}"
+    );
+    assert!(refused.contains("rtg-ctl confirm --node 2"), "{refused}");
+    bench
+        .operator(OperatorAction::ConfirmSensor { node_id: 2 })
+        .unwrap();
+    // Its enable finds it outside the travel.
+    periods_until(&mut bench, 50, 0.0, |b| {
+        b.cycle
+            .latched()
+            .iter()
+            .any(|e| e.code.kind() == "OutsideTravel")
+    });
+    bench
+        .operator(OperatorAction::BringInsideTravel { node_id: 2 })
+        .unwrap();
+    periods_until(&mut bench, 200, 0.0, |b| {
+        b.both_enabled() && !b.cycle.enabling()
+    });
+    assert_eq!(bench.crane.lock().unwrap().targets_outside_limits(), 0);
+}
+
+/// Issue 36, found with independent CiA 406 encoders: the twist encoder
+/// back from a reboot 1000 counts (5.5 deg) off, the crane at rest under
+/// control. The acknowledge used to clear it and the controller drove the
+/// couple to the travel's end on a twist that was not there. Now the
+/// reading is latched as a sensor fault naming both readings, no command
+/// is taken on it, a plain acknowledge is refused, and the operator's
+/// confirmation makes it the reference.
+#[test]
+fn regression_an_encoder_back_with_its_zero_shifted_is_latched_until_confirmed() {
+    let mut bench = full_size_powered_up_at([None, None]);
+    periods_until(&mut bench, 50, 0.0, |b| {
+        b.cycle.latched().is_empty() && !b.cycle.enabling()
+    });
+    // The couple at rest: the container's own 2.5 deg swing goes on.
+    for _ in 0..100 {
+        bench.period(Some((2_000, 0.0)));
+    }
+    bench.inject(Fault::RebootShifted(Node::Encoder, 1000));
+    bench.period(None);
+    for _ in 0..50 {
+        assert!(!bench.period(Some((3_000, 0.0))));
+    }
+    bench.acknowledge().unwrap();
+    for _ in 0..5 {
+        assert!(
+            !bench.period(Some((3_100, 0.0))),
+            "a command taken on the shifted encoder"
+        );
+    }
+    let jumped = bench
+        .cycle
+        .latched()
+        .iter()
+        .find(|e| e.code.kind() == "SensorJump")
+        .copied()
+        .expect("the jump latched");
+    let detail = bench
+        .cycle
+        .fault_detail(jumped.node, jumped.code)
+        .unwrap()
+        .to_owned();
+    println!("{detail}");
+    assert!(
+        detail.starts_with("encoder node 5 came back after 0."),
+        "{detail}"
+    );
+    let refused = bench.acknowledge().unwrap_err().to_string();
+    assert!(refused.contains("rtg-ctl confirm --node 5"), "{refused}");
+    bench
+        .operator(OperatorAction::ConfirmSensor { node_id: 5 })
+        .unwrap();
+    let took = periods_until(&mut bench, 50, 0.0, |b| {
+        b.cycle.latched().is_empty() && !b.cycle.enabling()
+    });
+    assert!(
+        bench.period(Some((4_000, 0.0))),
+        "commands taken after the confirmation ({took})"
+    );
+}
+
+/// Issue 36: an encoder that reboots while the container swings comes back
+/// where the swing has taken it, and that is accepted: the plain
+/// acknowledge closes the loop again. The hoist's drum encoder back at
+/// another rope length is not.
+#[test]
+fn a_reboot_within_the_swing_is_accepted_and_a_rope_that_jumped_is_not() {
+    let mut bench = full_size_powered_up_at([None, None]);
+    periods_until(&mut bench, 50, 0.0, |b| {
+        b.cycle.latched().is_empty() && !b.cycle.enabling()
+    });
+    // Half a swing away at 20 m (period 5.2 s): 260 periods out.
+    for _ in 0..40 {
+        bench.period(Some((2_000, 0.0)));
+    }
+    let before = bench
+        .crane
+        .lock()
+        .unwrap()
+        .simulation()
+        .sample()
+        .true_twist_angle_rad;
+    bench.inject(Fault::Reboot(Node::Encoder));
+    for _ in 0..260 {
+        bench.period(None);
+    }
+    let after = bench
+        .crane
+        .lock()
+        .unwrap()
+        .simulation()
+        .sample()
+        .true_twist_angle_rad;
+    bench.acknowledge().unwrap();
+    periods_until(&mut bench, 50, 0.0, |b| {
+        b.cycle.latched().is_empty() && !b.cycle.enabling()
+    });
+    assert!(bench.period(Some((5_000, 0.0))));
+    println!(
+        "encoder rebooted at {:+.2} deg, back at {:+.2} deg: accepted",
+        before.to_degrees(),
+        after.to_degrees()
+    );
+    assert!(
+        (after - before).abs() > 1.0_f64.to_radians(),
+        "the swing moved it"
+    );
+    // The hoist back 30 m off.
+    let shift = (30.0 * bench.config.can.hoist_counts_per_m) as i32;
+    bench.inject(Fault::RebootShifted(Node::Hoist, shift));
+    bench.period(None);
+    bench.acknowledge().unwrap();
+    periods_until(&mut bench, 10, 0.0, |b| {
+        b.cycle
+            .latched()
+            .iter()
+            .any(|e| e.code.kind() == "SensorJump")
+    });
+    let refused = bench.acknowledge().unwrap_err().to_string();
+    assert!(
+        refused.starts_with("hoist node 6 read a rope of"),
+        "{refused}"
     );
 }
