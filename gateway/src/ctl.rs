@@ -274,7 +274,13 @@ fn describe(s: &GatewayStatus, alive: &[String]) -> String {
         s.crane_id,
         s.version,
         s.state,
-        if s.disabled { ", disabled" } else { "" },
+        if s.disabled {
+            ", disabled"
+        } else if s.enabling {
+            ", enabling the drives"
+        } else {
+            ""
+        },
         s.syncs,
         s.applied_skew_m,
         s.config_hash
@@ -298,10 +304,17 @@ fn describe(s: &GatewayStatus, alive: &[String]) -> String {
         out += "  no fault latched\n";
     }
     for (node, code) in &s.latched {
+        let id = node.canopen_node_id.unwrap_or(0);
+        let needs = match code {
+            c if c.needs_confirmation() => format!("`rtg-ctl confirm --node {id}` once checked"),
+            protocol::FaultCode::OutsideTravel { .. } => {
+                format!("`rtg-ctl bring-inside --node {id}`")
+            }
+            _ => "`rtg-ctl ack`".to_owned(),
+        };
         out += &format!(
-            "  FAULT {:?} node {}: {code:?} (needs `rtg-ctl ack`)\n",
-            node.role,
-            node.canopen_node_id.unwrap_or(0)
+            "  FAULT {:?} node {id}: {code:?} (needs {needs})\n",
+            node.role
         );
     }
     for w in &s.warnings {
@@ -413,13 +426,23 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
                     describe(&now, &[])
                 );
             }
+            // A fault latched after the command was taken (a sensor's
+            // reading found in doubt once its node is back, a drive found
+            // outside the travel at its enable): said now, not after the
+            // timeout.
+            if now.latched.iter().any(|l| !before.latched.contains(l)) {
+                bail!(
+                    "{action:?} delivered: {detail}; then the gateway latched a fault:\n{}",
+                    describe(&now, &[])
+                );
+            }
             let done = match action {
                 OperatorAction::AcknowledgeFault
                 | OperatorAction::ConfirmSensor { .. }
                 | OperatorAction::BringInsideTravel { .. } => {
-                    now.latched.is_empty() && drives_enabled(&now) && !now.disabled
+                    now.latched.is_empty() && drives_enabled(&now) && !now.disabled && !now.enabling
                 }
-                OperatorAction::Enable => !now.disabled && drives_enabled(&now),
+                OperatorAction::Enable => !now.disabled && drives_enabled(&now) && !now.enabling,
                 OperatorAction::Disable => now.disabled,
             };
             if done {

@@ -924,6 +924,11 @@ impl Cycle {
         self.brought_inside.take()
     }
 
+    /// The most a target may move in one period, counts.
+    pub fn step_counts(&self) -> i32 {
+        self.step_counts.min(i64::from(i32::MAX)) as i32
+    }
+
     /// The drive an operator's bring-inside is moving, if any.
     pub fn bringing_inside(&self) -> Option<usize> {
         self.bringing_inside

@@ -647,6 +647,33 @@ impl<'a> Master<'a> {
         Ok(())
     }
 
+    /// Drive `i`'s software limits widened to take in where it stands now
+    /// (its 0x6064, read here: the gateway's last report of it may be
+    /// older than a reboot), `margin_counts` beyond it. Returns the limits
+    /// it had (`None`: it has none) and the ones it has now.
+    pub fn widen_software_limits_to_stand(
+        &mut self,
+        i: usize,
+        margin_counts: i32,
+    ) -> Result<(Option<(i32, i32)>, (i32, i32)), MasterError> {
+        let node = self.config.can.drive_node(i);
+        let at = self.read_u32(node, 0x6064, 0)? as i32;
+        let had = match self.read_u32(node, 0x607D, 1) {
+            Ok(min) => Some((min as i32, self.read_u32(node, 0x607D, 2)? as i32)),
+            Err(MasterError::Aborted { .. }) => None,
+            Err(e) => return Err(e),
+        };
+        let (low, high) = self.config.can.drive_limits_counts(i);
+        let widened = (
+            low.min(at.saturating_sub(margin_counts)),
+            high.max(at.saturating_add(margin_counts)),
+        );
+        if had.is_some() {
+            self.set_software_limits(i, widened)?;
+        }
+        Ok((had, widened))
+    }
+
     /// A node that rebooted mid-run, configured and started again as at the
     /// bring-up (a drive's heartbeats, consumer heartbeat, PDO mappings,
     /// limits and mode; a position node's heartbeat), without enabling a

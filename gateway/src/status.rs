@@ -24,6 +24,7 @@ impl StatusBoard {
             state: NodeState::Starting,
             syncs: 0,
             disabled: false,
+            enabling: false,
             applied_skew_m: 0.0,
             latched: Vec::new(),
             nodes: Vec::new(),
@@ -115,6 +116,7 @@ impl StatusBoard {
 fn show_cycle(s: &mut GatewayStatus, cycle: &Cycle) {
     s.syncs = cycle.syncs();
     s.disabled = cycle.disabled();
+    s.enabling = cycle.enabling();
     s.applied_skew_m = cycle.gate().applied_m();
     let latched: Vec<_> = cycle.latched().iter().map(|e| (e.node, e.code)).collect();
     // The words of what is latched (a sensor's readings, a drive's

@@ -22,7 +22,8 @@ use thiserror::Error;
 /// History: 1, the first layout; 2, `LoopTelemetry` gained
 /// `controller_residence`; 3, `OperatorCommand` gained `signature`; 4,
 /// `OperatorAction` gained `ConfirmSensor` and `BringInsideTravel`,
-/// `FaultCode` gained `OutsideTravel`, `PositionLost` and `SensorJump`.
+/// `FaultCode` gained `OutsideTravel`, `PositionLost` and `SensorJump`,
+/// `GatewayStatus` gained `enabling`.
 pub const WIRE_VERSION: u8 = 4;
 
 /// Bytes taken by the envelope header (version and kind).

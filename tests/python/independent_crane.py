@@ -23,10 +23,19 @@ Personalities (--personality):
 - static: the mappings are read-only and are the crane file's (statusword,
   position / controlword, target); no 0x607D.
 - minimal: remappable mappings, no RPDO event timer (0x1400:5), no
-  consumer heartbeat (0x1016); 0x1017 is 0 (heartbeat off) by default.
+  consumer heartbeat (0x1016); 0x1017 is 0 (heartbeat off) by default;
+  software position limits (0x607D), to which a target is clamped.
 Either reboots a node on command (`reboot NODE` on stdin: boot-up,
 pre-operational, defaults restored), and `fault NODE`, `silence NODE`,
-`restore NODE` do what they say.
+`restore NODE` do what they say. What a real device does that a tidy one
+does not: `--drive-start NODE:COUNTS` powers a drive up reading COUNTS (an
+incremental sensor, a lost homing: anywhere, the travel's outside
+included; 50000 otherwise); `reboot-lose NODE` reboots a drive that comes
+back reading 0, its position lost, as python canopen's LocalNode's
+default is; `reboot-shift NODE COUNTS` reboots a position node that comes
+back reading COUNTS more (an encoder's preset lost, or the encoder
+replaced). Each drive keeps the largest step between two targets it took
+while enabled and the targets its limits clamped, for the summary.
 
 Usage: independent_crane.py --port PORT --personality static|minimal
 Prints "ready" once every node has sent its boot-up; reads commands from
@@ -201,6 +210,9 @@ class Drive(Device):
         self.reset_application()
         self.last_gateway_heartbeat = None
         self.last_rpdo = None
+        self.largest_step = 0
+        self.clamped = 0
+        self.last_target = None
 
     def dictionary(self):
         od = od_.ObjectDictionary()
@@ -216,6 +228,11 @@ class Drive(Device):
                     mapping_access, event_timer=static)
         pdo_objects(od, 0x1800, 0x180 + self.id, 0xFF, [0x60410010, 0x60640020],
                     mapping_access, event_timer=False)
+        if not static:
+            record(od, 0x607D, "software position limit", {
+                0: ("count", U8, "ro", 2),
+                1: ("min position limit", I32, "rw", -(1 << 31)),
+                2: ("max position limit", I32, "rw", (1 << 31) - 1)})
         variable(od, 0x6040, 0, "controlword", U16, "rw", 0)
         variable(od, 0x6041, 0, "statusword", U16, "ro", SW["switch_on_disabled"])
         variable(od, 0x6060, 0, "modes of operation", I8, "rw", 0)
@@ -227,6 +244,7 @@ class Drive(Device):
     def reset_application(self):
         # The CiA 402 state is application data: a power glitch restarts it
         # too, in Switch on disabled; the trolley stays where it is.
+        self.last_target = None
         self.state = "switch_on_disabled"
         position = getattr(self, "position", self.initial_position)
         self.position = position
@@ -311,8 +329,16 @@ class Drive(Device):
             self.put(0x607A, 0, target)
         if self.state == "operation_enabled" and self.get(0x6060) == 8:
             target = self.get(0x607A)
+            # The first target after an enable is measured from where the
+            # drive stood.
+            previous = self.position if self.last_target is None else self.last_target
+            self.largest_step = max(self.largest_step, abs(target - previous))
+            self.last_target = target
             if self.has(0x607D, 1):
-                target = max(self.get(0x607D, 1), min(self.get(0x607D, 2), target))
+                limited = max(self.get(0x607D, 1), min(self.get(0x607D, 2), target))
+                if limited != target:
+                    self.clamped += 1
+                target = limited
             self.position = target
             self.put(0x6064, 0, int(self.position))
 
@@ -339,6 +365,7 @@ class PositionNode(Device):
 
     def __init__(self, network, node_id, gateway_id, value):
         self.value = value
+        self.shift = 0
         super().__init__(network, node_id, self.dictionary, gateway_id)
         self.t0 = time.monotonic()
 
@@ -351,18 +378,21 @@ class PositionNode(Device):
         return od
 
     def on_sync(self):
-        self.put(0x6004, 0, int(self.value(time.monotonic() - self.t0)) & 0xFFFFFFFF)
+        value = int(self.value(time.monotonic() - self.t0)) + self.shift
+        self.put(0x6004, 0, value & 0xFFFFFFFF)
 
 
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--personality", choices=["static", "minimal"], required=True)
+    p.add_argument("--drive-start", action="append", default=[], metavar="NODE:COUNTS")
     args = p.parse_args()
+    start = {int(n): int(c) for n, c in (s.split(":") for s in args.drive_start)}
     network = canopen.Network()
     network.connect(interface="socketcand", host="127.0.0.1", port=args.port, channel="can0")
     gateway = 1
-    drives = [Drive(network, n, args.personality, gateway, 50000) for n in (2, 3)]
+    drives = [Drive(network, n, args.personality, gateway, start.get(n, 50000)) for n in (2, 3)]
     # A twist of 2 degrees decaying, about the encoder's mid-range zero
     # (full-size.toml: 65536 counts per turn, zero at 32768, inverted).
     encoder = PositionNode(network, 5, gateway, lambda t: 32768 - 65536 / 360.0 * 2.0 * math.exp(-t / 20.0) * math.cos(2 * math.pi * t / 8.0))
@@ -397,6 +427,12 @@ def main():
                 node.silent = False
             elif verb == "reboot":
                 node.reboot()
+            elif verb == "reboot-lose":
+                node.position = 0
+                node.reboot()
+            elif verb == "reboot-shift":
+                node.shift += int(words[2])
+                node.reboot()
         print("done %s" % line.strip(), flush=True)
     stop.set()
     for n in nodes.values():
@@ -404,7 +440,8 @@ def main():
     for n in nodes.values():
         summary = {"node": n.id, "nmt": n.node.nmt.state, "syncs": n.syncs, "tpdos": n.tpdos_sent}
         if isinstance(n, Drive):
-            summary.update(state=n.state, position=n.position)
+            summary.update(state=n.state, position=n.position,
+                           largest_step=n.largest_step, clamped=n.clamped)
         print(json.dumps(summary), flush=True)
     network.disconnect()
 

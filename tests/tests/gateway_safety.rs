@@ -395,20 +395,21 @@ impl Bench {
         }
         let mut widened = None;
         if let OperatorAction::BringInsideTravel { node_id } = action {
-            if let Some((i, at)) = self.cycle.drive_outside_travel(node_id) {
-                let (low, high) = self.config.can.drive_limits_counts(i);
-                let wide = (low.min(at), high.max(at));
-                if let Err(e) = self.between_periods(|m| m.set_software_limits(i, wide)) {
-                    // The service refuses the bring-inside then, the cycle
-                    // untouched.
-                    assert!(
-                        self.silenced[i],
-                        "drive {} answers, yet its limits could not be written: {e}",
-                        i + 1
-                    );
-                    return Err(Refused::Limits(e.to_string()));
+            if let Some((i, _)) = self.cycle.drive_outside_travel(node_id) {
+                let margin = self.cycle.step_counts();
+                match self.between_periods(|m| m.widen_software_limits_to_stand(i, margin)) {
+                    Ok((had, _)) => widened = had.map(|had| (i, had)),
+                    Err(e) => {
+                        // The service refuses the bring-inside then, the
+                        // cycle untouched.
+                        assert!(
+                            self.silenced[i],
+                            "drive {} answers, yet its limits could not be written: {e}",
+                            i + 1
+                        );
+                        return Err(Refused::Limits(e.to_string()));
+                    }
                 }
-                widened = Some(i);
             }
         }
         let before = self.cycle.latched().to_vec();
@@ -438,9 +439,8 @@ impl Bench {
                     &before[..],
                     "a refused acknowledge cleared something"
                 );
-                if let Some(i) = widened {
-                    let travel = self.config.can.drive_limits_counts(i);
-                    self.between_periods(|m| m.set_software_limits(i, travel))
+                if let Some((i, had)) = widened {
+                    self.between_periods(|m| m.set_software_limits(i, had))
                         .unwrap();
                 }
             }
@@ -554,6 +554,16 @@ impl Bench {
         *self.now_ns.lock().unwrap() = t + period;
         self.findings.periods += 1;
         self.k += 1;
+        // Rule 1: no target the drives took lay outside their limits.
+        let outside = self.crane.lock().unwrap().targets_outside_limits();
+        assert_eq!(
+            outside,
+            0,
+            "period {}: the emulated drives took a target outside their software limits: {:?}, limits {:?}",
+            self.k - 1,
+            self.last_targets,
+            self.drives().map(|d| d.limits())
+        );
         accepted
     }
 
@@ -1130,7 +1140,10 @@ fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
         all.injected,
         all.latched,
     );
-    // The draws reached what they are for.
+    // The draws reached what they are for (over the whole run).
+    if only.is_some() {
+        return;
+    }
     assert!(all.acknowledges_taken > 0 && all.acknowledges_refused > 0);
     assert!(!all.reboot_to_latch.is_empty() && !all.ack_to_enabled.is_empty());
     for kind in [

@@ -10,7 +10,10 @@
 //! the loop, a drive trip, a silent drive (with an acknowledge refused
 //! while it is missing), a silent encoder, a reboot recovered by the
 //! acknowledge, a dead controller (the watchdog holds) and a gateway that
-//! stops (the drives stop by themselves where they can).
+//! stops (the drives stop by themselves where they can). And what a real
+//! device does that a tidy one does not: a drive powered up outside the
+//! travel, one that comes back from a reboot at another position, an
+//! encoder back with its preset lost.
 
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -34,6 +37,11 @@ struct Devices {
 
 impl Devices {
     fn start(port: u16, personality: &str) -> Self {
+        Devices::start_with(port, personality, &[])
+    }
+
+    /// With extra arguments (`--drive-start NODE:COUNTS`).
+    fn start_with(port: u16, personality: &str, extra: &[&str]) -> Self {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/independent_crane.py");
         let mut child = Command::new(rtg_tests::external::python(&["can", "canopen"]))
             .args([
@@ -43,6 +51,7 @@ impl Devices {
                 "--personality",
                 personality,
             ])
+            .args(extra)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -95,8 +104,14 @@ impl Devices {
 }
 
 fn ctl(verb: &str, endpoint: &str) -> Result<String, String> {
+    ctl_with(&[verb], endpoint)
+}
+
+/// `rtg-ctl` with a verb and its arguments.
+fn ctl_with(verb: &[&str], endpoint: &str) -> Result<String, String> {
     let mut command = demo();
-    command.args(["ctl", verb, "--crane", "1", "--connect", endpoint]);
+    command.arg("ctl").args(verb);
+    command.args(["--crane", "1", "--connect", endpoint]);
     rtg_tests::emulated::console_output(command)
 }
 
@@ -305,5 +320,134 @@ fn a_read_only_mapping_that_differs_is_refused_naming_both() {
     );
     for n in devices.quit().iter().filter(|n| n["state"].is_string()) {
         assert_eq!(n["state"], "switch_on_disabled", "nothing enabled: {n}");
+    }
+}
+
+/// Issues 31 and 36 against devices written apart from this project: a
+/// drive that powers up outside the travel (python canopen's default
+/// position, 0 counts: -0.5 m on full-size.toml's +-0.4 m), one that loses
+/// its position across a reboot, and a twist encoder back from a reboot
+/// 1000 counts (5.5 deg) off. Nothing is enabled toward a stepped target:
+/// the independent drives' own record of the largest step between their
+/// targets and of the targets their 0x607D clamped says so.
+#[test]
+#[ignore = "needs python-can and canopen (PyPI): ./test.sh sets it up"]
+fn drives_powered_up_anywhere_a_lost_position_and_a_shifted_encoder() {
+    let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
+    let mut devices = Devices::start_with(bus.addr().port(), "minimal", &["--drive-start", "2:0"]);
+    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "full-size")
+        .unwrap()
+        .to_file(dir.path())
+        .unwrap();
+    let scenario = lab::presets::Source::resolve(lab::presets::Kind::Scenario, "paper-digital")
+        .unwrap()
+        .to_file(dir.path())
+        .unwrap();
+    let socket = dir.path().join("gateway.sock");
+    let endpoint = format!("unixsock-stream/{}", socket.display());
+    let mut children = Children::default();
+    let gateway = demo()
+        .args(["gateway", "run", "--config"])
+        .arg(&can)
+        .args(["--bus", &format!("socketcand://{}/can0", bus.addr())])
+        .args(["--periods", "3500", "--listen", &endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let gateway = children.push("gateway", gateway);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !socket.exists() {
+        children.check_running().unwrap();
+        assert!(Instant::now() < deadline, "no gateway socket");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let controller = demo()
+        .args(["controller", "--config"])
+        .arg(&scenario)
+        .args(["--law", "lqr", "--crane", "1", "--connect", &endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    children.push("controller", controller);
+
+    // Drive 2 stands outside: not enabled, named; the acknowledge refused.
+    let outside = status_shows(&endpoint, "OutsideTravel", &mut children);
+    assert!(
+        outside.contains("drive node 2 stands at -0.500 m (0 counts), outside the travel ±0.400 m"),
+        "{outside}"
+    );
+    let refused = ctl("ack", &endpoint).unwrap_err();
+    assert!(
+        refused.contains("rtg-ctl bring-inside --node 2"),
+        "{refused}"
+    );
+    // Brought inside, alone, at the jog's speed; then the couple.
+    let inside = ctl_with(&["bring-inside", "--node", "2"], &endpoint)
+        .unwrap_or_else(|e| panic!("bring-inside: {e}"));
+    assert!(inside.contains("no fault latched"), "{inside}");
+
+    // Drive 3 reboots and comes back at 0: its position lost, latched
+    // after the acknowledge that configures it again, and a plain
+    // acknowledge refused.
+    devices.command("reboot-lose 3");
+    status_shows(&endpoint, "NodeRebooted", &mut children);
+    let lost = ctl("ack", &endpoint).unwrap_err();
+    assert!(lost.contains("PositionLost"), "{lost}");
+    assert!(
+        lost.contains("drive node 3 came back from its reboot at -0.5000 m"),
+        "{lost}"
+    );
+    let refused = ctl("ack", &endpoint).unwrap_err();
+    assert!(refused.contains("rtg-ctl confirm --node 3"), "{refused}");
+    // Confirmed: now it stands outside the travel, so its enable is refused
+    // there, and it is brought in.
+    let confirmed = ctl_with(&["confirm", "--node", "3"], &endpoint).unwrap_err();
+    assert!(confirmed.contains("OutsideTravel"), "{confirmed}");
+    ctl_with(&["bring-inside", "--node", "3"], &endpoint)
+        .unwrap_or_else(|e| panic!("bring-inside 3: {e}"));
+
+    // The encoder reboots and comes back 1000 counts off: latched once it
+    // is back, no command taken on it, cleared only by a confirmation.
+    std::thread::sleep(Duration::from_secs(1));
+    devices.command("reboot-shift 5 1000");
+    status_shows(&endpoint, "NodeRebooted", &mut children);
+    let jumped = ctl("ack", &endpoint).unwrap_err();
+    assert!(jumped.contains("SensorJump"), "{jumped}");
+    assert!(
+        jumped.contains("encoder node 5 came back after"),
+        "{jumped}"
+    );
+    ctl_with(&["confirm", "--node", "5"], &endpoint).unwrap_or_else(|e| panic!("confirm 5: {e}"));
+    std::thread::sleep(Duration::from_secs(2));
+
+    let out = children
+        .wait_output(gateway, Duration::from_secs(90))
+        .unwrap();
+    let summary: gateway::service::GatewaySummary = serde_json::from_str(out.trim()).unwrap();
+    let nodes = devices.quit();
+    println!(
+        "independent drives powered up anywhere: {} samples, {} commands accepted, {} acknowledges; faults {:?}; drives {:?}",
+        summary.edge.samples,
+        summary.edge.commands_accepted,
+        summary.acknowledges,
+        summary.faults,
+        nodes
+            .iter()
+            .filter(|n| n["state"].is_string())
+            .map(|n| (n["node"].clone(), n["largest_step"].clone(), n["clamped"].clone()))
+            .collect::<Vec<_>>()
+    );
+    assert!(summary.edge.commands_accepted > 100, "{:?}", summary.edge);
+    for n in nodes.iter().filter(|n| n["state"].is_string()) {
+        // Full size: 1 m/s at 10 ms and 100 000 counts per metre.
+        assert!(
+            n["largest_step"].as_i64().unwrap() <= 1000,
+            "a target stepped: {n}"
+        );
+        assert_eq!(n["clamped"], 0, "a target outside the drive's limits: {n}");
     }
 }

@@ -208,12 +208,13 @@ fn take_operator_commands(
                     }
                     Ok((widened, Some(Err(refused)))) => {
                         tracing::warn!(operator = op.operator, %refused, "acknowledge refused");
-                        if let Some(i) = widened {
-                            // Nothing moves: the drive's limits back as they were.
-                            let travel = cycle.config().can.drive_limits_counts(i);
+                        if let Some((i, Some(had))) = widened {
+                            // Nothing moves: the drive's limits back as they
+                            // were (widened still, for a drive an earlier
+                            // bring-inside left outside).
                             let between = (last_frames, progress, &mut *health, &mut *faults);
                             let _ = with_master_between_periods(link, cycle, between, |m| {
-                                m.set_software_limits(i, travel)
+                                m.set_software_limits(i, had)
                             });
                         }
                         (false, refused.to_string())
@@ -252,8 +253,9 @@ fn take_operator_commands(
 /// Before a bring-inside of drive `node_id`: its software limits (0x607D)
 /// widened to take in where it stands, or a CSP drive clamps its first
 /// target to them and jumps to the end of its travel. Returns the drive
-/// widened (`None`: not a drive standing outside, which the cycle then
-/// refuses by name), or why the drive's limits could not be written.
+/// widened with the limits it had (`None`: not a drive standing outside,
+/// which the cycle then refuses by name; a drive without limits has
+/// `None` for them), or why the drive's limits could not be written.
 fn widen_software_limits(
     link: &mut Link,
     cycle: &mut Cycle,
@@ -264,17 +266,20 @@ fn widen_software_limits(
         &mut Health<'_>,
         &mut Vec<String>,
     ),
-) -> Result<Option<usize>, String> {
-    let Some((i, at)) = cycle.drive_outside_travel(node_id) else {
+) -> Result<Option<(usize, Option<(i32, i32)>)>, String> {
+    let Some((i, _)) = cycle.drive_outside_travel(node_id) else {
         return Ok(None);
     };
-    let (low, high) = cycle.config().can.drive_limits_counts(i);
-    let widened = (low.min(at), high.max(at));
-    with_master_between_periods(link, cycle, between, |m| m.set_software_limits(i, widened))
-        .map(|()| {
-            tracing::info!(node_id, ?widened, "software limits widened for the bring-inside");
-            Some(i)
-        })
+    // Beyond where it stands by a period at the rate limit: a trolley
+    // switched on may creep that much before its enable.
+    let margin = cycle.step_counts();
+    with_master_between_periods(link, cycle, between, |m| {
+        m.widen_software_limits_to_stand(i, margin)
+    })
+    .map(|(had, widened)| {
+        tracing::info!(node_id, ?had, ?widened, "software limits widened for the bring-inside");
+        Some((i, had))
+    })
         .map_err(|e| format!("drive node {node_id}'s software limits (0x607D) could not be widened to where it stands ({e}): nothing was moved, nothing was reset"))
 }
 

@@ -321,6 +321,10 @@ pub struct GatewayStatus {
     pub syncs: u64,
     /// Whether an operator disabled the drives.
     pub disabled: bool,
+    /// The drives are being enabled, or a drive brought inside the
+    /// travel, or they have not joined the couple yet: commands are
+    /// refused until they have (an operator tool waits for it).
+    pub enabling: bool,
     /// The applied couple setpoint x_s1 = -x_s2, metres.
     pub applied_skew_m: f64,
     /// The latched faults (each needs an acknowledge).
