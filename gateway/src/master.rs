@@ -160,6 +160,9 @@ pub struct Master<'a> {
     pub other: Vec<Received>,
 }
 
+/// A drive's software position limits (0x607D:1 and :2), counts.
+pub type LimitsCounts = (i32, i32);
+
 /// How long each drive took to reach Operation enabled.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BringUpReport {
@@ -655,7 +658,7 @@ impl<'a> Master<'a> {
         &mut self,
         i: usize,
         margin_counts: i32,
-    ) -> Result<(Option<(i32, i32)>, (i32, i32)), MasterError> {
+    ) -> Result<(Option<LimitsCounts>, LimitsCounts), MasterError> {
         let node = self.config.can.drive_node(i);
         let at = self.read_u32(node, 0x6064, 0)? as i32;
         let had = match self.read_u32(node, 0x607D, 1) {

@@ -266,7 +266,7 @@ fn widen_software_limits(
         &mut Health<'_>,
         &mut Vec<String>,
     ),
-) -> Result<Option<(usize, Option<(i32, i32)>)>, String> {
+) -> Result<Option<(usize, Option<crate::master::LimitsCounts>)>, String> {
     let Some((i, _)) = cycle.drive_outside_travel(node_id) else {
         return Ok(None);
     };
