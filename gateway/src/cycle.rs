@@ -240,6 +240,8 @@ pub struct Cycle {
     /// lost node is not waited for, so its TPDOs come after the sample
     /// and never make it present; this says it is back.
     last_tpdo_sync: [u64; NODES],
+    /// The bus time of each node's latest TPDO, ns.
+    last_tpdo_ns: [u64; NODES],
     /// Samples in a row in which each drive was out of its expected state.
     off_state: [u32; 2],
     /// An operator disabled the drives.
@@ -260,6 +262,11 @@ pub struct Cycle {
     /// A drive the bring-inside has brought inside, until the service has
     /// restored its software limits ([`Cycle::take_brought_inside`]).
     brought_inside: Option<usize>,
+    /// An acknowledge (or enable) was taken and no complete sample has been
+    /// judged since: a node configured again by it has not been read yet,
+    /// so its outcome is not known (a sensor back at another reading
+    /// latches only then).
+    awaiting_sample: bool,
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
     lockstep: bool,
     counts: FrameCounts,
@@ -326,6 +333,7 @@ impl Cycle {
             rebooted: [false; NODES],
             untransmitted_periods: 0,
             last_tpdo_sync: [0; NODES],
+            last_tpdo_ns: [0; NODES],
             off_state: [0; 2],
             disabled: false,
             before_reboot: [None; 2],
@@ -334,6 +342,7 @@ impl Cycle {
             details: Vec::new(),
             bringing_inside: None,
             brought_inside: None,
+            awaiting_sample: false,
             lockstep: false,
             counts: FrameCounts::default(),
             config,
@@ -788,6 +797,7 @@ impl Cycle {
             return (None, events);
         };
         self.counts.tpdos += 4;
+        self.awaiting_sample = false;
         let mut status = self.gate.status();
         if !self.latched.is_empty() {
             status = status | StatusBits::FAULT_LATCHED | StatusBits::SAFE_STOP;
@@ -815,18 +825,44 @@ impl Cycle {
             .any(|e| e.node == node && e.code.kind() == kind)
     }
 
+    /// Seconds on the bus's clock from node `n`'s latest TPDO to `t_ns`
+    /// (0 before its first).
+    fn since_tpdo_s(&self, n: usize, t_ns: u64) -> f64 {
+        match self.last_tpdo_ns[n] {
+            0 => 0.0,
+            at => t_ns.saturating_sub(at) as f64 * 1e-9,
+        }
+    }
+
+    /// How long since a continuity reference taken at SYNC `sync` and bus
+    /// time `at_ns`, s: in SYNCs or on the bus's clock, whichever is
+    /// longer (in real time a stalled loop's SYNCs come late while the
+    /// crane moves on; in lockstep the crane's time is the SYNCs').
+    fn outage_s(&self, n: usize, (sync, at_ns): (u64, u64)) -> f64 {
+        let period_s = self.period_ns as f64 * 1e-9;
+        let by_syncs = self.syncs.saturating_sub(sync) as f64 * period_s;
+        let by_bus = self.last_tpdo_ns[n].saturating_sub(at_ns) as f64 * 1e-9;
+        if self.lockstep {
+            by_syncs
+        } else {
+            by_syncs.max(by_bus)
+        }
+    }
+
     /// Sensor continuity on the twist encoder's reading `count`
     /// (`continuity`): one the crane could not have reached since the
     /// last good one latches [`FaultCode::SensorJump`] and does not become
     /// the reference.
     fn check_twist(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
-        // An unchanged count says nothing new of where the crane is (a
-        // container at rest, or a stuck encoder): the reference stays the
-        // last reading that moved, its outage growing, so that a frozen
-        // encoder's thaw is judged over the whole freeze.
-        if self.latched_kind(ENCODER, "SensorJump")
-            || self.twist_ref.is_some_and(|r| r.counts == count)
-        {
+        // Every reading becomes the reference, an unchanged one too: a
+        // container at rest reads the same count for minutes while the
+        // couple moves, and a reference left at the last count that moved
+        // would carry the couple's whole range since (found against the
+        // independent encoder at rest: a 5.5 deg jump passed). A stuck
+        // encoder's readings are believed as the loop believes them, so
+        // its thaw, if the crane moved meanwhile, is a jump: a sensor
+        // fault, as it should be.
+        if self.latched_kind(ENCODER, "SensorJump") {
             return;
         }
         let angle_rad = self.scaling.angle_rad(count);
@@ -835,7 +871,7 @@ impl Cycle {
         // frequency to bound the twist with: the reading is the reference.
         if let (Some(r), Some(rope)) = (self.twist_ref, self.rope_ref) {
             let g = &self.config.gateway;
-            let outage_s = self.syncs.saturating_sub(r.sync) as f64 * period_s;
+            let outage_s = self.outage_s(ENCODER, (r.sync, r.time_ns));
             let rope_m = rope.length_m;
             let resolution =
                 continuity::encoder_resolution_rad(self.config.can.encoder_counts_per_revolution);
@@ -875,6 +911,7 @@ impl Cycle {
             angle_rad,
             rate_rad_s: self.estimator.estimate().1,
             sync: self.syncs,
+            time_ns: self.last_tpdo_ns[ENCODER],
             couple_range_m: (u, u),
         });
     }
@@ -882,15 +919,13 @@ impl Cycle {
     /// Sensor continuity on the hoist's reading `count`: the rope moves at
     /// most at the hoist's top speed.
     fn check_rope(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
-        if self.latched_kind(HOIST, "SensorJump")
-            || self.rope_ref.is_some_and(|r| r.counts == count)
-        {
+        if self.latched_kind(HOIST, "SensorJump") {
             return;
         }
         let length_m = self.config.can.hoist_metres(count);
         if let Some(r) = self.rope_ref {
             let g = &self.config.gateway;
-            let outage_s = self.syncs.saturating_sub(r.sync) as f64 * self.period_ns as f64 * 1e-9;
+            let outage_s = self.outage_s(HOIST, (r.sync, r.time_ns));
             let resolution = 1.0 / self.config.can.hoist_counts_per_m;
             let bound = continuity::rope_bound(
                 g.hoist_speed_max_m_s,
@@ -915,6 +950,7 @@ impl Cycle {
             counts: count,
             length_m,
             sync: self.syncs,
+            time_ns: self.last_tpdo_ns[HOIST],
         });
     }
 
@@ -952,9 +988,12 @@ impl Cycle {
         self.gate.offer(cmd, latest_seq)
     }
 
-    /// Whether a drive is being enabled again or has not met the couple yet.
+    /// Whether a drive is being enabled again or has not met the couple
+    /// yet, or an acknowledge's first complete sample is still to come.
     pub fn enabling(&self) -> bool {
-        self.reenable.iter().any(Option::is_some) || !self.joined.iter().all(|j| *j)
+        self.awaiting_sample
+            || self.reenable.iter().any(Option::is_some)
+            || !self.joined.iter().all(|j| *j)
     }
 
     /// Periods a re-enabled drive is given to confirm Operation enabled

@@ -40,22 +40,22 @@ pub fn init_logging() {
 /// [`init_logging`] with a layer of the binary's own beside the printed
 /// log, which sees what `own_filter` lets through whatever `RUST_LOG` says,
 /// and the printed log never shows `hidden_target` (the layer speaks for it
-/// instead: the router's audit trail, router::audit).
+/// instead: the router's audit trail, router::audit) and always shows
+/// `always_target`'s warnings, whatever level `RUST_LOG` sets or when it is
+/// unset (an audit trail no log level silences); only a `RUST_LOG` that
+/// names `always_target` itself (`rtg_router::audit=off`) changes that.
 pub fn init_logging_with<L>(
     layer: L,
     own_filter: tracing_subscriber::filter::Targets,
-    hidden_target: &str,
+    (hidden_target, always_target): (&str, &str),
 ) where
     L: tracing_subscriber::Layer<tracing_subscriber::Registry> + Send + Sync + 'static,
 {
     use tracing_subscriber::layer::SubscriberExt;
     use tracing_subscriber::util::SubscriberInitExt;
     use tracing_subscriber::Layer;
-    let printed = tracing_subscriber::EnvFilter::from_default_env().add_directive(
-        format!("{hidden_target}=off")
-            .parse()
-            .expect("a target name is a directive"),
-    );
+    let rust_log = std::env::var("RUST_LOG").unwrap_or_default();
+    let printed = printed_filter(&rust_log, hidden_target, always_target);
     tracing_subscriber::registry()
         .with(layer.with_filter(own_filter))
         .with(
@@ -64,6 +64,41 @@ pub fn init_logging_with<L>(
                 .with_filter(printed),
         )
         .init();
+}
+
+/// The printed log's filter of [`init_logging_with`]: `rust_log` (errors
+/// only when empty, as tracing-subscriber's default), `hidden_target` off,
+/// `always_target` at warn unless `rust_log` names it.
+fn printed_filter(
+    rust_log: &str,
+    hidden_target: &str,
+    always_target: &str,
+) -> tracing_subscriber::EnvFilter {
+    let directive = |d: String| d.parse().expect("a target name is a directive");
+    let mut filter = tracing_subscriber::EnvFilter::builder()
+        .with_default_directive(tracing::level_filters::LevelFilter::ERROR.into())
+        .parse_lossy(rust_log)
+        .add_directive(directive(format!("{hidden_target}=off")));
+    if !rust_log.contains(always_target) {
+        filter = filter.add_directive(directive(format!("{always_target}=warn")));
+    }
+    filter
+}
+
+#[cfg(test)]
+mod logging_tests {
+    use super::*;
+
+    #[test]
+    fn the_audit_target_is_printed_whatever_rust_log_says_unless_it_names_it() {
+        for rust_log in ["", "error", "off", "info", "zenoh=debug"] {
+            let f = printed_filter(rust_log, "hidden", "audit").to_string();
+            assert!(f.contains("audit=warn"), "{rust_log:?}: {f}");
+            assert!(f.contains("hidden=off"), "{rust_log:?}: {f}");
+        }
+        let f = printed_filter("info,audit=off", "hidden", "audit").to_string();
+        assert!(f.contains("audit=off") && !f.contains("audit=warn"), "{f}");
+    }
 }
 
 /// This build's version: the workspace version and the commit it was built

@@ -106,9 +106,12 @@ impl<S: Subscriber> Layer<S> for AuditLayer {
 }
 
 /// The router's logging: `RUST_LOG` as every binary's, Zenoh's
-/// access-control target never printed, and the audit trail beside it.
+/// access-control target never printed, and the audit trail beside it,
+/// printed whatever `RUST_LOG` says (unset, `RUST_LOG=error`): only a
+/// `RUST_LOG` naming `rtg_router::audit` (`rtg_router::audit=off`) silences
+/// or changes it.
 pub fn init_logging() {
-    net::init_logging_with(spawn(), targets(), ACCESS_CONTROL_TARGET);
+    net::init_logging_with(spawn(), targets(), (ACCESS_CONTROL_TARGET, AUDIT_TARGET));
 }
 
 /// Starts the thread that logs audit lines as warnings on

@@ -387,15 +387,19 @@ def main():
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--personality", choices=["static", "minimal"], required=True)
     p.add_argument("--drive-start", action="append", default=[], metavar="NODE:COUNTS")
+    p.add_argument("--twist-deg", type=float, default=2.0,
+                   help="the synthetic twist's initial amplitude (0: a container at rest)")
     args = p.parse_args()
     start = {int(n): int(c) for n, c in (s.split(":") for s in args.drive_start)}
     network = canopen.Network()
     network.connect(interface="socketcand", host="127.0.0.1", port=args.port, channel="can0")
     gateway = 1
     drives = [Drive(network, n, args.personality, gateway, start.get(n, 50000)) for n in (2, 3)]
-    # A twist of 2 degrees decaying, about the encoder's mid-range zero
-    # (full-size.toml: 65536 counts per turn, zero at 32768, inverted).
-    encoder = PositionNode(network, 5, gateway, lambda t: 32768 - 65536 / 360.0 * 2.0 * math.exp(-t / 20.0) * math.cos(2 * math.pi * t / 8.0))
+    # A twist of 2 degrees (--twist-deg) decaying, about the encoder's
+    # mid-range zero (full-size.toml: 65536 counts per turn, zero at 32768,
+    # inverted).
+    amplitude = args.twist_deg
+    encoder = PositionNode(network, 5, gateway, lambda t: 32768 - 65536 / 360.0 * amplitude * math.exp(-t / 20.0) * math.cos(2 * math.pi * t / 8.0))
     hoist = PositionNode(network, 6, gateway, lambda t: 20000)  # 20 m of rope
     nodes = {d.id: d for d in drives + [encoder, hoist]}
     for n in nodes.values():

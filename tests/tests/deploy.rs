@@ -810,3 +810,55 @@ fn a_thousand_silent_connections_do_not_lock_an_operator_out() {
     );
     drop(held);
 }
+
+/// Issue 34, found starting rtg-router by hand as deploy/README.md's
+/// one-machine try does: without RUST_LOG (or with RUST_LOG=error) the
+/// audit trail wrote nothing, its warnings dropped by the printed log's
+/// filter. It is written whatever RUST_LOG says; only a RUST_LOG naming
+/// it (`rtg_router::audit=off`) silences it.
+#[test]
+fn the_audit_trail_is_written_whatever_rust_log_says() {
+    let (_test_site, site) = site("audit-levels");
+    let good = variant(&site, "monitor", "good", |t| t);
+    let wrong = variant(&site, "monitor", "wrong", |t| {
+        let at = t.find("password: \"").unwrap() + "password: \"".len();
+        format!("{}x{}", &t[..at], &t[at..])
+    });
+    for rust_log in [None, Some("error"), Some("rtg_router::audit=off")] {
+        let mut children = Children::default();
+        let mut command = Command::new(demo());
+        command
+            .args(["router", "run", "--config"])
+            .arg(site.router_config())
+            .env_remove("RUST_LOG")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if let Some(level) = rust_log {
+            command.env("RUST_LOG", level);
+        }
+        let router = children.push("router", command.spawn().unwrap());
+        // Up when the right credentials connect (nothing is logged at
+        // these levels to say so).
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while open(&good).is_err() {
+            children.check_running().unwrap();
+            assert!(Instant::now() < deadline, "the router never answered");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        open(&wrong).expect_err("a wrong password connected");
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut log = children.stderr_of(router);
+        while !log.contains("unauthorized: failed login") && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+            log = children.stderr_of(router);
+        }
+        children.kill(router);
+        let written = log.contains("unauthorized: failed login");
+        assert_eq!(
+            written,
+            rust_log != Some("rtg_router::audit=off"),
+            "RUST_LOG={rust_log:?}: the audit line {}:\n{log}",
+            if written { "written" } else { "missing" }
+        );
+    }
+}

@@ -766,9 +766,10 @@ fn random_event(rng: &mut ChaCha8Rng, config: &GatewayConfig) -> Event {
 /// operator confirmed), against the emulated crane's truth.
 struct Sensors {
     accepted: [i64; 4],
-    /// The encoder was confirmed while frozen: its stuck reading is the
-    /// gateway's reference, and its thaw may rightly read as a jump.
-    confirmed_frozen: bool,
+    /// The encoder froze since it was last confirmed: the gateway believes
+    /// its stuck readings as the loop does, and its thaw, the container
+    /// having moved meanwhile, may rightly read as a jump.
+    frozen_since_confirmed: bool,
 }
 
 impl Sensors {
@@ -815,7 +816,7 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
     };
     let mut sensors = Sensors {
         accepted: bench.crane.lock().unwrap().sensor_offsets(),
-        confirmed_frozen: false,
+        frozen_since_confirmed: false,
     };
     let mut reboots: Vec<Reboot> = Vec::new();
     let mut ack: Option<Ack> = None;
@@ -847,6 +848,9 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
                             sensors.accepted[index(n)] += i64::from(by);
                         }
                     }
+                    if fault == Fault::Freeze {
+                        sensors.frozen_since_confirmed = true;
+                    }
                     bench.inject(fault);
                 }
                 Event::Operator(action) => {
@@ -870,7 +874,7 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
                                 sensors.accepted[n] =
                                     bench.crane.lock().unwrap().sensor_offsets()[n];
                                 if n == 2 {
-                                    sensors.confirmed_frozen = bench.frozen;
+                                    sensors.frozen_since_confirmed = bench.frozen;
                                 }
                             }
                             disabled_at = None;
@@ -1014,7 +1018,7 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
             // and the twist they make is not the one it bounds.
             let offsets = bench.crane.lock().unwrap().sensor_offsets();
             let drives_misread = offsets[0] != 0 || offsets[1] != 0;
-            let stuck_reference = n == 2 && (sensors.confirmed_frozen || drives_misread);
+            let stuck_reference = n == 2 && (sensors.frozen_since_confirmed || drives_misread);
             assert!(
                 !jumped
                     || stuck_reference
@@ -1397,8 +1401,8 @@ fn regression_a_drive_powered_up_outside_the_travel_is_not_enabled_until_brought
         .unwrap();
     assert_eq!(
         bench.drives()[0].limits().0,
-        0,
-        "its limits widened to where it stands"
+        -bench.cycle.step_counts(),
+        "its limits widened to a period at the rate limit beyond where it stands"
     );
     let took = periods_until(&mut bench, 200, 0.0, |b| {
         b.both_enabled() && !b.cycle.enabling()

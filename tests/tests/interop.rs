@@ -336,7 +336,13 @@ fn drives_powered_up_anywhere_a_lost_position_and_a_shifted_encoder() {
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
-    let mut devices = Devices::start_with(bus.addr().port(), "minimal", &["--drive-start", "2:0"]);
+    // The container at rest under control (issue 36's case): the twist
+    // encoder reads zero until it reboots.
+    let mut devices = Devices::start_with(
+        bus.addr().port(),
+        "minimal",
+        &["--drive-start", "2:0", "--twist-deg", "0"],
+    );
     let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "full-size")
         .unwrap()
         .to_file(dir.path())

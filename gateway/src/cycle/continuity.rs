@@ -52,6 +52,8 @@ pub(super) struct TwistReference {
     pub rate_rad_s: f64,
     /// The SYNC it answered.
     pub sync: u64,
+    /// Its TPDO's bus time, ns.
+    pub time_ns: u64,
     /// The couple's lowest and highest setpoint since it, m.
     pub couple_range_m: (f64, f64),
 }
@@ -65,6 +67,8 @@ pub(super) struct RopeReference {
     pub length_m: f64,
     /// The SYNC it answered.
     pub sync: u64,
+    /// Its TPDO's bus time, ns.
+    pub time_ns: u64,
 }
 
 /// What the twist can have done since a reference, rad.
@@ -134,6 +138,7 @@ mod tests {
             angle_rad,
             rate_rad_s,
             sync: 0,
+            time_ns: 0,
             couple_range_m: (couple_m, couple_m),
         }
     }

@@ -55,6 +55,7 @@ impl Cycle {
                                 self.positions[i] = (pos, self.syncs);
                                 self.last_heard_ns[i] = t_ns;
                                 self.last_tpdo_sync[i] = self.syncs;
+                                self.last_tpdo_ns[i] = t_ns;
                             }
                         }
                         Err(_) => self.counts.invalid += 1,
@@ -69,11 +70,13 @@ impl Cycle {
                         self.collected.encoder = Some(p);
                         self.last_heard_ns[ENCODER] = t_ns;
                         self.last_tpdo_sync[ENCODER] = self.syncs;
+                        self.last_tpdo_ns[ENCODER] = t_ns;
                     }
                     Some(p) => {
                         self.collected.hoist = Some(p);
                         self.last_heard_ns[HOIST] = t_ns;
                         self.last_tpdo_sync[HOIST] = self.syncs;
+                        self.last_tpdo_ns[HOIST] = t_ns;
                     }
                     None => self.counts.invalid += 1,
                 }
@@ -102,11 +105,18 @@ impl Cycle {
                                 // held against its last before it.
                                 // The trolley may have moved at the rate
                                 // limit from its last report to the
-                                // reboot (one period and more).
+                                // reboot (one period and more, in SYNCs
+                                // or on the bus's clock, whichever is
+                                // longer: a stalled loop's SYNCs come late
+                                // while the crane moves on).
                                 if self.before_reboot[n].is_none() {
                                     let (at, sync) = self.positions[n];
                                     let periods = self.syncs.saturating_sub(sync) + 1;
-                                    let moving_s = periods as f64 * self.period_ns as f64 * 1e-9;
+                                    let moving_s = (periods as f64 * self.period_ns as f64 * 1e-9)
+                                        .max(
+                                            self.since_tpdo_s(n, t_ns)
+                                                + self.period_ns as f64 * 1e-9,
+                                        );
                                     self.before_reboot[n] = Some((at, moving_s));
                                 }
                             }

@@ -42,6 +42,7 @@ impl Cycle {
         }
         if self.disabled {
             self.disabled = false;
+            self.awaiting_sample = true;
             self.restart_from_rest();
         }
         Ok(())
@@ -249,6 +250,7 @@ impl Cycle {
             .map(|e| SafetyEvent { active: false, ..e })
             .collect();
         self.details.clear();
+        self.awaiting_sample = true;
         self.lost = [false; NODES];
         self.missed_tpdos = [0; NODES];
         self.frozen = (None, 0);
