@@ -85,6 +85,11 @@ fn printed_filter(
     filter
 }
 
+/// This build's version: the workspace version and the commit it was built
+/// from (`0.1.0+a1b2c3d4e5`, `-dirty` for uncommitted changes), as health
+/// events and status answers carry it.
+pub const VERSION: &str = env!("RTG_BUILD_VERSION");
+
 #[cfg(test)]
 mod logging_tests {
     use super::*;
@@ -100,8 +105,3 @@ mod logging_tests {
         assert!(f.contains("audit=off") && !f.contains("audit=warn"), "{f}");
     }
 }
-
-/// This build's version: the workspace version and the commit it was built
-/// from (`0.1.0+a1b2c3d4e5`, `-dirty` for uncommitted changes), as health
-/// events and status answers carry it.
-pub const VERSION: &str = env!("RTG_BUILD_VERSION");
