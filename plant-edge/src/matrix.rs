@@ -137,6 +137,12 @@ pub trait LoopEdge: Steps<Error = anyhow::Error> {
         io: &mut EdgeIo<'_, '_>,
     ) -> anyhow::Result<Option<Payload>>;
 
+    /// Whether the edge was asked to stop (a signal): the loop ends before
+    /// the next period as it ends after its last, its summary written.
+    fn stop_requested(&self) -> bool {
+        false
+    }
+
     /// Ends period k; whether the edge's watchdog tripped.
     fn advance(
         &mut self,
@@ -166,6 +172,10 @@ pub fn run<E: LoopEdge>(
     let started = Instant::now() + delay;
     let mut previous = PeriodOutcome::default();
     for k in 0..=flags.last_period {
+        if edge.stop_requested() {
+            tracing::info!(period = k, "stop requested: the loop ends here");
+            break;
+        }
         let mut wait = Wait {
             edge: &mut *edge,
             io: &mut *io,

@@ -251,7 +251,9 @@ fn a_full_transmit_queue_is_paced_latched_and_acknowledged_not_fatal() {
     slow.extend([("period_ms", "50.0"), ("bring_up_budget_ms", "4000")]);
     let can = can_file(&dir, &slow);
     let zenoh = "--connect unixsock-stream//tmp/w/gw.sock";
-    // The gateway runs 120 s and each status waits up to 20 s: under
+    // The gateway runs up to 120 s, stopped by SIGTERM (its summary
+    // written) once the last status is read, and each status waits up to
+    // 20 s: under
     // emulation the acknowledges below were retried for tens of seconds
     // and a 60 s gateway had ended before the last checks (three runs in a
     // row at the end of a session; it passed in the clean-clone runs before).
@@ -285,7 +287,7 @@ for i in $(seq 10); do {demo} ctl ack --crane 1 --timeout-s 20 {zenoh} > $D/ack.
 /usr/bin/python3 -c "import socket, struct; s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW); s.bind(('vxcan1',)); s.send(struct.pack('=IB3x8s', 0x20000040, 8, bytes(8)))"
 sleep 1
 {demo} ctl status --crane 1 --timeout-s 20 {zenoh} > $D/status-busoff.txt 2>&1
-wait $gateway; echo "gateway rc $?" > $D/gateway.rc
+kill -TERM $gateway; wait $gateway; echo "gateway rc $?" > $D/gateway.rc
 kill $crane; wait $crane
 exit 0"#,
         dir = dir.display(),

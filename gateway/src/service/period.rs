@@ -454,6 +454,8 @@ struct CanEdge<'a, 'c> {
     diagnosed_own_fault: bool,
     /// The error-frame text the status shows.
     shown_bus_error: Option<String>,
+    /// Set by SIGTERM or SIGINT: the loop ends before the next period.
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl CanEdge<'_, '_> {
@@ -682,6 +684,23 @@ impl LoopEdge for CanEdge<'_, '_> {
     fn period_ns(&self) -> u64 {
         self.config.period_ns()
     }
+
+    fn stop_requested(&self) -> bool {
+        self.stop.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// A flag SIGTERM (systemd's stop) and SIGINT set: the loop ends between
+/// periods, its summary and record written, as when its periods run out
+/// (the drives then stop by their own consumer heartbeat and RPDO
+/// timeout, as for a gateway that ends).
+fn stop_on_signal() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(signal, stop.clone())
+            .with_context(|| format!("handling signal {signal}"))?;
+    }
+    Ok(stop)
 }
 
 /// The loop: one SYNC per period (on the clock, or on the answer in
@@ -744,6 +763,7 @@ pub(super) fn run_loop(
         latched_at_sample: false,
         diagnosed_own_fault: false,
         shown_bus_error: None,
+        stop: stop_on_signal()?,
     };
     let mut io = EdgeIo {
         run: &mut *run,
