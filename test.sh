@@ -56,13 +56,27 @@ fi
 venv="$root/.venv"
 requirements="$root/tests/python/requirements.txt"
 stamp="$venv/.requirements"
+# The venv is set up while cargo builds the tests (pip's downloads and
+# cargo's compiling overlap: on a clean clone here pip took 1 min 47 s
+# before the build began); the tests wait for both.
+venv_pid=""
 if [ ! -x "$venv/bin/python" ] || ! cmp -s "$requirements" "$stamp"; then
-  echo "test.sh: setting up the Python venv $venv" >&2
-  python3 -m venv "$venv"
-  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
-  cp "$requirements" "$stamp"
+  echo "test.sh: setting up the Python venv $venv (beside the build)" >&2
+  (
+    python3 -m venv "$venv" &&
+      "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements" &&
+      cp "$requirements" "$stamp"
+  ) &
+  venv_pid=$!
 fi
 export RTG_PYTHON="$venv/bin/python"
 
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-auto}"
+build_rc=0
+cargo test --workspace --locked --no-run "$@" || build_rc=$?
+if [ -n "$venv_pid" ] && ! wait "$venv_pid"; then
+  echo "test.sh: setting up the Python venv failed (pip install -r $requirements)" >&2
+  exit 1
+fi
+[ "$build_rc" -eq 0 ] || exit "$build_rc"
 exec cargo test --workspace --locked --no-fail-fast "$@" -- --include-ignored

@@ -119,6 +119,31 @@ impl BehindStream {
     }
 }
 
+/// The state subscriber's filter, written once for the service and its
+/// tests: a sample is taken when it is newer than the newest taken, or
+/// when the stream behind it has advanced for [`RESYNC_AFTER_SAMPLES`]
+/// samples in a row ([`BehindStream`]); anything else (a replay, a stale
+/// sample) is refused.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct StateFilter {
+    /// The newest seq taken, plus one (0: none yet).
+    newest: u64,
+    behind: BehindStream,
+}
+
+impl StateFilter {
+    /// Whether the sample `seq` is taken.
+    pub fn admit(&mut self, seq: u64) -> bool {
+        let fresh = seq.saturating_add(1) > self.newest;
+        let resync = !fresh && self.behind.behind(seq);
+        if fresh || resync {
+            self.behind.caught_up();
+            self.newest = seq.saturating_add(1);
+        }
+        fresh || resync
+    }
+}
+
 /// A gap between samples longer than this many nominal periods starts a
 /// new stream (dt = one period).
 pub const MAX_DT_PERIODS: u64 = 100;

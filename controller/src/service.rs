@@ -431,23 +431,20 @@ fn subscribe_state(
     slot: Arc<LatestSlot<(StateSample, u64)>>,
     counters: Arc<Counters>,
 ) -> anyhow::Result<net::zenoh::pubsub::Subscriber<()>> {
-    // The newest seq taken, plus one (0: none yet).
-    let newest = AtomicU64::new(0);
     // Zenoh may call back from one receive thread per link at once: the
     // lock is held for a few comparisons.
-    let behind = std::sync::Mutex::new(crate::crane::BehindStream::default());
+    let filter = std::sync::Mutex::new(crate::crane::StateFilter::default());
     session
         .declare_subscriber(keys::state(crane))
         .callback(move |sample| {
             let received = protocol::unix_now_ns();
             match decode::<StateSample>(&sample.payload().to_bytes()) {
                 Ok(state) if state.crane_id == crane => {
-                    let fresh = state.seq.saturating_add(1) > newest.load(Ordering::Relaxed);
-                    let mut behind = behind.lock().unwrap_or_else(|e| e.into_inner());
-                    let resync = !fresh && behind.behind(state.seq);
-                    if fresh || resync {
-                        behind.caught_up();
-                        newest.store(state.seq.saturating_add(1), Ordering::Relaxed);
+                    let admitted = filter
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .admit(state.seq);
+                    if admitted {
                         slot.put((state, received))
                     } else {
                         counters.rejected.fetch_add(1, Ordering::Relaxed);

@@ -194,6 +194,35 @@ const REENABLE: [u16; 6] = [0x0000, 0x0080, 0x0006, 0x0007, 0x000F, 0x000F];
 /// The step of [`REENABLE`] that first sends "enable operation".
 const ENABLE_STEP: usize = 4;
 
+/// A rule of the module doc deliberately broken, for the safety tests to
+/// show that each of their checks can fail (tests/tests/gateway_safety.rs,
+/// docs/safety.md "Measured: the property test"). Only the `mutations`
+/// feature, which only the tests enable, can set one
+/// ([`Cycle::with_mutation`]); without it every check below is `false`.
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mutation {
+    /// The limiter lets a target step twice the rate limit.
+    DoubleStep,
+    /// A drive not enabled is told a target clamped into the travel, not
+    /// where it stands (the bug found with python canopen's drives).
+    ClampHeldTarget,
+    /// The enable does not wait for a fresh position: it goes toward the
+    /// last target sent.
+    EnableTowardStale,
+    /// Boot-up messages are ignored: a reboot shows only as a loss.
+    IgnoreBootUp,
+    /// No sensor continuity check.
+    NoContinuity,
+    /// No check of a drive's position across its reboot.
+    NoPositionLost,
+    /// A disable does not refuse commands.
+    DisableTakesCommands,
+    /// A drive standing outside the travel follows the couple at the rate
+    /// limit instead of being held (or brought in at the jog's speed).
+    FollowOutsideTravel,
+}
+
 /// The gateway's loop state.
 #[derive(Debug, Clone)]
 pub struct Cycle {
@@ -270,6 +299,9 @@ pub struct Cycle {
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
     lockstep: bool,
     counts: FrameCounts,
+    /// A rule broken on purpose, in the safety tests only.
+    #[cfg(feature = "mutations")]
+    mutation: Option<Mutation>,
 }
 
 impl Cycle {
@@ -345,6 +377,8 @@ impl Cycle {
             awaiting_sample: false,
             lockstep: false,
             counts: FrameCounts::default(),
+            #[cfg(feature = "mutations")]
+            mutation: None,
             config,
         };
         // The master enabled no drive standing outside the travel
@@ -419,6 +453,26 @@ impl Cycle {
     pub fn in_lockstep(mut self) -> Self {
         self.lockstep = true;
         self
+    }
+
+    /// The cycle with `mutation`'s rule broken (the safety tests only).
+    #[cfg(feature = "mutations")]
+    #[doc(hidden)]
+    pub fn with_mutation(mut self, mutation: Mutation) -> Self {
+        self.mutation = Some(mutation);
+        self
+    }
+
+    /// Whether `m`'s rule is broken (never without the `mutations`
+    /// feature).
+    #[cfg(feature = "mutations")]
+    fn mutated(&self, m: Mutation) -> bool {
+        self.mutation == Some(m)
+    }
+
+    #[cfg(not(feature = "mutations"))]
+    fn mutated(&self, _m: Mutation) -> bool {
+        false
     }
 
     /// The configuration.
@@ -629,7 +683,9 @@ impl Cycle {
             // (Only the first "enable operation": once it is sent, the
             // drive is enabling toward that target, and its repeats keep
             // it so.)
-            Some(ENABLE_STEP) if fresh.is_none() => 0x0007,
+            Some(ENABLE_STEP) if fresh.is_none() && !self.mutated(Mutation::EnableTowardStale) => {
+                0x0007
+            }
             // Past the sequence, "enable operation" is repeated until the
             // drive's statusword confirms it ([`Cycle::sample`] ends the
             // re-enable then), for at most the bring-up budget: a drive
@@ -658,25 +714,39 @@ impl Cycle {
                 // The nearest end of the travel, at the jog's speed.
                 let jog = (self.step_counts as f64 * crate::config::JOG_RATE_SHARE).ceil();
                 (previous.clamp(low, high), (jog as i64).max(1))
-            } else if outside {
+            } else if outside && !self.mutated(Mutation::FollowOutsideTravel) {
                 // Outside the travel and not brought in: held where it is.
                 (previous, self.step_counts)
             } else {
                 let desired = i64::from(self.config.can.drive_counts(i, couple_m));
                 (desired, self.step_counts)
             };
+            let step = if self.mutated(Mutation::DoubleStep) {
+                2 * step
+            } else {
+                step
+            };
             let target = previous + (desired - previous).clamp(-step, step);
             if self.bringing_inside != Some(i) && !outside {
                 self.joined[i] |= target == desired;
             }
             // Never further out than it stood.
-            target.clamp(low.min(previous), high.max(previous)) as i32
+            if self.mutated(Mutation::FollowOutsideTravel) {
+                target.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+            } else {
+                target.clamp(low.min(previous), high.max(previous)) as i32
+            }
         } else {
             // Not enabled: stay where it stands, wherever that is (a drive
             // keeps its target for its enable; without a fresh reading, the
             // last target).
             self.joined[i] = false;
-            fresh.unwrap_or(self.targets[i])
+            let held = i64::from(fresh.unwrap_or(self.targets[i]));
+            if self.mutated(Mutation::ClampHeldTarget) {
+                held.clamp(low, high) as i32
+            } else {
+                held as i32
+            }
         };
         self.targets[i] = target;
         (controlword, target)
@@ -722,7 +792,16 @@ impl Cycle {
                 if enable_sent && self.last_states[i] == Some(State::OperationEnabled) {
                     self.reenable[i] = None;
                 }
-                let enabling = self.reenable[i].is_some();
+                // The partner of a drive being brought inside waits, not
+                // enabled, in whatever state it is (a trip is reset by its
+                // re-enable afterwards), and so does a drive held outside
+                // the travel: neither is a drive out of its state (the
+                // partner was, and latched, and stopped every bring-inside
+                // of one drive while the other stood outside too: found by
+                // the mutation test's sequences).
+                let waiting = self.bringing_inside.is_some_and(|b| b != i)
+                    || self.latched_kind(i, "OutsideTravel");
+                let enabling = self.reenable[i].is_some() || waiting;
                 let expected = if self.disabled && self.gate.applied_m() == 0.0 {
                     // Either, while "disable operation" takes effect.
                     [State::SwitchedOn, State::OperationEnabled]
@@ -862,7 +941,7 @@ impl Cycle {
         // encoder's readings are believed as the loop believes them, so
         // its thaw, if the crane moved meanwhile, is a jump: a sensor
         // fault, as it should be.
-        if self.latched_kind(ENCODER, "SensorJump") {
+        if self.latched_kind(ENCODER, "SensorJump") || self.mutated(Mutation::NoContinuity) {
             return;
         }
         let angle_rad = self.scaling.angle_rad(count);
@@ -919,7 +998,7 @@ impl Cycle {
     /// Sensor continuity on the hoist's reading `count`: the rope moves at
     /// most at the hoist's top speed.
     fn check_rope(&mut self, count: u32, events: &mut Vec<SafetyEvent>) {
-        if self.latched_kind(HOIST, "SensorJump") {
+        if self.latched_kind(HOIST, "SensorJump") || self.mutated(Mutation::NoContinuity) {
             return;
         }
         let length_m = self.config.can.hoist_metres(count);
@@ -978,7 +1057,7 @@ impl Cycle {
             self.counts.refused_while_faulted += 1;
             return Err(Rejection::FaultLatched);
         }
-        if self.disabled {
+        if self.disabled && !self.mutated(Mutation::DisableTakesCommands) {
             return Err(Rejection::Disabled);
         }
         // Counted by reason in the edge's summary, as every refusal is.

@@ -303,8 +303,15 @@ pub fn run_hil_with(
         Some(serde_json::from_str(out.trim()).context("reading the gateway's summary")?)
     };
     let out = children.wait_output(crane_index, timeout)?;
-    let emulated_crane =
+    let emulated_crane: ServeCanSummary =
         serde_json::from_str(out.trim()).context("reading the emulated crane's summary")?;
+    // What the gateway commanded, not where the clamped trolleys went: a
+    // target outside a drive's software limits fails every HIL run.
+    anyhow::ensure!(
+        emulated_crane.targets_outside_limits == 0,
+        "the gateway sent {} targets outside the drives' software limits (0x607D), which a drive clamps by jumping to its limit",
+        emulated_crane.targets_outside_limits
+    );
     let controller = if killed.contains(&HilService::Controller) {
         Vec::new()
     } else {

@@ -660,9 +660,12 @@ fn hil_cell(
         &spec.controller_record(g.edge.crane_id),
         base.scenario.evaluation.settle_band_deg,
     )?;
-    // The drives' measured positions: the HIL chain's applied couple; the
-    // controller's own record: what it commanded (the gateway's keeps only
-    // what its gate accepted).
+    // The drives' measured positions: the HIL chain's applied couple
+    // (clamped to the travel by the drives and the servo, so it cannot show
+    // a target past it: that check is run_hil's, which fails the cell on
+    // any target the drives took outside their limits); the controller's
+    // own record: what it commanded (the gateway's keeps only what its gate
+    // accepted).
     let (states, _) = crate::distributed::read_record(&spec.gateway_record())?;
     let (_, commanded) = crate::distributed::read_record(&spec.controller_record(g.edge.crane_id))?;
     let max_abs_command_m = commanded

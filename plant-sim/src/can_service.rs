@@ -84,6 +84,13 @@ pub struct ServeCanSummary {
     pub drive_states: Vec<String>,
     /// Each drive's position at the end, counts.
     pub drive_positions_counts: Vec<i32>,
+    /// Targets the drives took outside their software limits while
+    /// enabled: each a jump to the limit on a real drive, which clamps
+    /// them as the emulated ones do. A master must send none: every HIL
+    /// run fails on one (a check on positions would read what the clamp
+    /// has already made safe).
+    #[serde(default)]
+    pub targets_outside_limits: u64,
     /// Whether the run ended because the master left before the scenario's
     /// last period (a killed gateway), not at its end.
     pub master_left: bool,
@@ -115,6 +122,7 @@ impl ServeCanSummary {
                 .map(|d| format!("{:?}", d.state()))
                 .collect(),
             drive_positions_counts: c.drives().iter().map(|d| d.position()).collect(),
+            targets_outside_limits: c.targets_outside_limits(),
             master_left,
         }
     }

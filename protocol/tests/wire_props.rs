@@ -8,6 +8,14 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, FileFailurePersistence};
 use protocol::*;
 
+/// Every example, encoded once: two of them are signed (ed25519), which an
+/// unoptimised build takes milliseconds for, and making them per case took
+/// this file 97 s in CI.
+fn encoded_examples() -> &'static [(&'static str, Vec<u8>)] {
+    static ENCODED: std::sync::OnceLock<Vec<(&'static str, Vec<u8>)>> = std::sync::OnceLock::new();
+    ENCODED.get_or_init(examples::all_encoded)
+}
+
 fn config() -> Config {
     Config {
         cases: 2048,
@@ -98,12 +106,13 @@ proptest! {
 
     #[test]
     fn mutated_examples_never_panic(
-        which in 0usize..7,
+        which in any::<prop::sample::Index>(),
         index in any::<prop::sample::Index>(),
         byte in any::<u8>(),
         cut in any::<prop::sample::Index>(),
     ) {
-        let (_, mut bytes) = examples::all_encoded().swap_remove(which);
+        let all = encoded_examples();
+        let mut bytes = all[which.index(all.len())].1.clone();
         let i = index.index(bytes.len());
         bytes[i] = byte;
         let len = cut.index(bytes.len() + 1);

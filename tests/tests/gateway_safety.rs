@@ -46,7 +46,7 @@ use std::time::{Duration, UNIX_EPOCH};
 
 use gateway::bus::{BusError, CanBus, Received};
 use gateway::config::{GatewayConfig, JOG_RATE_SHARE};
-use gateway::cycle::{AckRefused, Cycle};
+use gateway::cycle::{AckRefused, Cycle, Mutation};
 use gateway::link::Link;
 use gateway::master::Master;
 use plant_sim::devices::cia402_drive::Cia402Drive;
@@ -127,6 +127,9 @@ struct Setup {
     /// Where each drive's sensor reads at power-up, counts (`None`: where
     /// its trolley stands, through the file).
     power_up: [Option<i32>; 2],
+    /// A rule of the gateway's broken on purpose (the test that shows each
+    /// check able to fail).
+    mutation: Option<Mutation>,
 }
 
 impl Setup {
@@ -137,6 +140,7 @@ impl Setup {
             crane: CraneFile::LabRig,
             realtime: false,
             power_up: [None; 2],
+            mutation: None,
         }
     }
 }
@@ -293,6 +297,9 @@ impl Bench {
         let mut cycle = Cycle::new(config.clone(), report.drive_positions);
         if !setup.realtime {
             cycle = cycle.in_lockstep();
+        }
+        if let Some(m) = setup.mutation {
+            cycle = cycle.with_mutation(m);
         }
         let g = &config.gateway;
         let step_m = g.skew_rate_limit_m_s * config.period_ns() as f64 * 1e-9;
@@ -699,9 +706,9 @@ impl Controller {
 }
 
 /// A sensor shift, counts: mostly one no crane state reaches (a drive's
-/// by more than its travel, the encoder's by a quarter to half a turn,
-/// the rope's by 100 to 500 m), sometimes one count or two, which is
-/// within any bound.
+/// by twice what its reboot is allowed to up to three travels, the
+/// encoder's by a quarter to half a turn, the rope's by 100 to 500 m),
+/// sometimes one count or two, which is within any bound.
 fn random_shift(rng: &mut ChaCha8Rng, node: Node, config: &GatewayConfig) -> i32 {
     let can = &config.can;
     let sign = if rng.gen_bool(0.5) { 1 } else { -1 };
@@ -710,8 +717,15 @@ fn random_shift(rng: &mut ChaCha8Rng, node: Node, config: &GatewayConfig) -> i32
     }
     let magnitude = match node {
         Node::Drive(_) => {
-            let travel = can.drive_limit_m * can.drive_counts_per_m;
-            rng.gen_range(travel..3.0 * travel)
+            // Twice what the gateway allows a drive back from a reboot
+            // (its tolerance and three periods at the rate limit), up to
+            // three travels: some land inside the travel, where only the
+            // lost-position check stands between the shift and the loop.
+            let g = &config.gateway;
+            let period_s = config.period_ns() as f64 * 1e-9;
+            let allowed_m = g.position_loss_tolerance_m + 3.0 * g.skew_rate_limit_m_s * period_s;
+            let counts = |m: f64| m * can.drive_counts_per_m;
+            rng.gen_range(counts(2.0 * allowed_m)..counts(3.0 * can.drive_limit_m))
         }
         Node::Encoder => {
             let turn = f64::from(can.encoder_counts_per_revolution);
@@ -1086,6 +1100,7 @@ fn random_setup(seed: u64) -> Setup {
         crane,
         realtime: seed % 4 >= 2,
         power_up,
+        mutation: None,
     }
 }
 
@@ -1163,6 +1178,106 @@ fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
         );
     }
     assert!(all.brought_inside > 0 && all.confirmed > 0, "{all:?}");
+}
+
+/// Each rule shown able to fail (issue 37): the property test against a
+/// gateway with one rule broken on purpose (gateway::cycle::Mutation,
+/// built only with the tests' `mutations` feature) fails, and by that
+/// rule's own check. docs/safety.md's table lists the sequence that
+/// catches each.
+#[test]
+fn each_rule_fails_on_a_gateway_broken_in_it() {
+    let cases = [
+        (Mutation::DoubleStep, "per period"),
+        (Mutation::ClampHeldTarget, "told to enable toward"),
+        (Mutation::IgnoreBootUp, "unlatched"),
+        (Mutation::NoContinuity, "reads a shifted value"),
+        (Mutation::NoPositionLost, "reads a shifted value"),
+        (Mutation::DisableTakesCommands, "accepted while disabled"),
+        (Mutation::FollowOutsideTravel, "more than the jog's"),
+    ];
+    let periods = 600;
+    // The random sequences seldom reach a lost position that lands inside
+    // the travel with every other node healthy: a sequence written for it
+    // (a drive at rest back from its reboot 0.1 m off, acknowledged, the
+    // controller commanding) is tried first.
+    // (The controller falls silent first, so that the watchdog brings the
+    // couple to rest and the drive's 0.1 m lands inside the travel; it
+    // commands again after the acknowledge.)
+    let lost_inside = at(&[
+        (40, Event::ControllerSilent(100)),
+        (
+            100,
+            Event::Inject(Fault::RebootShifted(Node::Drive(0), 10_000)),
+        ),
+        (110, Event::Operator(OperatorAction::AcknowledgeFault)),
+    ]);
+    // And a bring-inside stopped by a fault halfway: the drive stays
+    // enabled outside the travel, where only its hold keeps it.
+    let stopped_outside = at(&[
+        (
+            50,
+            Event::Operator(OperatorAction::BringInsideTravel { node_id: 2 }),
+        ),
+        (62, Event::Inject(Fault::DriveFault(1))),
+    ]);
+    // Both hold on the gateway as it is.
+    let mut full_size = Setup::lab_rig();
+    full_size.crane = CraneFile::FullSize;
+    run(full_size, &lost_inside, periods, 1);
+    let mut outside = full_size;
+    outside.power_up = [Some(0), None];
+    run(outside, &stopped_outside, periods, 1);
+    let mut found = Vec::new();
+    for (mutation, words) in cases {
+        let written = matches!(
+            mutation,
+            Mutation::NoPositionLost | Mutation::FollowOutsideTravel
+        )
+        .then_some(u64::MAX);
+        let caught = written.into_iter().chain(0..64).find_map(|seed| {
+            let (mut setup, events) = if seed == u64::MAX {
+                let mut setup = Setup::lab_rig();
+                setup.crane = CraneFile::FullSize;
+                if mutation == Mutation::FollowOutsideTravel {
+                    setup.power_up = [Some(0), None];
+                    (setup, stopped_outside.clone())
+                } else {
+                    (setup, lost_inside.clone())
+                }
+            } else {
+                let setup = random_setup(seed);
+                let (_, config) = crane_files(setup.crane);
+                (setup, random_sequence(seed, periods, &config))
+            };
+            setup.mutation = Some(mutation);
+            let result = std::panic::catch_unwind(|| run(setup, &events, periods, seed));
+            result.err().map(|e| {
+                let text = e
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| e.downcast_ref::<&str>().map(|s| (*s).to_owned()))
+                    .unwrap_or_default();
+                (seed, text)
+            })
+        });
+        let (seed, text) =
+            caught.unwrap_or_else(|| panic!("{mutation:?}: no sequence of 64 caught it"));
+        let which = if seed == u64::MAX {
+            "the written one".to_owned()
+        } else {
+            seed.to_string()
+        };
+        assert!(
+            text.contains(words),
+            "{mutation:?}: caught by sequence {which}, but not by its rule ({words:?}): {text}"
+        );
+        found.push(format!(
+            "{mutation:?}: sequence {which}: {}",
+            text.lines().next().unwrap_or("")
+        ));
+    }
+    println!("each rule able to fail:\n{}", found.join("\n"));
 }
 
 /// Found on `serve-can` (issue 17, item 1): drive 2 silent from period 150
@@ -1349,6 +1464,7 @@ fn full_size_powered_up_at(counts: [Option<i32>; 2]) -> Bench {
         crane: CraneFile::FullSize,
         realtime: true,
         power_up: counts,
+        mutation: None,
     })
 }
 

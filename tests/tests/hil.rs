@@ -108,12 +108,10 @@ fn matches_the_direct_chain(name: &str, scenario: &str, can: &str, law: LawName,
         (h - d).abs() <= tolerance * d,
         "{name}: HIL {h} s vs direct with the latch {d} s"
     );
-    let limit = spec_limit(&spec);
-    for s in &hil.samples {
-        for x in [s.skew_position_1_m, s.skew_position_2_m] {
-            assert!(x.abs() <= limit + 1e-6, "trolley at {x} m past {limit} m");
-        }
-    }
+    // The travel is checked where it can fail: lab::hil's run fails on
+    // any target the emulated drives took outside their software limits
+    // (the trolleys' positions, clamped by the drives and the servo, could
+    // not show one).
     assert_replay_exact(&spec, g);
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
@@ -196,10 +194,6 @@ fn replay_of(spec: &HilSpec) -> Replayed {
         open(spec.gateway_record()),
     )
     .unwrap()
-}
-
-fn spec_limit(spec: &HilSpec) -> f64 {
-    config_of(spec).can.drive_limit_m
 }
 
 #[test]
@@ -310,15 +304,10 @@ fn faulted(name: &str, inject: &[&str]) -> (HilSpec, gateway::service::GatewaySu
     let outcome = run_hil(&launcher(), &spec, Duration::from_secs(300)).unwrap();
     let g = outcome.gateway.clone().unwrap();
     let replayed = assert_replay_exact(&spec, &g);
-    let limit = spec_limit(&spec);
-    for s in &replayed.samples {
-        for x in [s.skew_position_1_m, s.skew_position_2_m] {
-            assert!(
-                x.abs() <= limit + 1e-6,
-                "{name}: trolley at {x} m past {limit} m"
-            );
-        }
-    }
+    // The travel is checked where it can fail: lab::hil's run fails on
+    // any target the emulated drives took outside their software limits
+    // (the trolleys' positions, clamped by the drives and the servo, could
+    // not show one).
     (spec, g, replayed)
 }
 
@@ -1019,12 +1008,10 @@ fn hil_an_impaired_network_at_the_gateway_repeats_exactly_and_accounts_for_every
     );
 
     assert_replay_exact(&spec, &g);
-    let limit = spec_limit(&spec);
-    for s in &samples(&spec).0 {
-        for x in [s.skew_position_1_m, s.skew_position_2_m] {
-            assert!(x.abs() <= limit + 1e-6, "trolley at {x} m past {limit} m");
-        }
-    }
+    // The travel is checked where it can fail: lab::hil's run fails on
+    // any target the emulated drives took outside their software limits
+    // (the trolleys' positions, clamped by the drives and the servo, could
+    // not show one).
     for spec in [spec, spec_b] {
         let _ = std::fs::remove_dir_all(&spec.work_dir);
     }
@@ -1062,11 +1049,9 @@ fn hil_an_impaired_network_at_the_gateway_in_real_time_accounts_for_every_messag
     assert!(r.states.lost_random > 0 && c.lost_random > 0, "{r:?}");
     assert!(r.accepted > spec.periods / 2, "the loop ran: {r:?}");
     assert_replay_exact(&spec, &g);
-    let limit = spec_limit(&spec);
-    for s in &states {
-        for x in [s.skew_position_1_m, s.skew_position_2_m] {
-            assert!(x.abs() <= limit + 1e-6, "trolley at {x} m past {limit} m");
-        }
-    }
+    // The travel is checked where it can fail: lab::hil's run fails on
+    // any target the emulated drives took outside their software limits
+    // (the trolleys' positions, clamped by the drives and the servo, could
+    // not show one).
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }

@@ -1116,7 +1116,9 @@ fn the_controllers_filters_recover_after_a_hostile_burst() {
     let config = controller::ControllerConfig::from_table(&table).unwrap();
     let mut ctl = controller::CraneController::new(5, &config).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(70);
-    let (mut newest, mut behind) = (0u64, 0u32);
+    // The service's own filter (controller::crane::StateFilter), not a
+    // copy of it.
+    let mut filter = controller::crane::StateFilter::default();
     let mut seq = 0u64;
     let reference = in_process(&scenario_path("ci-short"), LawName::Irl).samples;
     let mut ok_after = 0;
@@ -1140,14 +1142,9 @@ fn the_controllers_filters_recover_after_a_hostile_burst() {
             if state.crane_id != 5 {
                 continue;
             }
-            let fresh = state.seq.saturating_add(1) > newest;
-            behind += 1;
-            let resync = !fresh && behind >= controller::crane::RESYNC_AFTER_SAMPLES;
-            if !(fresh || resync) {
+            if !filter.admit(state.seq) {
                 continue;
             }
-            behind = 0;
-            newest = state.seq.saturating_add(1);
             match ctl.on_sample(&state, 0) {
                 Ok(_) if k >= 1000 => ok_after += 1,
                 Ok(_) => {}

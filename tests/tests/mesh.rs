@@ -472,8 +472,10 @@ fn a_cut_site_link_and_a_restarted_site_router_leave_each_cranes_loop_untouched(
             .find(|a| a.crane == crane);
         eprintln!("crane {crane}'s site link: {account:?}");
         let account = account.unwrap_or_else(|| panic!("no account of crane {crane}'s site link"));
+        // The recorder's session was away for the cut and the restart:
+        // something was lost, and counted (`lost >= 0` could not fail).
         assert!(
-            account.rule_dropped > 20_000 && account.lost >= 0,
+            account.rule_dropped > 20_000 && account.lost > 0,
             "{account:?}"
         );
     }

@@ -14,13 +14,16 @@ use std::time::{Duration, Instant};
 use controller::LawName;
 use lab::distributed::{self, Children, Launcher, LoopSpec};
 
+/// A process's resident set, KiB. A reading that cannot be made fails the
+/// test: a 0 in its place would pass the memory-growth check (issue 37).
 fn rss_kib(pid: u32) -> u64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let path = format!("/proc/{pid}/status");
+    let status = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
     status
         .lines()
         .find_map(|l| l.strip_prefix("VmRSS:"))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap_or(0)
+        .unwrap_or_else(|| panic!("{path} has no VmRSS line: {status}"))
 }
 
 fn p99_us(mut v: Vec<u64>) -> f64 {

@@ -96,6 +96,8 @@ impl Cycle {
                         // Boot-up, or back in pre-operational: it rebooted
                         // (power glitch, watchdog) with its defaults, so it
                         // must be configured again before it is used.
+                        NmtState::BootUp | NmtState::PreOperational
+                            if self.mutated(Mutation::IgnoreBootUp) => {}
                         NmtState::BootUp | NmtState::PreOperational => {
                             self.rebooted[n] = true;
                             if n < 2 {
@@ -182,6 +184,9 @@ impl Cycle {
         let can = &self.config.can;
         let g = &self.config.gateway;
         let tolerance_m = g.position_loss_tolerance_m + g.skew_rate_limit_m_s * moving_s;
+        if self.mutated(Mutation::NoPositionLost) {
+            return;
+        }
         let moved_m = (i64::from(after) - i64::from(before)).abs() as f64 / can.drive_counts_per_m;
         if moved_m <= tolerance_m {
             return;
