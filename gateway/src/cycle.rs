@@ -286,8 +286,11 @@ pub struct Cycle {
     /// Each latched fault's words, where the code alone does not say
     /// enough (the readings in metres and degrees, the bound).
     details: Vec<(NodeRef, FaultCode, String)>,
-    /// The drive an operator's bring-inside is moving, alone.
+    /// The drive an operator's bring-inside is moving, alone, and the SYNC
+    /// its target reached the travel at (its position must follow within
+    /// the bring-up budget).
     bringing_inside: Option<usize>,
+    bring_inside_arrived: Option<u64>,
     /// A drive the bring-inside has brought inside, until the service has
     /// restored its software limits ([`Cycle::take_brought_inside`]).
     brought_inside: Option<usize>,
@@ -373,6 +376,7 @@ impl Cycle {
             rope_ref: None,
             details: Vec::new(),
             bringing_inside: None,
+            bring_inside_arrived: None,
             brought_inside: None,
             awaiting_sample: false,
             lockstep: false,
@@ -557,6 +561,7 @@ impl Cycle {
         self.reenable = [None; 2];
         // A drive being brought inside stops where it is.
         self.bringing_inside = None;
+        self.bring_inside_arrived = None;
         events.push(event);
     }
 
@@ -852,12 +857,35 @@ impl Cycle {
         if let Some(i) = self.bringing_inside {
             let (low, high) = self.config.can.drive_limits_counts(i);
             let inside = |p: i32| (low..=high).contains(&p);
-            if self.fresh_position(i).is_some_and(inside) && inside(self.targets[i]) {
+            if self.bring_inside_arrived.is_none() && inside(self.targets[i]) {
+                self.bring_inside_arrived = Some(self.syncs);
+            }
+            let budget = self.confirm_syncs() as u64;
+            let stalled = self
+                .bring_inside_arrived
+                .is_some_and(|at| self.syncs.saturating_sub(at) > budget);
+            if stalled && !self.fresh_position(i).is_some_and(inside) {
+                // Its target is at the travel's end and it does not get
+                // there: an end stop, or its sensor's zero is not the
+                // crane's. Held where it is, named.
+                let at = self.positions[i].0;
+                let detail = format!(
+                    "{}: its target reached the travel {:.1} s ago and it did not follow (an end stop, or its sensor's zero is not the crane's?)",
+                    self.outside_travel_words(i, at),
+                    self.config.gateway.bring_up_budget_ms as f64 * 1e-3,
+                );
+                tracing::error!(detail, "bring-inside stalled");
+                let code = FaultCode::OutsideTravel {
+                    position_counts: at,
+                };
+                self.latch_with(i, code, detail, &mut events);
+            } else if self.fresh_position(i).is_some_and(inside) && inside(self.targets[i]) {
                 tracing::info!(
                     node = self.config.can.drive_node_ids[i],
                     "drive brought inside the travel: the couple is enabled"
                 );
                 self.bringing_inside = None;
+                self.bring_inside_arrived = None;
                 self.brought_inside = Some(i);
                 self.restart_from_rest();
             }

@@ -163,6 +163,7 @@ impl Cycle {
         self.refuse_unless_ready()?;
         let cleared = self.clear_latched();
         self.bringing_inside = Some(i);
+        self.bring_inside_arrived = None;
         if !self.drive_enabled(i) {
             self.reenable[i] = Some(0);
         }
