@@ -1102,10 +1102,15 @@ fn a_state_past_the_plausible_range_is_reported_and_not_commanded() {
 }
 
 /// The controller's own filters (the service's seq filter with its resync,
-/// then the law's checks) recover from a burst of hostile states: replayed
-/// in-process, the same kind of stream as the hostile-payload test sends,
-/// 20 per real sample for 10 s, then the real samples alone; every one of
-/// those is used.
+/// controller::crane::StateFilter itself, then the law's checks) recover
+/// from a burst of hostile states: replayed in-process, the same kind of
+/// stream as the hostile-payload test sends, 20 per real sample for 10 s,
+/// then the real samples alone; every one of those is used but the first
+/// few the resync needs, and none is refused by the law. (A copy of the
+/// filter this test kept, which counted every payload toward the resync,
+/// had every one used: the shipped filter counts only an advancing stream,
+/// so the real one, behind a forged seq far ahead, is followed again after
+/// it has advanced RESYNC_AFTER_SAMPLES times; issue 37.)
 #[test]
 fn the_controllers_filters_recover_after_a_hostile_burst() {
     use rand::SeedableRng;
@@ -1162,5 +1167,9 @@ fn the_controllers_filters_recover_after_a_hostile_burst() {
         ctl.resyncs(),
         ctl.law_resets()
     );
-    assert_eq!(ok_after, 1000, "{reasons:?}");
+    let resync = u64::from(controller::crane::RESYNC_AFTER_SAMPLES);
+    assert!(
+        ok_after >= 1000 - resync && reasons.is_empty(),
+        "{ok_after} used, refusals {reasons:?}"
+    );
 }
