@@ -134,6 +134,63 @@ fn status_shows(endpoint: &str, text: &str, children: &mut Children) -> String {
     }
 }
 
+/// The gateway on full-size.toml and an LQR controller on paper-digital,
+/// in real time on the virtual bus, the gateway running `periods`.
+struct Chain {
+    children: Children,
+    /// The gateway's Zenoh endpoint (its Unix socket).
+    endpoint: String,
+    gateway: usize,
+    controller: usize,
+}
+
+impl Chain {
+    fn start(dir: &std::path::Path, bus: &VirtualBus, periods: u32) -> Self {
+        let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "full-size")
+            .unwrap()
+            .to_file(dir)
+            .unwrap();
+        let scenario = lab::presets::Source::resolve(lab::presets::Kind::Scenario, "paper-digital")
+            .unwrap()
+            .to_file(dir)
+            .unwrap();
+        let socket = dir.join("gateway.sock");
+        let endpoint = format!("unixsock-stream/{}", socket.display());
+        let mut children = Children::default();
+        let gateway = demo()
+            .args(["gateway", "run", "--config"])
+            .arg(&can)
+            .args(["--bus", &format!("socketcand://{}/can0", bus.addr())])
+            .args(["--periods", &periods.to_string(), "--listen", &endpoint])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let gateway = children.push("gateway", gateway);
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !socket.exists() {
+            children.check_running().unwrap();
+            assert!(Instant::now() < deadline, "no gateway socket");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let controller = demo()
+            .args(["controller", "--config"])
+            .arg(&scenario)
+            .args(["--law", "lqr", "--crane", "1", "--connect", &endpoint])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let controller = children.push("controller", controller);
+        Chain {
+            children,
+            endpoint,
+            gateway,
+            controller,
+        }
+    }
+}
+
 /// One personality at a time: each runs four Python devices, a gateway and
 /// a controller in real time, and two at once on two cores would starve
 /// the devices' answers to SYNC.
@@ -144,42 +201,12 @@ fn the_gateway_runs_independent_devices(personality: &str, warning: &str, after_
     let dir = tempfile::tempdir().unwrap();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     let mut devices = Devices::start(bus.addr().port(), personality);
-    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "full-size")
-        .unwrap()
-        .to_file(dir.path())
-        .unwrap();
-    let scenario = lab::presets::Source::resolve(lab::presets::Kind::Scenario, "paper-digital")
-        .unwrap()
-        .to_file(dir.path())
-        .unwrap();
-    let socket = dir.path().join("gateway.sock");
-    let endpoint = format!("unixsock-stream/{}", socket.display());
-    let mut children = Children::default();
-    let gateway = demo()
-        .args(["gateway", "run", "--config"])
-        .arg(&can)
-        .args(["--bus", &format!("socketcand://{}/can0", bus.addr())])
-        .args(["--periods", "2000", "--listen", &endpoint])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let gateway = children.push("gateway", gateway);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !socket.exists() {
-        children.check_running().unwrap();
-        assert!(Instant::now() < deadline, "no gateway socket");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let controller = demo()
-        .args(["controller", "--config"])
-        .arg(&scenario)
-        .args(["--law", "lqr", "--crane", "1", "--connect", &endpoint])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let controller = children.push("controller", controller);
+    let Chain {
+        mut children,
+        endpoint,
+        gateway,
+        controller,
+    } = Chain::start(dir.path(), &bus, 2000);
 
     // Bring-up, and what the drive lacks said in the status.
     let running = status_shows(&endpoint, "(Running)", &mut children);
@@ -343,42 +370,12 @@ fn drives_powered_up_anywhere_a_lost_position_and_a_shifted_encoder() {
         "minimal",
         &["--drive-start", "2:0", "--twist-deg", "0"],
     );
-    let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "full-size")
-        .unwrap()
-        .to_file(dir.path())
-        .unwrap();
-    let scenario = lab::presets::Source::resolve(lab::presets::Kind::Scenario, "paper-digital")
-        .unwrap()
-        .to_file(dir.path())
-        .unwrap();
-    let socket = dir.path().join("gateway.sock");
-    let endpoint = format!("unixsock-stream/{}", socket.display());
-    let mut children = Children::default();
-    let gateway = demo()
-        .args(["gateway", "run", "--config"])
-        .arg(&can)
-        .args(["--bus", &format!("socketcand://{}/can0", bus.addr())])
-        .args(["--periods", "3500", "--listen", &endpoint])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let gateway = children.push("gateway", gateway);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !socket.exists() {
-        children.check_running().unwrap();
-        assert!(Instant::now() < deadline, "no gateway socket");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let controller = demo()
-        .args(["controller", "--config"])
-        .arg(&scenario)
-        .args(["--law", "lqr", "--crane", "1", "--connect", &endpoint])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    children.push("controller", controller);
+    let Chain {
+        mut children,
+        endpoint,
+        gateway,
+        ..
+    } = Chain::start(dir.path(), &bus, 3500);
 
     // Drive 2 stands outside: not enabled, named; the acknowledge refused.
     let outside = status_shows(&endpoint, "OutsideTravel", &mut children);
