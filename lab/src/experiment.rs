@@ -53,6 +53,10 @@ pub struct Run {
     pub metrics: Metrics,
     /// The plant edge's watchdog trips (its safety acting).
     pub watchdog_trips: u64,
+    /// Physics steps run toward a setpoint outside the travel: the plant's
+    /// servo clamps it, so the points' positions cannot show one; the
+    /// gate in front of it must pass none.
+    pub setpoints_outside_travel: u64,
     /// Under `[impairment]`: what became of every state and command.
     pub impairment: Option<plant_sim::ImpairmentReport>,
     /// Why the run stopped before the scenario's end, if it did: its
@@ -134,6 +138,7 @@ pub fn run<W: std::io::Write>(
     })();
     let mut run = trace.finish(law, scenario.evaluation.settle_band_deg, outcome)?;
     run.watchdog_trips = edge.watchdog_trips();
+    run.setpoints_outside_travel = edge.simulation().setpoints_outside_travel();
     Ok(run)
 }
 
@@ -183,6 +188,7 @@ fn run_impaired<W: std::io::Write>(
     })();
     let mut run = trace.finish(law, scenario.evaluation.settle_band_deg, outcome)?;
     run.watchdog_trips = edge.edge().watchdog_trips();
+    run.setpoints_outside_travel = edge.edge().simulation().setpoints_outside_travel();
     run.impairment = Some(edge.report());
     Ok(run)
 }
@@ -319,6 +325,7 @@ impl Run {
             commands,
             metrics,
             watchdog_trips: 0,
+            setpoints_outside_travel: 0,
             impairment: None,
             aborted: None,
         }

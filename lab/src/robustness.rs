@@ -322,10 +322,17 @@ pub struct Cell {
     pub settling_time_s: Option<f64>,
     /// Largest |u| the controller commanded, m.
     pub max_abs_command_m: f64,
-    /// Largest |u| the plant applied, m (after its gate).
+    /// Largest |u| sent to the actuators, m, before they clamp it to
+    /// their travel: in-process the plant edge's gate's output; in the
+    /// HIL chain the largest target the gateway sent a drive (the
+    /// trolleys' positions could not show one past the travel, clamped).
     pub max_abs_applied_m: f64,
     /// The plant's travel limit, m: |applied| never passes it.
     pub travel_limit_m: f64,
+    /// Setpoints the actuators clamped to their travel (physics steps
+    /// in-process, drive targets in the HIL chain): none, where the gate
+    /// in front of them is right.
+    pub setpoints_outside_travel: u64,
     /// The plant edge's watchdog trips.
     pub watchdog_trips: u64,
     /// Commands the plant's gate refused (stale, out of order, ...).
@@ -354,6 +361,7 @@ impl Cell {
             max_abs_command_m: 0.0,
             max_abs_applied_m: 0.0,
             travel_limit_m,
+            setpoints_outside_travel: 0,
             watchdog_trips: 0,
             commands_refused: 0,
             commands_clamped: 0,
@@ -383,6 +391,7 @@ pub fn run_cell(base: &Scenario, law: LawName, perturbation: &Perturbation) -> C
                 max_abs_command_m: run.metrics.max_abs_u_m,
                 max_abs_applied_m: run.points.iter().fold(0.0, |m, p| m.max(p.applied_m.abs())),
                 travel_limit_m,
+                setpoints_outside_travel: run.setpoints_outside_travel,
                 watchdog_trips: run.watchdog_trips,
                 commands_refused: report.rejected.values().sum(),
                 commands_clamped: report.clamped,
@@ -660,26 +669,21 @@ fn hil_cell(
         &spec.controller_record(g.edge.crane_id),
         base.scenario.evaluation.settle_band_deg,
     )?;
-    // The drives' measured positions: the HIL chain's applied couple
-    // (clamped to the travel by the drives and the servo, so it cannot show
-    // a target past it: that check is run_hil's, which fails the cell on
-    // any target the drives took outside their limits); the controller's
-    // own record: what it commanded (the gateway's keeps only what its gate
-    // accepted).
-    let (states, _) = crate::distributed::read_record(&spec.gateway_record())?;
+    // What the controller commanded (the gateway's record keeps only what
+    // its gate accepted), and what the gateway sent the drives: their
+    // largest target before the drives' clamp, not the trolleys' measured
+    // positions, which the clamp has already made safe.
     let (_, commanded) = crate::distributed::read_record(&spec.controller_record(g.edge.crane_id))?;
     let max_abs_command_m = commanded
         .iter()
         .fold(0.0f64, |m, c| m.max(c.skew_displacement_m.abs()));
-    let max_abs_applied_m = states.iter().fold(0.0f64, |m, s| {
-        m.max(s.skew_position_1_m.abs())
-            .max(s.skew_position_2_m.abs())
-    });
+    let drives = &outcome.emulated_crane;
     Ok(Cell {
         settling_time_s: run.metrics.settling_time_s,
         max_abs_command_m,
-        max_abs_applied_m,
+        max_abs_applied_m: drives.largest_target_m,
         travel_limit_m,
+        setpoints_outside_travel: drives.targets_outside_limits,
         watchdog_trips: g.edge.watchdog_trips,
         commands_refused: g.edge.commands_rejected,
         commands_clamped: g.edge.commands_clamped,

@@ -58,6 +58,7 @@ impl Accounting {
                 commands_rejected: 0,
                 commands_rejected_by_reason: Default::default(),
                 commands_clamped: 0,
+                setpoints_outside_travel: 0,
                 commands_malformed: 0,
                 commands_overflowed: 0,
                 missed_deadlines: 0,

@@ -22,6 +22,12 @@ pub struct EdgeSummary {
     /// Accepted commands whose setpoint the travel clamp changed.
     #[serde(default)]
     pub commands_clamped: u64,
+    /// Physics steps run toward a setpoint outside the travel (the plant's
+    /// servo clamped it, so the trolleys' positions cannot show it): a
+    /// simulated plant counts them behind its gate, which must pass none.
+    /// A gateway's drives count theirs in serve-can's summary instead.
+    #[serde(default)]
+    pub setpoints_outside_travel: u64,
     /// Payloads on the command key that did not decode.
     pub commands_malformed: u64,
     /// Payloads dropped because the command channel was full.

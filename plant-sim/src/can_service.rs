@@ -91,6 +91,11 @@ pub struct ServeCanSummary {
     /// has already made safe).
     #[serde(default)]
     pub targets_outside_limits: u64,
+    /// The largest |target| the drives were sent while enabled, m, as the
+    /// crane stands, before their limits clamp it: the commanded couple a
+    /// test checks against the travel.
+    #[serde(default)]
+    pub largest_target_m: f64,
     /// Whether the run ended because the master left before the scenario's
     /// last period (a killed gateway), not at its end.
     pub master_left: bool,
@@ -123,6 +128,7 @@ impl ServeCanSummary {
                 .collect(),
             drive_positions_counts: c.drives().iter().map(|d| d.position()).collect(),
             targets_outside_limits: c.targets_outside_limits(),
+            largest_target_m: c.largest_target_m(),
             master_left,
         }
     }

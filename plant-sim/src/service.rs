@@ -289,6 +289,7 @@ fn serve_crane(
     }
     let mut summary = run.summary;
     summary.commands_overflowed = overflowed.load(Ordering::Relaxed);
+    summary.setpoints_outside_travel = edge.edge.simulation().setpoints_outside_travel();
     summary.round_trip = percentiles(&run.rtt);
     summary.controller_residence = percentiles(&run.residence);
     health.publish(NodeState::Stopping, None);

@@ -78,6 +78,11 @@ pub struct Simulation {
     /// steps run so far, their count, and the last step's setpoints.
     stepping: Option<(State, u32, [f64; 2])>,
     last_sample: PlantSample,
+    /// Physics steps whose setpoint lay outside the travel: the servo
+    /// clamps it, as a real drive does, so a check on positions could not
+    /// see it; whatever drives the plant (the plant edge's gate, a
+    /// gateway) must send none, and the tests count them here.
+    setpoints_outside_travel: u64,
 }
 
 impl Simulation {
@@ -112,6 +117,7 @@ impl Simulation {
             period_ns,
             substeps,
             stepping: None,
+            setpoints_outside_travel: 0,
             last_sample: PlantSample {
                 seq: 0,
                 sample_time_ns: 0,
@@ -197,6 +203,12 @@ impl Simulation {
         (done < self.substeps).then_some(done)
     }
 
+    /// Physics steps run toward a setpoint outside the travel, which the
+    /// servo clamped (none, where the plant's driver is right).
+    pub fn setpoints_outside_travel(&self) -> u64 {
+        self.setpoints_outside_travel
+    }
+
     /// Runs the period's next physics step toward `setpoints_m`: a period
     /// stepped one physics step at a time, so that whatever drives the
     /// plant (a command arriving in real time, an impaired link's
@@ -209,6 +221,9 @@ impl Simulation {
         }
         let h = self.period_s() / f64::from(self.substeps);
         let setpoints = setpoints_m.map(|x| self.servo.limit_travel(x));
+        if setpoints != setpoints_m {
+            self.setpoints_outside_travel += 1;
+        }
         if self.servo.is_ideal() {
             y[2] = setpoints[0];
             y[3] = setpoints[1];

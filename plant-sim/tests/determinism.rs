@@ -64,3 +64,21 @@ fn another_seed_gives_other_measurements_but_the_same_physics() {
         .zip(&b)
         .all(|(x, y)| x.twist_angle_deg == y.twist_angle_deg));
 }
+
+/// The servo's clamp is counted where it acts, so that a test reading the
+/// trolleys' positions (which cannot pass the travel) can still fail on a
+/// setpoint that did: one inside counts nothing, one past counts every
+/// physics step it was held.
+#[test]
+fn setpoints_outside_the_travel_are_counted_before_the_servo_clamps_them() {
+    let scenario = lab_rig_with_noise(1);
+    let travel = scenario.plant.actuator.travel_limit_m;
+    let mut sim = plant_sim::Simulation::new(&scenario);
+    sim.advance_trolleys([0.9 * travel, -0.9 * travel]).unwrap();
+    assert_eq!(sim.setpoints_outside_travel(), 0);
+    let steps = (scenario.simulation.sample_period_s / scenario.simulation.physics_step_s).round();
+    sim.advance_trolleys([1.5 * travel, -0.9 * travel]).unwrap();
+    assert_eq!(sim.setpoints_outside_travel() as f64, steps);
+    let s = sim.sample();
+    assert!(s.skew_positions_m[0] <= travel, "{s:?}");
+}

@@ -711,8 +711,9 @@ fn hostile_payload(
 /// as long as the count needs):
 /// neither service panics; every payload is counted, as malformed, refused
 /// by reason, or accepted (and clamped where its setpoint was outside the
-/// limits); the trolleys never pass their travel limit nor move faster
-/// than the rate limit.
+/// limits); the plant's servo is never sent a setpoint past the travel
+/// (counted before its own clamp, where the check can fail) and the
+/// trolleys never move faster than the rate limit.
 #[test]
 fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_their_limits() {
     use rand::SeedableRng;
@@ -873,8 +874,12 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
         commands_sent - commands_seen,
         states_sent - states_seen
     );
-    // The trolleys, sample by sample: never past the travel limit, never
-    // faster than the rate limit (0.4 m, 1 m/s in ci-short).
+    // The gate's setpoints, counted by the plant before its servo clamps
+    // them to the travel (the trolleys' positions cannot pass it, so a
+    // check on them could not fail); the trolleys, sample by sample,
+    // never faster than the rate limit (1 m/s in ci-short; the servo is
+    // ideal there, so its positions are the gate's rate-limited setpoints).
+    assert_eq!(plant.setpoints_outside_travel, 0, "{plant:?}");
     let (states, _) = distributed::read_record(&spec.record(c)).unwrap();
     assert_eq!(states.len() as u64, plant.samples);
     for w in states.windows(2) {
@@ -882,7 +887,6 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
             (w[0].skew_position_1_m, w[1].skew_position_1_m),
             (w[0].skew_position_2_m, w[1].skew_position_2_m),
         ] {
-            assert!(b.abs() <= 0.4 + 1e-12, "sample {}: {b} m", w[1].seq);
             let dt = (w[1].sample_time_ns - w[0].sample_time_ns) as f64 * 1e-9;
             assert!(
                 (b - a).abs() <= 1.0 * dt + 1e-9,

@@ -142,8 +142,11 @@ fn no_cell_applies_a_setpoint_past_the_travel_limit() {
             for (level, cell) in family.levels.iter().zip(row) {
                 let title = &family.title;
                 assert!(cell.error.is_none(), "{law} {title} {level}: {cell:?}");
+                // The gate's output, before the servo's own clamp, and the
+                // steps the servo had to clamp: both can fail.
                 assert!(
-                    cell.max_abs_applied_m <= cell.travel_limit_m,
+                    cell.max_abs_applied_m <= cell.travel_limit_m
+                        && cell.setpoints_outside_travel == 0,
                     "{law} {title} {level}: {cell:?}"
                 );
                 cells += 1;
@@ -179,7 +182,12 @@ fn the_hil_cells_mark_the_gateways_safety() {
         let c = robustness::run_hil_cell(&launcher, &base, LawName::Lqr, p, &dir(name));
         eprintln!("{name}: {c:?}");
         assert_eq!(c.error, None);
-        assert!(c.max_abs_applied_m <= c.travel_limit_m + 1e-6, "{c:?}");
+        // The largest target the gateway sent a drive, before the drive's
+        // clamp (not where the clamped trolley went).
+        assert!(
+            c.max_abs_applied_m <= c.travel_limit_m + 1e-6 && c.setpoints_outside_travel == 0,
+            "{c:?}"
+        );
         c
     };
     let nominal = cell("nominal", &Perturbation::None);

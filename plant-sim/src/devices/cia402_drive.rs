@@ -194,6 +194,12 @@ impl Cia402Drive {
         self.limits = (min, max);
     }
 
+    /// The last target position the master sent, counts, before the
+    /// drive's limits clamp it.
+    pub fn target(&self) -> i32 {
+        self.target
+    }
+
     /// The setpoint the drive is moving to (after its limits).
     pub fn setpoint(&self) -> i32 {
         self.target.clamp(self.limits.0, self.limits.1)

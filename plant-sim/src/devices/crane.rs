@@ -47,6 +47,10 @@ pub struct EmulatedCrane {
     /// zero is not the file's (a drive powered up anywhere, an incremental
     /// encoder back from a reboot, a preset lost).
     offsets: [i64; 4],
+    /// The largest |target| the drives were sent while enabled in CSP,
+    /// m, before their limits clamp it: what a test checks against the
+    /// travel (the trolleys' positions cannot pass it, clamped).
+    largest_target_m: f64,
 }
 
 impl EmulatedCrane {
@@ -80,6 +84,7 @@ impl EmulatedCrane {
             queued: Vec::new(),
             applied: Vec::new(),
             offsets: [0; 4],
+            largest_target_m: 0.0,
         };
         crane.measure();
         crane
@@ -112,6 +117,13 @@ impl EmulatedCrane {
             .iter()
             .map(Cia402Drive::targets_outside_limits)
             .sum()
+    }
+
+    /// The largest |target| the drives were sent while enabled, m, read
+    /// as the crane stands (through each sensor's offset), before the
+    /// drives' limits clamp it.
+    pub fn largest_target_m(&self) -> f64 {
+        self.largest_target_m
     }
 
     fn node_index(n: Node) -> usize {
@@ -246,16 +258,26 @@ impl BusDevice for EmulatedCrane {
         out.extend(self.hoist.on_frame(frame, now_ns));
         if is_sync && self.error.is_none() {
             let s = *self.sim.sample();
+            // Each drive's target, read through its sensor's offset, before
+            // and after the drive's limits.
+            let through_offset = |i: usize, counts: i32| {
+                let truth = i64::from(counts) - self.offsets[i];
+                self.config.drive_metres(i, truth as i32)
+            };
+            let csp = |d: &Cia402Drive| {
+                d.state().is_enabled() && d.mode() == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION
+            };
+            let mut largest = self.largest_target_m;
             let setpoints: [f64; 2] = std::array::from_fn(|i| {
                 let d = &self.drives[i];
-                if d.state().is_enabled() && d.mode() == cia402::MODE_CYCLIC_SYNCHRONOUS_POSITION {
-                    // The drive's target, read through its sensor's offset.
-                    let truth = i64::from(d.setpoint()) - self.offsets[i];
-                    self.config.drive_metres(i, truth as i32)
+                if csp(d) {
+                    largest = largest.max(through_offset(i, d.target()).abs());
+                    through_offset(i, d.setpoint())
                 } else {
                     s.skew_positions_m[i]
                 }
             });
+            self.largest_target_m = largest;
             match self.sim.advance_trolleys(setpoints) {
                 Ok(_) => self.syncs += 1,
                 Err(e) => self.error = Some(e),
