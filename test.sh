@@ -16,7 +16,10 @@
 # - a Python venv of the project's own, .venv/, with
 #   tests/python/requirements.txt (python-can, canopen, mcap: the
 #   independent implementations the tests check ours against; virtme-ng,
-#   which boots the VM).
+#   which boots the VM);
+# - tests/node/node_modules from tests/node/package-lock.json (npm ci: the
+#   Foxglove WebSocket protocol's reference client, @foxglove/ws-protocol),
+#   with Debian's nodejs and npm when missing.
 # Plain `cargo test` needs none of it: it lists those tests as ignored,
 # with what each needs.
 set -euo pipefail
@@ -43,6 +46,8 @@ dpkg -s busybox-static >/dev/null 2>&1 || need_debian+=(busybox-static)
 command -v candump >/dev/null 2>&1 || need_debian+=(can-utils)
 command -v ip >/dev/null 2>&1 || need_debian+=(iproute2)
 command -v modprobe >/dev/null 2>&1 || need_debian+=(kmod)
+command -v node >/dev/null 2>&1 || need_debian+=(nodejs)
+command -v npm >/dev/null 2>&1 || need_debian+=(npm)
 if [ ${#need_debian[@]} -gt 0 ]; then
   echo "test.sh: installing Debian packages: ${need_debian[*]}" >&2
   if ! command -v apt-get >/dev/null 2>&1; then
@@ -71,11 +76,25 @@ if [ ! -x "$venv/bin/python" ] || ! cmp -s "$requirements" "$stamp"; then
 fi
 export RTG_PYTHON="$venv/bin/python"
 
+# The node packages likewise, beside the build (npm ci: exactly the lock).
+node_dir="$root/tests/node"
+node_stamp="$node_dir/node_modules/.package-lock.json"
+node_pid=""
+if [ ! -f "$node_stamp" ] || [ "$node_dir/package-lock.json" -nt "$node_stamp" ]; then
+  echo "test.sh: installing the node packages of $node_dir (beside the build)" >&2
+  (cd "$node_dir" && npm ci --no-audit --no-fund --loglevel=error) &
+  node_pid=$!
+fi
+
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-auto}"
 build_rc=0
 cargo test --workspace --locked --no-run "$@" || build_rc=$?
 if [ -n "$venv_pid" ] && ! wait "$venv_pid"; then
   echo "test.sh: setting up the Python venv failed (pip install -r $requirements)" >&2
+  exit 1
+fi
+if [ -n "$node_pid" ] && ! wait "$node_pid"; then
+  echo "test.sh: installing the node packages failed (npm ci in $node_dir)" >&2
   exit 1
 fi
 [ "$build_rc" -eq 0 ] || exit "$build_rc"

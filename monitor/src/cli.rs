@@ -88,6 +88,14 @@ pub enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Print the Foxglove / Lichtblick layout of a crane served by
+    /// `foxglove` (JSON: open it with the app's Import layout); the one of
+    /// crane 41 is deploy/foxglove/rtg-crane-41.json.
+    FoxgloveLayout {
+        /// The crane.
+        #[arg(long)]
+        crane: CraneId,
+    },
     /// Convert a service's run record (.rtgrun) to MCAP and CSV.
     Export {
         /// The run record.
@@ -228,6 +236,12 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 println!("{}", serde_json::json!({ "listening": bound.to_string() }));
             })?;
             println!("{}", serde_json::json!({ "served": served }));
+        }
+        Command::FoxgloveLayout { crane } => {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&crate::layout::foxglove_layout(crane))?
+            );
         }
         Command::Export { record, out } => {
             let summary = crate::export::export(&record, out.options()?)?;

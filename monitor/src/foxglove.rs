@@ -1,6 +1,8 @@
-//! `rtg-monitor foxglove`: the cranes live in the Foxglove app, over the
-//! Foxglove WebSocket protocol (its v1, negotiated as `foxglove.sdk.v1`,
-//! served by the Foxglove SDK). Each crane's message kind is a channel (`/rtg/41/state`,
+//! `rtg-monitor foxglove`: the cranes live in the Foxglove app, Lichtblick
+//! and any client of the Foxglove WebSocket protocol (its v1, served by the
+//! Foxglove SDK, negotiated under the SDK's names `foxglove.sdk.v1` and
+//! `foxglove.sdk.v1.1` and under the reference client's
+//! `foxglove.websocket.v1`, which [`subprotocol`] translates). Each crane's message kind is a channel (`/rtg/41/state`,
 //! `/rtg/41/cmd`, ... as in the monitor's MCAP files), JSON with the JSON
 //! schema of its message, so the app plots `twist_angle_rad`,
 //! `skew_displacement_m`, the gains and the loop's timing by name.
@@ -26,6 +28,8 @@ use protocol::Message;
 use serde::Serialize;
 
 use crate::channel::{self, ChannelId};
+
+pub mod subprotocol;
 use crate::subscribe::{subscribe_queued, Queued, Watch};
 
 /// What a served session carried, printed when it stops.
@@ -39,6 +43,9 @@ pub struct Served {
     pub dropped: u64,
     /// Channels advertised.
     pub channels: usize,
+    /// Clients that offered only the protocol's old name,
+    /// `foxglove.websocket.v1` (the reference client's, Lichtblick's).
+    pub legacy_clients: u64,
 }
 
 /// Serves the watched cranes on `bind` (loopback only) until `stop` is set
@@ -58,13 +65,17 @@ pub fn serve(
         );
     }
     let context = Context::new();
+    // The SDK's server on a port of its own on loopback, behind the front
+    // that takes every name of the protocol on `bind`.
     let server = WebSocketServer::new()
         .name("rtg-monitor")
-        .bind(bind.ip().to_string(), bind.port())
+        .bind("127.0.0.1", 0)
         .context(&context)
         .start_blocking()
-        .map_err(|e| anyhow!("starting the Foxglove server on {bind}: {e}"))?;
-    listening(SocketAddr::new(bind.ip(), server.port()));
+        .map_err(|e| anyhow!("starting the Foxglove server: {e}"))?;
+    let front = subprotocol::Front::start(bind, SocketAddr::from(([127, 0, 0, 1], server.port())))
+        .with_context(|| format!("listening for Foxglove clients on {bind}"))?;
+    listening(front.addr());
 
     let session = net::open(zenoh).context("opening the Zenoh session")?;
     let Queued {
@@ -92,7 +103,9 @@ pub fn serve(
     drop(subscribers);
     server.stop().wait_blocking();
     served.dropped = dropped.load(Ordering::Relaxed);
-    served.channels = channels.by_id.len();
+    served.channels = channels.by_id.len() + channels.logs.len();
+    served.legacy_clients = front.legacy_clients();
+    drop(front);
     session
         .close()
         .wait()
@@ -105,6 +118,8 @@ pub fn serve(
 struct Channels {
     context: Arc<Context>,
     by_id: BTreeMap<ChannelId, Arc<RawChannel>>,
+    /// Each crane's health events as `foxglove.Log` ([`crate::layout`]).
+    logs: BTreeMap<protocol::CraneId, Arc<RawChannel>>,
 }
 
 impl Channels {
@@ -112,7 +127,43 @@ impl Channels {
         Channels {
             context,
             by_id: BTreeMap::new(),
+            logs: BTreeMap::new(),
         }
+    }
+
+    fn build(&self, topic: &str, name: &str, schema: String) -> anyhow::Result<Arc<RawChannel>> {
+        self.context
+            .channel_builder(topic)
+            .message_encoding("json")
+            .schema(Schema::new(name, "jsonschema", schema.into_bytes()))
+            .build_raw()
+            .map_err(|e| anyhow!("advertising {topic}: {e}"))
+    }
+
+    /// A health event once more on the crane's log channel, for the apps'
+    /// Log panel.
+    fn log_health(
+        &mut self,
+        event: &protocol::HealthEvent,
+        received_ns: u64,
+    ) -> anyhow::Result<()> {
+        use crate::layout;
+        let channel = match self.logs.get(&event.crane_id) {
+            Some(channel) => channel,
+            None => {
+                let topic = layout::log_topic(event.crane_id);
+                let channel = self.build(&topic, layout::LOG_SCHEMA_NAME, layout::log_schema())?;
+                self.logs.entry(event.crane_id).or_insert(channel)
+            }
+        };
+        let json = serde_json::to_vec(&layout::log_line(event))?;
+        channel.log_with_meta(
+            &json,
+            PartialMetadata {
+                log_time: Some(received_ns),
+            },
+        );
+        Ok(())
     }
 
     fn log(&mut self, message: &Message, received_ns: u64) -> anyhow::Result<()> {
@@ -121,13 +172,7 @@ impl Channels {
             Some(channel) => channel,
             None => {
                 let (name, schema) = channel::schema(message.kind());
-                let channel = self
-                    .context
-                    .channel_builder(id.topic())
-                    .message_encoding("json")
-                    .schema(Schema::new(name, "jsonschema", schema.into_bytes()))
-                    .build_raw()
-                    .map_err(|e| anyhow!("advertising {}: {e}", id.topic()))?;
+                let channel = self.build(&id.topic(), name, schema)?;
                 self.by_id.entry(id).or_insert(channel)
             }
         };
@@ -138,6 +183,9 @@ impl Channels {
                 log_time: Some(received_ns),
             },
         );
+        if let Message::Health(event) = message {
+            self.log_health(event, received_ns)?;
+        }
         Ok(())
     }
 }

@@ -22,6 +22,7 @@ pub mod export;
 #[cfg(test)]
 mod fixtures;
 pub mod foxglove;
+pub mod layout;
 pub mod live;
 pub mod recording;
 pub mod site_link;

@@ -1,6 +1,7 @@
 //! The programs from outside cargo that some tests need: implementations we
-//! did not write (python-can, python canopen, the PyPI mcap reader, a real
-//! browser, systemd's unit checker), which are the point of those tests.
+//! did not write (python-can, python canopen, the PyPI mcap reader, npm's
+//! Foxglove client, a real browser, systemd's unit checker), which are the
+//! point of those tests.
 //!
 //! `./test.sh` (the README's test command) installs them (the Python
 //! packages into the project's own venv, `.venv/`, the Debian packages
@@ -55,4 +56,21 @@ pub fn program(name: &str, debian_package: &str) -> PathBuf {
             "{name} is not on the PATH: it is in Debian's package {debian_package}, which ./test.sh installs"
         )
     })
+}
+
+/// `node` running `tests/node/<script>` with the packages of
+/// tests/node/package-lock.json (./test.sh installs them with `npm ci`);
+/// panics naming the set-up when node or the packages are missing.
+pub fn node_script(script: &str) -> Command {
+    let node = program("node", "nodejs");
+    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/node"));
+    let lock = dir.join("node_modules/.package-lock.json");
+    assert!(
+        lock.is_file(),
+        "{} is missing: run ./test.sh, which installs tests/node's packages (npm ci)",
+        lock.display()
+    );
+    let mut command = Command::new(node);
+    command.current_dir(&dir).arg(dir.join(script));
+    command
 }
