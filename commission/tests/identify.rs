@@ -1,0 +1,313 @@
+//! Identification with known answers: tests run on plant-sim's cranes,
+//! whose parameters only the test knows, through their encoder (steps and
+//! noise) and servo (bandwidth and speed limit). The identification is told
+//! the measured samples and nothing else.
+
+use commission::identify::{identify, IdentifyError, Options, StiffnessModel, Trace};
+use plant_sim::{PlantScenario, Simulation};
+use rand::{Rng, SeedableRng};
+
+const G: f64 = 9.81;
+
+/// A crane: the scenario text and its true parameters.
+struct Crane {
+    name: &'static str,
+    toml: String,
+    rope_length_m: f64,
+    mass_kg: f64,
+    length_m: f64,
+    width_m: f64,
+    stiffness_nm_rad: f64,
+    air_damping: f64,
+    physical: bool,
+    /// The PRBS amplitude, m (a fraction of the travel).
+    amplitude_m: f64,
+    /// The PRBS's shortest hold, samples.
+    hold_samples: usize,
+}
+
+impl Crane {
+    fn inertia(&self) -> f64 {
+        self.mass_kg * (self.length_m.powi(2) + self.width_m.powi(2)) / 12.0
+    }
+    /// b(l) = 6 g a / (l (a^2 + b^2)).
+    fn authority(&self) -> f64 {
+        6.0 * G * self.length_m / (self.rope_length_m * (self.length_m.powi(2) + self.width_m.powi(2)))
+    }
+    fn stiffness(&self) -> f64 {
+        let gravity = if self.physical { 3.0 * G / self.rope_length_m } else { 0.0 };
+        gravity + self.stiffness_nm_rad / self.inertia()
+    }
+    fn damping(&self) -> f64 {
+        self.air_damping * self.length_m / 2.0 / self.inertia()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn crane(
+    name: &'static str,
+    physical: bool,
+    (mass_kg, length_m, width_m): (f64, f64, f64),
+    rope_length_m: f64,
+    air_damping: f64,
+    actuator: &str,
+    encoder: &str,
+    (amplitude_m, hold_samples): (f64, usize),
+    extra: &str,
+) -> Crane {
+    let model = if physical { "physical" } else { "paper" };
+    let toml = format!(
+        r#"
+[plant]
+model = "{model}"
+mass_kg = {mass_kg}
+gravity_m_s2 = {G}
+container_length_m = {length_m}
+container_width_m = {width_m}
+twist_stiffness_nm_rad = 0.01
+air_damping_coefficient = {air_damping}
+
+[plant.actuator]
+{actuator}
+
+[plant.encoder]
+{encoder}
+rate = "true"
+
+[profile]
+kind = "constant"
+rope_length_m = {rope_length_m}
+
+[simulation]
+physics_step_s = 0.001
+sample_period_s = 0.01
+duration_s = 1000.0
+initial_twist_deg = 0.0
+seed = 1
+{extra}
+"#
+    );
+    Crane {
+        name,
+        toml,
+        rope_length_m,
+        mass_kg,
+        length_m,
+        width_m,
+        stiffness_nm_rad: 0.01,
+        air_damping,
+        physical,
+        amplitude_m,
+        hold_samples,
+    }
+}
+
+fn lab_rig() -> Crane {
+    crane(
+        "lab rig",
+        true,
+        (5.0, 0.6, 0.122),
+        1.5,
+        0.30,
+        "bandwidth_rad_s = 30.0\nspeed_limit_m_s = 0.25\ntravel_limit_m = 0.02",
+        "resolution_bits = 13\nnoise_std_deg = 0.0",
+        (0.004, 15),
+        "",
+    )
+}
+
+fn container(name: &'static str, length_m: f64, mass_kg: f64, rope_length_m: f64) -> Crane {
+    crane(
+        name,
+        true,
+        (mass_kg, length_m, 2.438),
+        rope_length_m,
+        500.0,
+        "bandwidth_rad_s = 20.0\nspeed_limit_m_s = 0.5\ntravel_limit_m = 0.4",
+        "resolution_bits = 16\nnoise_std_deg = 0.01",
+        (0.01, 60),
+        "",
+    )
+}
+
+/// A test: a PRBS on the couple for `excite_s`, then the free decay, to
+/// `duration_s`; every sample as the crane's sensors gave it.
+fn test_run(crane: &Crane, seed: u64, excite_s: f64, duration_s: f64) -> Trace {
+    let text = crane.toml.replace("seed = 1", &format!("seed = {seed}"));
+    let scenario = PlantScenario::from_toml_str(&text).unwrap();
+    let mut sim = Simulation::new(&scenario);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let n = (duration_s / 0.01) as usize;
+    let mut trace = Trace {
+        sample_period_s: 0.01,
+        twist_angle_rad: Vec::with_capacity(n),
+        couple_m: Vec::with_capacity(n),
+        commanded_m: Some(Vec::with_capacity(n)),
+        rope_length_m: Vec::with_capacity(n),
+    };
+    let mut u = crane.amplitude_m;
+    for k in 0..n {
+        let s = *sim.sample();
+        if (k as f64) * 0.01 >= excite_s {
+            u = 0.0;
+        } else if k % crane.hold_samples == 0 && rng.gen_bool(0.5) {
+            u = -u;
+        }
+        trace.twist_angle_rad.push(s.twist_angle_rad);
+        trace
+            .couple_m
+            .push(0.5 * (s.skew_positions_m[0] - s.skew_positions_m[1]));
+        trace.commanded_m.as_mut().unwrap().push(u);
+        trace.rope_length_m.push(s.rope_length_m);
+        sim.advance_trolleys([u, -u]).unwrap();
+    }
+    trace
+}
+
+fn within(name: &str, what: &str, found: f64, truth: f64, percent: f64) {
+    let err = (found - truth).abs() / truth.abs() * 100.0;
+    assert!(
+        err <= percent,
+        "{name}: {what} {found:.5} against {truth:.5}: {err:.2} % (at most {percent} %)"
+    );
+}
+
+#[test]
+fn clean_tests_recover_every_crane_within_a_few_percent() {
+    for (crane, excite_s, duration_s) in [
+        (lab_rig(), 25.0, 30.0),
+        (container("20 ft", 6.058, 24_000.0, 10.0), 50.0, 60.0),
+        (container("40 ft", 12.192, 30_480.0, 20.0), 75.0, 90.0),
+        (container("45 ft", 13.716, 30_480.0, 20.0), 75.0, 90.0),
+    ] {
+        let trace = test_run(&crane, 1, excite_s, duration_s);
+        let found = identify(&trace, &Options::default())
+            .unwrap_or_else(|e| panic!("{}: {e}", crane.name));
+        eprintln!(
+            "{}: stiffness {:.4} +- {:.4} (true {:.4}), damping {:.4} +- {:.4} (true {:.4}), b(l) {:.4} +- {:.4} (true {:.4}), period {:?} s (true {:.3}), validation fit {:.1} %, lag {:?}",
+            crane.name,
+            found.stiffness_s2.value,
+            found.stiffness_s2.half_width_95,
+            crane.stiffness(),
+            found.damping_s1.value,
+            found.damping_s1.half_width_95,
+            crane.damping(),
+            found.authority.value,
+            found.authority.half_width_95,
+            crane.authority(),
+            found.twist_period_s,
+            2.0 * std::f64::consts::PI * (crane.rope_length_m / (3.0 * G)).sqrt(),
+            found.validation_fit_percent,
+            found.actuator,
+        );
+        within(crane.name, "stiffness", found.stiffness_s2.value, crane.stiffness(), 2.0);
+        within(crane.name, "b(l)", found.authority.value, crane.authority(), 3.0);
+        // The twist period with ropes at the corners, 2 pi sqrt(l / 3g).
+        let period = 2.0 * std::f64::consts::PI * (crane.rope_length_m / (3.0 * G)).sqrt();
+        within(crane.name, "period", found.twist_period_s.unwrap(), period, 1.0);
+        assert_eq!(found.stiffness_model, StiffnessModel::GravityAtCorners, "{}", crane.name);
+        assert!(found.validation_fit_percent > 90.0, "{}: {found:?}", crane.name);
+        let lag = found.actuator.unwrap();
+        assert!(lag.fit_percent > 90.0, "{}: {lag:?}", crane.name);
+    }
+}
+
+#[test]
+fn the_papers_model_is_told_apart_from_the_gravity_one() {
+    let crane = crane(
+        "paper",
+        false,
+        (40_000.0, 12.0, 2.438),
+        20.0,
+        0.01,
+        "speed_limit_m_s = 1.0\ntravel_limit_m = 0.4",
+        "resolution_bits = 18\nnoise_std_deg = 0.0",
+        (0.02, 100),
+        "",
+    );
+    let trace = test_run(&crane, 3, 20.0, 60.0);
+    let found = identify(&trace, &Options::default()).unwrap();
+    eprintln!("paper: {found:?}");
+    assert_eq!(found.stiffness_model, StiffnessModel::Paper);
+    within("paper", "b(l)", found.authority.value, crane.authority(), 3.0);
+    assert!(found.authority.contains(crane.authority()), "{found:?}");
+}
+
+#[test]
+fn a_test_too_small_for_the_encoder_is_refused_by_name() {
+    let mut crane = lab_rig();
+    crane.amplitude_m = 0.00002;
+    let trace = test_run(&crane, 1, 10.0, 30.0);
+    match identify(&trace, &Options::default()) {
+        Err(IdentifyError::NotExcited(why)) => {
+            assert!(why.contains("encoder steps"), "{why}")
+        }
+        other => panic!("a 20 um test on a 13-bit encoder: {other:?}"),
+    }
+}
+
+#[test]
+fn a_test_shorter_than_two_periods_is_refused() {
+    let crane = container("40 ft", 12.192, 30_480.0, 20.0);
+    let trace = test_run(&crane, 1, 4.0, 12.0);
+    match identify(&trace, &Options::default()) {
+        Err(IdentifyError::NotExcited(why)) => assert!(why.contains("two twist periods"), "{why}"),
+        other => panic!("8 s of a 5.2 s period: {other:?}"),
+    }
+}
+
+#[test]
+fn a_rope_that_moves_during_the_test_is_refused() {
+    let crane = lab_rig();
+    let mut trace = test_run(&crane, 1, 10.0, 30.0);
+    let n = trace.rope_length_m.len();
+    trace.rope_length_m[n / 2..].iter_mut().for_each(|l| *l += 0.1);
+    assert!(matches!(
+        identify(&trace, &Options::default()),
+        Err(IdentifyError::RopeNotSteady { .. })
+    ));
+    trace.twist_angle_rad[7] = f64::NAN;
+    assert_eq!(
+        identify(&trace, &Options::default()),
+        Err(IdentifyError::NotFinite {
+            column: "twist angle",
+            index: 7
+        })
+    );
+}
+
+/// A gust during the free decay is a torque the model does not have: the
+/// residuals are no longer white, and the test says so.
+#[test]
+fn a_gust_during_the_test_fails_the_residual_whiteness() {
+    let mut crane = container("40 ft", 12.192, 30_480.0, 20.0);
+    crane.toml += "\n[disturbance]\n[[disturbance.gusts]]\nstart_s = 30.0\nduration_s = 6.0\npeak_torque_nm = 500.0\n";
+    let trace = test_run(&crane, 1, 75.0, 90.0);
+    let gusty = identify(&trace, &Options::default()).unwrap();
+    let calm = identify(
+        &test_run(&container("40 ft", 12.192, 30_480.0, 20.0), 1, 75.0, 90.0),
+        &Options::default(),
+    )
+    .unwrap();
+    eprintln!("calm: {:?}\ngusty: {:?}", calm.whiteness, gusty.whiteness);
+    assert!(calm.residuals_pass(), "{calm:?}");
+    assert!(!gusty.whiteness.passed, "{gusty:?}");
+}
+
+/// The 95 % intervals over a seeded series of noisy tests: how often they
+/// hold the truth (the Gauss approximation's coverage).
+#[test]
+fn the_intervals_cover_the_truth_about_as_often_as_they_say() {
+    let crane = container("40 ft", 12.192, 30_480.0, 20.0);
+    let seeds = 24;
+    let (mut stiffness, mut authority) = (0, 0);
+    for seed in 0..seeds {
+        let found = identify(&test_run(&crane, 100 + seed, 75.0, 90.0), &Options::default())
+            .unwrap();
+        stiffness += usize::from(found.stiffness_s2.contains(crane.stiffness()));
+        authority += usize::from(found.authority.contains(crane.authority()));
+    }
+    eprintln!("coverage over {seeds} seeds: stiffness {stiffness}, b(l) {authority}");
+    // 95 % nominal: 24 draws give 20 or more with probability 0.97.
+    assert!(stiffness >= 19 && authority >= 19, "stiffness {stiffness}, b(l) {authority} of {seeds}");
+}
