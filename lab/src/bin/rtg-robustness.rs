@@ -106,10 +106,11 @@ out of order), `C` its travel clamp changed a command. In no cell did the
 applied setpoint pass the travel limit (the command checks it, cell by
 cell, and fails otherwise).
 
-On the lab rig, the classical adaptive and IRL laws limit-cycle with the
-paper's adaptation gain P_F = 10 (docs/reproduction.md: their settling
-near the end of the 10 s run is the cycle's amplitude dipping into the
-band), so the rig's matrix is repeated with P_F = 0.1, where they settle.
+On the lab rig, the classical adaptive and IRL laws limit-cycled with the
+paper's adaptation gain P_F = 10 before the certified gain set
+(docs/reproduction.md: 9.92 s then, the cycle's amplitude dipping into the
+band at the end of the run); they settle with it now, and the rig's matrix
+is repeated with P_F = 0.1, the gain the rig used while they did not.
 Where the watchdog stops the control for good (the delay rows with the
 configured acceptance age), a settling time is the crane's own decay, not the law's.
 
@@ -133,7 +134,10 @@ drives and encoder on the virtual CAN bus, whose SYNC steps the physics.
 Here the marks are the gateway's safety: `W` its watchdog, `R` its gate,
 `C` its clamp, `F` a fault it latched (a drive or the encoder). The max
 |u| is what the controller commanded (its own record); the applied couple
-is the drives' measured position, checked against the drives' limit. The
+is the largest target the gateway sent a drive, before the drive clamps
+it to its software limits (the drives' measured positions could not pass
+the travel, so a check on them could not fail), and any target outside
+those limits fails the cell. The
 CiA 402 latch makes every command act one SYNC later than in-process, so
 nominal times differ from the sections above. The paper's crane runs 10 s
 of its 45 here (it settles in under 2 s), to keep the HIL rows to minutes.
