@@ -350,7 +350,8 @@ pub fn identify(trace: &Trace, options: &Options) -> Result<Identification, Iden
     }
 
     let gravity = 3.0 * 9.81 / rope_length_m;
-    let stiffness_model = if stiffness.contains(0.0) || stiffness.value.abs() < frequency_resolution {
+    let stiffness_model = if stiffness.contains(0.0) || stiffness.value.abs() < frequency_resolution
+    {
         StiffnessModel::Paper
     } else if (stiffness.value - gravity).abs() <= stiffness.half_width_95.max(0.02 * gravity) {
         StiffnessModel::GravityAtCorners
@@ -410,10 +411,12 @@ fn checked_len(trace: &Trace) -> Result<usize, IdentifyError> {
         ("couple", &trace.couple_m),
         ("rope length", &trace.rope_length_m),
     ];
-    for (column, values) in columns
-        .into_iter()
-        .chain(trace.commanded_m.as_deref().map(|u| ("commanded couple", u)))
-    {
+    for (column, values) in columns.into_iter().chain(
+        trace
+            .commanded_m
+            .as_deref()
+            .map(|u| ("commanded couple", u)),
+    ) {
         if let Some(index) = values.iter().position(|v| !v.is_finite()) {
             return Err(IdentifyError::NotFinite { column, index });
         }
@@ -472,8 +475,15 @@ fn smallest_step(y: &[f64]) -> f64 {
 }
 
 /// The exact zero-order-hold discretisation of the twist over one period.
-fn discretise(stiffness: f64, damping: f64, authority: f64, t: f64) -> (nalgebra::Matrix2<f64>, Vector2<f64>) {
-    let a = Matrix3::new(0.0, 1.0, 0.0, -stiffness, -damping, authority, 0.0, 0.0, 0.0) * t;
+fn discretise(
+    stiffness: f64,
+    damping: f64,
+    authority: f64,
+    t: f64,
+) -> (nalgebra::Matrix2<f64>, Vector2<f64>) {
+    let a = Matrix3::new(
+        0.0, 1.0, 0.0, -stiffness, -damping, authority, 0.0, 0.0, 0.0,
+    ) * t;
     let m = a.exp();
     (
         nalgebra::Matrix2::new(m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]),

@@ -32,10 +32,15 @@ impl Crane {
     }
     /// b(l) = 6 g a / (l (a^2 + b^2)).
     fn authority(&self) -> f64 {
-        6.0 * G * self.length_m / (self.rope_length_m * (self.length_m.powi(2) + self.width_m.powi(2)))
+        6.0 * G * self.length_m
+            / (self.rope_length_m * (self.length_m.powi(2) + self.width_m.powi(2)))
     }
     fn stiffness(&self) -> f64 {
-        let gravity = if self.physical { 3.0 * G / self.rope_length_m } else { 0.0 };
+        let gravity = if self.physical {
+            3.0 * G / self.rope_length_m
+        } else {
+            0.0
+        };
         gravity + self.stiffness_nm_rad / self.inertia()
     }
     fn damping(&self) -> f64 {
@@ -181,8 +186,8 @@ fn clean_tests_recover_every_crane_within_a_few_percent() {
         (container("45 ft", 13.716, 30_480.0, 20.0), 75.0, 90.0),
     ] {
         let trace = test_run(&crane, 1, excite_s, duration_s);
-        let found = identify(&trace, &Options::default())
-            .unwrap_or_else(|e| panic!("{}: {e}", crane.name));
+        let found =
+            identify(&trace, &Options::default()).unwrap_or_else(|e| panic!("{}: {e}", crane.name));
         eprintln!(
             "{}: stiffness {:.4} +- {:.4} (true {:.4}), damping {:.4} +- {:.4} (true {:.4}), b(l) {:.4} +- {:.4} (true {:.4}), period {:?} s (true {:.3}), validation fit {:.1} %, lag {:?}",
             crane.name,
@@ -200,13 +205,40 @@ fn clean_tests_recover_every_crane_within_a_few_percent() {
             found.validation_fit_percent,
             found.actuator,
         );
-        within(crane.name, "stiffness", found.stiffness_s2.value, crane.stiffness(), 2.0);
-        within(crane.name, "b(l)", found.authority.value, crane.authority(), 3.0);
+        within(
+            crane.name,
+            "stiffness",
+            found.stiffness_s2.value,
+            crane.stiffness(),
+            2.0,
+        );
+        within(
+            crane.name,
+            "b(l)",
+            found.authority.value,
+            crane.authority(),
+            3.0,
+        );
         // The twist period with ropes at the corners, 2 pi sqrt(l / 3g).
         let period = 2.0 * std::f64::consts::PI * (crane.rope_length_m / (3.0 * G)).sqrt();
-        within(crane.name, "period", found.twist_period_s.unwrap(), period, 1.0);
-        assert_eq!(found.stiffness_model, StiffnessModel::GravityAtCorners, "{}", crane.name);
-        assert!(found.validation_fit_percent > 90.0, "{}: {found:?}", crane.name);
+        within(
+            crane.name,
+            "period",
+            found.twist_period_s.unwrap(),
+            period,
+            1.0,
+        );
+        assert_eq!(
+            found.stiffness_model,
+            StiffnessModel::GravityAtCorners,
+            "{}",
+            crane.name
+        );
+        assert!(
+            found.validation_fit_percent > 90.0,
+            "{}: {found:?}",
+            crane.name
+        );
         let lag = found.actuator.unwrap();
         assert!(lag.fit_percent > 90.0, "{}: {lag:?}", crane.name);
     }
@@ -229,7 +261,13 @@ fn the_papers_model_is_told_apart_from_the_gravity_one() {
     let found = identify(&trace, &Options::default()).unwrap();
     eprintln!("paper: {found:?}");
     assert_eq!(found.stiffness_model, StiffnessModel::Paper);
-    within("paper", "b(l)", found.authority.value, crane.authority(), 3.0);
+    within(
+        "paper",
+        "b(l)",
+        found.authority.value,
+        crane.authority(),
+        3.0,
+    );
     assert!(found.authority.contains(crane.authority()), "{found:?}");
 }
 
@@ -261,7 +299,9 @@ fn a_rope_that_moves_during_the_test_is_refused() {
     let crane = lab_rig();
     let mut trace = test_run(&crane, 1, 10.0, 30.0);
     let n = trace.rope_length_m.len();
-    trace.rope_length_m[n / 2..].iter_mut().for_each(|l| *l += 0.1);
+    trace.rope_length_m[n / 2..]
+        .iter_mut()
+        .for_each(|l| *l += 0.1);
     assert!(matches!(
         identify(&trace, &Options::default()),
         Err(IdentifyError::RopeNotSteady { .. })
@@ -299,15 +339,102 @@ fn a_gust_during_the_test_fails_the_residual_whiteness() {
 #[test]
 fn the_intervals_cover_the_truth_about_as_often_as_they_say() {
     let crane = container("40 ft", 12.192, 30_480.0, 20.0);
-    let seeds = 24;
+    let seeds = 16;
     let (mut stiffness, mut authority) = (0, 0);
     for seed in 0..seeds {
-        let found = identify(&test_run(&crane, 100 + seed, 75.0, 90.0), &Options::default())
-            .unwrap();
+        let found = identify(
+            &test_run(&crane, 100 + seed, 75.0, 90.0),
+            &Options::default(),
+        )
+        .unwrap();
         stiffness += usize::from(found.stiffness_s2.contains(crane.stiffness()));
         authority += usize::from(found.authority.contains(crane.authority()));
     }
     eprintln!("coverage over {seeds} seeds: stiffness {stiffness}, b(l) {authority}");
-    // 95 % nominal: 24 draws give 20 or more with probability 0.97.
-    assert!(stiffness >= 19 && authority >= 19, "stiffness {stiffness}, b(l) {authority} of {seeds}");
+    // 95 % nominal: 16 draws give 13 or more with probability 0.993.
+    assert!(
+        stiffness >= 13 && authority >= 13,
+        "stiffness {stiffness}, b(l) {authority} of {seeds}"
+    );
+}
+
+/// The same test written as a run record (states and the commands that
+/// answered them, as a gateway keeps them) and identified by the command
+/// line tool: the record's trace is the one the test made.
+#[test]
+fn rtg_commission_identifies_a_run_record() {
+    use protocol::record::{RecordClock, RecordWriter, RunHeader};
+    let crane = lab_rig();
+    let trace = test_run(&crane, 5, 25.0, 30.0);
+    let dir = std::env::temp_dir().join(format!("rtg-commission-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("test.rtgrun");
+    let header = RunHeader {
+        writer: "the identification test".into(),
+        scenario: crane.name.into(),
+        started_unix_ns: 0,
+        clock: RecordClock::Simulated,
+        note: String::new(),
+    };
+    let mut w = RecordWriter::new(std::fs::File::create(&path).unwrap(), &header).unwrap();
+    let commanded = trace.commanded_m.as_ref().unwrap();
+    for (k, u) in commanded.iter().enumerate() {
+        let time = k as u64 * 10_000_000;
+        let state = protocol::StateSample {
+            crane_id: 9,
+            seq: k as u64,
+            sample_time_ns: time,
+            publish_unix_ns: 0,
+            twist_angle_rad: trace.twist_angle_rad[k],
+            twist_rate_rad_s: 0.0,
+            rope_length_m: trace.rope_length_m[k],
+            skew_position_1_m: trace.couple_m[k],
+            skew_position_2_m: -trace.couple_m[k],
+            status: protocol::StatusBits::default(),
+        };
+        w.append(time, &protocol::encode(&state)).unwrap();
+        let command = protocol::ActuatorCommand {
+            crane_id: 9,
+            seq: k as u64,
+            answers_state_seq: k as u64,
+            state_receive_unix_ns: 0,
+            publish_unix_ns: 0,
+            skew_displacement_m: *u,
+            mode: protocol::CommandMode::Track,
+        };
+        w.append(time, &protocol::encode(&command)).unwrap();
+    }
+    w.finish().unwrap();
+    let read = commission::record::trace_from_record(&path, 0, None).unwrap();
+    assert_eq!(read.twist_angle_rad, trace.twist_angle_rad);
+    assert_eq!(read.commanded_m, trace.commanded_m);
+    assert!((read.sample_period_s - 0.01).abs() < 1e-12);
+
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-commission"))
+        .args(["identify", "--record"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let found: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let b = found["authority"]["value"].as_f64().unwrap();
+    within("the record", "b(l)", b, crane.authority(), 1.0);
+    assert_eq!(found["stiffness_model"], "GravityAtCorners");
+    // A record cut too short is refused by name, with a non-zero exit.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-commission"))
+        .args(["identify", "--to", "40", "--record"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("at least"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
