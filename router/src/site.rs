@@ -635,7 +635,10 @@ fn issue_router_certificate(
     ca_key: &KeyPair,
 ) -> Result<time_date::Date, SiteError> {
     let cert = |what| move |source| SiteError::Certificate { what, source };
-    let ca_cert = ca_params()?.self_signed(ca_key).map_err(cert("CA"))?;
+    // The issuer is the CA's parameters and key: the same each time, so the
+    // certificate chains to the ca.crt clients hold.
+    let ca = ca_params()?;
+    let issuer = rcgen::Issuer::from_params(&ca, ca_key);
     let router_key = KeyPair::generate().map_err(cert("router key"))?;
     let mut router =
         CertificateParams::new(vec![host.to_owned()]).map_err(cert("router certificate"))?;
@@ -646,7 +649,7 @@ fn issue_router_certificate(
     router.not_before = stamp!(date_in(-1));
     router.not_after = stamp!(until);
     let router_cert = router
-        .signed_by(&router_key, &ca_cert, ca_key)
+        .signed_by(&router_key, &issuer)
         .map_err(cert("router certificate"))?;
     write(&dir.join("router.crt"), &router_cert.pem(), 0o644)?;
     write(&dir.join("router.key"), &router_key.serialize_pem(), 0o600)?;
