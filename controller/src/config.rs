@@ -237,22 +237,46 @@ impl Default for IrlConfig {
 }
 
 /// `[controller.model]`: the crane as the controller believes it to be
-/// (eq. 21).
+/// (eq. 21), in one of two forms. The physical one names the crane (mass,
+/// container, k_l, k_c); the identified one names what a commissioning test
+/// measures (`rtg-commission design` writes it): the twist's stiffness and
+/// damping per unit inertia and the couple's authority times the rope
+/// length, b(l) l = M g a / (2 J_z). The mass cancels from b(l) l, so the
+/// identified values do not map back to one physical crane: the laws need
+/// only these three, and take them as they are.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NominalModel {
-    /// M, kg.
-    pub mass_kg: f64,
-    /// g, m/s^2.
-    pub gravity_m_s2: f64,
-    /// a, m.
-    pub container_length_m: f64,
-    /// b, m.
-    pub container_width_m: f64,
-    /// k_l, N m/rad.
-    pub twist_stiffness_nm_rad: f64,
-    /// k_c, N m s/(rad m).
-    pub air_damping_coefficient: f64,
+    /// M, kg (physical form).
+    #[serde(default)]
+    pub mass_kg: Option<f64>,
+    /// g, m/s^2 (physical form).
+    #[serde(default)]
+    pub gravity_m_s2: Option<f64>,
+    /// a, m (physical form).
+    #[serde(default)]
+    pub container_length_m: Option<f64>,
+    /// b, m (physical form).
+    #[serde(default)]
+    pub container_width_m: Option<f64>,
+    /// k_l, N m/rad (physical form).
+    #[serde(default)]
+    pub twist_stiffness_nm_rad: Option<f64>,
+    /// k_c, N m s/(rad m) (physical form).
+    #[serde(default)]
+    pub air_damping_coefficient: Option<f64>,
+    /// k / J_z, s^-2 (identified form): -A's (2, 1) entry.
+    #[serde(default)]
+    pub stiffness_s2: Option<f64>,
+    /// (k_c a / 2) / J_z, s^-1 (identified form): -A's (2, 2) entry.
+    #[serde(default)]
+    pub damping_s1: Option<f64>,
+    /// b(l) l, rad s^-2 per metre of couple, times the rope length in
+    /// metres (identified form): B's second entry at rope length l is this
+    /// over l. Its sign is the couple's: a couple wired the wrong way round
+    /// makes it negative, which validation refuses.
+    #[serde(default)]
+    pub authority_times_rope_length: Option<f64>,
     /// The rope length the fixed designs use, m (gain scheduling and the IRL
     /// policy update use the measured one).
     pub rope_length_m: f64,
@@ -270,6 +294,125 @@ pub struct NominalModel {
     /// absent: the rate is measured without lag.
     #[serde(default)]
     pub rate_filter_bandwidth_rad_s: Option<f64>,
+}
+
+/// The twist model's form, resolved (see [`NominalModel`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ModelForm {
+    /// The crane's physical parameters.
+    Physical {
+        /// M, kg.
+        mass_kg: f64,
+        /// g, m/s^2.
+        gravity_m_s2: f64,
+        /// a, m.
+        container_length_m: f64,
+        /// b, m.
+        container_width_m: f64,
+        /// k_l, N m/rad.
+        twist_stiffness_nm_rad: f64,
+        /// k_c.
+        air_damping_coefficient: f64,
+    },
+    /// What a commissioning test measured.
+    Identified {
+        /// k / J_z, s^-2.
+        stiffness_s2: f64,
+        /// (k_c a / 2) / J_z, s^-1.
+        damping_s1: f64,
+        /// b(l) l.
+        authority_times_rope_length: f64,
+    },
+}
+
+impl NominalModel {
+    /// The form this table gives, checked: all of one form's keys and none
+    /// of the other's, each in range.
+    pub fn form(&self) -> Result<ModelForm, ConfigError> {
+        let physical = [
+            ("mass_kg", self.mass_kg),
+            ("gravity_m_s2", self.gravity_m_s2),
+            ("container_length_m", self.container_length_m),
+            ("container_width_m", self.container_width_m),
+            ("twist_stiffness_nm_rad", self.twist_stiffness_nm_rad),
+            ("air_damping_coefficient", self.air_damping_coefficient),
+        ];
+        let identified = [
+            ("stiffness_s2", self.stiffness_s2),
+            ("damping_s1", self.damping_s1),
+            (
+                "authority_times_rope_length",
+                self.authority_times_rope_length,
+            ),
+        ];
+        let given = |keys: &[(&'static str, Option<f64>)]| keys.iter().any(|(_, v)| v.is_some());
+        let key = |k: &str| format!("controller.model.{k}");
+        let missing = |keys: &[(&'static str, Option<f64>)], form: &str| {
+            keys.iter().find(|(_, v)| v.is_none()).map(|(k, _)| {
+                ConfigError::new(
+                    key(k),
+                    format!("missing: the {form} form of the model needs it"),
+                )
+            })
+        };
+        match (given(&physical), given(&identified)) {
+            (true, true) => Err(ConfigError::new(
+                "controller.model",
+                "give the physical form (mass_kg, container_length_m, ...) or the identified one \
+                 (stiffness_s2, damping_s1, authority_times_rope_length), not both",
+            )),
+            (false, false) => Err(ConfigError::new(
+                "controller.model",
+                "missing the model: the physical form (mass_kg, gravity_m_s2, container_length_m, \
+                 container_width_m, twist_stiffness_nm_rad, air_damping_coefficient) or the \
+                 identified one (stiffness_s2, damping_s1, authority_times_rope_length)",
+            )),
+            (true, false) => {
+                if let Some(e) = missing(&physical, "physical") {
+                    return Err(e);
+                }
+                let v = |i: usize| physical[i].1.unwrap_or(f64::NAN);
+                for i in 0..4 {
+                    require_positive(&key(physical[i].0), v(i))?;
+                }
+                for i in 4..6 {
+                    protocol::sections::require_non_negative(&key(physical[i].0), v(i))?;
+                }
+                Ok(ModelForm::Physical {
+                    mass_kg: v(0),
+                    gravity_m_s2: v(1),
+                    container_length_m: v(2),
+                    container_width_m: v(3),
+                    twist_stiffness_nm_rad: v(4),
+                    air_damping_coefficient: v(5),
+                })
+            }
+            (false, true) => {
+                if let Some(e) = missing(&identified, "identified") {
+                    return Err(e);
+                }
+                let v = |i: usize| identified[i].1.unwrap_or(f64::NAN);
+                protocol::sections::require_non_negative(&key("stiffness_s2"), v(0))?;
+                protocol::sections::require_non_negative(&key("damping_s1"), v(1))?;
+                let b = v(2);
+                if !(b.is_finite() && b > 0.0) {
+                    return Err(ConfigError::new(
+                        key("authority_times_rope_length"),
+                        format!(
+                            "must be positive, got {b}: a negative one is a couple that turns the \
+                             container the wrong way (a drive's polarity or the couple's sign \
+                             wired the wrong way round), which must never be closed into a loop"
+                        ),
+                    ));
+                }
+                Ok(ModelForm::Identified {
+                    stiffness_s2: v(0),
+                    damping_s1: v(1),
+                    authority_times_rope_length: b,
+                })
+            }
+        }
+    }
 }
 
 fn default_design_twist() -> f64 {
@@ -389,18 +532,7 @@ impl ControllerConfig {
             irl.min_excitation,
         )?;
         let m = &self.model;
-        require_positive("controller.model.mass_kg", m.mass_kg)?;
-        require_positive("controller.model.gravity_m_s2", m.gravity_m_s2)?;
-        require_positive("controller.model.container_length_m", m.container_length_m)?;
-        require_positive("controller.model.container_width_m", m.container_width_m)?;
-        protocol::sections::require_non_negative(
-            "controller.model.twist_stiffness_nm_rad",
-            m.twist_stiffness_nm_rad,
-        )?;
-        protocol::sections::require_non_negative(
-            "controller.model.air_damping_coefficient",
-            m.air_damping_coefficient,
-        )?;
+        m.form()?;
         require_positive("controller.model.rope_length_m", m.rope_length_m)?;
         if let Some([lo, hi]) = m.rope_length_range_m {
             require_positive("controller.model.rope_length_range_m[0]", lo)?;

@@ -5,7 +5,7 @@
 use nalgebra::{DMatrix, Matrix2, Vector2};
 
 use crate::certified::{Certification, GainBox};
-use crate::config::{ControllerConfig, InitialGain, NominalModel};
+use crate::config::{ControllerConfig, InitialGain, ModelForm, NominalModel};
 use crate::linalg::{lyapunov, SolveError};
 
 /// Why a law cannot be built from its configuration.
@@ -41,13 +41,39 @@ pub struct TwistModel {
 }
 
 impl TwistModel {
-    /// The model of `[controller.model]`.
+    /// The model of a validated `[controller.model]`, of either form.
     pub fn new(m: &NominalModel) -> Self {
-        let j = m.mass_kg * (m.container_length_m.powi(2) + m.container_width_m.powi(2)) / 12.0;
-        TwistModel {
-            a21: -m.twist_stiffness_nm_rad / j,
-            a22: -m.air_damping_coefficient * m.container_length_m / (2.0 * j),
-            b_times_l: m.mass_kg * m.gravity_m_s2 * m.container_length_m / (2.0 * j),
+        match m.form() {
+            Ok(ModelForm::Physical {
+                mass_kg,
+                gravity_m_s2,
+                container_length_m: a,
+                container_width_m: b,
+                twist_stiffness_nm_rad,
+                air_damping_coefficient,
+            }) => {
+                let j = mass_kg * (a * a + b * b) / 12.0;
+                TwistModel {
+                    a21: -twist_stiffness_nm_rad / j,
+                    a22: -air_damping_coefficient * a / (2.0 * j),
+                    b_times_l: mass_kg * gravity_m_s2 * a / (2.0 * j),
+                }
+            }
+            Ok(ModelForm::Identified {
+                stiffness_s2,
+                damping_s1,
+                authority_times_rope_length,
+            }) => TwistModel {
+                a21: -stiffness_s2,
+                a22: -damping_s1,
+                b_times_l: authority_times_rope_length,
+            },
+            // Validation refuses such a table before any design.
+            Err(_) => TwistModel {
+                a21: f64::NAN,
+                a22: f64::NAN,
+                b_times_l: f64::NAN,
+            },
         }
     }
 
