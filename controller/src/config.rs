@@ -372,11 +372,11 @@ impl NominalModel {
                     return Err(e);
                 }
                 let v = |i: usize| physical[i].1.unwrap_or(f64::NAN);
-                for i in 0..4 {
-                    require_positive(&key(physical[i].0), v(i))?;
-                }
-                for i in 4..6 {
-                    protocol::sections::require_non_negative(&key(physical[i].0), v(i))?;
+                for (i, (name, _)) in physical.iter().enumerate() {
+                    match i {
+                        0..4 => require_positive(&key(name), v(i))?,
+                        _ => protocol::sections::require_non_negative(&key(name), v(i))?,
+                    }
                 }
                 Ok(ModelForm::Physical {
                     mass_kg: v(0),
