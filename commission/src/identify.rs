@@ -39,7 +39,7 @@
 //! [`suspension`]: https://docs.rs/rtg-plant-sim (plant-sim/src/suspension.rs)
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector2};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// A test to identify from: one sample per period.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,7 +127,7 @@ pub enum IdentifyError {
 }
 
 /// An estimate with its 95 % interval.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Estimate {
     /// The value.
     pub value: f64,
@@ -147,7 +147,7 @@ impl Estimate {
 }
 
 /// A residual test against its 99 % band.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CorrelationTest {
     /// The largest normalised correlation over the lags tested.
     pub largest: f64,
@@ -160,7 +160,7 @@ pub struct CorrelationTest {
 }
 
 /// Which stiffness the data support.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum StiffnessModel {
     /// No stiffness to speak of: the paper's eq. 21 (k_l / J_z ~ 0).
     Paper,
@@ -172,7 +172,7 @@ pub enum StiffnessModel {
 
 /// The actuator's lag: the measured couple as a first-order lag of the
 /// commanded one, x[k+1] = alpha x[k] + (1 - alpha) u[k - delay].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ActuatorLag {
     /// The time constant, s (0: the couple is where it was commanded one
     /// period later, an ideal servo).
@@ -185,7 +185,7 @@ pub struct ActuatorLag {
 }
 
 /// What one test says of the crane.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Identification {
     /// The rope length of the test, m.
     pub rope_length_m: f64,

@@ -7,6 +7,7 @@
 //! layers (it will design with the controller's laws) and the gateway, which
 //! runs the tests, must not depend on the controller.
 
+pub mod design;
 pub mod identify;
 pub mod record;
 

@@ -1,12 +1,17 @@
 //! `rtg-commission`: commissioning a crane from measurement.
 //!
 //! ```text
-//! rtg-commission identify --record test.rtgrun [--from SEQ] [--to SEQ] [--encoder-resolution-rad R]
+//! rtg-commission identify --record test.rtgrun [--from SEQ] [--to SEQ] [--encoder-resolution-rad R] > at-20m.json
+//! rtg-commission design --identified at-20m.json [--identified at-10m.json] --base crane.toml \
+//!     [--preset conservative|standard|dynamic] --out controller.toml
 //! ```
 //!
-//! prints the identified twist model of one test as JSON (the
+//! `identify` prints the identified twist model of one test as JSON (the
 //! [`commission::Identification`]), or exits non-zero naming why the test
-//! gives none.
+//! gives none. `design` writes the crane's `[controller]` with the
+//! identified model and the preset's margins, and prints each law's
+//! predicted settling time, overshoot and |u| on the identified model and
+//! its worst corner (JSON), before anything is enabled.
 
 use std::path::PathBuf;
 
@@ -42,6 +47,27 @@ enum Command {
         #[arg(long, default_value_t = 1.0 / 3.0)]
         validation_fraction: f64,
     },
+    /// The crane's controller configuration from its identifications.
+    Design {
+        /// An identification (`identify`'s JSON), one per rope length
+        /// tested (repeatable).
+        #[arg(long = "identified", required = true)]
+        identified: Vec<PathBuf>,
+        /// The crane's configuration holding its [controller] (the period,
+        /// travel and design twist no test measures).
+        #[arg(long)]
+        base: PathBuf,
+        /// conservative, standard or dynamic: the margins of
+        /// [controller.margins].
+        #[arg(long, default_value = "standard")]
+        preset: String,
+        /// The settle band of the predictions, deg.
+        #[arg(long, default_value_t = 0.5)]
+        settle_band_deg: f64,
+        /// Write the configuration here (a TOML file with [controller]).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() -> anyhow::Result<()> {
@@ -66,6 +92,35 @@ fn main() -> anyhow::Result<()> {
             let found = commission::identify(&trace, &options)
                 .with_context(|| format!("identifying {}", record.display()))?;
             println!("{}", serde_json::to_string_pretty(&found)?);
+        }
+        Command::Design {
+            identified,
+            base,
+            preset,
+            settle_band_deg,
+            out,
+        } => {
+            let preset = commission::design::Preset::from_name(&preset)
+                .with_context(|| format!("--preset {preset}: conservative, standard or dynamic"))?;
+            let found = identified
+                .iter()
+                .map(|p| -> anyhow::Result<commission::Identification> {
+                    let text = std::fs::read_to_string(p)
+                        .with_context(|| format!("reading {}", p.display()))?;
+                    serde_json::from_str(&text)
+                        .with_context(|| format!("{}: not an identification", p.display()))
+                })
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let text = std::fs::read_to_string(&base)
+                .with_context(|| format!("reading {}", base.display()))?;
+            let table: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", base.display()))?;
+            let designed = commission::design::design(&found, &table, preset, settle_band_deg)?;
+            let mut file = toml::Table::new();
+            file.insert("controller".into(), designed.controller.clone().into());
+            std::fs::write(&out, toml::to_string(&file)?)
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!("{}", serde_json::to_string_pretty(&designed)?);
         }
     }
     Ok(())

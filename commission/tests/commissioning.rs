@@ -1,4 +1,4 @@
-//! Identification with known answers: tests run on plant-sim's cranes,
+//! Commissioning with known answers: tests run on plant-sim's cranes,
 //! whose parameters only the test knows, through their encoder (steps and
 //! noise) and servo (bandwidth and speed limit). The identification is told
 //! the measured samples and nothing else.
@@ -437,4 +437,136 @@ fn rtg_commission_identifies_a_run_record() {
         String::from_utf8_lossy(&out.stderr)
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The crane's own [controller] (period, travel, design twist): the paper
+/// crane's deployment, whose model the design replaces.
+fn base() -> toml::Table {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper-physical.toml"
+    ))
+    .unwrap();
+    toml::from_str(&text).unwrap()
+}
+
+/// The designed law in closed loop on the crane itself (plant-sim, the
+/// truth the design never saw), from `twist_deg` at rest at the nominal
+/// rope length: (settling time into the band, overshoot deg).
+fn closed_loop(
+    crane: &Crane,
+    config: &controller::ControllerConfig,
+    twist_deg: f64,
+    band_deg: f64,
+) -> (Option<f64>, f64) {
+    let text = crane.toml.replace(
+        "initial_twist_deg = 0.0",
+        &format!("initial_twist_deg = {twist_deg}"),
+    );
+    let mut sim = Simulation::new(&PlantScenario::from_toml_str(&text).unwrap());
+    let mut law = controller::CraneController::new(1, config).unwrap();
+    let (mut last_out, mut overshoot) = (None, 0.0f64);
+    let n = 6000;
+    for k in 0..=n {
+        let s = *sim.sample();
+        let t = k as f64 * 0.01;
+        if s.true_twist_angle_rad.to_degrees().abs() > band_deg {
+            last_out = Some(t);
+        }
+        overshoot = overshoot.max(-s.true_twist_angle_rad.to_degrees() * twist_deg.signum());
+        if k == n {
+            break;
+        }
+        let sample = protocol::StateSample {
+            crane_id: 1,
+            seq: k,
+            sample_time_ns: s.sample_time_ns,
+            publish_unix_ns: 0,
+            twist_angle_rad: s.twist_angle_rad,
+            twist_rate_rad_s: s.twist_rate_rad_s,
+            rope_length_m: s.rope_length_m,
+            skew_position_1_m: s.skew_positions_m[0],
+            skew_position_2_m: s.skew_positions_m[1],
+            status: protocol::StatusBits::TRUE_RATE,
+        };
+        let u = law
+            .on_sample(&sample, 0)
+            .unwrap()
+            .command
+            .skew_displacement_m;
+        sim.advance_trolleys([u, -u]).unwrap();
+    }
+    (last_out.map(|t| t + 0.01), overshoot)
+}
+
+/// From nothing to a verified configuration on a crane only the test
+/// knows: two tests (10 m and 20 m of rope) identified, the design from
+/// them, and each law's closed loop on the crane itself against what the
+/// design predicted: settling within 10 %, overshoot within 0.1 deg.
+#[test]
+fn a_design_from_two_tests_meets_its_prediction_on_the_crane() {
+    use commission::design::{design, Preset};
+    let at = |l: f64| container("40 ft", 12.192, 30_480.0, l);
+    let found: Vec<_> = [10.0, 20.0]
+        .iter()
+        .map(|l| identify(&test_run(&at(*l), 7, 75.0, 90.0), &Options::default()).unwrap())
+        .collect();
+    let band = 0.5;
+    let designed = design(&found, &base(), Preset::Standard, band).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&designed).unwrap());
+    let mut table = toml::Table::new();
+    table.insert("controller".into(), designed.controller.clone().into());
+    let config = controller::ControllerConfig::from_table(&table).unwrap();
+    let crane = at(20.0);
+    within(
+        "design",
+        "b(l) l",
+        designed.authority_times_rope_length.value,
+        crane.authority() * 20.0,
+        1.0,
+    );
+    for law in &designed.laws {
+        let mut c = config.clone();
+        c.law = controller::LawName::from_key(law.law).unwrap();
+        let (settled, overshoot) = closed_loop(&crane, &c, 2.5, band);
+        let predicted = law.nominal.settling_time_s.unwrap();
+        let measured = settled.unwrap_or_else(|| panic!("{}: not settled", law.law));
+        eprintln!(
+            "{}: settles in {measured:.2} s (predicted {predicted:.2} s), overshoot {overshoot:.3} deg (predicted {:.3}), worst corner {:?} s",
+            law.law, law.nominal.overshoot_deg, law.worst_corner_settling_time_s
+        );
+        within(law.law, "settling time", measured, predicted, 10.0);
+        assert!(
+            (overshoot - law.nominal.overshoot_deg).abs() <= 0.1,
+            "{}: overshoot {overshoot:.3} deg against {:.3} predicted",
+            law.law,
+            law.nominal.overshoot_deg
+        );
+        assert_eq!(law.corners_unsettled, 0, "{law:?}");
+    }
+}
+
+/// A couple wired the wrong way round turns the container the other way:
+/// identified as a negative b(l), and refused before any closed loop.
+#[test]
+fn a_couple_wired_the_wrong_way_round_is_never_designed_for() {
+    use commission::design::{design, DesignError, Preset};
+    let crane = container("40 ft", 12.192, 30_480.0, 20.0);
+    let mut trace = test_run(&crane, 1, 75.0, 90.0);
+    // The drives' positions as a crane whose couple is wired reversed
+    // reports them: the twist answers the opposite of what they say.
+    for (x, u) in trace
+        .couple_m
+        .iter_mut()
+        .zip(trace.commanded_m.as_mut().unwrap())
+    {
+        *x = -*x;
+        *u = -*u;
+    }
+    let found = identify(&trace, &Options::default()).unwrap();
+    assert!(found.authority.value < 0.0, "{found:?}");
+    match design(&[found], &base(), Preset::Standard, 0.5) {
+        Err(DesignError::WrongSign { .. }) => {}
+        other => panic!("a reversed couple designed for: {other:?}"),
+    }
 }
