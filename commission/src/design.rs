@@ -27,7 +27,6 @@
 
 use serde::Serialize;
 
-use controller::design::TwistModel;
 use controller::{ControllerConfig, CraneController, LawName};
 
 use crate::identify::{Estimate, Identification};
@@ -130,6 +129,11 @@ pub struct Designed {
     pub controller: toml::Table,
     /// The preset.
     pub preset: Preset,
+    /// The stiffness the laws were designed with, s^-2: the identified one,
+    /// or 0 (eq. 21's form) when no law is certified with it (`note`).
+    pub model_stiffness_s2: f64,
+    /// What the design chose that the user should know.
+    pub note: Option<String>,
     /// The identified model used: stiffness s^-2, damping s^-1, b(l) l.
     pub stiffness_s2: Estimate,
     /// Damping, s^-1.
@@ -149,11 +153,14 @@ pub const LAWS: [LawName; 3] = [LawName::Lqr, LawName::Adaptive, LawName::Irl];
 
 /// Designs from `found` (one per rope length tested) on the crane's
 /// `[controller]` in `base` (a table holding a `controller` section).
+/// `speed_limit_m_s`: the trolleys' speed limit as the drives are set (no
+/// test identifies it; the predictions move the couple no faster).
 pub fn design(
     found: &[Identification],
     base: &toml::Table,
     preset: Preset,
     settle_band_deg: f64,
+    speed_limit_m_s: Option<f64>,
 ) -> Result<Designed, DesignError> {
     if found.is_empty() {
         return Err(DesignError::Nothing);
@@ -202,57 +209,92 @@ pub fn design(
         .filter(|tau| *tau > 1e-6)
         .map(|tau| 1.0 / tau);
 
-    let mut table = base.clone();
-    let controller = table
-        .get_mut("controller")
-        .and_then(|c| c.as_table_mut())
-        .ok_or_else(|| DesignError::Base("no [controller] section".into()))?;
-    let mut model = toml::Table::new();
-    model.insert("rope_length_m".into(), l0.into());
-    if let Some([lo, hi]) = base_config.model.rope_length_range_m {
-        model.insert(
-            "rope_length_range_m".into(),
-            toml::Value::Array(vec![lo.into(), hi.into()]),
+    // The configuration with `model_stiffness` in its model, checked: it
+    // loads (the certified gain set of every law) and each law builds.
+    let configure = |model_stiffness: f64| -> Result<(toml::Table, ControllerConfig), DesignError> {
+        let mut table = base.clone();
+        let controller = table
+            .get_mut("controller")
+            .and_then(|c| c.as_table_mut())
+            .ok_or_else(|| DesignError::Base("no [controller] section".into()))?;
+        let mut model = toml::Table::new();
+        model.insert("rope_length_m".into(), l0.into());
+        if let Some([lo, hi]) = base_config.model.rope_length_range_m {
+            model.insert(
+                "rope_length_range_m".into(),
+                toml::Value::Array(vec![lo.into(), hi.into()]),
+            );
+        }
+        model.insert("stiffness_s2".into(), model_stiffness.into());
+        model.insert("damping_s1".into(), damping.value.max(0.0).into());
+        model.insert("authority_times_rope_length".into(), bl.value.into());
+        if let Some(w) = actuator_bandwidth_rad_s {
+            model.insert("actuator_bandwidth_rad_s".into(), w.into());
+        }
+        if let Some(w) = base_config.model.rate_filter_bandwidth_rad_s {
+            model.insert("rate_filter_bandwidth_rad_s".into(), w.into());
+        }
+        controller.insert("model".into(), model.into());
+        let (gain_margin, phase_margin_deg) = preset.margins();
+        let mut margins = toml::Table::new();
+        margins.insert("gain_margin".into(), gain_margin.into());
+        margins.insert("phase_margin_deg".into(), phase_margin_deg.into());
+        margins.insert(
+            "extra_delay_s".into(),
+            base_config.margins.extra_delay_s.into(),
         );
-    }
-    model.insert("stiffness_s2".into(), stiffness.value.max(0.0).into());
-    model.insert("damping_s1".into(), damping.value.max(0.0).into());
-    model.insert("authority_times_rope_length".into(), bl.value.into());
-    if let Some(w) = actuator_bandwidth_rad_s {
-        model.insert("actuator_bandwidth_rad_s".into(), w.into());
-    }
-    if let Some(w) = base_config.model.rate_filter_bandwidth_rad_s {
-        model.insert("rate_filter_bandwidth_rad_s".into(), w.into());
-    }
-    controller.insert("model".into(), model.into());
-    let (gain_margin, phase_margin_deg) = preset.margins();
-    let mut margins = toml::Table::new();
-    margins.insert("gain_margin".into(), gain_margin.into());
-    margins.insert("phase_margin_deg".into(), phase_margin_deg.into());
-    margins.insert(
-        "extra_delay_s".into(),
-        base_config.margins.extra_delay_s.into(),
-    );
-    controller.insert("margins".into(), margins.into());
-    let controller = controller.clone();
-
-    let designed =
-        ControllerConfig::from_table(&table).map_err(|e| DesignError::Base(e.to_string()))?;
+        controller.insert("margins".into(), margins.into());
+        let controller = controller.clone();
+        let config =
+            ControllerConfig::from_table(&table).map_err(|e| DesignError::Uncertified {
+                law: "the certified gain set",
+                reason: e.to_string(),
+            })?;
+        for law in LAWS {
+            let mut c = config.clone();
+            c.law = law;
+            CraneController::new(1, &c).map_err(|e| DesignError::Uncertified {
+                law: law.key(),
+                reason: e.to_string(),
+            })?;
+        }
+        Ok((controller, config))
+    };
+    // The adaptive laws match a reference model (eq. 22) with positive
+    // gains (controller/src/certified.rs): a crane whose own gravity
+    // stiffness is above the reference's omega_m^2 (the lab rig: 19.7 s^-2
+    // against 12) has no such gain on its identified model. The design
+    // then takes eq. 21's form, the stiffness left out as the paper leaves
+    // it (the crane's own adds to what the law supplies), and says so; the
+    // predictions below run on the identified crane, stiffness included.
+    let identified_stiffness = stiffness.value.max(0.0);
+    let (controller, designed, model_stiffness_s2, note) = match configure(identified_stiffness) {
+        Ok((t, c)) => (t, c, identified_stiffness, None),
+        Err(first) if identified_stiffness > 0.0 => match configure(0.0) {
+            Ok((t, c)) => (
+                t,
+                c,
+                0.0,
+                Some(format!(
+                    "designed without the identified stiffness {identified_stiffness:.4} s^-2 (eq. 21's form): with it, {first}"
+                )),
+            ),
+            Err(_) => return Err(first),
+        },
+        Err(first) => return Err(first),
+    };
     let nominal_plant = Plant {
         stiffness_s2: stiffness.value.max(0.0),
         damping_s1: damping.value.max(0.0),
         authority_times_rope_length: bl.value,
         actuator_time_constant_s: actuator_bandwidth_rad_s.map_or(0.0, |w| 1.0 / w),
+        speed_limit_m_s: speed_limit_m_s.unwrap_or(f64::INFINITY),
         rope_length_m: l0,
     };
     let mut laws = Vec::new();
     for law in LAWS {
         let mut config = designed.clone();
         config.law = law;
-        CraneController::new(1, &config).map_err(|e| DesignError::Uncertified {
-            law: law.key(),
-            reason: e.to_string(),
-        })?;
         let nominal = predict(&config, &nominal_plant, settle_band_deg);
         let mut worst: Option<f64> = Some(0.0);
         let mut unsettled = 0;
@@ -285,10 +327,11 @@ pub fn design(
             corners_unsettled: unsettled,
         });
     }
-    let _ = TwistModel::new(&designed.model);
     Ok(Designed {
         controller,
         preset,
+        model_stiffness_s2,
+        note,
         stiffness_s2: stiffness,
         damping_s1: damping,
         authority_times_rope_length: bl,
@@ -329,6 +372,7 @@ struct Plant {
     damping_s1: f64,
     authority_times_rope_length: f64,
     actuator_time_constant_s: f64,
+    speed_limit_m_s: f64,
     rope_length_m: f64,
 }
 
@@ -359,8 +403,13 @@ fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Predictio
     let sign = phi0.signum();
     let (mut overshoot, mut max_u, mut last_out) = (0.0f64, 0.0f64, None);
     let band = band_deg.to_radians();
+    let v = plant.speed_limit_m_s;
     let f = |x: [f64; 3], u: f64| {
-        let couple_rate = if tau > 0.0 { (u - x[2]) / tau } else { 0.0 };
+        let couple_rate = if tau > 0.0 {
+            ((u - x[2]) / tau).clamp(-v, v)
+        } else {
+            0.0
+        };
         [
             x[1],
             -plant.stiffness_s2 * x[0] - plant.damping_s1 * x[1] + b * x[2],
@@ -394,7 +443,8 @@ fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Predictio
         };
         max_u = max_u.max(u.abs());
         if tau <= 0.0 {
-            x[2] = u;
+            // An ideal servo is where it is told, as fast as it may go.
+            x[2] += (u - x[2]).clamp(-v * period, v * period);
         }
         let h = period / 10.0;
         for _ in 0..10 {

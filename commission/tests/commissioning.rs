@@ -424,6 +424,38 @@ fn rtg_commission_identifies_a_run_record() {
     let b = found["authority"]["value"].as_f64().unwrap();
     within("the record", "b(l)", b, crane.authority(), 1.0);
     assert_eq!(found["stiffness_model"], "GravityAtCorners");
+    // Its identification designs the rig's controller from its deployed
+    // [controller] (period, travel), written where asked, loadable.
+    let identified = dir.join("at-1.5m.json");
+    std::fs::write(&identified, &out.stdout).unwrap();
+    let written = dir.join("controller.toml");
+    let design = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-commission"))
+        .args(["design", "--preset", "conservative", "--identified"])
+        .arg(&identified)
+        .arg("--base")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/controller/lab-rig.toml"
+        ))
+        .arg("--out")
+        .arg(&written)
+        .output()
+        .unwrap();
+    assert!(
+        design.status.success(),
+        "{}",
+        String::from_utf8_lossy(&design.stderr)
+    );
+    let predicted: serde_json::Value = serde_json::from_slice(&design.stdout).unwrap();
+    assert_eq!(
+        predicted["laws"].as_array().unwrap().len(),
+        3,
+        "{predicted}"
+    );
+    let table: toml::Table = toml::from_str(&std::fs::read_to_string(&written).unwrap()).unwrap();
+    let config = controller::ControllerConfig::from_table(&table).unwrap();
+    assert!(config.model.authority_times_rope_length.is_some());
+    assert_eq!(config.margins.gain_margin, 3.0);
     // A record cut too short is refused by name, with a non-zero exit.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-commission"))
         .args(["identify", "--to", "40", "--record"])
@@ -512,7 +544,7 @@ fn a_design_from_two_tests_meets_its_prediction_on_the_crane() {
         .map(|l| identify(&test_run(&at(*l), 7, 75.0, 90.0), &Options::default()).unwrap())
         .collect();
     let band = 0.5;
-    let designed = design(&found, &base(), Preset::Standard, band).unwrap();
+    let designed = design(&found, &base(), Preset::Standard, band, Some(0.5)).unwrap();
     eprintln!("{}", serde_json::to_string_pretty(&designed).unwrap());
     let mut table = toml::Table::new();
     table.insert("controller".into(), designed.controller.clone().into());
@@ -565,8 +597,68 @@ fn a_couple_wired_the_wrong_way_round_is_never_designed_for() {
     }
     let found = identify(&trace, &Options::default()).unwrap();
     assert!(found.authority.value < 0.0, "{found:?}");
-    match design(&[found], &base(), Preset::Standard, 0.5) {
+    match design(&[found], &base(), Preset::Standard, 0.5, None) {
         Err(DesignError::WrongSign { .. }) => {}
         other => panic!("a reversed couple designed for: {other:?}"),
+    }
+}
+
+/// The lab rig's gravity stiffness (19.7 s^-2) is above its reference
+/// model's omega_m^2: no certified model-matching gain has it, so the
+/// design takes eq. 21's form and says so, and its prediction, on the
+/// identified rig, stiffness included, with its servo's speed limit,
+/// still meets the rig's closed loop.
+#[test]
+fn the_rig_is_designed_without_its_stiffness_and_still_meets_its_prediction() {
+    use commission::design::{design, Preset};
+    let crane = lab_rig();
+    let found = identify(&test_run(&crane, 2, 25.0, 30.0), &Options::default()).unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/controller/lab-rig.toml"
+    ))
+    .unwrap();
+    let band = 0.5;
+    // The rig's servo speed limit, as its drive is set (no test identifies
+    // it): without it the adaptive laws' overshoot was predicted 0.86 deg
+    // and measured 1.53 (their moves reach the limit; LQR's do not).
+    let designed = design(
+        &[found],
+        &toml::from_str(&text).unwrap(),
+        Preset::Standard,
+        band,
+        Some(0.25),
+    )
+    .unwrap();
+    assert_eq!(designed.model_stiffness_s2, 0.0);
+    assert!(designed
+        .note
+        .as_deref()
+        .unwrap()
+        .contains("without the identified stiffness"));
+    let mut table = toml::Table::new();
+    table.insert("controller".into(), designed.controller.clone().into());
+    let config = controller::ControllerConfig::from_table(&table).unwrap();
+    for law in &designed.laws {
+        let mut c = config.clone();
+        c.law = controller::LawName::from_key(law.law).unwrap();
+        let (settled, overshoot) = closed_loop(&crane, &c, config.design_twist_deg, band);
+        eprintln!(
+            "rig {}: settles in {settled:?} s (predicted {:?}), overshoot {overshoot:.3} deg (predicted {:.3})",
+            law.law, law.nominal.settling_time_s, law.nominal.overshoot_deg
+        );
+        within(
+            law.law,
+            "settling time",
+            settled.unwrap(),
+            law.nominal.settling_time_s.unwrap(),
+            10.0,
+        );
+        assert!(
+            (overshoot - law.nominal.overshoot_deg).abs() <= 0.1,
+            "{}: overshoot {overshoot:.3} against {:.3}",
+            law.law,
+            law.nominal.overshoot_deg
+        );
     }
 }

@@ -67,6 +67,10 @@ enum Command {
         /// Write the configuration here (a TOML file with [controller]).
         #[arg(long)]
         out: PathBuf,
+        /// The trolleys' speed limit as the drives are set, m/s (no test
+        /// identifies it): the predictions move the couple no faster.
+        #[arg(long)]
+        trolley_speed_limit_m_s: Option<f64>,
     },
 }
 
@@ -99,6 +103,7 @@ fn main() -> anyhow::Result<()> {
             preset,
             settle_band_deg,
             out,
+            trolley_speed_limit_m_s,
         } => {
             let preset = commission::design::Preset::from_name(&preset)
                 .with_context(|| format!("--preset {preset}: conservative, standard or dynamic"))?;
@@ -115,7 +120,13 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("reading {}", base.display()))?;
             let table: toml::Table =
                 toml::from_str(&text).with_context(|| format!("parsing {}", base.display()))?;
-            let designed = commission::design::design(&found, &table, preset, settle_band_deg)?;
+            let designed = commission::design::design(
+                &found,
+                &table,
+                preset,
+                settle_band_deg,
+                trolley_speed_limit_m_s,
+            )?;
             let mut file = toml::Table::new();
             file.insert("controller".into(), designed.controller.clone().into());
             std::fs::write(&out, toml::to_string(&file)?)
