@@ -3,7 +3,9 @@
 //! state-sized payload between two processes, and the control steps per
 //! second of plant-sim and the controller in lockstep on paper-digital,
 //! both over the same kind of link (a Unix socket) on this machine.
-//! Target: steps/s >= 0.8 / raw round trip (the loop adds at most 25 %).
+//! Target (issue 34): the median over the runs of steps/s x the raw round
+//! trip's p50 >= 0.95 (the loop adds at most 5 % to the transport's floor);
+//! the bench prints the median and the best.
 //!
 //! `cargo bench -p rtg-tests --bench lockstep`
 
@@ -44,7 +46,7 @@ fn main() -> anyhow::Result<()> {
     drop(echo.stdin.take());
     let _ = echo.wait();
 
-    // The loop, three runs of the 45 s scenario (4500 steps each).
+    // The loop, five runs of the 45 s scenario (4500 steps each).
     let launcher = Launcher {
         plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
         controller: (demo.clone(), vec!["controller".into()]),
@@ -55,9 +57,15 @@ fn main() -> anyhow::Result<()> {
     ));
     let mut rates = Vec::new();
     let mut loop_p50 = Vec::new();
-    for (i, law) in [LawName::Lqr, LawName::Irl, LawName::Lqr]
-        .into_iter()
-        .enumerate()
+    for (i, law) in [
+        LawName::Lqr,
+        LawName::Irl,
+        LawName::Lqr,
+        LawName::Irl,
+        LawName::Lqr,
+    ]
+    .into_iter()
+    .enumerate()
     {
         let spec = LoopSpec {
             scenario: scenario.clone(),
@@ -79,6 +87,9 @@ fn main() -> anyhow::Result<()> {
         loop_p50.push(plant.round_trip.p50_ns as f64 * 1e-3);
     }
     let rate = rates.iter().copied().fold(0.0, f64::max);
+    let mut sorted = rates.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
     println!("raw zenoh round trip (72 B, unix socket, 2 processes): p50 {:.1} us, p99 {:.1} us, max {:.1} us",
         raw_p50_s * 1e6, h.value_at_quantile(0.99) as f64 * 1e-3, h.max() as f64 * 1e-3);
     println!(
@@ -89,7 +100,8 @@ fn main() -> anyhow::Result<()> {
     println!("lockstep loop (paper-digital, 4500 steps): {:.0} steps/s best of {:?}; loop round trip p50 {:?} us",
         rate, rates.iter().map(|r| r.round()).collect::<Vec<_>>(), loop_p50.iter().map(|r| (r * 10.0).round() / 10.0).collect::<Vec<_>>());
     println!(
-        "ratio steps/s x raw round trip = {:.3} (target >= 0.8)",
+        "ratio steps/s x raw round trip: median {:.3}, best {:.3} (target: median >= 0.95)",
+        median * raw_p50_s,
         rate * raw_p50_s
     );
     let _ = std::fs::remove_dir_all(&dir);
