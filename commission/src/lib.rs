@@ -1,11 +1,15 @@
-//! Commissioning a crane from measurement (issue 31's identification):
-//! the twist model of a crane measured, not typed in. [`identify`] fits one
-//! test at a steady rope length, with its intervals, validation and
-//! residual tests; [`record`] reads such a test from a run record.
+//! Commissioning a crane from measurement (issue 31): the twist model of a
+//! crane measured, not typed in, and the controller configured from it.
+//! [`identify`] fits one test at a steady rope length, with its intervals,
+//! validation and residual tests; [`record`] reads such a test from a run
+//! record; [`design`] writes the crane's `[controller]` from the
+//! identifications and predicts each law's closed loop on the identified
+//! model and the corners of its confidence box.
 //!
-//! A crate of its own, above protocol, because commissioning composes the
-//! layers (it will design with the controller's laws) and the gateway, which
-//! runs the tests, must not depend on the controller.
+//! A crate of its own, above protocol and the controller, because
+//! commissioning composes the layers (it designs with the controller's
+//! laws) and the gateway, which runs the tests on the crane, must not
+//! depend on the controller.
 
 pub mod design;
 pub mod identify;
