@@ -506,12 +506,15 @@ fn simulate(theta: &[f64; 5], input: &[f64], t: f64) -> Vec<f64> {
     out
 }
 
-fn residual_norm(theta: &[f64; 5], y: &[f64], input: &[f64], t: f64) -> f64 {
-    simulate(theta, input, t)
+/// The simulation's error against `y`, and its sum of squares.
+fn residuals(theta: &[f64; 5], y: &[f64], input: &[f64], t: f64) -> (Vec<f64>, f64) {
+    let r: Vec<f64> = simulate(theta, input, t)
         .iter()
         .zip(y)
-        .map(|(s, m)| (m - s) * (m - s))
-        .sum::<f64>()
+        .map(|(s, m)| m - s)
+        .collect();
+    let cost = r.iter().map(|e| e * e).sum::<f64>();
+    (r, cost)
 }
 
 /// The sensitivity of the simulation to each parameter (central
@@ -621,7 +624,9 @@ fn levenberg_marquardt(
     start: [f64; 5],
 ) -> Result<[f64; 5], IdentifyError> {
     let mut theta = start;
-    let mut cost = residual_norm(&theta, y, input, t);
+    // The residuals of the current estimate, kept from the step that made
+    // it (simulating it again would give the same numbers).
+    let (mut r, mut cost) = residuals(&theta, y, input, t);
     if !cost.is_finite() {
         return Err(IdentifyError::FitFailed(format!(
             "the first guess {start:?} does not simulate"
@@ -630,10 +635,8 @@ fn levenberg_marquardt(
     let mut lambda = 1e-3;
     for _ in 0..200 {
         let j = jacobian(&theta, input, t);
-        let sim = simulate(&theta, input, t);
-        let r = DVector::from_iterator(y.len(), y.iter().zip(&sim).map(|(m, s)| m - s));
         let jtj = j.transpose() * &j;
-        let jtr = j.transpose() * r;
+        let jtr = j.transpose() * DVector::from_column_slice(&r);
         let mut improved = false;
         while lambda < 1e12 {
             let mut damped = jtj.clone();
@@ -645,11 +648,12 @@ fn levenberg_marquardt(
                 continue;
             };
             let candidate: [f64; 5] = std::array::from_fn(|i| theta[i] + step[i]);
-            let c = residual_norm(&candidate, y, input, t);
+            let (candidate_r, c) = residuals(&candidate, y, input, t);
             if c.is_finite() && c < cost {
                 let converged = (cost - c) <= 1e-12 * cost.max(1e-300);
                 theta = candidate;
                 cost = c;
+                r = candidate_r;
                 lambda = (lambda / 10.0).max(1e-12);
                 improved = true;
                 if converged {
