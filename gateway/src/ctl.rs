@@ -25,6 +25,7 @@ use protocol::can::canopen::{self, NmtCommand, NodeId};
 use protocol::can::sdo::{Request, Response};
 use protocol::can::CanFrame;
 use protocol::operator_auth::OperatorKey;
+use protocol::twist_test::{AfterExcitation, TestSignal, TestState, TwistTest};
 use protocol::{
     decode, encode, keys, ActuatorCommand, CommandMode, CraneId, GatewayStatus, OperatorAction,
     OperatorCommand,
@@ -59,6 +60,14 @@ pub enum Verb {
     /// Ramp the couple to zero and switch the drives off (commands refused
     /// until enabled).
     Disable(ZenohVerb),
+    /// Commissioning: a twist test (signed). With the crane at rest and
+    /// its drives enabled, the gateway excites the couple itself (the
+    /// controller's commands refused meanwhile), then observes the free
+    /// decay, or hands the couple to the controller (`--release`); it
+    /// aborts to a safe stop past `--bound-deg` or if the twist grows.
+    /// Every sample of it is in the gateway's run record, flagged, for
+    /// `rtg-commission identify`.
+    Test(TestVerb),
     /// Commissioning: which nodes answer on the bus (SDO 0x1000, device
     /// type). The gateway must not be running.
     Scan(BusVerb),
@@ -109,6 +118,118 @@ pub struct NodeVerb {
     /// The gateway and who asks.
     #[command(flatten)]
     pub zenoh: ZenohVerb,
+}
+
+/// The signals of `rtg-ctl test`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SignalName {
+    /// To +amplitude, held.
+    Step,
+    /// +amplitude, then -amplitude.
+    Doublet,
+    /// A sine sweep from `--from-hz` to `--to-hz`.
+    Chirp,
+    /// A pseudo-random binary sequence, a level every `--hold-ms`.
+    Prbs,
+}
+
+/// `rtg-ctl test` flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TestVerb {
+    /// The excitation.
+    #[arg(long, value_enum, default_value = "prbs")]
+    pub signal: SignalName,
+    /// Its amplitude on the couple, mm (at most a quarter of the travel).
+    #[arg(long, default_value_t = 10)]
+    pub amplitude_mm: u16,
+    /// The slope of each change of level, mm/s (at most the jog's rate).
+    #[arg(long, default_value_t = 50)]
+    pub rate_mm_s: u16,
+    /// The excitation's length, s.
+    #[arg(long, default_value_t = 30.0)]
+    pub excite_s: f64,
+    /// The observation after it, s.
+    #[arg(long, default_value_t = 15.0)]
+    pub observe_s: f64,
+    /// The twist the test aborts at, deg.
+    #[arg(long, default_value_t = 2.0)]
+    pub bound_deg: f64,
+    /// The PRBS's hold, ms.
+    #[arg(long, default_value_t = 600)]
+    pub hold_ms: u32,
+    /// The PRBS's seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u16,
+    /// The chirp's first frequency, Hz.
+    #[arg(long, default_value_t = 0.05)]
+    pub from_hz: f64,
+    /// The chirp's last frequency, Hz.
+    #[arg(long, default_value_t = 1.0)]
+    pub to_hz: f64,
+    /// After the excitation, the controller's closed loop (a verification
+    /// of a design) instead of the free decay.
+    #[arg(long)]
+    pub release: bool,
+    /// Wait for the test's end (else return once it started).
+    #[arg(long)]
+    pub wait: bool,
+    /// The gateway and who asks.
+    #[command(flatten)]
+    pub zenoh: ZenohVerb,
+}
+
+impl TestVerb {
+    /// The test these flags ask for.
+    pub fn test(&self) -> anyhow::Result<TwistTest> {
+        let ms = |what: &str, s: f64| -> anyhow::Result<u32> {
+            anyhow::ensure!(
+                s.is_finite()
+                    && (0.0..=f64::from(protocol::twist_test::MAX_TEST_MS) * 1e-3).contains(&s),
+                "--{what} {s}: not a length of 0 to {} s",
+                protocol::twist_test::MAX_TEST_MS / 1000
+            );
+            Ok((s * 1e3).round() as u32)
+        };
+        let mhz = |what: &str, hz: f64| -> anyhow::Result<u32> {
+            anyhow::ensure!(
+                hz.is_finite() && (0.0..=100.0).contains(&hz),
+                "--{what} {hz}: not a frequency of 0 to 100 Hz"
+            );
+            Ok((hz * 1e3).round() as u32)
+        };
+        anyhow::ensure!(
+            self.bound_deg.is_finite() && self.bound_deg > 0.0 && self.bound_deg <= 90.0,
+            "--bound-deg {}: not an angle of 0 to 90 deg",
+            self.bound_deg
+        );
+        let signal = match self.signal {
+            SignalName::Step => TestSignal::Step,
+            SignalName::Doublet => TestSignal::Doublet,
+            SignalName::Chirp => TestSignal::Chirp {
+                from_mhz: mhz("from-hz", self.from_hz)?,
+                to_mhz: mhz("to-hz", self.to_hz)?,
+            },
+            SignalName::Prbs => TestSignal::Prbs {
+                hold_ms: self.hold_ms,
+                seed: self.seed,
+            },
+        };
+        let test = TwistTest {
+            signal,
+            amplitude_mm: self.amplitude_mm,
+            rate_mm_s: self.rate_mm_s,
+            excite_ms: ms("excite-s", self.excite_s)?,
+            observe_ms: ms("observe-s", self.observe_s)?,
+            twist_bound_mdeg: (self.bound_deg * 1e3).round() as u32,
+            after: if self.release {
+                AfterExcitation::ClosedLoop
+            } else {
+                AfterExcitation::FreeDecay
+            },
+        };
+        test.check()?;
+        Ok(test)
+    }
 }
 
 /// Flags of the verbs that talk to the bus.
@@ -223,6 +344,7 @@ pub fn run(verb: &Verb) -> anyhow::Result<String> {
         ),
         Verb::Enable(v) => operator(v, OperatorAction::Enable),
         Verb::Disable(v) => operator(v, OperatorAction::Disable),
+        Verb::Test(v) => twist_test(v),
         Verb::Scan(v) => scan(v),
         Verb::Sdo(v) => sdo(v),
         Verb::Jog(v) => jog(v),
@@ -319,6 +441,12 @@ fn describe(s: &GatewayStatus, alive: &[String]) -> String {
     }
     for w in &s.warnings {
         out += &format!("  WARNING {w}\n");
+    }
+    if let Some(p) = &s.twist_test {
+        out += &format!(
+            "  twist test {:?}: {:?}, {} samples from seq {}\n",
+            p.test.signal, p.state, p.samples, p.first_seq
+        );
     }
     if let Some(o) = &s.last_operator_outcome {
         out += &format!(
@@ -444,6 +572,9 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
                 }
                 OperatorAction::Enable => !now.disabled && drives_enabled(&now) && !now.enabling,
                 OperatorAction::Disable => now.disabled,
+                OperatorAction::StartTest { test } => {
+                    now.twist_test.as_ref().is_some_and(|p| p.test == test)
+                }
             };
             if done {
                 return Ok(format!(
@@ -470,6 +601,48 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
                 ),
             }
         }
+    }
+}
+
+/// `rtg-ctl test`: the signed command, then (with `--wait`) the test to
+/// its end, its outcome said.
+fn twist_test(v: &TestVerb) -> anyhow::Result<String> {
+    let test = v.test()?;
+    let started = operator(&v.zenoh, OperatorAction::StartTest { test })?;
+    if !v.wait {
+        return Ok(started);
+    }
+    let session = net::open(&v.zenoh.zenoh).context("opening the Zenoh session")?;
+    // The test's own length in the crane's time, and the operator's
+    // timeout besides (a lockstep crane runs faster, a slow one slower).
+    let deadline =
+        Instant::now() + Duration::from_secs_f64(test.duration_s() * 2.0 + v.zenoh.timeout_s);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let now = query_status(
+            &session,
+            v.zenoh.crane,
+            left.max(Duration::from_millis(500)),
+        )?;
+        match now.twist_test.as_ref().map(|p| (&p.state, p)) {
+            Some((TestState::Done, p)) => {
+                return Ok(format!(
+                    "{started}twist test done: {} samples from seq {} (rtg-commission identify --record <the gateway's record>)\n",
+                    p.samples, p.first_seq
+                ))
+            }
+            Some((TestState::Aborted { reason }, _)) => {
+                bail!("twist test aborted: {reason}\n{}", describe(&now, &[]))
+            }
+            _ => {}
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "the twist test has not ended after {:.0} s:\n{}",
+            test.duration_s() * 2.0 + v.zenoh.timeout_s,
+            describe(&now, &[])
+        );
+        std::thread::sleep(Duration::from_millis(100));
     }
 }
 

@@ -60,6 +60,7 @@ use crate::config::GatewayConfig;
 pub mod continuity;
 mod frames;
 mod operator;
+pub mod twist_test;
 
 use continuity::{RopeReference, TwistReference};
 
@@ -299,6 +300,10 @@ pub struct Cycle {
     /// so its outcome is not known (a sensor back at another reading
     /// latches only then).
     awaiting_sample: bool,
+    /// The last seconds of samples, for a twist test's at-rest check.
+    rest: twist_test::RestWatch,
+    /// An operator's twist test, running or the last one.
+    test: Option<twist_test::TestRun>,
     /// Loss counted in SYNCs only (see [`Cycle::in_lockstep`]).
     lockstep: bool,
     counts: FrameCounts,
@@ -378,6 +383,8 @@ impl Cycle {
             bringing_inside: None,
             bring_inside_arrived: None,
             brought_inside: None,
+            rest: twist_test::RestWatch::new(period_ns as f64 * 1e-9),
+            test: None,
             awaiting_sample: false,
             lockstep: false,
             counts: FrameCounts::default(),
@@ -559,6 +566,13 @@ impl Cycle {
         self.latched.push(event);
         self.gate.safe_stop();
         self.reenable = [None; 2];
+        self.rest.clear();
+        self.stop_test(&format!(
+            "{} latched on {:?} node {}",
+            code.kind(),
+            node.role,
+            node.canopen_node_id.unwrap_or(0)
+        ));
         // A drive being brought inside stops where it is.
         self.bringing_inside = None;
         self.bring_inside_arrived = None;
@@ -901,6 +915,7 @@ impl Cycle {
             (c.drives[0], c.drives[1], tracked, c.hoist)
         else {
             self.counts.incomplete_syncs += 1;
+            self.rest.clear();
             return (None, events);
         };
         self.counts.tpdos += 4;
@@ -909,7 +924,7 @@ impl Cycle {
         if !self.latched.is_empty() {
             status = status | StatusBits::FAULT_LATCHED | StatusBits::SAFE_STOP;
         }
-        let sample = StateSample {
+        let mut sample = StateSample {
             crane_id: self.config.gateway.crane,
             seq,
             sample_time_ns: (self.syncs - 1) * self.period_ns,
@@ -921,6 +936,10 @@ impl Cycle {
             skew_position_2_m: self.config.can.drive_metres(1, p2),
             status,
         };
+        let couple_m = self.gate.applied_m();
+        self.rest
+            .push(sample.twist_angle_rad, sample.rope_length_m, couple_m);
+        self.test_sample(&mut sample, &mut events);
         (Some(sample), events)
     }
 
@@ -1091,6 +1110,9 @@ impl Cycle {
         // Counted by reason in the edge's summary, as every refusal is.
         if self.enabling() {
             return Err(Rejection::Enabling);
+        }
+        if self.test_refuses_commands() {
+            return Err(Rejection::Testing);
         }
         self.gate.offer(cmd, latest_seq)
     }

@@ -569,6 +569,9 @@ fn take_operator(
             OperatorAction::Enable => {
                 let _ = cycle.enable();
             }
+            OperatorAction::StartTest { test } => {
+                let _ = cycle.start_test(*test);
+            }
         }
         summary.operator_commands += 1;
     }
@@ -631,7 +634,7 @@ fn take_sample(
     let (sample, raised) = cycle.sample(end);
     events.extend(raised.into_iter().map(|e| (k, e)));
     let published = sample.is_some();
-    let latched_at_sample = !cycle.latched().is_empty();
+    let latched_at_sample = !cycle.latched().is_empty() || cycle.test_refuses_commands();
     if let Some(mut s) = sample {
         s.status.set(StatusBits::DEADLINE_MISSED, missed_last);
         if lockstep {

@@ -33,6 +33,7 @@ impl StatusBoard {
             operator_commands: 0,
             last_operator_outcome: None,
             warnings: Vec::new(),
+            twist_test: None,
         })))
     }
 
@@ -132,6 +133,9 @@ fn show_cycle(s: &mut GatewayStatus, cycle: &Cycle) {
         s.latched = latched;
     }
     s.nodes = cycle.node_statuses();
+    if s.twist_test.as_ref() != cycle.test_progress() {
+        s.twist_test = cycle.test_progress().cloned();
+    }
     s.state = if s.latched.is_empty() && !s.disabled {
         NodeState::Running
     } else {

@@ -101,6 +101,11 @@ pub enum Rejection {
     /// limit, and commands are taken once both follow it.
     #[error("the drives are being re-enabled; commands are refused until both follow the couple")]
     Enabling,
+    /// An operator's twist test has the couple (the gateway's own
+    /// excitation, then the free decay): the controller's commands wait
+    /// for its end.
+    #[error("an operator's twist test has the couple; commands are refused until it ends")]
+    Testing,
 }
 
 impl Rejection {
@@ -115,6 +120,7 @@ impl Rejection {
             Rejection::FaultLatched => "fault_latched",
             Rejection::Disabled => "disabled",
             Rejection::Enabling => "enabling",
+            Rejection::Testing => "testing",
         }
     }
 }
@@ -289,6 +295,13 @@ impl CommandGate {
     pub fn safe_stop(&mut self) {
         self.target_m = 0.0;
         self.timed_out = true;
+    }
+
+    /// The seq of the last accepted command, if any (a source of commands
+    /// that takes over, as the gateway's twist test does, numbers its own
+    /// after it).
+    pub fn last_seq(&self) -> Option<u64> {
+        self.last_seq
     }
 
     /// The setpoint applied in the last period, metres.

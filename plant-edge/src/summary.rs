@@ -75,9 +75,9 @@ pub enum Handled {
 impl Handled {
     /// The sample this payload answers, for a lockstep edge waiting for
     /// the controller's answer: an accepted command, or one refused only
-    /// because the edge holds (a latched fault, drives disabled: the
-    /// controller did answer; waiting the deadline out every period of such
-    /// a run would stall it). Any other refusal (stale, another crane's id)
+    /// because the edge holds (a latched fault, drives disabled, a twist
+    /// test: the controller did answer; waiting the deadline out every
+    /// period of such a run would stall it). Any other refusal (stale, another crane's id)
     /// is not an answer.
     pub fn answers(&self) -> Option<u64> {
         use crate::acceptance::Rejection;
@@ -85,7 +85,11 @@ impl Handled {
             Handled::Accepted { answers } => Some(answers),
             Handled::Refused {
                 answers,
-                rejection: Rejection::FaultLatched | Rejection::Disabled | Rejection::Enabling,
+                rejection:
+                    Rejection::FaultLatched
+                    | Rejection::Disabled
+                    | Rejection::Enabling
+                    | Rejection::Testing,
             } => Some(answers),
             _ => None,
         }

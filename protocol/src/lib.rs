@@ -20,6 +20,8 @@
 //! - [`sections`]: the top-level section names of a scenario file.
 //! - [`operator_auth`]: operator commands signed by the operator's own key
 //!   (ed25519), and the gateway's check of them against the site's roster.
+//! - [`twist_test`]: a commissioning test of the twist (the excitation the
+//!   gateway generates and what follows it), a pure function of time.
 //!
 //! Units are SI throughout (radians, metres, seconds); a field whose unit is
 //! not obvious carries it in its name (`_rad`, `_m`, `_ns`).
@@ -39,6 +41,7 @@ pub mod messages;
 pub mod operator_auth;
 pub mod record;
 pub mod sections;
+pub mod twist_test;
 pub mod wire;
 
 pub use messages::*;

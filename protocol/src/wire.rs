@@ -23,8 +23,10 @@ use thiserror::Error;
 /// `controller_residence`; 3, `OperatorCommand` gained `signature`; 4,
 /// `OperatorAction` gained `ConfirmSensor` and `BringInsideTravel`,
 /// `FaultCode` gained `OutsideTravel`, `PositionLost` and `SensorJump`,
-/// `GatewayStatus` gained `enabling`.
-pub const WIRE_VERSION: u8 = 4;
+/// `GatewayStatus` gained `enabling`; 5, `OperatorAction` gained
+/// `StartTest`, `FaultCode` gained `TestAborted`, `StatusBits` gained
+/// `TWIST_TEST`.
+pub const WIRE_VERSION: u8 = 5;
 
 /// Bytes taken by the envelope header (version and kind).
 pub const HEADER_LEN: usize = 2;

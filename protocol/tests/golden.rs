@@ -6,7 +6,9 @@
 //! with each version; version 4: `OperatorAction::ConfirmSensor` and
 //! `BringInsideTravel`, `FaultCode::OutsideTravel`, `PositionLost` and
 //! `SensorJump`, appended, so only the version byte of the old vectors
-//! changed.)
+//! changed; version 5: `OperatorAction::StartTest`, `FaultCode::TestAborted`
+//! and `StatusBits::TWIST_TEST` appended, the old vectors' version byte
+//! alone changed again.)
 
 mod examples;
 
@@ -24,17 +26,21 @@ fn unhex(s: &str) -> Vec<u8> {
         .collect()
 }
 
-const STATE: &str = "04010c94238084d6d1a701959ad7bfc08fabf6188744e74a1857a63f9a999999999989bf0000000000003440000000000000c03f000000000000c0bf8201";
-const COMMAND: &str = "04020c93239423e0ebd9bfc08fabf6188088dbbfc08fabf618000000000000d0bf00";
-const CONTROLLER_TELEMETRY: &str = "04030c2d94238084d6d1a701808497e4c08fabf618030000000000000c400000000000001140000000000000f03f0000000000000040000000000000e03f000000000000f83f07020300b40188a401";
-const LOOP_TELEMETRY: &str = "04040c038094d3e1c38fabf618ac0264d8ad03a09304c0a90780b518a0ac4fa846e05db0ea0180f104f09309010002";
+const STATE: &str = "05010c94238084d6d1a701959ad7bfc08fabf6188744e74a1857a63f9a999999999989bf0000000000003440000000000000c03f000000000000c0bf8201";
+const COMMAND: &str = "05020c93239423e0ebd9bfc08fabf6188088dbbfc08fabf618000000000000d0bf00";
+const CONTROLLER_TELEMETRY: &str = "05030c2d94238084d6d1a701808497e4c08fabf618030000000000000c400000000000001140000000000000f03f0000000000000040000000000000e03f000000000000f83f07020300b40188a401";
+const LOOP_TELEMETRY: &str = "05040c038094d3e1c38fabf618ac0264d8ad03a09304c0a90780b518a0ac4fa846e05db0ea0180f104f09309010002";
 const HEALTH: &str =
-    "04050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
-const OPERATOR: &str = "04060c0180bca99bcb8fabf618036f70310000";
-const CONFIRM_SENSOR: &str = "04060c0280bca99bcb8fabf618036f7031030501402307e8c37c0f71a274b7bf71816ddcd1a756886074d12c51b4a6a0f433f7a1554921fad78a3840750ed20da9b3b94e9fca0b7ed1c7fd101b596d9cbe3ddf9a06";
+    "05050c0980a8bebec78fabf618030102020104904603010105302e312e30ef9bafcdf8acd19101";
+const OPERATOR: &str = "05060c0180bca99bcb8fabf618036f70310000";
+const CONFIRM_SENSOR: &str = "05060c0280bca99bcb8fabf618036f7031030501402307e8c37c0f71a274b7bf71816ddcd1a756886074d12c51b4a6a0f433f7a1554921fad78a3840750ed20da9b3b94e9fca0b7ed1c7fd101b596d9cbe3ddf9a06";
 const POSITION_LOST: &str =
-    "04050c0980a8bebec78fabf61803010202010ea08d0600010105302e312e30ef9bafcdf8acd19101";
-const SIGNED_OPERATOR: &str = "04060c0180bca99bcb8fabf618036f70310001407b317e01b8d409196706176568d9ec3a9c7b7861c867924794bbc3b21b8c9a7dc4c006b106cf889a9b5d6fabe94428a237c4695409383d8065287e788c8b6401";
+    "05050c0980a8bebec78fabf61803010202010ea08d0600010105302e312e30ef9bafcdf8acd19101";
+const SIGNED_OPERATOR: &str = "05060c0180bca99bcb8fabf618036f70310001407b317e01b8d409196706176568d9ec3a9c7b7861c867924794bbc3b21b8c9a7dc4c006b106cf889a9b5d6fabe94428a237c4695409383d8065287e788c8b6401";
+
+const START_TEST: &str = "05060c0380bca99bcb8fabf618036f70310503d804e1d9020a32d08603904ed00f000140ba7eba0f07ae869b93efc9bf8948d0317e3f58a0c0ac85e630d27d4f73610e3b2c625f618e3db84257a440037c5af0359307f887d279e6b93d073bbc1b81f604";
+const TEST_ABORTED: &str =
+    "05050c0980a8bebec78fabf618030102020110010105302e312e30ef9bafcdf8acd19101";
 
 fn check<T: WireMessage + PartialEq + std::fmt::Debug>(msg: &T, golden: &str) {
     let bytes = encode(msg);
@@ -89,6 +95,16 @@ fn confirm_sensor() {
 #[test]
 fn position_lost() {
     check(&examples::position_lost(), POSITION_LOST);
+}
+
+#[test]
+fn start_test() {
+    check(&examples::start_test(), START_TEST);
+}
+
+#[test]
+fn test_aborted() {
+    check(&examples::test_aborted(), TEST_ABORTED);
 }
 
 #[test]

@@ -153,6 +153,8 @@ enum Refused {
     /// A bring-inside whose drive's software limits could not be written
     /// (the service refuses it before the cycle sees it).
     Limits(String),
+    /// A twist test the cycle refused, touching nothing.
+    Test(gateway::cycle::twist_test::TestRefused),
 }
 
 impl std::fmt::Display for Refused {
@@ -160,6 +162,7 @@ impl std::fmt::Display for Refused {
         match self {
             Refused::Cycle(r) => r.fmt(f),
             Refused::Limits(e) => f.write_str(e),
+            Refused::Test(e) => e.fmt(f),
         }
     }
 }
@@ -187,6 +190,11 @@ struct Findings {
     confirmed: u64,
     /// Disables whose ramp reached zero.
     disables_ramped: u64,
+    /// Operators' twist tests started, and refused (by the cycle).
+    tests_started: u64,
+    tests_refused: u64,
+    /// Where the last twist test ended.
+    last_test: Option<protocol::twist_test::TestState>,
     samples: u64,
     commands_offered: u64,
     commands_accepted: u64,
@@ -213,6 +221,8 @@ impl Findings {
         self.brought_inside += f.brought_inside;
         self.confirmed += f.confirmed;
         self.disables_ramped += f.disables_ramped;
+        self.tests_started += f.tests_started;
+        self.tests_refused += f.tests_refused;
         self.commands_offered += f.commands_offered;
         self.commands_accepted += f.commands_accepted;
     }
@@ -244,14 +254,28 @@ struct Bench {
     restored_at: [Option<u64>; 4],
     /// The bench's period count.
     k: u64,
+    /// The latest sample the cycle published.
+    last_sample: Option<protocol::StateSample>,
 }
 
 fn crane_files(crane: CraneFile) -> (plant_sim::PlantScenario, GatewayConfig) {
+    crane_files_with(crane, &[])
+}
+
+/// [`crane_files`] with the scenario's `overrides` besides.
+fn crane_files_with(
+    crane: CraneFile,
+    overrides: &[&str],
+) -> (plant_sim::PlantScenario, GatewayConfig) {
     let (scenario, can) = match crane {
         CraneFile::LabRig => ("lab-rig", "lab-rig"),
         CraneFile::FullSize => ("paper-physical", "full-size"),
     };
-    let scenario = lab::scenario::Scenario::resolve(scenario, &["simulation.duration_s=60".into()])
+    let overrides: Vec<String> = std::iter::once("simulation.duration_s=60")
+        .chain(overrides.iter().copied())
+        .map(str::to_owned)
+        .collect();
+    let scenario = lab::scenario::Scenario::resolve(scenario, &overrides)
         .unwrap()
         .0;
     let can = lab::presets::Source::resolve(lab::presets::Kind::CanFile, can)
@@ -279,7 +303,12 @@ impl Bench {
     /// The crane brought up by the gateway's own master, and the cycle
     /// started from the positions the bring-up read.
     fn with(setup: Setup) -> Self {
-        let (plant, config) = crane_files(setup.crane);
+        Bench::with_overrides(setup, &[])
+    }
+
+    /// [`Bench::with`] on the scenario with `overrides`.
+    fn with_overrides(setup: Setup, overrides: &[&str]) -> Self {
+        let (plant, config) = crane_files_with(setup.crane, overrides);
         let mut emulated = EmulatedCrane::new(Simulation::new(&plant), config.can.clone());
         for (i, at) in setup.power_up.iter().enumerate() {
             if let Some(counts) = at {
@@ -317,6 +346,7 @@ impl Bench {
             rebooted_unheard: [false; 4],
             restored_at: [None; 4],
             k: 0,
+            last_sample: None,
             crane,
             now_ns,
             link,
@@ -376,6 +406,18 @@ impl Bench {
     /// widened to where it stands, then the cycle's action; a refused
     /// bring-inside's limits restored.
     fn operator(&mut self, action: OperatorAction) -> Result<(), Refused> {
+        if let OperatorAction::StartTest { test } = action {
+            let before = self.cycle.latched().to_vec();
+            let result = self.cycle.start_test(test);
+            match &result {
+                Ok(()) => self.findings.tests_started += 1,
+                Err(_) => {
+                    self.findings.tests_refused += 1;
+                    assert_eq!(self.cycle.latched(), &before[..], "a refused test latched");
+                }
+            }
+            return result.map_err(Refused::Test);
+        }
         if matches!(action, OperatorAction::Disable) {
             self.cycle.disable();
             return Ok(());
@@ -461,6 +503,7 @@ impl Bench {
             .map_err(|r| match r {
                 Refused::Cycle(r) => r,
                 Refused::Limits(e) => panic!("an acknowledge writes no limits: {e}"),
+                Refused::Test(e) => panic!("an acknowledge starts no test: {e}"),
             })
     }
 
@@ -531,6 +574,7 @@ impl Bench {
         }
         let mut accepted = false;
         if let Some(s) = sample {
+            self.last_sample = Some(s);
             self.findings.samples += 1;
             if let Some((cmd_seq, x)) = command {
                 let cmd = ActuatorCommand {
@@ -771,7 +815,45 @@ fn random_event(rng: &mut ChaCha8Rng, config: &GatewayConfig) -> Event {
         22..=23 => Event::Operator(OperatorAction::BringInsideTravel { node_id: drive_id }),
         24 => Event::Operator(OperatorAction::Disable),
         25..=26 => Event::Operator(OperatorAction::Enable),
+        27 => Event::Operator(OperatorAction::StartTest {
+            test: random_test(rng, config),
+        }),
         _ => Event::ControllerSilent(rng.gen_range(1..20)),
+    }
+}
+
+/// An operator's twist test: any signal, mostly within what the crane
+/// allows a test (an amplitude up to 30 % of the travel, a rate up to 120
+/// % of the jog's: some are refused), a second to five of excitation, a
+/// bound of half a degree to six.
+fn random_test(rng: &mut ChaCha8Rng, config: &GatewayConfig) -> protocol::twist_test::TwistTest {
+    use protocol::twist_test::{AfterExcitation, TestSignal, TwistTest};
+    let travel_mm = config.can.drive_limit_m * 1e3;
+    let jog_mm_s = config.gateway.skew_rate_limit_m_s * JOG_RATE_SHARE * 1e3;
+    let signal = match rng.gen_range(0..4) {
+        0 => TestSignal::Step,
+        1 => TestSignal::Doublet,
+        2 => TestSignal::Chirp {
+            from_mhz: rng.gen_range(50..200),
+            to_mhz: rng.gen_range(300..1_500),
+        },
+        _ => TestSignal::Prbs {
+            hold_ms: rng.gen_range(200..800),
+            seed: rng.gen(),
+        },
+    };
+    TwistTest {
+        signal,
+        amplitude_mm: rng.gen_range(1..=((0.3 * travel_mm) as u16).max(1)),
+        rate_mm_s: rng.gen_range(10..=((1.2 * jog_mm_s) as u16).max(11)),
+        excite_ms: rng.gen_range(1_000..5_000),
+        observe_ms: rng.gen_range(0..3_000),
+        twist_bound_mdeg: rng.gen_range(500..6_000),
+        after: if rng.gen_bool(0.5) {
+            AfterExcitation::FreeDecay
+        } else {
+            AfterExcitation::ClosedLoop
+        },
     }
 }
 
@@ -815,7 +897,17 @@ struct Ack {
 /// Runs `events` (by period) for `periods` on `setup`, checking every
 /// period and every event; returns what it measured.
 fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64) -> Findings {
-    let mut bench = Bench::with(setup);
+    run_from(Bench::with(setup), events, (periods, 0), seed)
+}
+
+/// [`run`] on `bench`, its controller holding zero for the first
+/// `quiet` periods (a crane left at rest, for a twist test).
+fn run_from(
+    mut bench: Bench,
+    events: &BTreeMap<u64, Vec<Event>>,
+    (periods, quiet): (u64, u64),
+    seed: u64,
+) -> Findings {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let travel = bench.config.can.drive_limit_m;
     let period_s = bench.config.period_ns() as f64 * 1e-9;
@@ -872,6 +964,7 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
                     let doubted = sensors.doubted(&bench);
                     let result = bench.operator(action);
                     match (action, &result) {
+                        (OperatorAction::StartTest { .. }, _) => {}
                         (OperatorAction::Disable, _) => disabled_at = Some(k),
                         (OperatorAction::Enable, _) if !latched_before => disabled_at = None,
                         (OperatorAction::Enable, _) => {}
@@ -929,9 +1022,35 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
                 Event::ControllerSilent(n) => controller.silent_for = n,
             }
         }
-        let command = controller.command(&mut rng, travel);
+        let command = if k < quiet {
+            controller.seq += 1;
+            Some((controller.seq, 0.0))
+        } else {
+            controller.command(&mut rng, travel)
+        };
         let applied_before = bench.cycle.gate().applied_m();
         let accepted = bench.period(command);
+        // A fault ends a twist test.
+        assert!(
+            bench.cycle.latched().is_empty() || !bench.cycle.testing(),
+            "period {k}: a twist test runs on with {:?} latched",
+            bench.cycle.latched()
+        );
+        // An operator's twist test has the couple: the controller's
+        // commands are refused, and the couple stays within the share of
+        // the travel a test may use.
+        if bench.cycle.test_refuses_commands() {
+            assert!(
+                !accepted,
+                "period {k}: a command accepted during a twist test"
+            );
+            let limit = gateway::cycle::twist_test::TEST_TRAVEL_SHARE * travel;
+            let applied = bench.cycle.gate().applied_m();
+            assert!(
+                applied.abs() <= limit.max(applied_before.abs()) + 1e-12,
+                "period {k}: a twist test moved the couple to {applied} m"
+            );
+        }
         let latched = bench.cycle.latched().to_vec();
         let latched_about = |n: usize, codes: &dyn Fn(&FaultCode) -> bool| {
             let can = &bench.config.can;
@@ -1060,6 +1179,7 @@ fn run(setup: Setup, events: &BTreeMap<u64, Vec<Event>>, periods: u64, seed: u64
         f.commands_accepted + f.commands_refused.values().sum::<u64>()
     );
     assert_eq!(counts.acknowledges_refused, f.acknowledges_refused);
+    bench.findings.last_test = bench.cycle.test_progress().map(|p| p.state.clone());
     bench.findings
 }
 
@@ -1112,12 +1232,72 @@ fn at(list: &[(u64, Event)]) -> BTreeMap<u64, Vec<Event>> {
     events
 }
 
-#[test]
-fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
-    let per_setup: u64 = std::env::var("RTG_SAFETY_SEQUENCES")
+/// `RTG_SAFETY_SEQUENCES`, the sequences per set-up (16 in CI).
+fn sequences_per_setup() -> u64 {
+    std::env::var("RTG_SAFETY_SEQUENCES")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(16);
+        .unwrap_or(16)
+}
+
+/// An operator's twist test on the rig at rest (in lockstep and in real
+/// time), any signal and size the draw gives (some refused), then every
+/// fault and operator command of the property test thrown at it while it
+/// runs: the rules of [`run`] hold, the controller is refused while the
+/// test has the couple, the couple stays within the test's share of the
+/// travel, and a fault ends the test.
+#[test]
+fn twist_tests_hold_every_rule_through_random_faults() {
+    use protocol::twist_test::TestState;
+    let sequences = sequences_per_setup();
+    let (mut started, mut done, mut aborted) = (0, 0, 0);
+    for seed in 0..sequences {
+        let setup = Setup {
+            realtime: seed % 2 == 1,
+            ..Setup::lab_rig()
+        };
+        let bench = Bench::with_overrides(setup, &["simulation.initial_twist_deg=0.0"]);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e57);
+        let mut events: BTreeMap<u64, Vec<Event>> = BTreeMap::new();
+        let test = loop {
+            let t = random_test(&mut rng, &bench.config);
+            if t.check().is_ok() {
+                break t;
+            }
+        };
+        events.insert(
+            250,
+            vec![Event::Operator(OperatorAction::StartTest { test })],
+        );
+        for k in 260..1_200 {
+            if rng.gen_bool(0.004) {
+                events.insert(k, vec![random_event(&mut rng, &bench.config)]);
+            }
+        }
+        let f = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run_from(bench, &events, (1_200, 250), seed)
+        }))
+        .unwrap_or_else(|e| {
+            eprintln!("twist test sequence {seed} failed on {setup:?}: {test:?} {events:?}");
+            std::panic::resume_unwind(e)
+        });
+        started += f.tests_started;
+        match f.last_test {
+            Some(TestState::Done) => done += 1,
+            Some(TestState::Aborted { .. }) => aborted += 1,
+            _ => {}
+        }
+    }
+    println!(
+        "twist tests: {sequences} sequences, {started} started, {done} ran to their end, {aborted} aborted (by their bound, their envelope, a fault or a disable)"
+    );
+    assert!(started > sequences / 2, "{started} of {sequences} started");
+    assert!(done > 0 && aborted > 0, "{done} done, {aborted} aborted");
+}
+
+#[test]
+fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
+    let per_setup = sequences_per_setup();
     let periods = 600;
     let mut all = Findings::default();
     // RTG_SAFETY_SEED=N runs sequence N alone (a failure names its seed).
@@ -1140,7 +1320,7 @@ fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
         "safety property: {} sequences ({per_setup} per set-up), {} periods; largest target step {} counts; \
          acknowledges {} taken, {} refused {:?}; reboot to latch max {} periods over {}; \
          acknowledge to Operation enabled max {} periods over {}; brought inside {}, sensors confirmed {}, \
-         disables ramped {}; commands {} offered, {} accepted\ninjected {:?}\nlatched {:?}",
+         disables ramped {}; twist tests {} started, {} refused; commands {} offered, {} accepted\ninjected {:?}\nlatched {:?}",
         4 * per_setup,
         all.periods,
         all.largest_step_counts,
@@ -1154,6 +1334,8 @@ fn no_setpoint_step_and_no_stale_target_over_random_fault_sequences() {
         all.brought_inside,
         all.confirmed,
         all.disables_ramped,
+        all.tests_started,
+        all.tests_refused,
         all.commands_offered,
         all.commands_accepted,
         all.injected,
@@ -1719,4 +1901,222 @@ fn a_reboot_within_the_swing_is_accepted_and_a_rope_that_jumped_is_not() {
         refused.starts_with("hoist node 6 read a rope of"),
         "{refused}"
     );
+}
+
+/// The lab rig with its container at rest (no initial twist), the
+/// controller holding zero for `periods`.
+fn rig_at_rest(periods: u64) -> (Bench, u64) {
+    let mut bench = Bench::with_overrides(Setup::lab_rig(), &["simulation.initial_twist_deg=0.0"]);
+    let mut seq = 0;
+    for _ in 0..periods {
+        seq += 1;
+        bench.period(Some((seq, 0.0)));
+    }
+    (bench, seq)
+}
+
+fn rig_test(
+    bound_deg: f64,
+    after: protocol::twist_test::AfterExcitation,
+) -> protocol::twist_test::TwistTest {
+    protocol::twist_test::TwistTest {
+        signal: protocol::twist_test::TestSignal::Prbs {
+            hold_ms: 300,
+            seed: 3,
+        },
+        amplitude_mm: 4,
+        rate_mm_s: 50,
+        excite_ms: 5_000,
+        observe_ms: 3_000,
+        twist_bound_mdeg: (bound_deg * 1e3) as u32,
+        after,
+    }
+}
+
+/// Issue 31 item 3: an operator's twist test. Refused by name while the
+/// crane has not been at rest long enough and for a test beyond the
+/// crane's share; then it runs through the gate: every sample flagged,
+/// every controller command refused (the controller asks 15 mm, the
+/// couple follows the test's 4 mm PRBS, exactly, a period late), the
+/// couple back at zero after it; and the controller's commands taken
+/// again once it is done.
+#[test]
+fn a_twist_test_excites_through_the_gate_and_refuses_the_controller() {
+    use gateway::cycle::twist_test::TestRefused;
+    use protocol::twist_test::{AfterExcitation, TestState};
+    let (mut bench, mut seq) = rig_at_rest(50);
+    let test = rig_test(3.0, AfterExcitation::FreeDecay);
+    let refused = bench.operator(OperatorAction::StartTest { test });
+    assert!(
+        matches!(refused, Err(Refused::Test(TestRefused::NotAtRest(_)))),
+        "{refused:?}"
+    );
+    for _ in 0..200 {
+        seq += 1;
+        bench.period(Some((seq, 0.0)));
+    }
+    for (too_much, words) in [
+        (
+            protocol::twist_test::TwistTest {
+                amplitude_mm: 6,
+                ..test
+            },
+            "more than 25 % of the travel",
+        ),
+        (
+            protocol::twist_test::TwistTest {
+                rate_mm_s: 70,
+                ..test
+            },
+            "more than the jog's",
+        ),
+    ] {
+        let refused = bench.operator(OperatorAction::StartTest { test: too_much });
+        assert!(
+            refused
+                .as_ref()
+                .is_err_and(|e| e.to_string().contains(words)),
+            "{refused:?}"
+        );
+    }
+    bench.operator(OperatorAction::StartTest { test }).unwrap();
+    let first = bench.cycle.test_progress().unwrap().first_seq;
+    let period_s = bench.config.period_ns() as f64 * 1e-9;
+    let mut largest: f64 = 0.0;
+    while bench.cycle.testing() {
+        seq += 1;
+        let accepted = bench.period(Some((seq, 0.015)));
+        let applied = bench.cycle.gate().applied_m();
+        // Its last sample ends it, and the controller's answer to that
+        // one is taken.
+        assert!(
+            !accepted || !bench.cycle.testing(),
+            "a controller command accepted during the test"
+        );
+        let s = bench.last_sample.unwrap();
+        assert!(s.status.contains(protocol::StatusBits::TWIST_TEST), "{s:?}");
+        // The couple applied in this period is the test's for the sample
+        // before it.
+        if s.seq > first {
+            let t = (s.seq - 1 - first) as f64 * period_s;
+            assert!(
+                (applied - test.couple_m(t)).abs() < 1e-12,
+                "sample {}: applied {applied}, the test's {}",
+                s.seq,
+                test.couple_m(t)
+            );
+        }
+        largest = largest.max(applied.abs());
+    }
+    assert_eq!(bench.cycle.test_progress().unwrap().state, TestState::Done);
+    assert!((largest - 0.004).abs() < 1e-9, "{largest}");
+    assert_eq!(bench.cycle.gate().applied_m(), 0.0);
+    assert_eq!(
+        bench.cycle.test_progress().unwrap().samples,
+        (test.duration_s() / period_s).round() as u64 + 1
+    );
+    assert!(bench.cycle.latched().is_empty());
+    seq += 1;
+    assert!(
+        bench.period(Some((seq, 0.001))),
+        "the controller back after the test"
+    );
+    assert!(!bench
+        .last_sample
+        .as_ref()
+        .unwrap()
+        .status
+        .contains(protocol::StatusBits::TWIST_TEST));
+}
+
+/// A twist test past its bound aborts to a safe stop: `TestAborted`
+/// latched on the gateway with the twist and the bound in words, the
+/// couple ramped to zero, the controller refused until an acknowledge.
+#[test]
+fn a_twist_test_past_its_bound_aborts_to_a_safe_stop() {
+    use protocol::twist_test::{AfterExcitation, TestState};
+    let (mut bench, mut seq) = rig_at_rest(250);
+    bench
+        .operator(OperatorAction::StartTest {
+            test: rig_test(0.2, AfterExcitation::FreeDecay),
+        })
+        .unwrap();
+    for _ in 0..1_000 {
+        if !bench.cycle.latched().is_empty() {
+            break;
+        }
+        seq += 1;
+        bench.period(Some((seq, 0.0)));
+    }
+    let latched = bench.cycle.latched().to_vec();
+    assert_eq!(latched.len(), 1, "{latched:?}");
+    assert_eq!(latched[0].code, FaultCode::TestAborted);
+    let detail = bench
+        .cycle
+        .fault_detail(latched[0].node, latched[0].code)
+        .unwrap()
+        .to_owned();
+    assert!(detail.contains("past its bound ±0.20 deg"), "{detail}");
+    assert!(matches!(
+        bench.cycle.test_progress().unwrap().state,
+        TestState::Aborted { .. }
+    ));
+    let mut at = bench.cycle.gate().applied_m().abs();
+    for _ in 0..20 {
+        seq += 1;
+        assert!(!bench.period(Some((seq, 0.0))));
+        let now = bench.cycle.gate().applied_m().abs();
+        assert!(now <= at);
+        at = now;
+    }
+    assert_eq!(at, 0.0);
+    bench.acknowledge().unwrap();
+    periods_until(&mut bench, 200, 0.0, |b| !b.cycle.enabling());
+}
+
+/// A closed-loop release whose loop pushes the twist the wrong way (a
+/// couple wired the wrong way round, as a controller would meet it)
+/// aborts on the growth of the twist's envelope, well before the bound.
+#[test]
+fn a_release_into_a_loop_that_grows_aborts_on_the_envelope() {
+    use protocol::twist_test::AfterExcitation;
+    let (mut bench, mut seq) = rig_at_rest(250);
+    bench
+        .operator(OperatorAction::StartTest {
+            test: protocol::twist_test::TwistTest {
+                observe_ms: 20_000,
+                ..rig_test(5.0, AfterExcitation::ClosedLoop)
+            },
+        })
+        .unwrap();
+    let mut twist: f64 = 0.0;
+    let mut peak: f64 = 0.0;
+    for _ in 0..3_000 {
+        if !bench.cycle.latched().is_empty() {
+            break;
+        }
+        seq += 1;
+        // Positive feedback of the twist's rate: a damper of the wrong sign.
+        let rate = bench
+            .last_sample
+            .as_ref()
+            .map_or(0.0, |s| s.twist_rate_rad_s);
+        bench.period(Some((seq, (0.015 * rate).clamp(-0.005, 0.005))));
+        twist = bench.last_sample.as_ref().unwrap().twist_angle_rad;
+        peak = peak.max(twist.abs());
+    }
+    let latched = bench.cycle.latched().to_vec();
+    assert_eq!(
+        latched.len(),
+        1,
+        "{latched:?} (twist {:.2} deg)",
+        twist.to_degrees()
+    );
+    let detail = bench
+        .cycle
+        .fault_detail(latched[0].node, latched[0].code)
+        .unwrap();
+    assert!(detail.contains("grew"), "{detail}");
+    eprintln!("{detail}; the largest twist {:.2} deg", peak.to_degrees());
+    assert!(peak < 5f64.to_radians(), "{}", peak.to_degrees());
 }

@@ -34,9 +34,11 @@ enum Command {
         /// The test's run record (a gateway's or plant-sim's).
         #[arg(long)]
         record: PathBuf,
-        /// The first sample of the test (seq).
-        #[arg(long, default_value_t = 0)]
-        from: u64,
+        /// The first sample of the test (seq). Without `--from` and `--to`,
+        /// the record's last twist test (`rtg-ctl test`) if it holds one,
+        /// else the whole record.
+        #[arg(long)]
+        from: Option<u64>,
         /// The sample after the test's last (seq); default: the record's end.
         #[arg(long)]
         to: Option<u64>,
@@ -87,7 +89,17 @@ fn main() -> anyhow::Result<()> {
                 validation_fraction > 0.0 && validation_fraction < 0.9,
                 "--validation-fraction {validation_fraction}: between 0 and 0.9"
             );
-            let trace = commission::record::trace_from_record(&record, from, to)?;
+            let test = match (from, to) {
+                (None, None) => commission::record::trace_of_test(&record)?,
+                _ => None,
+            };
+            let trace = match test {
+                Some((trace, test)) => {
+                    eprintln!("the record's twist test: {test:?}");
+                    trace
+                }
+                None => commission::record::trace_from_record(&record, from.unwrap_or(0), to)?,
+            };
             let options = commission::Options {
                 encoder_resolution_rad,
                 validation_fraction,

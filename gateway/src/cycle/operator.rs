@@ -29,6 +29,7 @@ impl Cycle {
     /// then the drives are told "disable operation" and commands are
     /// refused until [`Cycle::enable`].
     pub fn disable(&mut self) {
+        self.stop_test("an operator disabled the drives");
         self.disabled = true;
         self.gate.safe_stop();
     }
@@ -183,7 +184,7 @@ impl Cycle {
             A::AcknowledgeFault => self.acknowledge(),
             A::ConfirmSensor { node_id } => self.confirm_sensor(node_id),
             A::BringInsideTravel { node_id } => self.bring_inside(node_id),
-            A::Enable | A::Disable => return None,
+            A::Enable | A::Disable | A::StartTest { .. } => return None,
         })
     }
 

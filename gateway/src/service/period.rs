@@ -234,6 +234,25 @@ fn take_operator_commands(
                     "the couple ramps to zero, then the drives switch off".to_owned(),
                 )
             }
+            OperatorAction::StartTest { test } => match cycle.start_test(test) {
+                Ok(()) => (
+                    true,
+                    format!(
+                        "twist test started: {:?}, {} mm at {} mm/s for {:.1} s, then {:?} for {:.1} s, aborted past ±{:.2} deg; the controller's commands are refused meanwhile",
+                        test.signal,
+                        test.amplitude_mm,
+                        test.rate_mm_s,
+                        test.excite_s(),
+                        test.after,
+                        test.duration_s() - test.excite_s(),
+                        test.twist_bound_rad().to_degrees()
+                    ),
+                ),
+                Err(e) => {
+                    tracing::warn!(error = %e, "twist test refused");
+                    (false, e.to_string())
+                }
+            },
             OperatorAction::Enable => match cycle.enable() {
                 Ok(()) => {
                     health.publish(NodeState::Running, None);
@@ -563,7 +582,10 @@ impl LoopEdge for CanEdge<'_, '_> {
         let end = self.cycle.collection_end_ns(window.as_nanos() as u64);
         let (sample, events) = self.cycle.sample(end);
         report(io.health, events, &mut self.tally.faults);
-        self.latched_at_sample = !self.cycle.latched().is_empty();
+        // Commands are not expected while a fault is latched or a twist
+        // test has the couple: no deadline is judged then.
+        self.latched_at_sample =
+            !self.cycle.latched().is_empty() || self.cycle.test_refuses_commands();
         if let Some((frame, received_ns)) = after_window {
             let events = self.cycle.on_frame(&frame, received_ns);
             report(io.health, events, &mut self.tally.faults);

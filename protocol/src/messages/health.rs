@@ -132,6 +132,10 @@ pub enum FaultCode {
         /// The reading the crane could not have reached, counts.
         after_counts: u32,
     },
+    /// An operator's twist test was aborted: the twist passed the test's
+    /// bound, or grew where it should have decayed. The couple is brought
+    /// to rest at zero. Latched on the gateway; an acknowledge clears it.
+    TestAborted,
 }
 
 impl FaultCode {
@@ -156,6 +160,7 @@ impl FaultCode {
             FaultCode::OutsideTravel { .. } => "OutsideTravel",
             FaultCode::PositionLost { .. } => "PositionLost",
             FaultCode::SensorJump { .. } => "SensorJump",
+            FaultCode::TestAborted => "TestAborted",
         }
     }
 
@@ -239,6 +244,16 @@ pub enum OperatorAction {
     BringInsideTravel {
         /// The CANopen node id of the drive.
         node_id: u8,
+    },
+    /// A commissioning test of the twist: the gateway excites the couple
+    /// itself, refusing the controller's commands meanwhile, then observes
+    /// the twist ([`crate::twist_test`]). Refused unless the crane is at
+    /// rest with its drives enabled; aborted to a safe stop, latched as
+    /// [`FaultCode::TestAborted`], if the twist passes the test's bound or
+    /// grows where it should decay.
+    StartTest {
+        /// The test.
+        test: crate::twist_test::TwistTest,
     },
 }
 
@@ -344,6 +359,9 @@ pub struct GatewayStatus {
     /// What the bring-up found missing that a safe crane would have ("node
     /// 2: no RPDO timeout (0x1400:5): it will not stop by itself ...").
     pub warnings: Vec<String>,
+    /// The operator's twist test running, or the last one (wire version
+    /// 5).
+    pub twist_test: Option<crate::twist_test::TestProgress>,
 }
 
 /// What the gateway did with an operator command.

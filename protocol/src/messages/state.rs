@@ -72,6 +72,10 @@ impl StatusBits {
     pub const DEADLINE_MISSED: StatusBits = StatusBits(1 << 6);
     /// The plant runs in lockstep (waits for each command) rather than real time.
     pub const LOCKSTEP: StatusBits = StatusBits(1 << 7);
+    /// An operator's twist test has the couple (the gateway's own
+    /// excitation, then the observation after it): the commissioning's
+    /// identification takes these samples.
+    pub const TWIST_TEST: StatusBits = StatusBits(1 << 8);
 
     /// No flag set.
     pub const fn empty() -> Self {

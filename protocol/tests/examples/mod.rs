@@ -152,6 +152,46 @@ pub fn position_lost() -> HealthEvent {
     }
 }
 
+/// An operator's twist test, signed (wire version 5: an action that
+/// carries a test).
+pub fn start_test() -> OperatorCommand {
+    use protocol::twist_test::{AfterExcitation, TestSignal, TwistTest};
+    let mut cmd = OperatorCommand {
+        seq: 3,
+        action: OperatorAction::StartTest {
+            test: TwistTest {
+                signal: TestSignal::Prbs {
+                    hold_ms: 600,
+                    seed: 0xACE1,
+                },
+                amplitude_mm: 10,
+                rate_mm_s: 50,
+                excite_ms: 50_000,
+                observe_ms: 10_000,
+                twist_bound_mdeg: 2_000,
+                after: AfterExcitation::FreeDecay,
+            },
+        },
+        ..operator()
+    };
+    protocol::operator_auth::OperatorKey::from_seed("op1", [7; 32])
+        .unwrap()
+        .sign(&mut cmd);
+    cmd
+}
+
+/// A twist test aborted, as the gateway reports it (wire version 5).
+pub fn test_aborted() -> HealthEvent {
+    HealthEvent {
+        fault: Some(Fault {
+            code: FaultCode::TestAborted,
+            latched: true,
+            active: true,
+        }),
+        ..health()
+    }
+}
+
 /// Every example, encoded, with its name.
 pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
     vec![
@@ -164,5 +204,7 @@ pub fn all_encoded() -> Vec<(&'static str, Vec<u8>)> {
         ("signed_operator", encode(&signed_operator())),
         ("confirm_sensor", encode(&confirm_sensor())),
         ("position_lost", encode(&position_lost())),
+        ("start_test", encode(&start_test())),
+        ("test_aborted", encode(&test_aborted())),
     ]
 }
