@@ -1055,3 +1055,149 @@ fn hil_an_impaired_network_at_the_gateway_in_real_time_accounts_for_every_messag
     // not show one).
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
+
+/// Issue 31, items 3 and 4, on the HIL chain: a 20 ft container on 10 m
+/// ropes (the physical model; its parameters only this test knows) at
+/// rest under the controller. `rtg-ctl test` has the gateway excite the
+/// couple itself with a PRBS, refusing the controller's commands, then
+/// record the free decay; the identification, told nothing but the
+/// gateway's own run record, recovers the crane, and the replay of the
+/// CAN log with the test in it is exact.
+#[test]
+fn hil_a_twist_test_through_rtg_ctl_is_identified_from_the_gateways_record() {
+    const G: f64 = 9.81;
+    let (mass, a, b, l, k_c) = (24_000.0, 6.058, 2.438, 10.0, 500.0);
+    let text = std::fs::read_to_string(root().join("scenarios/paper-physical.toml"))
+        .unwrap()
+        .replacen("mass_kg = 40000.0", &format!("mass_kg = {mass}"), 1)
+        .replacen(
+            "container_length_m = 12.0",
+            &format!("container_length_m = {a}"),
+            1,
+        )
+        .replacen(
+            "air_damping_coefficient = 0.01",
+            &format!("air_damping_coefficient = {k_c}"),
+            1,
+        )
+        .replace(
+            "kind = \"paper-hoist-hold-lower\"",
+            &format!("kind = \"constant\"\nrope_length_m = {l}"),
+        )
+        .replace("duration_s = 45.0", "duration_s = 60.0")
+        .replace("initial_twist_deg = 2.5", "initial_twist_deg = 0.0");
+    let mut spec = spec(
+        "twist-test",
+        "paper-physical",
+        "full-size",
+        LawName::Lqr,
+        &[],
+    );
+    std::fs::create_dir_all(&spec.work_dir).unwrap();
+    spec.scenario = spec.work_dir.join("twenty-foot.toml");
+    std::fs::write(&spec.scenario, &text).unwrap();
+    spec.periods = Scenario::load(&spec.scenario, &[])
+        .unwrap()
+        .plant
+        .sample_count();
+    let mut said = Vec::new();
+    let outcome = run_hil_with(&launcher(), &spec, Duration::from_secs(300), |running| {
+        let crane = running.crane.to_string();
+        let endpoint = running.endpoint.clone();
+        let zenoh = ["--crane", &crane, "--connect", &endpoint];
+        status_showing(running, &zenoh, "Running")?;
+        // Too large for the crane: refused by name, nothing moved.
+        let too_large = ["test", "--signal", "step", "--amplitude-mm", "150"];
+        let refused = ctl(&[&too_large[..], &zenoh].concat());
+        said.push(refused.clone().unwrap_err());
+        let test = [
+            "test",
+            "--signal",
+            "prbs",
+            "--amplitude-mm",
+            "10",
+            "--hold-ms",
+            "600",
+            "--excite-s",
+            "30",
+            "--observe-s",
+            "10",
+            "--bound-deg",
+            "3",
+            "--wait",
+            "--timeout-s",
+            "60",
+        ];
+        // Until the crane has been at rest long enough.
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            running.check_running()?;
+            match ctl(&[&test[..], &zenoh].concat()) {
+                Ok(out) => {
+                    said.push(out);
+                    return Ok(());
+                }
+                Err(e) if e.contains("not at rest") && std::time::Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                Err(e) => anyhow::bail!("rtg-ctl test: {e}"),
+            }
+        }
+    })
+    .unwrap();
+    assert!(
+        said[0].contains("more than 25 % of the travel"),
+        "{}",
+        said[0]
+    );
+    assert!(said[1].contains("twist test done"), "{}", said[1]);
+    let g = outcome.gateway.clone().unwrap();
+    eprintln!(
+        "{} samples in {:.1} s; the controller's commands refused {:?}",
+        g.edge.samples, g.edge.loop_wall_s, g.edge.commands_rejected_by_reason
+    );
+    let refused = g.edge.commands_rejected_by_reason.get("testing").copied();
+    assert!(
+        refused.unwrap_or(0) >= 3_900,
+        "the controller's commands refused during the test: {:?}",
+        g.edge.commands_rejected_by_reason
+    );
+    let r = assert_replay_exact(&spec, &g);
+    // Nothing latched: the test ran through the gate like any command.
+    assert!(r.events.is_empty(), "{:?}", r.events);
+    assert!(r.summary.operator_commands >= 2, "{:?}", r.summary);
+
+    let (trace, test) = commission::record::trace_of_test(&spec.gateway_record())
+        .unwrap()
+        .expect("the record holds the test");
+    assert_eq!(test.excite_ms, 30_000);
+    assert_eq!(trace.twist_angle_rad.len(), 4_001);
+    let found = commission::identify(&trace, &commission::Options::default()).unwrap();
+    let inertia = mass * (a * a + b * b) / 12.0;
+    let truth = [
+        (
+            "stiffness",
+            found.stiffness_s2.value,
+            3.0 * G / l + 0.01 / inertia,
+        ),
+        (
+            "b(l)",
+            found.authority.value,
+            6.0 * G * a / (l * (a * a + b * b)),
+        ),
+    ];
+    eprintln!("identified from the gateway's record: {found:?}");
+    for (what, value, true_value) in truth {
+        let err = (value - true_value).abs() / true_value * 100.0;
+        assert!(
+            err < 2.0,
+            "{what}: {value} against {true_value} ({err:.2} %)"
+        );
+    }
+    assert_eq!(
+        found.stiffness_model,
+        commission::identify::StiffnessModel::GravityAtCorners
+    );
+    assert!(found.validation_fit_percent > 90.0, "{found:?}");
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+}
