@@ -28,7 +28,8 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import (
 )
 
 CONTEXT = b"rtg operator command, v1"
-WIRE_VERSION = 4
+WIRE_VERSION = 5
+# (StartTest, action 5, carries a whole test: not written or read here.)
 # The actions with a node id (a u8) after their index.
 ACTIONS_WITH_NODE = (3, 4)
 KIND_OPERATOR = 6
