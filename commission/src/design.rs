@@ -290,6 +290,8 @@ pub fn design(
         actuator_time_constant_s: actuator_bandwidth_rad_s.map_or(0.0, |w| 1.0 / w),
         speed_limit_m_s: speed_limit_m_s.unwrap_or(f64::INFINITY),
         rope_length_m: l0,
+        delay_samples: nearest.actuator.map_or(0, |a| a.delay_samples),
+        rate_bandwidth_rad_s: None,
     };
     let mut laws = Vec::new();
     for law in LAWS {
@@ -367,19 +369,41 @@ fn combine(estimates: impl Iterator<Item = Estimate>) -> Result<Estimate, Design
 
 /// The identified plant a prediction runs on.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Plant {
-    stiffness_s2: f64,
-    damping_s1: f64,
-    authority_times_rope_length: f64,
-    actuator_time_constant_s: f64,
-    speed_limit_m_s: f64,
-    rope_length_m: f64,
+pub(crate) struct Plant {
+    pub(crate) stiffness_s2: f64,
+    pub(crate) damping_s1: f64,
+    pub(crate) authority_times_rope_length: f64,
+    pub(crate) actuator_time_constant_s: f64,
+    pub(crate) speed_limit_m_s: f64,
+    pub(crate) rope_length_m: f64,
+    /// Whole periods a command waits beyond the one every command waits
+    /// (the identified lag's delay).
+    pub(crate) delay_samples: u32,
+    /// The plant edge's rate tracker the law is fed through, rad/s (the
+    /// gateway's `rate_bandwidth_rad_s`; None: the true rate).
+    pub(crate) rate_bandwidth_rad_s: Option<f64>,
+}
+
+impl Plant {
+    /// The crane of one identification, at its rope length.
+    pub(crate) fn identified(found: &Identification, speed_limit_m_s: Option<f64>) -> Self {
+        Plant {
+            stiffness_s2: found.stiffness_s2.value.max(0.0),
+            damping_s1: found.damping_s1.value.max(0.0),
+            authority_times_rope_length: found.authority.value * found.rope_length_m,
+            actuator_time_constant_s: found
+                .actuator
+                .map_or(0.0, |a| a.time_constant_s.value.max(0.0)),
+            speed_limit_m_s: speed_limit_m_s.unwrap_or(f64::INFINITY),
+            rope_length_m: found.rope_length_m,
+            delay_samples: found.actuator.map_or(0, |a| a.delay_samples),
+            rate_bandwidth_rad_s: None,
+        }
+    }
 }
 
 /// The law of `config` in closed loop on `plant` from the design twist at
-/// rest, for 60 s or 20 of the plant's periods, whichever is longer: RK4 at
-/// a tenth of the control period, the command held over each period (as
-/// the drives hold it), the true rate measured.
+/// rest, for 60 s or 20 of the plant's periods, whichever is longer.
 fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Prediction {
     let period = config.nominal_period_s;
     let omega = plant.stiffness_s2.sqrt();
@@ -389,20 +413,60 @@ fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Predictio
         60.0
     };
     let n = (duration / period).round() as u64;
-    let Ok(mut controller) = CraneController::new(1, config) else {
+    let phi0 = config.design_twist_deg.to_radians();
+    let Some(run) = closed_loop(config, plant, [phi0, 0.0, 0.0], n) else {
         return Prediction {
             settling_time_s: None,
             overshoot_deg: f64::NAN,
             max_abs_u_m: f64::NAN,
         };
     };
+    let twist: Vec<f64> = run.iter().map(|(phi, _)| *phi).collect();
+    let (settling_time_s, overshoot_deg) = response(&twist, period, band_deg);
+    Prediction {
+        settling_time_s,
+        overshoot_deg,
+        max_abs_u_m: run.iter().fold(0.0, |m, (_, u)| m.max(u.abs())),
+    }
+}
+
+/// A twist response sampled every `period` s: its settling time into the
+/// band (None: outside it at the end) and its largest excursion past zero
+/// opposite its first value, deg.
+pub(crate) fn response(twist_rad: &[f64], period: f64, band_deg: f64) -> (Option<f64>, f64) {
+    let band = band_deg.to_radians();
+    let sign = twist_rad.first().map_or(1.0, |phi| phi.signum());
+    let last_out = twist_rad.iter().rposition(|phi| phi.abs() > band);
+    let settled = twist_rad
+        .last()
+        .is_some_and(|phi| phi.is_finite() && phi.abs() <= band);
+    let overshoot = twist_rad
+        .iter()
+        .filter(|phi| phi.is_finite())
+        .fold(0.0f64, |m, phi| m.max(-sign * phi));
+    (
+        settled.then(|| last_out.map_or(0.0, |k| (k + 1) as f64 * period)),
+        overshoot.to_degrees(),
+    )
+}
+
+/// The law of `config` in closed loop on `plant` from `x0` (twist rad,
+/// rate rad/s, couple m) for `n` periods: each sample's twist and the
+/// couple commanded for it (None: the law cannot be built). RK4 at a tenth
+/// of the control period, the command held over each period (as the
+/// drives hold it) after the plant's delay, the rate measured through the
+/// plant edge's tracker when the plant has one (its filtered angle is then
+/// the twist returned, as the edge publishes it), else the true rate.
+pub(crate) fn closed_loop(
+    config: &ControllerConfig,
+    plant: &Plant,
+    x0: [f64; 3],
+    n: u64,
+) -> Option<Vec<(f64, f64)>> {
+    let period = config.nominal_period_s;
+    let mut controller = CraneController::new(1, config).ok()?;
     let b = plant.authority_times_rope_length / plant.rope_length_m;
     let tau = plant.actuator_time_constant_s;
-    let phi0 = config.design_twist_deg.to_radians();
-    let mut x = [phi0, 0.0, 0.0]; // angle, rate, couple
-    let sign = phi0.signum();
-    let (mut overshoot, mut max_u, mut last_out) = (0.0f64, 0.0f64, None);
-    let band = band_deg.to_radians();
     let v = plant.speed_limit_m_s;
     let f = |x: [f64; 3], u: f64| {
         let couple_rate = if tau > 0.0 {
@@ -416,13 +480,28 @@ fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Predictio
             couple_rate,
         ]
     };
+    let mut x = x0;
+    let mut out = Vec::with_capacity(n as usize + 1);
+    // The commands on their way: the couple stood at x0's before.
+    let mut pending: std::collections::VecDeque<f64> =
+        std::iter::repeat_n(x0[2], plant.delay_samples as usize).collect();
+    let mut tracker = plant.rate_bandwidth_rad_s.map(|w| {
+        let mut t = plant_edge::rate_estimator::RateEstimator::new(w, period);
+        t.reset(x0[0], x0[1]);
+        t
+    });
     for k in 0..=n {
         let t = k as f64 * period;
-        if x[0].abs() > band {
-            last_out = Some(t);
-        }
-        overshoot = overshoot.max(-sign * x[0]);
+        let (angle, rate, status) = match tracker.as_mut() {
+            // The tracker was primed with x0 itself.
+            Some(t) if k > 0 => {
+                let (angle, rate) = t.update(x[0]);
+                (angle, rate, protocol::StatusBits::empty())
+            }
+            _ => (x[0], x[1], protocol::StatusBits::TRUE_RATE),
+        };
         if k == n || !x[0].is_finite() {
+            out.push((angle, 0.0));
             break;
         }
         let sample = protocol::StateSample {
@@ -430,18 +509,20 @@ fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Predictio
             seq: k,
             sample_time_ns: (t * 1e9).round() as u64,
             publish_unix_ns: 0,
-            twist_angle_rad: x[0],
-            twist_rate_rad_s: x[1],
+            twist_angle_rad: angle,
+            twist_rate_rad_s: rate,
             rope_length_m: plant.rope_length_m,
             skew_position_1_m: x[2],
             skew_position_2_m: -x[2],
-            status: protocol::StatusBits::TRUE_RATE,
+            status,
         };
         let u = match controller.on_sample(&sample, 0) {
             Ok(step) => step.command.skew_displacement_m,
             Err(_) => 0.0,
         };
-        max_u = max_u.max(u.abs());
+        out.push((angle, u));
+        pending.push_back(u);
+        let u = pending.pop_front().unwrap_or(u);
         if tau <= 0.0 {
             // An ideal servo is where it is told, as fast as it may go.
             x[2] += (u - x[2]).clamp(-v * period, v * period);
@@ -457,10 +538,5 @@ fn predict(config: &ControllerConfig, plant: &Plant, band_deg: f64) -> Predictio
             });
         }
     }
-    let settled = x[0].is_finite() && x[0].abs() <= band;
-    Prediction {
-        settling_time_s: settled.then(|| last_out.map_or(0.0, |t| t + period)),
-        overshoot_deg: overshoot.to_degrees(),
-        max_abs_u_m: max_u,
-    }
+    Some(out)
 }

@@ -4,7 +4,9 @@
 //! validation and residual tests; [`record`] reads such a test from a run
 //! record; [`design`] writes the crane's `[controller]` from the
 //! identifications and predicts each law's closed loop on the identified
-//! model and the corners of its confidence box.
+//! model and the corners of its confidence box; [`verify`] judges a
+//! closed-loop release on the crane against that prediction, and
+//! [`figure`] draws the two over each other.
 //!
 //! A crate of its own, above protocol and the controller, because
 //! commissioning composes the layers (it designs with the controller's
@@ -12,7 +14,9 @@
 //! depend on the controller.
 
 pub mod design;
+pub mod figure;
 pub mod identify;
 pub mod record;
+pub mod verify;
 
 pub use identify::{identify, Identification, IdentifyError, Options, Trace};

@@ -153,15 +153,21 @@ impl OperatorInbox {
         }
         if let Some(verifier) = self.verifier.as_mut() {
             if let Err(refused) = verifier.admit(&command, protocol::unix_now_ns()) {
+                // A signer the roster knows who asked beyond its duty is
+                // authenticated, and refused as such.
+                let why = match refused {
+                    protocol::operator_auth::Refused::NotPermitted { .. } => "not permitted",
+                    _ => "not authenticated",
+                };
                 tracing::warn!(
                     claimed = command.operator,
                     action = ?command.action,
                     %refused,
-                    "operator command refused: not authenticated"
+                    "operator command refused: {why}"
                 );
                 return Some(Received::Refused {
                     action: command.action,
-                    reason: format!("not authenticated: {refused}"),
+                    reason: format!("{why}: {refused}"),
                 });
             }
         }

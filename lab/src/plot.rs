@@ -11,35 +11,7 @@ use plotters::prelude::*;
 
 use crate::experiment::Run;
 
-/// Where a TrueType font is looked for (PNG and SVG layout both measure
-/// text); Debian's fonts-dejavu-core provides the first.
-const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-];
-
-fn register_font() -> anyhow::Result<()> {
-    static REGISTERED: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
-    REGISTERED
-        .get_or_init(|| {
-            let bytes = FONT_PATHS
-                .iter()
-                .find_map(|p| std::fs::read(p).ok())
-                .ok_or_else(|| {
-                    format!(
-                        "no TrueType font found (looked in {}); install Debian's fonts-dejavu-core",
-                        FONT_PATHS.join(", ")
-                    )
-                })?;
-            let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            plotters::style::register_font("sans-serif", FontStyle::Normal, leaked)
-                .map_err(|_| "the font file is not a valid TrueType font".to_owned())
-        })
-        .clone()
-        .map_err(anyhow::Error::msg)
-}
+use commission::figure::register_font;
 
 const COLORS: [RGBColor; 5] = [
     RGBColor(120, 120, 120),

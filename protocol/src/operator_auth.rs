@@ -28,7 +28,8 @@ use ed25519_dalek::{Signature, Signer as _, SigningKey, VerifyingKey};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::{is_operator_name, OperatorCommand, MAX_OPERATOR_NAME};
+use crate::twist_test::{AfterExcitation, TwistTest};
+use crate::{is_operator_name, OperatorAction, OperatorCommand, MAX_OPERATOR_NAME};
 
 /// What a signature is over, before the command's fields: a signature made
 /// for another purpose, or another version of this layout, is none here.
@@ -142,40 +143,83 @@ fn decode_key(name: &str, text: &str) -> Result<[u8; 32], KeyError> {
 }
 
 /// The site's operators and their public keys (operators.toml): whom a
-/// gateway takes operator commands from.
+/// gateway takes operator commands from, and what each may ask.
 #[derive(Debug, Clone, Default)]
 pub struct OperatorRoster {
-    operators: BTreeMap<String, VerifyingKey>,
+    operators: BTreeMap<String, (VerifyingKey, Duty)>,
+}
+
+/// What a roster's member may ask of a gateway.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Duty {
+    /// Every operator action.
+    Operator,
+    /// A commissioning console's: a twist test with its free decay
+    /// ([`OperatorAction::StartTest`] without a release) and a disable;
+    /// never an acknowledge, an enable or a release into closed loop,
+    /// which are an operator's.
+    Commissioner,
+}
+
+impl Duty {
+    /// Whether this duty may ask for `action`.
+    pub fn permits(self, action: &OperatorAction) -> bool {
+        match self {
+            Duty::Operator => true,
+            Duty::Commissioner => matches!(
+                action,
+                OperatorAction::Disable
+                    | OperatorAction::StartTest {
+                        test: TwistTest {
+                            after: AfterExcitation::FreeDecay,
+                            ..
+                        }
+                    }
+            ),
+        }
+    }
 }
 
 #[derive(Serialize, Deserialize)]
 struct RosterFile {
     operators: BTreeMap<String, String>,
+    /// Commissioning consoles ([`Duty::Commissioner`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    commissioners: BTreeMap<String, String>,
 }
 
 impl OperatorRoster {
     /// A roster of these operators' public keys.
     pub fn of<'a>(keys: impl IntoIterator<Item = &'a OperatorKey>) -> Self {
-        Self {
-            operators: keys
-                .into_iter()
-                .map(|k| (k.name.clone(), k.key.verifying_key()))
-                .collect(),
+        Self::default().with(keys, Duty::Operator)
+    }
+
+    /// This roster and these keys, each with `duty`.
+    pub fn with<'a>(mut self, keys: impl IntoIterator<Item = &'a OperatorKey>, duty: Duty) -> Self {
+        for k in keys {
+            self.operators
+                .insert(k.name.clone(), (k.key.verifying_key(), duty));
         }
+        self
     }
 
     /// The roster file's text.
     pub fn to_toml(&self) -> String {
-        let file = RosterFile {
-            operators: self
-                .operators
+        let of = |duty: Duty| {
+            self.operators
                 .iter()
-                .map(|(name, key)| (name.clone(), BASE64.encode(key.as_bytes())))
-                .collect(),
+                .filter(|(_, (_, d))| *d == duty)
+                .map(|(name, (key, _))| (name.clone(), BASE64.encode(key.as_bytes())))
+                .collect()
+        };
+        let file = RosterFile {
+            operators: of(Duty::Operator),
+            commissioners: of(Duty::Commissioner),
         };
         format!(
             "# The site's operators and their public keys (ed25519, base64): the gateways take\n\
-             # operator commands signed by these keys only. Made by rtg-router make-site.\n{}",
+             # operator commands signed by these keys only; a commissioner's only for a twist\n\
+             # test (its free decay) and a disable. Made by rtg-router make-site.\n{}",
             toml::to_string(&file).unwrap_or_default()
         )
     }
@@ -184,20 +228,34 @@ impl OperatorRoster {
     pub fn from_toml(text: &str) -> Result<Self, KeyError> {
         let file: RosterFile = toml::from_str(text).map_err(|e| KeyError::Syntax(e.to_string()))?;
         let mut operators = BTreeMap::new();
-        for (name, key) in file.operators {
-            if !is_operator_name(&name) {
+        let members = file
+            .operators
+            .into_iter()
+            .map(|m| (m, Duty::Operator))
+            .chain(
+                file.commissioners
+                    .into_iter()
+                    .map(|m| (m, Duty::Commissioner)),
+            );
+        for ((name, key), duty) in members {
+            if !is_operator_name(&name) || operators.contains_key(&name) {
                 return Err(KeyError::Name(name));
             }
             let key = VerifyingKey::from_bytes(&decode_key(&name, &key)?)
                 .map_err(|_| KeyError::Key(name.clone()))?;
-            operators.insert(name, key);
+            operators.insert(name, (key, duty));
         }
         Ok(Self { operators })
     }
 
-    /// The operators' names, in order.
+    /// The members' names, in order.
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.operators.keys().map(String::as_str)
+    }
+
+    /// A member's duty.
+    pub fn duty(&self, name: &str) -> Option<Duty> {
+        self.operators.get(name).map(|(_, d)| *d)
     }
 }
 
@@ -229,6 +287,14 @@ pub enum Refused {
     /// The very same signed command, taken before.
     #[error("the same command of {0} was taken already (replayed)")]
     Replayed(String),
+    /// A commissioner asked for what only an operator may.
+    #[error("{operator} is a commissioning console: it may start a twist test with its free decay and disable, not ask for {action}")]
+    NotPermitted {
+        /// The commissioner.
+        operator: String,
+        /// What was asked, in words.
+        action: String,
+    },
 }
 
 /// The gateway's check of operator commands: signature by a roster
@@ -262,7 +328,7 @@ impl OperatorVerifier {
     pub fn admit(&mut self, cmd: &OperatorCommand, now_unix_ns: u64) -> Result<(), Refused> {
         let signature = cmd.signature.as_deref().ok_or(Refused::Unsigned)?;
         let name = cmd.operator.clone();
-        let key = self
+        let (key, duty) = self
             .roster
             .operators
             .get(&cmd.operator)
@@ -287,6 +353,14 @@ impl OperatorVerifier {
         if self.taken.iter().any(|(_, m)| *m == message) {
             return Err(Refused::Replayed(name));
         }
+        // Judged after the signature: a refusal by duty names someone the
+        // roster knows, who did ask.
+        if !duty.permits(&cmd.action) {
+            return Err(Refused::NotPermitted {
+                operator: name,
+                action: format!("{:?}", cmd.action),
+            });
+        }
         self.taken.push_back((cmd.time_unix_ns, message));
         Ok(())
     }
@@ -295,7 +369,6 @@ impl OperatorVerifier {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::OperatorAction;
 
     const NOW: u64 = 1_796_000_000_000_000_000;
 
@@ -408,6 +481,70 @@ mod tests {
         let mut cmd = command(NOW);
         alice.sign(&mut cmd);
         assert_eq!(v.admit(&cmd, NOW + FRESHNESS_NS), Ok(()));
+    }
+
+    /// A commissioning console's key starts a twist test with its free
+    /// decay and disables; an acknowledge, an enable or a release into
+    /// closed loop it may not ask for, named. The roster keeps the duty
+    /// across its file.
+    #[test]
+    fn a_commissioner_may_start_a_test_and_nothing_that_closes_the_loop() {
+        use crate::twist_test::TestSignal;
+        let roster =
+            OperatorRoster::of(&[key("alice", 1)]).with(&[key("cal", 4)], Duty::Commissioner);
+        let roster = OperatorRoster::from_toml(&roster.to_toml()).unwrap();
+        assert_eq!(roster.duty("cal"), Some(Duty::Commissioner));
+        assert_eq!(roster.duty("alice"), Some(Duty::Operator));
+        let mut v = OperatorVerifier::new(roster, 0);
+        let test = TwistTest {
+            signal: TestSignal::Step,
+            amplitude_mm: 5,
+            rate_mm_s: 20,
+            excite_ms: 2_000,
+            observe_ms: 2_000,
+            twist_bound_mdeg: 1_000,
+            after: AfterExcitation::FreeDecay,
+        };
+        let release = TwistTest {
+            after: AfterExcitation::ClosedLoop,
+            ..test
+        };
+        for (seq, action, taken) in [
+            (1, OperatorAction::StartTest { test }, true),
+            (2, OperatorAction::Disable, true),
+            (3, OperatorAction::StartTest { test: release }, false),
+            (4, OperatorAction::Enable, false),
+            (5, OperatorAction::AcknowledgeFault, false),
+        ] {
+            let mut cmd = OperatorCommand {
+                seq,
+                action,
+                ..command(NOW)
+            };
+            key("cal", 4).sign(&mut cmd);
+            let admitted = v.admit(&cmd, NOW);
+            assert_eq!(admitted.is_ok(), taken, "{action:?}: {admitted:?}");
+            if !taken {
+                assert!(admitted
+                    .unwrap_err()
+                    .to_string()
+                    .contains("commissioning console"));
+            }
+        }
+        let mut cmd = OperatorCommand {
+            seq: 6,
+            ..command(NOW)
+        };
+        key("alice", 1).sign(&mut cmd);
+        assert_eq!(v.admit(&cmd, NOW), Ok(()));
+        // One name, one duty.
+        assert!(matches!(
+            OperatorRoster::from_toml(&format!(
+                "[operators]\ncal = \"{k}\"\n[commissioners]\ncal = \"{k}\"\n",
+                k = key("cal", 4).public_key_base64()
+            )),
+            Err(KeyError::Name(_))
+        ));
     }
 
     #[test]

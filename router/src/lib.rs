@@ -96,6 +96,13 @@ pub enum Command {
         /// named `operator`.
         #[arg(long = "operator", value_name = "NAME")]
         operators: Vec<String>,
+        /// A commissioning console (repeat for each): a user
+        /// `commissioner-NAME` and a signing key `commissioner-NAME.key`,
+        /// listed in the roster as a commissioner: the gateways take from
+        /// it a twist test with its free decay (`rtg-ctl test`) and a
+        /// disable, never an acknowledge, an enable or a release.
+        #[arg(long = "commissioner", value_name = "NAME")]
+        commissioners: Vec<String>,
         /// The two-level layout (a terminal's): each crane's PC runs a
         /// router of its own, written into crane-N/ (copy it to the
         /// crane's PC), which its loop's services reach by its Unix socket
@@ -168,6 +175,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
             runtime_dir,
             ca_key,
             operators,
+            commissioners,
             crane_routers,
             monitor_hz,
             crane_install_dir,
@@ -184,6 +192,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 runtime_dir,
                 ca_key_out: ca_key,
                 operators,
+                commissioners,
                 crane_routers: crane_routers.then_some(site::CraneRouters {
                     monitor_hz,
                     installed_at: crane_install_dir,
@@ -197,7 +206,7 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 );
             }
             println!(
-                "site in {}: router at {} and {} (router.json5); clients: {}; operators' keys: {} (each goes with its client config to that operator's console, and off this machine); the gateways' roster: {}",
+                "site in {}: router at {} and {} (router.json5); clients: {}; operators' and commissioning consoles' keys: {} (each goes with its client config to that console, and off this machine); the gateways' roster: {}",
                 site.dir.display(),
                 site.endpoint,
                 site.local_endpoint,
@@ -205,6 +214,11 @@ pub fn execute(command: Command) -> anyhow::Result<()> {
                 site.operators
                     .iter()
                     .map(|o| format!("{}.key", site.operator_user(o)))
+                    .chain(
+                        site.commissioners
+                            .iter()
+                            .map(|c| format!("{}.key", site.commissioner_user(c)))
+                    )
                     .collect::<Vec<_>>()
                     .join(", "),
                 site.operator_roster().display()

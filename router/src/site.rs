@@ -30,7 +30,7 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use protocol::operator_auth::{OperatorKey, OperatorRoster};
+use protocol::operator_auth::{Duty, OperatorKey, OperatorRoster};
 use protocol::CraneId;
 use rand::Rng;
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair, KeyUsagePurpose};
@@ -94,6 +94,12 @@ pub struct SiteSpec {
     /// gateways check operator commands against (operators.toml). None:
     /// one operator named `operator` (a try on one machine).
     pub operators: Vec<String>,
+    /// The site's commissioning consoles, each a user `commissioner-NAME`
+    /// of the operator role at the router, with a signing key of its own
+    /// (`commissioner-NAME.key`) listed in the roster as a commissioner:
+    /// the gateways take from it a twist test with its free decay and a
+    /// disable, nothing that closes the loop.
+    pub commissioners: Vec<String>,
     /// The two-level layout (the terminal's): each crane's PC runs a
     /// router of its own, which its loop's services reach by its Unix
     /// socket and which links to this site's router over TLS as the user
@@ -176,6 +182,8 @@ pub struct Site {
     pub cranes: Vec<CraneId>,
     /// Its operators' names.
     pub operators: Vec<String>,
+    /// Its commissioning consoles' names.
+    pub commissioners: Vec<String>,
     /// The two-level layout's choices, if the site has crane routers.
     pub crane_routers: Option<CraneRouters>,
 }
@@ -220,7 +228,11 @@ impl Site {
     /// Every user of the site (the dictionary may list them in another
     /// order: add-crane appends).
     pub fn users(&self) -> Vec<String> {
-        users_of(&self.cranes, &self.operators, self.crane_routers.is_some())
+        users_of(
+            &self.cranes,
+            (&self.operators, &self.commissioners),
+            self.crane_routers.is_some(),
+        )
     }
 
     /// The roster of the site's operators' public keys, which the gateways
@@ -239,6 +251,16 @@ impl Site {
     /// looks for it).
     pub fn operator_key(&self, name: &str) -> PathBuf {
         self.dir.join(format!("{}.key", operator_user(name)))
+    }
+
+    /// A commissioning console's user: `commissioner-NAME`.
+    pub fn commissioner_user(&self, name: &str) -> String {
+        commissioner_user(name)
+    }
+
+    /// A commissioning console's signing key, beside its client config.
+    pub fn commissioner_key(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{}.key", commissioner_user(name)))
     }
 }
 
@@ -261,11 +283,19 @@ fn operator_user(name: &str) -> String {
     }
 }
 
+fn commissioner_user(name: &str) -> String {
+    format!("commissioner-{name}")
+}
+
 /// The users a site's router has: per crane its crane roles' (or, with
 /// crane routers, the crane's router's: its services are its own
 /// router's users), then the other roles' (an operator role user per
-/// operator).
-fn users_of(cranes: &[CraneId], operators: &[String], crane_routers: bool) -> Vec<String> {
+/// operator and per commissioning console).
+fn users_of(
+    cranes: &[CraneId],
+    (operators, commissioners): (&[String], &[String]),
+    crane_routers: bool,
+) -> Vec<String> {
     let per_crane = cranes.iter().flat_map(move |c| match crane_routers {
         true => vec![crane_router_user(*c)],
         false => CRANE_ROLES.iter().map(|r| crane_user(r, *c)).collect(),
@@ -275,7 +305,11 @@ fn users_of(cranes: &[CraneId], operators: &[String], crane_routers: bool) -> Ve
         .iter()
         .filter(|r| cranes.is_empty() || !CRANE_ROLES.contains(r))
         .flat_map(|r| match *r {
-            "operator" => operators.iter().map(|o| operator_user(o)).collect(),
+            "operator" => operators
+                .iter()
+                .map(|o| operator_user(o))
+                .chain(commissioners.iter().map(|c| commissioner_user(c)))
+                .collect(),
             role => vec![role.to_string()],
         });
     per_crane.chain(site_wide).collect()
@@ -296,6 +330,10 @@ struct SiteParams {
     /// were named has the default one).
     #[serde(default = "default_operators")]
     operators: Vec<String>,
+    /// The commissioning consoles' names (absent in a site made before
+    /// them: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    commissioners: Vec<String>,
     /// Absent in a site of one router.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     crane_routers: Option<CraneRouters>,
@@ -340,6 +378,12 @@ fn write_configs(
         .operators
         .iter()
         .map(|o| format!("{:?}", operator_user(o)))
+        .chain(
+            params
+                .commissioners
+                .iter()
+                .map(|c| format!("{:?}", commissioner_user(c))),
+        )
         .collect::<Vec<_>>()
         .join(", ");
     // With crane routers the crane's services are their own router's
@@ -421,6 +465,7 @@ fn write_configs(
         local_endpoint,
         cranes: params.cranes.clone(),
         operators: params.operators.clone(),
+        commissioners: params.commissioners.clone(),
         crane_routers: params.crane_routers.clone(),
     })
 }
@@ -446,28 +491,33 @@ fn read_dictionary(path: &Path) -> Result<Vec<(String, String)>, SiteError> {
     Ok(out)
 }
 
-/// Draws each operator's signing key and writes it (0600, beside the
-/// operator's client config) and the roster of their public halves
-/// (operators.toml, readable: it holds no secret).
-fn write_operator_keys(dir: &Path, operators: &[String]) -> Result<(), SiteError> {
-    let mut keys = Vec::new();
-    for name in operators {
+/// Draws each operator's and commissioning console's signing key and
+/// writes it (0600, beside its client config) and the roster of their
+/// public halves with their duties (operators.toml, readable: it holds no
+/// secret).
+fn write_operator_keys(
+    dir: &Path,
+    operators: &[String],
+    commissioners: &[String],
+) -> Result<(), SiteError> {
+    let draw = |name: &String, user: String| -> Result<OperatorKey, SiteError> {
         let mut seed = [0u8; 32];
         rand::rngs::OsRng.fill(&mut seed);
         let key = OperatorKey::from_seed(name, seed)
             .map_err(|_| SiteError::OperatorName(name.clone()))?;
-        write(
-            &dir.join(format!("{}.key", operator_user(name))),
-            &key.to_toml(),
-            0o600,
-        )?;
-        keys.push(key);
-    }
-    write(
-        &dir.join(ROSTER_FILE),
-        &OperatorRoster::of(&keys).to_toml(),
-        0o644,
-    )
+        write(&dir.join(format!("{user}.key")), &key.to_toml(), 0o600)?;
+        Ok(key)
+    };
+    let operator_keys = operators
+        .iter()
+        .map(|o| draw(o, operator_user(o)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let commissioner_keys = commissioners
+        .iter()
+        .map(|c| draw(c, commissioner_user(c)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let roster = OperatorRoster::of(&operator_keys).with(&commissioner_keys, Duty::Commissioner);
+    write(&dir.join(ROSTER_FILE), &roster.to_toml(), 0o644)
 }
 
 /// The template with each `@MARKER@` ... `@END_MARKER@` block written
@@ -713,8 +763,11 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
     } else {
         spec.operators.clone()
     };
-    if let Some(bad) = operators.iter().enumerate().find_map(|(i, o)| {
-        (!protocol::is_operator_name(o) || operators[..i].contains(o)).then_some(o)
+    // One name, one member of the roster: an operator and a commissioning
+    // console never share one.
+    let members: Vec<&String> = operators.iter().chain(&spec.commissioners).collect();
+    if let Some(bad) = members.iter().enumerate().find_map(|(i, o)| {
+        (!protocol::is_operator_name(o) || members[..i].contains(o)).then_some(*o)
     }) {
         return Err(SiteError::OperatorName(bad.clone()));
     }
@@ -773,17 +826,18 @@ pub fn make_site(spec: &SiteSpec) -> Result<Site, SiteError> {
         cranes: spec.cranes.clone(),
         runtime_dir: spec.runtime_dir.clone(),
         operators,
+        commissioners: spec.commissioners.clone(),
         crane_routers: spec.crane_routers.clone(),
     };
     let passwords: Vec<(String, String)> = users_of(
         &params.cranes,
-        &params.operators,
+        (&params.operators, &params.commissioners),
         params.crane_routers.is_some(),
     )
     .into_iter()
     .map(|u| (u, password()))
     .collect();
-    write_operator_keys(&dir, &params.operators)?;
+    write_operator_keys(&dir, &params.operators, &params.commissioners)?;
     write_configs(&dir, &params, &passwords)
 }
 
@@ -816,7 +870,7 @@ pub fn add_crane(dir: &Path, crane: CraneId) -> Result<Site, SiteError> {
     params.cranes.push(crane);
     for user in users_of(
         &params.cranes,
-        &params.operators,
+        (&params.operators, &params.commissioners),
         params.crane_routers.is_some(),
     ) {
         if !passwords.iter().any(|(u, _)| *u == user) {

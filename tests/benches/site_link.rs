@@ -63,6 +63,7 @@ fn run(link: SiteLink, seconds: u64, tag: &str) -> anyhow::Result<Measured> {
         runtime_dir: None,
         ca_key_out: None,
         operators: Vec::new(),
+        commissioners: Vec::new(),
         crane_routers: Some(CraneRouters {
             // Above the loop's 100 Hz: every sample crosses.
             monitor_hz: 1000.0,

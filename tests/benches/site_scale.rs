@@ -171,6 +171,7 @@ fn run(layout: Layout, site_link: SiteLink, cranes: u32, seconds: u64) -> anyhow
         runtime_dir: None,
         ca_key_out: None,
         operators: Vec::new(),
+        commissioners: Vec::new(),
         crane_routers: (layout != Layout::OneRouter).then_some(CraneRouters {
             monitor_hz: MONITOR_HZ,
             installed_at: None,

@@ -79,6 +79,17 @@ impl TestSite {
         cranes: &[protocol::CraneId],
         operators: &[&str],
     ) -> anyhow::Result<Self> {
+        Self::with_members(name, cranes, operators, &[])
+    }
+
+    /// A site with these operators and commissioning consoles
+    /// (`--commissioner`).
+    pub fn with_members(
+        name: &str,
+        cranes: &[protocol::CraneId],
+        operators: &[&str],
+        commissioners: &[&str],
+    ) -> anyhow::Result<Self> {
         let dir = tempfile::Builder::new()
             .prefix(&format!("rtg-site-{name}-"))
             .tempdir()?;
@@ -92,6 +103,7 @@ impl TestSite {
             runtime_dir: None,
             ca_key_out: None,
             operators: operators.iter().map(|o| o.to_string()).collect(),
+            commissioners: commissioners.iter().map(|c| c.to_string()).collect(),
             crane_routers: None,
         })?;
         Ok(TestSite { site, _dir: dir })

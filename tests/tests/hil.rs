@@ -1056,6 +1056,26 @@ fn hil_an_impaired_network_at_the_gateway_in_real_time_accounts_for_every_messag
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }
 
+/// `rtg-ctl test ARGS`, again while the gateway refuses it as not at rest
+/// (for a minute at most): its output.
+fn test_when_at_rest(
+    running: &mut lab::hil::HilRunning<'_>,
+    args: &[&str],
+    zenoh: &[&str],
+) -> anyhow::Result<String> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        running.check_running()?;
+        match ctl(&[args, zenoh].concat()) {
+            Ok(out) => return Ok(out),
+            Err(e) if e.contains("not at rest") && std::time::Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(e) => anyhow::bail!("rtg-ctl {}: {e}", args.join(" ")),
+        }
+    }
+}
+
 /// Issue 31, items 3 and 4, on the HIL chain: a 20 ft container on 10 m
 /// ropes (the physical model; its parameters only this test knows) at
 /// rest under the controller. `rtg-ctl test` has the gateway excite the
@@ -1128,21 +1148,8 @@ fn hil_a_twist_test_through_rtg_ctl_is_identified_from_the_gateways_record() {
             "--timeout-s",
             "60",
         ];
-        // Until the crane has been at rest long enough.
-        let deadline = std::time::Instant::now() + Duration::from_secs(60);
-        loop {
-            running.check_running()?;
-            match ctl(&[&test[..], &zenoh].concat()) {
-                Ok(out) => {
-                    said.push(out);
-                    return Ok(());
-                }
-                Err(e) if e.contains("not at rest") && std::time::Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(100));
-                }
-                Err(e) => anyhow::bail!("rtg-ctl test: {e}"),
-            }
-        }
+        said.push(test_when_at_rest(running, &test, &zenoh)?);
+        Ok(())
     })
     .unwrap();
     assert!(
@@ -1199,5 +1206,81 @@ fn hil_a_twist_test_through_rtg_ctl_is_identified_from_the_gateways_record() {
         commission::identify::StiffnessModel::GravityAtCorners
     );
     assert!(found.validation_fit_percent > 90.0, "{found:?}");
+    let _ = std::fs::remove_dir_all(&spec.work_dir);
+
+    // Items 5 and 6: the design from what was measured, then a release
+    // on the crane with the designed configuration (a step of 80 mm held
+    // 4 s, then the controller's closed loop), against its prediction.
+    let base: toml::Table = toml::from_str(&text).unwrap();
+    let band = 0.1;
+    let designed = commission::design::design(
+        std::slice::from_ref(&found),
+        &base,
+        commission::design::Preset::Standard,
+        band,
+        Some(1.0),
+    )
+    .unwrap();
+    let mut controller_file = toml::Table::new();
+    controller_file.insert("controller".into(), designed.controller.clone().into());
+    let cut = text.find("\n[controller]\n").unwrap();
+    let released = format!(
+        "{}\n{}\n[evaluation]\nsettle_band_deg = {band}\n",
+        &text[..cut],
+        toml::to_string(&controller_file).unwrap()
+    );
+    let mut spec = self::spec("release", "paper-physical", "full-size", LawName::Lqr, &[]);
+    std::fs::create_dir_all(&spec.work_dir).unwrap();
+    spec.scenario = spec.work_dir.join("designed.toml");
+    std::fs::write(&spec.scenario, &released).unwrap();
+    spec.periods = Scenario::load(&spec.scenario, &[])
+        .unwrap()
+        .plant
+        .sample_count();
+    run_hil_with(&launcher(), &spec, Duration::from_secs(300), |running| {
+        let crane = running.crane.to_string();
+        let endpoint = running.endpoint.clone();
+        let zenoh = ["--crane", &crane, "--connect", &endpoint];
+        status_showing(running, &zenoh, "Running")?;
+        let release = [
+            "test",
+            "--signal",
+            "step",
+            "--amplitude-mm",
+            "100",
+            "--excite-s",
+            "4",
+            "--observe-s",
+            "20",
+            "--bound-deg",
+            "4",
+            "--release",
+            "--wait",
+            "--timeout-s",
+            "60",
+        ];
+        test_when_at_rest(running, &release, &zenoh).map(drop)
+    })
+    .unwrap();
+    let (trace, test) = commission::record::trace_of_test(&spec.gateway_record())
+        .unwrap()
+        .unwrap();
+    let mut config = controller::ControllerConfig::from_table(&controller_file).unwrap();
+    config.law = LawName::Lqr;
+    let verified = commission::verify::verify(
+        &trace,
+        &test,
+        &found,
+        &config,
+        band,
+        (Some(1.0), Some(30.0)),
+    )
+    .unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&verified).unwrap());
+    if let Ok(path) = std::env::var("RTG_RELEASE_FIGURE") {
+        commission::figure::draw_verification(std::path::Path::new(&path), &verified).unwrap();
+    }
+    assert!(verified.accepted, "{}", verified.verdict);
+    assert!(verified.twist_at_release_deg.abs() > 0.5, "{verified:?}");
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 }

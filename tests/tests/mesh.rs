@@ -150,6 +150,7 @@ fn two_level_site(dir: &Path, cranes: &[CraneId], link: SiteLink, operators: &[&
         runtime_dir: None,
         ca_key_out: None,
         operators: operators.iter().map(|o| o.to_string()).collect(),
+        commissioners: Vec::new(),
         crane_routers: Some(CraneRouters {
             monitor_hz: MONITOR_HZ,
             installed_at: None,

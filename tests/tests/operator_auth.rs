@@ -68,7 +68,7 @@ fn counted_after(config: &Path, after: u64) -> (u64, String, bool, bool) {
 
 #[test]
 fn only_commands_signed_by_a_named_operator_of_the_site_are_taken_once() {
-    let test_site = TestSite::with_operators("operators", &[1], &["alice", "bob"]).unwrap();
+    let test_site = TestSite::with_members("operators", &[1], &["alice", "bob"], &["cal"]).unwrap();
     let site = &test_site.site;
     let mut children = Children::default();
     let router = test_site
@@ -184,6 +184,36 @@ fn only_commands_signed_by_a_named_operator_of_the_site_are_taken_once() {
     drop(publisher);
     drop(session);
 
+    // The commissioning console (issue 31): its enable and its release
+    // into closed loop are refused by its duty, named; its twist test
+    // reaches the cycle, which judges the crane (started, or refused as
+    // not at rest), never its signature.
+    let cal = site.client_config(&site.commissioner_user("cal"));
+    for (verb, extra) in [("enable", &[][..]), ("test", &["--release"][..])] {
+        let err = ctl(verb, &cal, extra).unwrap_err();
+        assert!(
+            err.contains("not permitted: cal is a commissioning console"),
+            "{err}"
+        );
+    }
+    let small = [
+        "--signal",
+        "step",
+        "--amplitude-mm",
+        "5",
+        "--excite-s",
+        "1",
+        "--observe-s",
+        "1",
+    ];
+    match ctl("test", &cal, &small) {
+        Ok(out) => assert!(out.contains("twist test started"), "{out}"),
+        Err(e) => assert!(
+            e.contains("not at rest") && !e.contains("not authenticated"),
+            "{e}"
+        ),
+    }
+
     // The gateway's log names who acted, from the signature, and what it
     // refused; the roster's names at start.
     children.kill(gateway);
@@ -205,7 +235,11 @@ fn only_commands_signed_by_a_named_operator_of_the_site_are_taken_once() {
         log.contains("operator command refused: not authenticated"),
         "{log}"
     );
-    assert!(log.contains(r#"["alice", "bob"]"#), "{log}");
+    assert!(log.contains(r#"["alice", "bob", "cal"]"#), "{log}");
+    assert!(
+        log.contains("operator command refused: not permitted"),
+        "{log}"
+    );
     children.kill(router);
 }
 

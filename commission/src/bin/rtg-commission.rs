@@ -4,6 +4,7 @@
 //! rtg-commission identify --record test.rtgrun [--from SEQ] [--to SEQ] [--encoder-resolution-rad R] > at-20m.json
 //! rtg-commission design --identified at-20m.json [--identified at-10m.json] --base crane.toml \
 //!     [--preset conservative|standard|dynamic] --out controller.toml
+//! rtg-commission verify --record release.rtgrun --identified at-20m.json --config controller.toml --plot release.svg
 //! ```
 //!
 //! `identify` prints the identified twist model of one test as JSON (the
@@ -73,6 +74,37 @@ enum Command {
         /// identifies it): the predictions move the couple no faster.
         #[arg(long)]
         trolley_speed_limit_m_s: Option<f64>,
+    },
+    /// A closed-loop release on the crane (`rtg-ctl test --release`)
+    /// against the design's prediction: both responses, their difference,
+    /// the acceptance; a non-zero exit when refused.
+    Verify {
+        /// The gateway's run record holding the release.
+        #[arg(long)]
+        record: PathBuf,
+        /// The identification at the release's rope length.
+        #[arg(long)]
+        identified: PathBuf,
+        /// The configuration the controller ran (design's `--out`).
+        #[arg(long)]
+        config: PathBuf,
+        /// The law the controller ran (default: the configuration's).
+        #[arg(long)]
+        law: Option<String>,
+        /// The settle band, deg.
+        #[arg(long, default_value_t = 0.5)]
+        settle_band_deg: f64,
+        /// The trolleys' speed limit, m/s (as for design).
+        #[arg(long)]
+        trolley_speed_limit_m_s: Option<f64>,
+        /// The gateway's rate tracker's bandwidth, rad/s (its CAN file's
+        /// `rate_bandwidth_rad_s`): the prediction feeds the law through
+        /// it as the gateway did. Without it, the true rate.
+        #[arg(long)]
+        rate_bandwidth_rad_s: Option<f64>,
+        /// Draw the measured and the predicted twist here (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
 }
 
@@ -144,6 +176,46 @@ fn main() -> anyhow::Result<()> {
             std::fs::write(&out, toml::to_string(&file)?)
                 .with_context(|| format!("writing {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&designed)?);
+        }
+        Command::Verify {
+            record,
+            identified,
+            config,
+            law,
+            settle_band_deg,
+            trolley_speed_limit_m_s,
+            rate_bandwidth_rad_s,
+            plot,
+        } => {
+            let (trace, test) = commission::record::trace_of_test(&record)?
+                .with_context(|| format!("{}: no twist test in the record", record.display()))?;
+            let text = std::fs::read_to_string(&identified)
+                .with_context(|| format!("reading {}", identified.display()))?;
+            let found: commission::Identification = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not an identification", identified.display()))?;
+            let text = std::fs::read_to_string(&config)
+                .with_context(|| format!("reading {}", config.display()))?;
+            let table: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", config.display()))?;
+            let mut controller = controller::ControllerConfig::from_table(&table)
+                .with_context(|| format!("in {}", config.display()))?;
+            if let Some(law) = law {
+                controller.law = controller::LawName::from_key(&law)
+                    .with_context(|| format!("--law {law}: lqr, adaptive or irl"))?;
+            }
+            let verified = commission::verify::verify(
+                &trace,
+                &test,
+                &found,
+                &controller,
+                settle_band_deg,
+                (trolley_speed_limit_m_s, rate_bandwidth_rad_s),
+            )?;
+            if let Some(path) = plot {
+                commission::figure::draw_verification(&path, &verified)?;
+            }
+            println!("{}", serde_json::to_string_pretty(&verified)?);
+            anyhow::ensure!(verified.accepted, "{}", verified.verdict);
         }
     }
     Ok(())

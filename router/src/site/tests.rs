@@ -13,6 +13,7 @@ fn spec(tmp: &tempfile::TempDir, cranes: Vec<CraneId>) -> SiteSpec {
         runtime_dir: None,
         ca_key_out: None,
         operators: Vec::new(),
+        commissioners: Vec::new(),
         crane_routers: None,
     }
 }
@@ -296,4 +297,41 @@ fn a_crane_directory_names_its_files_where_it_is_installed() {
     );
     let gateway = fs::read_to_string(site.crane_client_config("gateway", 41)).unwrap();
     assert!(gateway.contains("/etc/rtg/site/ca.crt") && gateway.contains("/run/rtg/router.sock"));
+}
+
+/// Issue 31: a commissioning console is a user of the operator role at
+/// the router, with a key of its own listed in the roster as a
+/// commissioner; its name cannot be an operator's too.
+#[test]
+fn a_commissioning_console_has_its_user_its_key_and_its_duty_in_the_roster() {
+    use protocol::operator_auth::{Duty, OperatorKey, OperatorRoster};
+    let tmp = tempfile::tempdir().unwrap();
+    let site = make_site(&SiteSpec {
+        operators: vec!["alice".into()],
+        commissioners: vec!["cal".into()],
+        ..spec(&tmp, vec![41])
+    })
+    .unwrap();
+    assert!(site.users().contains(&"commissioner-cal".to_owned()));
+    let router = fs::read_to_string(site.router_config()).unwrap();
+    assert!(
+        router.contains(r#"{ id: "operator", usernames: ["operator-alice", "commissioner-cal"] }"#),
+        "{router}"
+    );
+    net::zenoh::Config::from_file(site.client_config("commissioner-cal")).unwrap();
+    let roster =
+        OperatorRoster::from_toml(&fs::read_to_string(site.operator_roster()).unwrap()).unwrap();
+    assert_eq!(roster.duty("cal"), Some(Duty::Commissioner));
+    assert_eq!(roster.duty("alice"), Some(Duty::Operator));
+    let key =
+        OperatorKey::from_toml(&fs::read_to_string(site.commissioner_key("cal")).unwrap()).unwrap();
+    assert_eq!(key.name(), "cal");
+    assert!(matches!(
+        make_site(&SiteSpec {
+            operators: vec!["cal".into()],
+            commissioners: vec!["cal".into()],
+            ..spec(&tempfile::tempdir().unwrap(), vec![41])
+        }),
+        Err(SiteError::OperatorName(_))
+    ));
 }
