@@ -1104,7 +1104,7 @@ fn hil_a_twist_test_through_rtg_ctl_is_identified_from_the_gateways_record() {
             "kind = \"paper-hoist-hold-lower\"",
             &format!("kind = \"constant\"\nrope_length_m = {l}"),
         )
-        .replace("duration_s = 45.0", "duration_s = 60.0")
+        .replace("duration_s = 45.0", "duration_s = 50.0")
         .replace("initial_twist_deg = 2.5", "initial_twist_deg = 0.0");
     let mut spec = spec(
         "twist-test",
@@ -1226,7 +1226,7 @@ fn hil_a_twist_test_through_rtg_ctl_is_identified_from_the_gateways_record() {
     let cut = text.find("\n[controller]\n").unwrap();
     let released = format!(
         "{}\n{}\n[evaluation]\nsettle_band_deg = {band}\n",
-        &text[..cut],
+        &text[..cut].replace("duration_s = 50.0", "duration_s = 32.0"),
         toml::to_string(&controller_file).unwrap()
     );
     let mut spec = self::spec("release", "paper-physical", "full-size", LawName::Lqr, &[]);

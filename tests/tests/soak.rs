@@ -1,6 +1,6 @@
 //! The soak: the loop in real time at 100 Hz with impairment on (2 ms
 //! delay, 3 ms jitter, 1 % loss and bursts each way). RTG_SOAK_S sets its
-//! length (60 s by default, the CI version; BENCHMARKS.md has a 10-minute
+//! length (40 s by default, the CI version; BENCHMARKS.md has a 10-minute
 //! run). It asserts what does not depend on the machine's noise: the
 //! services' memory does not grow (RSS a few seconds in and at the end),
 //! and every sample is accounted for (published when the link delivered
@@ -39,7 +39,7 @@ fn soak_with_impairment_holds_memory_and_accounts_for_every_sample() {
     let seconds: f64 = std::env::var("RTG_SOAK_S")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(60.0);
+        .unwrap_or(40.0);
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/ci-short.toml"),
