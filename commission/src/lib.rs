@@ -4,7 +4,9 @@
 //! validation and residual tests; [`record`] reads such a test from a run
 //! record; [`design`] writes the crane's `[controller]` from the
 //! identifications and predicts each law's closed loop on the identified
-//! model and the corners of its confidence box; [`verify`] judges a
+//! model and the corners of its confidence box; [`check`] judges the CAN
+//! file's wiring from a small couple test and what the operator measured;
+//! [`verify`] judges a
 //! closed-loop release on the crane against that prediction, and
 //! [`figure`] draws the two over each other.
 //!
@@ -13,6 +15,7 @@
 //! laws) and the gateway, which runs the tests on the crane, must not
 //! depend on the controller.
 
+pub mod check;
 pub mod design;
 pub mod figure;
 pub mod identify;

@@ -117,6 +117,23 @@ pub fn trace_from_record(
 /// excitation of a closed-loop release the controller's. `None`: the
 /// record holds no test.
 pub fn trace_of_test(path: &Path) -> Result<Option<(Trace, TwistTest)>, RecordTraceError> {
+    Ok(test_of_record(path)?.map(|t| (t.trace, t.test)))
+}
+
+/// A record's last twist test: its trace, the test, and the sample just
+/// before it (the crane at rest, as the file read it).
+#[derive(Debug, Clone)]
+pub struct RecordedTest {
+    /// The test's samples.
+    pub trace: Trace,
+    /// The test.
+    pub test: TwistTest,
+    /// The sample before its first.
+    pub at_rest: protocol::StateSample,
+}
+
+/// [`trace_of_test`] with the sample before the test.
+pub fn test_of_record(path: &Path) -> Result<Option<RecordedTest>, RecordTraceError> {
     let read = read(path)?;
     let Some(test) = read.tests.last().copied() else {
         return Ok(None);
@@ -154,7 +171,11 @@ pub fn trace_of_test(path: &Path) -> Result<Option<(Trace, TwistTest)>, RecordTr
             Some(test.couple_m(t_s))
         }
     };
-    Ok(Some((trace(path, states, commanded, true)?, test)))
+    Ok(Some(RecordedTest {
+        trace: trace(path, states, commanded, true)?,
+        test,
+        at_rest: read.states[begin - 1],
+    }))
 }
 
 /// The sample period of contiguous samples, s (their sample times').

@@ -308,8 +308,20 @@ impl Bench {
 
     /// [`Bench::with`] on the scenario with `overrides`.
     fn with_overrides(setup: Setup, overrides: &[&str]) -> Self {
+        Bench::wired(setup, overrides, |_| {})
+    }
+
+    /// [`Bench::with_overrides`] with the crane wired as `truth` says,
+    /// not as the gateway's file does (the CAN file's miswirings, real).
+    fn wired(
+        setup: Setup,
+        overrides: &[&str],
+        truth: impl Fn(&mut protocol::can::crane::CraneBus),
+    ) -> Self {
         let (plant, config) = crane_files_with(setup.crane, overrides);
-        let mut emulated = EmulatedCrane::new(Simulation::new(&plant), config.can.clone());
+        let mut wiring = config.can.clone();
+        truth(&mut wiring);
+        let mut emulated = EmulatedCrane::new(Simulation::new(&plant), wiring);
         for (i, at) in setup.power_up.iter().enumerate() {
             if let Some(counts) = at {
                 emulated.power_drive_up_at(i, *counts);
@@ -2119,4 +2131,205 @@ fn a_release_into_a_loop_that_grows_aborts_on_the_envelope() {
     assert!(detail.contains("grew"), "{detail}");
     eprintln!("{detail}; the largest twist {:.2} deg", peak.to_degrees());
     assert!(peak < 5f64.to_radians(), "{}", peak.to_degrees());
+}
+
+/// Issue 31 item 2: the wiring checked from a 4 mm PRBS couple test the
+/// gateway ran on the rig at rest, the emulated crane wired as `truth`
+/// says and the gateway's file as shipped; the operator's tape says the
+/// trolleys moved `moved_mm` and stand at the centre, the container hangs
+/// square. The check's table.
+fn checked_wiring(
+    truth: impl Fn(&mut protocol::can::crane::CraneBus),
+    moved_mm: f64,
+    (from_centre_mm, twist_at_rest_deg): ([f64; 2], Option<f64>),
+) -> commission::check::Checked {
+    use protocol::twist_test::{AfterExcitation, TestSignal, TwistTest};
+    let mut bench = Bench::wired(
+        Setup::lab_rig(),
+        &["simulation.initial_twist_deg=0.0"],
+        truth,
+    );
+    let mut seq = 0;
+    let test = TwistTest {
+        signal: TestSignal::Prbs {
+            hold_ms: 150,
+            seed: 5,
+        },
+        amplitude_mm: 4,
+        rate_mm_s: 60,
+        excite_ms: 20_000,
+        observe_ms: 5_000,
+        twist_bound_mdeg: 5_000,
+        after: AfterExcitation::FreeDecay,
+    };
+    // Until the crane is at rest (a miswired drive moves the container
+    // as it is enabled).
+    let mut at_rest = None;
+    for k in 0..3_000 {
+        seq += 1;
+        bench.period(Some((seq, 0.0)));
+        if k >= 250 && k % 50 == 0 && bench.operator(OperatorAction::StartTest { test }).is_ok() {
+            at_rest = bench.last_sample;
+            break;
+        }
+    }
+    let at_rest = at_rest.expect("the crane came to rest");
+    let first = bench.cycle.test_progress().unwrap().first_seq;
+    let period_s = bench.config.period_ns() as f64 * 1e-9;
+    let mut trace = commission::Trace {
+        sample_period_s: period_s,
+        twist_angle_rad: Vec::new(),
+        couple_m: Vec::new(),
+        commanded_m: Some(Vec::new()),
+        rope_length_m: Vec::new(),
+    };
+    while bench.cycle.testing() {
+        seq += 1;
+        bench.period(Some((seq, 0.0)));
+        let s = bench.last_sample.unwrap();
+        trace.twist_angle_rad.push(s.twist_angle_rad);
+        trace
+            .couple_m
+            .push(0.5 * (s.skew_position_1_m - s.skew_position_2_m));
+        let t = (s.seq - first) as f64 * period_s;
+        trace.commanded_m.as_mut().unwrap().push(test.couple_m(t));
+        trace.rope_length_m.push(s.rope_length_m);
+    }
+    let measured = commission::check::Measured {
+        container_length_m: 0.6,
+        container_width_m: 0.122,
+        moved_mm: Some(moved_mm),
+        from_centre_mm: Some(from_centre_mm),
+        twist_at_rest_deg,
+    };
+    let checked = commission::check::check(
+        (&trace, test.amplitude_m(), &at_rest),
+        &bench.config.can,
+        &measured,
+    )
+    .unwrap();
+    for r in &checked.rows {
+        eprintln!(
+            "{} {}: {} | file {} | {:?}",
+            if r.ok { "ok   " } else { "WRONG" },
+            r.what,
+            r.measured,
+            r.file,
+            r.proposed
+        );
+    }
+    checked
+}
+
+fn row<'a>(checked: &'a commission::check::Checked, what: &str) -> &'a commission::check::Row {
+    checked
+        .rows
+        .iter()
+        .find(|r| r.what == what)
+        .unwrap_or_else(|| panic!("no row {what}: {checked:?}"))
+}
+
+/// As shipped: every row agrees, the couple's authority within a few
+/// percent of the container's geometry.
+#[test]
+fn the_wiring_check_passes_a_crane_wired_as_its_file_says() {
+    let checked = checked_wiring(|_| {}, 4.0, ([0.0; 2], Some(0.0)));
+    assert!(checked.ok(), "{checked:?}");
+    let ratio = checked.authority_ratio.unwrap();
+    assert!((ratio - 1.0).abs() < 0.05, "{ratio}");
+}
+
+/// The miswirings made real on the emulated crane, each caught and its
+/// line proposed: a couple wired the wrong way round (never to be closed
+/// into a loop), one drive flipped (a translation), counts per metre half
+/// the truth, drive 2's sensor offset by 3 mm, the encoder's zero 2 deg
+/// off; and the corrected file written with the proposals.
+#[test]
+fn the_wiring_check_catches_each_miswiring_and_proposes_its_line() {
+    let rig = crane_files(CraneFile::LabRig).1.can;
+    let reversed = checked_wiring(
+        |c| c.drive_polarity = c.drive_polarity.map(|p| -p),
+        4.0,
+        ([0.0; 2], Some(0.0)),
+    );
+    let r = row(&reversed, "the couple turns the container");
+    assert!(!r.ok && r.measured.contains("the wrong way"), "{r:?}");
+    let negated = rig.drive_polarity.map(|p| -p);
+    assert_eq!(
+        r.assignment,
+        Some((
+            "drive_polarity".to_owned(),
+            format!("[{}, {}]", negated[0], negated[1])
+        ))
+    );
+    let flipped = checked_wiring(
+        |c| c.drive_polarity[1] = -c.drive_polarity[1],
+        4.0,
+        ([0.0; 2], Some(0.0)),
+    );
+    let r = row(&flipped, "the couple turns the container");
+    assert!(
+        !r.ok && r.proposed.as_ref().unwrap().contains("flipped"),
+        "{r:?}"
+    );
+    // The drive's sensor counts twice per metre what the file says: the
+    // trolley moves half what is commanded.
+    let scaled = checked_wiring(|c| c.drive_counts_per_m *= 2.0, 2.0, ([0.0; 2], Some(0.0)));
+    let r = row(&scaled, "counts per metre");
+    assert!(!r.ok, "{r:?}");
+    let proposed: f64 = r.assignment.as_ref().unwrap().1.parse().unwrap();
+    assert!(
+        (proposed / (2.0 * rig.drive_counts_per_m) - 1.0).abs() < 1e-3,
+        "{proposed}"
+    );
+    // Held at the file's centre, drive 2 truly stands 3 mm off it (toward
+    // +a: its polarity is -1), as the operator's tape says.
+    let offset = checked_wiring(
+        |c| c.drive_offset_counts[1] += (0.003 * c.drive_counts_per_m) as i32,
+        4.0,
+        // (The container hangs twisted by that couple: not measured.)
+        ([0.0, -3.0 * f64::from(rig.drive_polarity[1])], None),
+    );
+    assert!(row(&offset, "drive 1's centre").ok, "{offset:?}");
+    let r = row(&offset, "drive 2's centre");
+    assert!(!r.ok, "{r:?}");
+    let zero = checked_wiring(
+        |c| {
+            c.encoder_zero_count = (c.encoder_zero_count + c.encoder_counts_per_revolution / 180)
+                % c.encoder_counts_per_revolution
+        },
+        4.0,
+        ([0.0; 2], Some(0.0)),
+    );
+    let r = row(&zero, "the twist encoder's zero");
+    assert!(!r.ok, "{r:?}");
+    let rig_zero = |c: &protocol::can::crane::CraneBus| {
+        (c.encoder_zero_count + c.encoder_counts_per_revolution / 180)
+            % c.encoder_counts_per_revolution
+    };
+    assert_eq!(
+        r.assignment.as_ref().unwrap().1,
+        rig_zero(&rig).to_string(),
+        "{r:?}"
+    );
+    // The couple's response is read about the twist at rest: the zero's
+    // error is not taken for the couple's.
+    assert!(row(&zero, "the couple turns the container").ok, "{zero:?}");
+    // Written: the file with the proposed lines, loadable, and now the
+    // truth's.
+    let text = lab::presets::Source::resolve(lab::presets::Kind::CanFile, "lab-rig")
+        .unwrap()
+        .text()
+        .unwrap();
+    let fixed = commission::check::corrected_file(&text, &offset);
+    let fixed = GatewayConfig::from_toml_str(&fixed).unwrap();
+    let mut truth = rig.clone();
+    truth.drive_offset_counts[1] += (0.003 * truth.drive_counts_per_m) as i32;
+    assert!(
+        (fixed.can.drive_offset_counts[1] - truth.drive_offset_counts[1]).abs() <= 1,
+        "{:?} against {:?}",
+        fixed.can.drive_offset_counts,
+        truth.drive_offset_counts
+    );
+    assert_eq!(fixed.can.drive_offset_counts[0], rig.drive_offset_counts[0]);
 }

@@ -1206,6 +1206,24 @@ fn hil_a_twist_test_through_rtg_ctl_is_identified_from_the_gateways_record() {
         commission::identify::StiffnessModel::GravityAtCorners
     );
     assert!(found.validation_fit_percent > 90.0, "{found:?}");
+    // The same test checks the wiring: as shipped, the couple's authority
+    // is the container's own (ropes at its corners).
+    let recorded = commission::record::test_of_record(&spec.gateway_record())
+        .unwrap()
+        .unwrap();
+    let checked = commission::check::check(
+        (&recorded.trace, test.amplitude_m(), &recorded.at_rest),
+        &config_of(&spec).can,
+        &commission::check::Measured {
+            container_length_m: a,
+            container_width_m: b,
+            moved_mm: None,
+            from_centre_mm: None,
+            twist_at_rest_deg: Some(0.0),
+        },
+    )
+    .unwrap();
+    assert!(checked.ok(), "{checked:?}");
     let _ = std::fs::remove_dir_all(&spec.work_dir);
 
     // Items 5 and 6: the design from what was measured, then a release

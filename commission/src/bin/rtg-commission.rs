@@ -4,6 +4,8 @@
 //! rtg-commission identify --record test.rtgrun [--from SEQ] [--to SEQ] [--encoder-resolution-rad R] > at-20m.json
 //! rtg-commission design --identified at-20m.json [--identified at-10m.json] --base crane.toml \
 //!     [--preset conservative|standard|dynamic] --out controller.toml
+//! rtg-commission check --record jog.rtgrun --can-config crane.toml --container-length-m 12.192 \
+//!     --container-width-m 2.438 [--moved-mm 5.0] [--from-centre-mm 0,0] [--twist-at-rest-deg 0] [--write fixed.toml]
 //! rtg-commission verify --record release.rtgrun --identified at-20m.json --config controller.toml --plot release.svg
 //! ```
 //!
@@ -74,6 +76,38 @@ enum Command {
         /// identifies it): the predictions move the couple no faster.
         #[arg(long)]
         trolley_speed_limit_m_s: Option<f64>,
+    },
+    /// The CAN file's wiring, from a small couple test (`rtg-ctl test
+    /// --amplitude-mm 5`) and what the operator measured: a table of what
+    /// was measured against the file, the corrected lines proposed; a
+    /// non-zero exit when something disagrees. Nothing is written without
+    /// `--write`.
+    Check {
+        /// The gateway's run record holding the test.
+        #[arg(long)]
+        record: PathBuf,
+        /// The crane's CAN file the gateway ran with.
+        #[arg(long)]
+        can_config: PathBuf,
+        /// The container's length a, m.
+        #[arg(long)]
+        container_length_m: f64,
+        /// The container's width b, m.
+        #[arg(long)]
+        container_width_m: f64,
+        /// How far trolley 1 moved for the test's amplitude, mm (a tape).
+        #[arg(long)]
+        moved_mm: Option<f64>,
+        /// Where trolleys 1 and 2 stand from the centre of their travel at
+        /// rest, mm (a tape; `--from-centre-mm 0,0`).
+        #[arg(long, value_delimiter = ',', num_args = 2, allow_hyphen_values = true)]
+        from_centre_mm: Option<Vec<f64>>,
+        /// The container's twist at rest, deg (a laser, a plumb line).
+        #[arg(long, allow_hyphen_values = true)]
+        twist_at_rest_deg: Option<f64>,
+        /// Write the CAN file with the proposed lines here (a new file).
+        #[arg(long)]
+        write: Option<PathBuf>,
     },
     /// A closed-loop release on the crane (`rtg-ctl test --release`)
     /// against the design's prediction: both responses, their difference,
@@ -176,6 +210,62 @@ fn main() -> anyhow::Result<()> {
             std::fs::write(&out, toml::to_string(&file)?)
                 .with_context(|| format!("writing {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&designed)?);
+        }
+        Command::Check {
+            record,
+            can_config,
+            container_length_m,
+            container_width_m,
+            moved_mm,
+            from_centre_mm,
+            twist_at_rest_deg,
+            write,
+        } => {
+            let recorded = commission::record::test_of_record(&record)?
+                .with_context(|| format!("{}: no twist test in the record", record.display()))?;
+            let text = std::fs::read_to_string(&can_config)
+                .with_context(|| format!("reading {}", can_config.display()))?;
+            let can = protocol::can::crane::CraneBus::from_crane_file(&text)
+                .with_context(|| format!("in {}", can_config.display()))?;
+            let measured = commission::check::Measured {
+                container_length_m,
+                container_width_m,
+                moved_mm,
+                from_centre_mm: from_centre_mm.map(|v| [v[0], v[1]]),
+                twist_at_rest_deg,
+            };
+            let checked = commission::check::check(
+                (
+                    &recorded.trace,
+                    recorded.test.amplitude_m(),
+                    &recorded.at_rest,
+                ),
+                &can,
+                &measured,
+            )?;
+            for r in &checked.rows {
+                println!(
+                    "{:<32} {:<4} measured: {}\n{:<37} file: {}{}",
+                    r.what,
+                    if r.ok { "ok" } else { "WRONG" },
+                    r.measured,
+                    "",
+                    r.file,
+                    r.proposed
+                        .as_ref()
+                        .map_or(String::new(), |p| format!("\n{:<37} proposed: {p}", ""))
+                );
+            }
+            if let Some(out) = write {
+                std::fs::write(&out, commission::check::corrected_file(&text, &checked))
+                    .with_context(|| format!("writing {}", out.display()))?;
+                println!("the corrected file: {}", out.display());
+            }
+            anyhow::ensure!(
+                checked.ok(),
+                "the wiring disagrees with {}",
+                can_config.display()
+            );
         }
         Command::Verify {
             record,
