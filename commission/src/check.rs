@@ -350,3 +350,64 @@ fn merge_offsets(a: &str, b: &str) -> String {
         .collect();
     format!("{merged:?}")
 }
+
+/// One rope length's test in a commissioning plan.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlannedTest {
+    /// The rope length to hoist to, m.
+    pub rope_length_m: f64,
+    /// The twist's period there with the ropes at the corners,
+    /// 2 pi sqrt(l / 3 g), s: what the test's lengths are chosen from.
+    pub corner_period_s: f64,
+    /// The `rtg-ctl test` arguments for it.
+    pub command: String,
+}
+
+/// The rope lengths to test over `range_m` (b(l) goes as 1 / l and the
+/// twist's frequency as 1 / sqrt(l), so a crane is tested where it works:
+/// the shortest, the longest and their geometric mean), each test's PRBS
+/// held a sixth of the twist's period (its spectrum covers the resonance),
+/// excited for twenty periods and observed for five, at `amplitude_mm`.
+pub fn plan(range_m: [f64; 2], amplitude_mm: u16) -> Vec<PlannedTest> {
+    let [lo, hi] = range_m;
+    let mut lengths = vec![lo, (lo * hi).sqrt(), hi];
+    lengths.dedup_by(|a, b| (*a - *b).abs() < 0.5);
+    lengths
+        .into_iter()
+        .map(|l| {
+            let period = std::f64::consts::TAU * (l / (3.0 * 9.81)).sqrt();
+            let hold_ms = ((period / 6.0 * 1e3 / 50.0).round() * 50.0).max(100.0);
+            let excite_s = (20.0 * period).ceil();
+            let observe_s = (5.0 * period).ceil();
+            PlannedTest {
+                rope_length_m: l,
+                corner_period_s: period,
+                command: format!(
+                    "rtg-ctl test --signal prbs --amplitude-mm {amplitude_mm} --hold-ms {hold_ms:.0} --excite-s {excite_s:.0} --observe-s {observe_s:.0} --wait"
+                ),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_tests_the_ends_and_the_middle_of_the_ropes_range() {
+        let plan = plan([5.0, 20.0], 10);
+        let lengths: Vec<f64> = plan.iter().map(|p| p.rope_length_m).collect();
+        assert_eq!(lengths, [5.0, 10.0, 20.0]);
+        // 2 pi sqrt(20 / 3g) = 5.18 s: held 850 ms, 104 s of PRBS.
+        assert!((plan[2].corner_period_s - 5.180).abs() < 1e-3);
+        assert!(
+            plan[2]
+                .command
+                .contains("--hold-ms 850 --excite-s 104 --observe-s 26"),
+            "{}",
+            plan[2].command
+        );
+        assert_eq!(super::plan([10.0, 10.0], 5).len(), 1);
+    }
+}

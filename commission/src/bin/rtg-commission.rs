@@ -4,6 +4,7 @@
 //! rtg-commission identify --record test.rtgrun [--from SEQ] [--to SEQ] [--encoder-resolution-rad R] > at-20m.json
 //! rtg-commission design --identified at-20m.json [--identified at-10m.json] --base crane.toml \
 //!     [--preset conservative|standard|dynamic] --out controller.toml
+//! rtg-commission plan --rope-range-m 5,20
 //! rtg-commission check --record jog.rtgrun --can-config crane.toml --container-length-m 12.192 \
 //!     --container-width-m 2.438 [--moved-mm 5.0] [--from-centre-mm 0,0] [--twist-at-rest-deg 0] [--write fixed.toml]
 //! rtg-commission verify --record release.rtgrun --identified at-20m.json --config controller.toml --plot release.svg
@@ -77,6 +78,21 @@ enum Command {
         #[arg(long)]
         trolley_speed_limit_m_s: Option<f64>,
     },
+    /// Where to test: the rope lengths over the crane's range (its ends
+    /// and their geometric mean: b(l) and the twist's frequency change
+    /// with l), each with its `rtg-ctl test` command (a PRBS held a sixth
+    /// of the twist's period there, twenty periods long). Hoist to each,
+    /// wait for rest, run it; then identify each record and design from
+    /// them all.
+    Plan {
+        /// The shortest and the longest rope, m (`--rope-range-m 5,20`).
+        #[arg(long, value_delimiter = ',', required = true)]
+        rope_range_m: Vec<f64>,
+        /// The tests' amplitude, mm (the gateway allows a quarter of the
+        /// travel).
+        #[arg(long, default_value_t = 10)]
+        amplitude_mm: u16,
+    },
     /// The CAN file's wiring, from a small couple test (`rtg-ctl test
     /// --amplitude-mm 5`) and what the operator measured: a table of what
     /// was measured against the file, the corrected lines proposed; a
@@ -100,7 +116,7 @@ enum Command {
         moved_mm: Option<f64>,
         /// Where trolleys 1 and 2 stand from the centre of their travel at
         /// rest, mm (a tape; `--from-centre-mm 0,0`).
-        #[arg(long, value_delimiter = ',', num_args = 2, allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         from_centre_mm: Option<Vec<f64>>,
         /// The container's twist at rest, deg (a laser, a plumb line).
         #[arg(long, allow_hyphen_values = true)]
@@ -211,6 +227,26 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("writing {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&designed)?);
         }
+        Command::Plan {
+            rope_range_m,
+            amplitude_mm,
+        } => {
+            anyhow::ensure!(
+                rope_range_m.len() == 2,
+                "--rope-range-m: the shortest and the longest rope, as 5,20"
+            );
+            let (lo, hi) = (rope_range_m[0], rope_range_m[1]);
+            anyhow::ensure!(
+                lo.is_finite() && hi.is_finite() && lo > 0.0 && hi >= lo,
+                "--rope-range-m {lo},{hi}: two rope lengths, the shortest first"
+            );
+            for t in commission::check::plan([lo, hi], amplitude_mm) {
+                println!(
+                    "at {:.1} m (twist period about {:.2} s): {}",
+                    t.rope_length_m, t.corner_period_s, t.command
+                );
+            }
+        }
         Command::Check {
             record,
             can_config,
@@ -227,6 +263,10 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("reading {}", can_config.display()))?;
             let can = protocol::can::crane::CraneBus::from_crane_file(&text)
                 .with_context(|| format!("in {}", can_config.display()))?;
+            anyhow::ensure!(
+                from_centre_mm.as_ref().is_none_or(|v| v.len() == 2),
+                "--from-centre-mm: trolley 1's and trolley 2's, as 0,-2.5"
+            );
             let measured = commission::check::Measured {
                 container_length_m,
                 container_width_m,
