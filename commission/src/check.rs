@@ -411,3 +411,63 @@ mod tests {
         assert_eq!(super::plan([10.0, 10.0], 5).len(), 1);
     }
 }
+
+/// Which way the operator hoisted while a record was taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Hoisted {
+    /// Up: the rope shortens.
+    Up,
+    /// Down: the rope pays out.
+    Down,
+}
+
+/// The hoist encoder's sense from a record taken while the operator
+/// hoisted `hoisted`: the rope length the file reads must shorten going up
+/// and lengthen going down. The file has no key for the drum encoder's
+/// sense (the rope is its counts over `hoist_counts_per_m`), so a reversed
+/// one is set at the encoder (CiA 406's operating parameters, 0x6000
+/// bit 0), which the row says.
+pub fn hoist_sense(rope_length_m: &[f64], hoisted: Hoisted) -> Row {
+    let change = match (rope_length_m.first(), rope_length_m.last()) {
+        (Some(first), Some(last)) => last - first,
+        _ => 0.0,
+    };
+    let (expected, read) = match hoisted {
+        Hoisted::Up => ("shorten", change < 0.0),
+        Hoisted::Down => ("lengthen", change > 0.0),
+    };
+    // Less than the hoist's count resolution cannot tell.
+    let moved = change.abs() >= 0.05;
+    let ok = moved && read;
+    Row {
+        what: "the hoist encoder's sense",
+        measured: format!(
+            "the operator hoisted {}; the rope read {change:+.3} m",
+            if hoisted == Hoisted::Up { "up" } else { "down" }
+        ),
+        file: format!("the rope must {expected}"),
+        ok,
+        proposed: (!ok).then(|| {
+            if moved {
+                "the drum encoder counts the other way: set its counting direction (CiA 406 0x6000 bit 0); the file has no key for it".into()
+            } else {
+                "the rope moved less than 5 cm: hoist further while recording".into()
+            }
+        }),
+        assignment: None,
+    }
+}
+
+#[cfg(test)]
+mod hoist_tests {
+    use super::*;
+
+    #[test]
+    fn a_rope_that_lengthens_while_the_operator_hoists_up_is_a_reversed_encoder() {
+        let up: Vec<f64> = (0..100).map(|k| 20.0 - 0.1 * f64::from(k)).collect();
+        assert!(hoist_sense(&up, Hoisted::Up).ok);
+        let row = hoist_sense(&up, Hoisted::Down);
+        assert!(!row.ok && row.proposed.unwrap().contains("0x6000"));
+        assert!(!hoist_sense(&[10.0, 10.01], Hoisted::Up).ok);
+    }
+}

@@ -706,9 +706,9 @@ fn hostile_payload(
 }
 
 /// Random and mutated payloads on a crane's command and state keys while
-/// the loop runs in real time: 2 x 10^5 by default (about 20 s in a debug
-/// build), RTG_HOSTILE_PAYLOADS=1000000 for the full million (the run is
-/// as long as the count needs):
+/// the loop runs in real time: 10^5 by default (the plant's run then lasts
+/// 30 s; 2 x 10^5 took 51 s of CI's time), RTG_HOSTILE_PAYLOADS=1000000
+/// for the full million (the run is as long as the count needs):
 /// neither service panics; every payload is counted, as malformed, refused
 /// by reason, or accepted (and clamped where its setpoint was outside the
 /// limits); the plant's servo is never sent a setpoint past the travel
@@ -721,7 +721,7 @@ fn a_million_hostile_payloads_are_each_counted_and_never_move_the_trolleys_past_
     let total: u64 = std::env::var("RTG_HOSTILE_PAYLOADS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(200_000);
+        .unwrap_or(100_000);
     let c = crane(70);
     let dir = work_dir("hostile");
     let path = dir.join("long.toml");

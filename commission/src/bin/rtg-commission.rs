@@ -121,6 +121,14 @@ enum Command {
         /// The container's twist at rest, deg (a laser, a plumb line).
         #[arg(long, allow_hyphen_values = true)]
         twist_at_rest_deg: Option<f64>,
+        /// A run record taken while the operator hoisted (`--hoisted`):
+        /// the hoist encoder's sense.
+        #[arg(long, requires = "hoisted")]
+        hoist_record: Option<PathBuf>,
+        /// Which way the operator hoisted during `--hoist-record`: up or
+        /// down.
+        #[arg(long)]
+        hoisted: Option<String>,
         /// Write the CAN file with the proposed lines here (a new file).
         #[arg(long)]
         write: Option<PathBuf>,
@@ -255,6 +263,8 @@ fn main() -> anyhow::Result<()> {
             moved_mm,
             from_centre_mm,
             twist_at_rest_deg,
+            hoist_record,
+            hoisted,
             write,
         } => {
             let recorded = commission::record::test_of_record(&record)?
@@ -274,7 +284,7 @@ fn main() -> anyhow::Result<()> {
                 from_centre_mm: from_centre_mm.map(|v| [v[0], v[1]]),
                 twist_at_rest_deg,
             };
-            let checked = commission::check::check(
+            let mut checked = commission::check::check(
                 (
                     &recorded.trace,
                     recorded.test.amplitude_m(),
@@ -283,6 +293,17 @@ fn main() -> anyhow::Result<()> {
                 &can,
                 &measured,
             )?;
+            if let (Some(path), Some(way)) = (hoist_record, hoisted) {
+                let way = match way.as_str() {
+                    "up" => commission::check::Hoisted::Up,
+                    "down" => commission::check::Hoisted::Down,
+                    other => anyhow::bail!("--hoisted {other}: up or down"),
+                };
+                let trace = commission::record::trace_from_record(&path, 0, None)?;
+                checked
+                    .rows
+                    .push(commission::check::hoist_sense(&trace.rope_length_m, way));
+            }
             for r in &checked.rows {
                 println!(
                     "{:<32} {:<4} measured: {}\n{:<37} file: {}{}",
