@@ -18,53 +18,17 @@ use plant_sim::{PlantScenario, Simulation};
 use protocol::twist_test::{AfterExcitation, TestSignal, TwistTest};
 use protocol::{StateSample, StatusBits};
 
-const SCENARIO: &str = r#"
-[plant]
-model = "physical"
-mass_kg = 30480.0
-gravity_m_s2 = 9.81
-container_length_m = 12.192
-container_width_m = 2.438
-twist_stiffness_nm_rad = 0.01
-air_damping_coefficient = 500.0
-
-[plant.actuator]
-bandwidth_rad_s = 20.0
-speed_limit_m_s = 0.5
-travel_limit_m = 0.4
-
-[plant.encoder]
-resolution_bits = 16
-noise_std_deg = 0.01
-rate = "true"
-
-[profile]
-kind = "constant"
-rope_length_m = ROPE
-
-[simulation]
-physics_step_s = 0.001
-sample_period_s = 0.01
-duration_s = 1000.0
-initial_twist_deg = 0.0
-seed = 1
-"#;
+#[path = "common/crane.rs"]
+mod crane;
+use crane::SCENARIO;
 
 const PERIOD_S: f64 = 0.01;
 
-/// A sample as a plant edge publishes it.
+/// A sample as a plant edge publishes it, numbered `seq`.
 fn state(s: &plant_sim::PlantSample, seq: u64) -> StateSample {
     StateSample {
-        crane_id: 1,
         seq,
-        sample_time_ns: s.sample_time_ns,
-        publish_unix_ns: 0,
-        twist_angle_rad: s.twist_angle_rad,
-        twist_rate_rad_s: s.twist_rate_rad_s,
-        rope_length_m: s.rope_length_m,
-        skew_position_1_m: s.skew_positions_m[0],
-        skew_position_2_m: s.skew_positions_m[1],
-        status: StatusBits::TRUE_RATE,
+        ..s.state(1, StatusBits::TRUE_RATE)
     }
 }
 

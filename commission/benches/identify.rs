@@ -10,40 +10,12 @@ use commission::identify::{identify, Options, Trace};
 use plant_sim::{PlantScenario, Simulation};
 use rand::{Rng, SeedableRng};
 
-const SCENARIO: &str = r#"
-[plant]
-model = "physical"
-mass_kg = 30480.0
-gravity_m_s2 = 9.81
-container_length_m = 12.192
-container_width_m = 2.438
-twist_stiffness_nm_rad = 0.01
-air_damping_coefficient = 500.0
-
-[plant.actuator]
-bandwidth_rad_s = 20.0
-speed_limit_m_s = 0.5
-travel_limit_m = 0.4
-
-[plant.encoder]
-resolution_bits = 16
-noise_std_deg = 0.01
-rate = "true"
-
-[profile]
-kind = "constant"
-rope_length_m = 20.0
-
-[simulation]
-physics_step_s = 0.001
-sample_period_s = 0.01
-duration_s = 100.0
-initial_twist_deg = 0.0
-seed = 1
-"#;
+#[path = "common/crane.rs"]
+mod crane;
 
 fn main() {
-    let scenario = PlantScenario::from_toml_str(SCENARIO).expect("the bench's scenario");
+    let scenario = PlantScenario::from_toml_str(&crane::SCENARIO.replace("ROPE", "20.0"))
+        .expect("the bench's scenario");
     let mut sim = Simulation::new(&scenario);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let n = 6000;

@@ -510,16 +510,8 @@ fn closed_loop(
             break;
         }
         let sample = protocol::StateSample {
-            crane_id: 1,
             seq: k,
-            sample_time_ns: s.sample_time_ns,
-            publish_unix_ns: 0,
-            twist_angle_rad: s.twist_angle_rad,
-            twist_rate_rad_s: s.twist_rate_rad_s,
-            rope_length_m: s.rope_length_m,
-            skew_position_1_m: s.skew_positions_m[0],
-            skew_position_2_m: s.skew_positions_m[1],
-            status: protocol::StatusBits::TRUE_RATE,
+            ..s.state(1, protocol::StatusBits::TRUE_RATE)
         };
         let u = law
             .on_sample(&sample, 0)

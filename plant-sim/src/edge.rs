@@ -68,20 +68,10 @@ impl DirectEdge {
 
     /// The current sample as it goes on the wire.
     pub fn state_sample(&self, publish_unix_ns: u64) -> StateSample {
-        let s = self.sim.sample();
-        let mut status = self.extra_status | self.gate.status();
-        status.set(StatusBits::TRUE_RATE, s.true_rate);
+        let status = self.extra_status | self.gate.status();
         StateSample {
-            crane_id: self.crane_id,
-            seq: s.seq,
-            sample_time_ns: s.sample_time_ns,
             publish_unix_ns,
-            twist_angle_rad: s.twist_angle_rad,
-            twist_rate_rad_s: s.twist_rate_rad_s,
-            rope_length_m: s.rope_length_m,
-            skew_position_1_m: s.skew_positions_m[0],
-            skew_position_2_m: s.skew_positions_m[1],
-            status,
+            ..self.sim.sample().state(self.crane_id, status)
         }
     }
 

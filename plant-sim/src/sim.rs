@@ -42,6 +42,31 @@ pub struct PlantSample {
     pub true_rate: bool,
 }
 
+impl PlantSample {
+    /// This sample as a plant edge publishes it (publish time 0), with
+    /// `status` and the TRUE_RATE flag where the rate is the true one.
+    pub fn state(
+        &self,
+        crane_id: protocol::CraneId,
+        status: protocol::StatusBits,
+    ) -> protocol::StateSample {
+        let mut status = status;
+        status.set(protocol::StatusBits::TRUE_RATE, self.true_rate);
+        protocol::StateSample {
+            crane_id,
+            seq: self.seq,
+            sample_time_ns: self.sample_time_ns,
+            publish_unix_ns: 0,
+            twist_angle_rad: self.twist_angle_rad,
+            twist_rate_rad_s: self.twist_rate_rad_s,
+            rope_length_m: self.rope_length_m,
+            skew_position_1_m: self.skew_positions_m[0],
+            skew_position_2_m: self.skew_positions_m[1],
+            status,
+        }
+    }
+}
+
 /// The simulation failed: the state left the model's domain.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum SimError {
