@@ -593,13 +593,18 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
         "admin space read from the site: {answered:?}"
     );
 
-    // The loops are over: a report of each crane from after them, then the
-    // recording's account of each site link.
+    // The loops are over: a report of each crane from 3 s after them, then
+    // the recording's account of each site link. (A report 1 s after was
+    // not enough on a loaded CI host: most likely the report, at another
+    // priority,
+    // overtook the last second of states still queued for the recorder,
+    // which the account then called lost: 25 of 161 in one run, none when
+    // the test ran alone.)
     let after_loops = Instant::now();
     for crane in cranes {
         assert!(reports.wait_after(
             crane,
-            after_loops + Duration::from_secs(1),
+            after_loops + Duration::from_secs(3),
             Duration::from_secs(30)
         ));
     }
