@@ -596,10 +596,9 @@ fn over_tls_the_site_sees_each_crane_and_the_loops_are_their_own() {
     // The loops are over: a report of each crane from 3 s after them, then
     // the recording's account of each site link. (A report 1 s after was
     // not enough on a loaded CI host: most likely the report, at another
-    // priority,
-    // overtook the last second of states still queued for the recorder,
-    // which the account then called lost: 25 of 161 in one run, none when
-    // the test ran alone.)
+    // priority, overtook the last second of states still queued for the
+    // recorder, which the account then called lost: 25 of 161 in one run,
+    // none when the test ran alone.)
     let after_loops = Instant::now();
     for crane in cranes {
         assert!(reports.wait_after(
