@@ -4,8 +4,8 @@
 # the ones that need that set-up included, without stopping at the first
 # failing test binary.
 #
-#   ./test.sh                 # everything
-#   ./test.sh --test hil      # extra arguments go to cargo test
+#   ./test.sh                 # everything, in lanes (below)
+#   ./test.sh --test hil      # extra arguments go to one cargo test, no lanes
 #
 # Set-up, each step only when missing:
 # - Debian packages: systemd (systemd-analyze checks the units), chromium
@@ -98,4 +98,52 @@ if [ -n "$node_pid" ] && ! wait "$node_pid"; then
   exit 1
 fi
 [ "$build_rc" -eq 0 ] || exit "$build_rc"
-exec cargo test --workspace --locked --no-fail-fast "$@" -- --include-ignored
+
+# With arguments, exactly what they select, in one cargo test.
+if [ $# -gt 0 ]; then
+  exec cargo test --workspace --locked --no-fail-fast "$@" -- --include-ignored
+fi
+
+# Everything, in lanes. Most of the run is waiting, not computing (alone,
+# the tests of tests/ took 512 s of wall time for 435 s of CPU on 2 cores,
+# the two VM tests 390 s of one core): so the VM tests run beside the tests
+# that mostly wait on wall clocks (real-time loops, timeouts, services
+# starting), and the tests that compute run after the VM, never beside it:
+# a second core taken from qemu's emulation slows the guest's real-time
+# gateway, and two VMs at once stall each other (kernel_can's ONE_VM).
+# A test file of any crate's tests/ named in neither list runs in the last
+# lane.
+vm_tests=(kernel_can units)
+waiting_tests=(interop loop_lockstep deploy soak link service_manager virtual_bus operator_auth monitor foxglove irl_guard sweep_short)
+computing_tests=()
+for file in "$root"/*/tests/*.rs; do
+  name="$(basename "$file" .rs)"
+  case " ${vm_tests[*]} ${waiting_tests[*]} " in
+    *" $name "*) ;;
+    *) computing_tests+=("$name") ;;
+  esac
+done
+test_args() { for name in "$@"; do printf -- '--test\n%s\n' "$name"; done; }
+# One lane: a cargo test whose every line is prefixed with the lane's name
+# (lanes interleave), its status written for the summary.
+lane() {
+  local name="$1"
+  shift
+  local started=$SECONDS rc=0
+  cargo test --locked --no-fail-fast "$@" -- --include-ignored 2>&1 | sed -u "s/^/[$name] /" || rc=1
+  echo "test.sh: lane $name $([ $rc -eq 0 ] && echo passed || echo FAILED) in $((SECONDS - started)) s"
+  return $rc
+}
+mapfile -t vm_args < <(test_args "${vm_tests[@]}")
+mapfile -t waiting_args < <(test_args "${waiting_tests[@]}")
+mapfile -t computing_args < <(test_args "${computing_tests[@]}")
+# Every lane selects from the whole workspace, so that each builds with the
+# features the build above unified (a package left out would rebuild its
+# dependencies with fewer).
+failed=0
+lane waiting --workspace "${waiting_args[@]}" &
+waiting_pid=$!
+lane vm --workspace "${vm_args[@]}" || failed=1
+lane computing --workspace --lib --bins "${computing_args[@]}" || failed=1
+wait "$waiting_pid" || failed=1
+exit "$failed"
