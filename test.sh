@@ -16,7 +16,9 @@
 # - a Python venv of the project's own, .venv/, with
 #   tests/python/requirements.txt (python-can, canopen, mcap: the
 #   independent implementations the tests check ours against; virtme-ng,
-#   which boots the VM);
+#   which boots the VM; maturin, eclipse-zenoh, numpy, pandas and pytest
+#   for the project's own Python package, python/, which is then built
+#   into the venv);
 # - tests/node/node_modules from tests/node/package-lock.json (npm ci: the
 #   Foxglove WebSocket protocol's reference client, @foxglove/ws-protocol),
 #   with Debian's nodejs and npm when missing.
@@ -98,6 +100,14 @@ if [ -n "$node_pid" ] && ! wait "$node_pid"; then
   exit 1
 fi
 [ "$build_rc" -eq 0 ] || exit "$build_rc"
+
+# The project's Python package (python/, its own cargo workspace: an
+# extension module's test binaries could not link libpython), built into
+# the venv in the dev profile, as the tests use it (tests/tests/python_law.rs).
+if ! (cd "$root/python" && VIRTUAL_ENV="$venv" "$venv/bin/maturin" develop --quiet); then
+  echo "test.sh: building the Python package failed (maturin develop in $root/python)" >&2
+  exit 1
+fi
 
 # With arguments, exactly what they select, in one cargo test.
 if [ $# -gt 0 ]; then

@@ -1,0 +1,27 @@
+"""The RTG anti-twist loop from Python.
+
+- ``rtg.decode(payload) -> (kind, fields)`` and ``rtg.encode(kind, fields)``:
+  the services' own wire codec (the Rust crate ``protocol``, through PyO3),
+  for every message; ``rtg.key(crane, topic)`` and ``rtg.alive_key``.
+- ``rtg.controller_design(path)``: a law's design from a file's
+  ``[controller]`` section, by rtg-controller's rules.
+- ``rtg.read_record(path)``: a run record's header and entries;
+  ``rtg.frames`` loads records into numpy and pandas.
+- ``rtg.loop.serve(law)``: a law written in Python in the loop, over
+  Zenoh, as rtg-controller runs one (``examples/lqr.py``).
+"""
+
+from ._rtg import (  # noqa: F401
+    KINDS,
+    WIRE_VERSION,
+    RecordFile,
+    alive_key,
+    controller_design,
+    decode,
+    decode_state,
+    encode,
+    encode_command,
+    key,
+    read_record,
+    unix_now_ns,
+)
