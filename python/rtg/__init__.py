@@ -6,7 +6,9 @@
 - ``rtg.controller_design(path)``: a law's design from a file's
   ``[controller]`` section, by rtg-controller's rules.
 - ``rtg.read_record(path)``: a run record's header and entries;
-  ``rtg.frames`` loads records into numpy and pandas.
+  ``rtg.read_candump(path)``: a candump log's frames, by the project's
+  reader; ``rtg.frames`` loads records, MCAP recordings and candump
+  logs into numpy and pandas.
 - ``rtg.loop.serve(law)``: a law written in Python in the loop, over
   Zenoh, as rtg-controller runs one (``examples/lqr.py``).
 """
@@ -22,6 +24,7 @@ from ._rtg import (  # noqa: F401
     encode,
     encode_command,
     key,
+    read_candump,
     read_record,
     unix_now_ns,
 )

@@ -32,8 +32,9 @@ needs a restarted Python controller), and the systemd watchdog.
 The law runs on a thread of its own per crane, fed by a one-slot ring
 (the newest sample wins, as rtg-controller's LatestSlot), never on Zenoh's
 receive thread: an exception in the law ends that crane's thread, the
-service exits non-zero naming it, and the plant edge's watchdog stops the
-trolleys, as for any controller that stops answering.
+service exits non-zero naming it, and so does a law that has not returned
+for a second (stalled); the plant edge's watchdog stops the trolleys, as
+for any controller that stops answering.
 """
 
 import argparse
@@ -60,6 +61,9 @@ MAX_DT_PERIODS = 100
 SAFE_STOP, TRAVEL_CLAMPED, RATE_LIMITED = 1 << 3, 1 << 4, 1 << 5
 #: How long a plant must have been silent before --until-plants-leave asks.
 PLANT_SILENT_S = 1.0
+#: A law that has not returned for this long is stalled: the service
+#: stops, naming it (rtg-controller's LOOP_STALL).
+LAW_STALL_S = 1.0
 
 
 class LawInput(NamedTuple):
@@ -133,6 +137,7 @@ class Crane:
         self.residence_ns = []
         self.last_sample_monotonic = None
         self.error = None
+        self.in_law_since = None  # monotonic, while the law runs
         self.record = None
         if record_dir:
             os.makedirs(record_dir, exist_ok=True)
@@ -212,7 +217,9 @@ class Crane:
                 if not ready:
                     self._wait_for_subscriber()
                     ready = True
+                self.in_law_since = time.monotonic()
                 u = float(self.law.update(x))
+                self.in_law_since = None
                 if not math.isfinite(u):
                     raise ValueError(f"crane {self.crane}: the law returned {u} for sample {s[1]}")
                 payload = rtg.encode_command(self.crane, self.next_seq, s[1], received_unix_ns, rtg.unix_now_ns(), u)
@@ -281,6 +288,10 @@ def serve(make_law: Callable[[dict], Law], argv=None) -> int:
     try:
         while failed is None:
             time.sleep(0.05)
+            for c in cranes:
+                since = c.in_law_since
+                if c.error is None and since is not None and time.monotonic() - since > LAW_STALL_S:
+                    c.error = TimeoutError(f"the law has not returned for {LAW_STALL_S} s: stalled")
             failed = next((c for c in cranes if c.error is not None), None)
             if args.until_plants_leave and plants_gone(session, cranes):
                 break
@@ -296,6 +307,8 @@ def serve(make_law: Callable[[dict], Law], argv=None) -> int:
     session.close()
     for c in cranes:
         print(json.dumps(c.summary()), flush=True)
+        if hasattr(c.law, "report"):
+            print(f"crane {c.crane}: {c.law.report()}", file=sys.stderr)
     if failed is not None:
         print(f"crane {failed.crane}: the law failed: {failed.error!r}", file=sys.stderr)
         return 1

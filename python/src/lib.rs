@@ -226,6 +226,22 @@ fn controller_design<'py>(
     )?;
     d.set_item("prediction_delay_s", config.prediction_delay_s)?;
     d.set_item("cranes", config.cranes.clone())?;
+    d.set_item("adaptation_gain_f", config.adaptation_gain_f)?;
+    d.set_item("adaptation_gain_g", config.adaptation_gain_g)?;
+    d.set_item(
+        "reference_start",
+        match config.reference_start {
+            controller::config::ReferenceStart::Rest => "rest",
+            controller::config::ReferenceStart::Plant => "plant",
+        },
+    )?;
+    // The adaptive laws' certified gain set (their projection's box).
+    if let Ok(gain_box) = design.gain_box() {
+        let b = PyDict::new(py);
+        b.set_item("lo", gain_box.lo)?;
+        b.set_item("hi", gain_box.hi)?;
+        d.set_item("gain_box", b)?;
+    }
     Ok(d)
 }
 
@@ -307,6 +323,38 @@ impl RecordFile {
     }
 }
 
+/// One candump line's fields: time, interface, identifier, flags, data.
+type CandumpRow = (u64, String, u32, bool, bool, bool, Vec<u8>);
+
+/// Every frame of a candump log (`candump -l`, or `-L` lines), parsed by
+/// the project's own reader (protocol::can::candump), the one its replay
+/// uses: `(time_ns, interface, id, extended, remote, error, data)` per
+/// line. A line that is not a candump line raises ValueError naming it.
+#[pyfunction]
+fn read_candump(path: &str) -> PyResult<Vec<CandumpRow>> {
+    use protocol::can::candump::LogLine;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| PyIOError::new_err(format!("reading {path}: {e}")))?;
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let l = LogLine::parse(line)
+            .map_err(|e| PyValueError::new_err(format!("{path}:{}: {e}", i + 1)))?;
+        rows.push((
+            l.time_ns(),
+            l.interface.clone(),
+            l.frame.id(),
+            l.frame.is_extended(),
+            l.frame.is_remote(),
+            l.frame.is_error(),
+            l.frame.data().to_vec(),
+        ));
+    }
+    Ok(rows)
+}
+
 /// Wall clock, ns since the Unix epoch, as the services stamp messages.
 #[pyfunction]
 fn unix_now_ns() -> u64 {
@@ -325,6 +373,7 @@ fn _rtg(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(alive_key, m)?)?;
     m.add_function(wrap_pyfunction!(controller_design, m)?)?;
     m.add_function(wrap_pyfunction!(read_record, m)?)?;
+    m.add_function(wrap_pyfunction!(read_candump, m)?)?;
     m.add_function(wrap_pyfunction!(unix_now_ns, m)?)?;
     m.add_class::<RecordFile>()?;
     Ok(())

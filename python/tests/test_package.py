@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 import rtg
-from rtg.frames import record_arrays, record_frames
+from rtg.frames import candump_frame, mcap_frames, record_arrays, record_frames
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -97,3 +97,44 @@ def test_a_record_written_and_loaded_into_pandas(tmp_path):
     assert math.isclose(arrays["skew_displacement_m"][-1], 0.099)
     with pytest.raises(KeyError, match="no state message"):
         record_arrays(path, "state")
+
+
+def test_a_candump_log_into_pandas(tmp_path):
+    log = tmp_path / "can.log"
+    log.write_text(
+        "(1700000000.000100) vcan0 701#05\n"
+        "(1700000000.010100) vcan0 181#3712A0860100\n"
+        "(1700000000.020100) vcan0 080#\n"
+    )
+    frame = candump_frame(log)
+    assert frame["id"].tolist() == [0x701, 0x181, 0x080]
+    assert frame["dlc"].tolist() == [1, 6, 0]
+    assert frame["d0"].iloc[1] == 0x37
+    assert math.isclose(frame["time_s"].iloc[2], 0.02, abs_tol=1e-9)
+    bad = tmp_path / "bad.log"
+    bad.write_text("(1700000000.000100) vcan0 701#05\nnot a frame\n")
+    with pytest.raises(ValueError, match="bad.log:2"):
+        candump_frame(bad)
+
+
+def test_an_mcap_recording_into_pandas(tmp_path):
+    """Written with PyPI's mcap writer as rtg-monitor writes (JSON, a
+    JSON schema per channel); the reading through rtg.frames."""
+    import json
+
+    from mcap.writer import Writer
+
+    path = tmp_path / "rec.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("StateSample", "jsonschema", b"{}")
+        channel = w.register_channel("rtg/1/state", "json", schema)
+        for i in range(10):
+            body = {"seq": i, "twist_angle_rad": 0.01 * i, "status": 0}
+            w.add_message(channel, log_time=1_000_000_000 + 10_000_000 * i, data=json.dumps(body).encode(), publish_time=0)
+        w.finish()
+    frames = mcap_frames(path)
+    state = frames["rtg/1/state"]
+    assert state["seq"].tolist() == list(range(10))
+    assert math.isclose(state["time_s"].iloc[-1], 0.09)

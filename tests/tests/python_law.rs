@@ -137,6 +137,61 @@ fn the_python_lqr_commands_the_rust_lqrs_bits_in_lockstep() {
         ));
 }
 
+/// The settling time of a lockstep run from its plant's record, by the
+/// lab's metrics (the scenario's band: 1 deg on paper-digital).
+fn settling_time_s(spec: &LoopSpec, law: LawName) -> f64 {
+    let controller_record = spec
+        .controller_records()
+        .join(format!("crane-{}.rtgrun", spec.cranes[0]));
+    let run =
+        distributed::run_from_records(law, &spec.record(spec.cranes[0]), &controller_record, 1.0)
+            .unwrap_or_else(|e| panic!("{e:#}"));
+    run.metrics
+        .settling_time_s
+        .unwrap_or_else(|| panic!("{} never settled: {:?}", law.key(), run.metrics))
+}
+
+#[test]
+#[ignore = "needs the rtg Python package (maturin) and eclipse-zenoh (PyPI): ./test.sh sets them up"]
+fn the_python_mrac_settles_as_the_rust_mrac_does() {
+    let python = python();
+    let mut rust = spec("mrac-rust", crane(2));
+    rust.law = LawName::Adaptive;
+    run(
+        &launcher((
+            PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed")),
+            vec!["controller".into()],
+        )),
+        &rust,
+    );
+    let mut py = spec("mrac-python", crane(2));
+    py.law = LawName::Adaptive;
+    let example = repository().join("python/examples/mrac.py");
+    let py_run = run(
+        &launcher((python, vec![example.display().to_string()])),
+        &py,
+    );
+    assert_eq!(
+        py_run.plants[0].commands_rejected, 0,
+        "{:?}",
+        py_run.plants[0]
+    );
+    let (t_rust, t_python) = (
+        settling_time_s(&rust, LawName::Adaptive),
+        settling_time_s(&py, LawName::Adaptive),
+    );
+    let difference = (t_python - t_rust).abs() / t_rust;
+    println!(
+        "paper-digital MRAC in lockstep: settled (within 1 deg) after {t_rust:.3} s in Rust, \
+         {t_python:.3} s in Python ({:.2} %)",
+        100.0 * difference
+    );
+    assert!(
+        difference <= 0.02,
+        "Rust {t_rust} s against Python {t_python} s"
+    );
+}
+
 #[test]
 #[ignore = "needs the rtg Python package (maturin), numpy, pandas and pytest (PyPI): ./test.sh sets them up"]
 fn the_python_packages_own_tests_pass() {
@@ -154,4 +209,219 @@ fn the_python_packages_own_tests_pass() {
     );
     println!("{text}");
     assert!(out.status.success(), "pytest python/tests failed:\n{text}");
+}
+
+/// What a failing Python law left behind: the plant's account and states,
+/// and the controller's exit (its stderr when it failed).
+struct BadRun {
+    /// The plant's summary, or why it stopped: a lockstep plant gives up
+    /// after 10 s without an accepted command.
+    plant: Result<plant_sim::service::ServeSummary, String>,
+    states: Vec<protocol::StateSample>,
+    controller: Result<String, String>,
+}
+
+fn run_bad_law(python: &Path, how: &str, test: u32) -> BadRun {
+    let mut spec = spec(&format!("bad-{}", how.replace(':', "-")), crane(test));
+    spec.scenario = repository().join("scenarios/ci-short.toml");
+    // A lockstep plant that waits 30 ms for each command: the watchdog's
+    // k = 3 periods then act on a silent controller within 0.1 s.
+    spec.deadline_ms = 30;
+    let script = repository().join("python/tests/bad_law.py");
+    let l = launcher((
+        PathBuf::from("/usr/bin/env"),
+        vec![
+            format!("RTG_BAD_LAW={how}"),
+            python.display().to_string(),
+            script.display().to_string(),
+        ],
+    ));
+    let mut children = distributed::Children::default();
+    let plants = distributed::start_plants(&l, &spec, &mut children).unwrap();
+    let controller = children.push(
+        "python controller",
+        distributed::start_controller(&l, &spec).unwrap(),
+    );
+    let plant = children
+        .wait_output(plants[0], std::time::Duration::from_secs(120))
+        .map(|out| serde_json::from_str(out.trim()).unwrap())
+        .map_err(|e| format!("{e:#}"));
+    let controller = children
+        .wait_output(controller, std::time::Duration::from_secs(30))
+        .map_err(|e| format!("{e:#}"));
+    BadRun {
+        plant,
+        states: states(&spec.record(spec.cranes[0])),
+        controller,
+    }
+}
+
+#[test]
+#[ignore = "needs the rtg Python package (maturin) and eclipse-zenoh (PyPI): ./test.sh sets them up"]
+fn a_python_law_that_raises_stalls_or_commands_garbage_moves_nothing_past_a_limit() {
+    let python = python();
+    let cases = ["raises:150", "stalls:150", "nan:150", "garbage:150"];
+    let runs: Vec<BadRun> = std::thread::scope(|s| {
+        let handles: Vec<_> = cases
+            .iter()
+            .zip(10..)
+            .map(|(how, test)| {
+                let python = &python;
+                s.spawn(move || run_bad_law(python, how, test))
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (how, run) in cases.iter().zip(&runs) {
+        let applied: Vec<f64> = run
+            .states
+            .iter()
+            .map(|s| 0.5 * (s.skew_position_1_m - s.skew_position_2_m))
+            .collect();
+        // ci-short: |u| <= 0.4 m, 1 m/s at 10 ms.
+        let widest = applied.iter().fold(0.0f64, |m, u| m.max(u.abs()));
+        let fastest = applied
+            .windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .fold(0.0, f64::max);
+        let safe_stops = run
+            .states
+            .iter()
+            .filter(|s| s.status.contains(protocol::StatusBits::SAFE_STOP))
+            .count();
+        println!(
+            "{how}: the plant: {}; {} of {} samples in safe stop, widest skew {widest:.4} m, \
+             fastest step {fastest:.4} m per period; the controller: {}",
+            match &run.plant {
+                Ok(p) => format!(
+                    "ran to its end, {} watchdog trips, {} commands clamped to the travel, {} refused",
+                    p.watchdog_trips, p.commands_clamped, p.commands_rejected
+                ),
+                Err(e) => e
+                    .lines()
+                    .find(|l| l.contains("no accepted command"))
+                    .unwrap_or("failed")
+                    .trim()
+                    .to_owned(),
+            },
+            safe_stops,
+            run.states.len(),
+            match &run.controller {
+                Ok(_) => "exited 0".to_owned(),
+                Err(e) => e.lines().find(|l| l.contains("the law failed")).unwrap_or("failed").to_owned(),
+            }
+        );
+        assert!(widest <= 0.4 + 1e-12, "{how}: {widest} m");
+        assert!(fastest <= 0.01 + 1e-12, "{how}: {fastest} m in one period");
+        match *how {
+            "garbage:150" => {
+                let plant = run.plant.as_ref().unwrap_or_else(|e| panic!("{how}: {e}"));
+                assert!(
+                    plant.commands_clamped
+                        + plant.setpoints_outside_travel
+                        + plant.commands_rejected
+                        > 0,
+                    "{how}: {plant:?}"
+                );
+                assert!(run.controller.is_ok(), "{how}: {:?}", run.controller);
+            }
+            _ => {
+                // A silent controller: the watchdog stopped the trolleys,
+                // they stayed stopped, and the lockstep plant gave up.
+                let e = run.plant.as_ref().expect_err(how);
+                assert!(e.contains("no accepted command"), "{how}: {e}");
+                assert!(safe_stops > 0, "{how}: never in safe stop");
+                let last = run.states.last().unwrap();
+                assert!(
+                    last.status.contains(protocol::StatusBits::SAFE_STOP),
+                    "{how}: {last:?}"
+                );
+                assert_eq!(applied.last().copied(), Some(0.0), "{how}");
+            }
+        }
+        match *how {
+            "raises:150" | "nan:150" | "stalls:150" => {
+                let e = run.controller.as_ref().expect_err(how);
+                assert!(e.contains("the law failed"), "{how}: {e}");
+            }
+            _ => {}
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs the rtg Python package (maturin) and eclipse-zenoh (PyPI): ./test.sh sets them up"]
+fn the_same_python_law_drives_the_hil_chain_as_its_rust_twin_does() {
+    use lab::hil::{run_hil, HilLauncher, HilSpec};
+    let python = python();
+    let scenario = repository().join("scenarios/paper-digital.toml");
+    let periods = lab::scenario::Scenario::load(&scenario, &[])
+        .unwrap()
+        .plant
+        .sample_count();
+    let spec = |name: &str| HilSpec {
+        scenario: scenario.clone(),
+        can_config: repository().join("deploy/can/full-size.toml"),
+        law: LawName::Lqr,
+        periods,
+        work_dir: std::env::temp_dir()
+            .join(format!("rtg-python-hil-{}-{name}", std::process::id())),
+        inject: vec![],
+        deadline_ms: 1000,
+        realtime: false,
+        can_interface: None,
+        realtime_priority: None,
+        loop_cpus: None,
+        via_router: None,
+    };
+    let rust_launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
+    let python_launcher = HilLauncher {
+        controller: (
+            python,
+            vec![repository()
+                .join("python/examples/lqr.py")
+                .display()
+                .to_string()],
+        ),
+        ..rust_launcher.clone()
+    };
+    let timeout = std::time::Duration::from_secs(300);
+    let (rust, py) = (spec("rust"), spec("python"));
+    let rust_outcome = run_hil(&rust_launcher, &rust, timeout).unwrap_or_else(|e| panic!("{e:#}"));
+    let py_outcome = run_hil(&python_launcher, &py, timeout).unwrap_or_else(|e| panic!("{e:#}"));
+    let g = py_outcome.gateway.as_ref().expect("the gateway's summary");
+    assert_eq!(g.edge.commands_accepted, periods + 1, "{g:?}");
+    assert!(g.edge.deterministic && g.faults.is_empty(), "{g:?}");
+    let (a, b) = (states(&rust.gateway_record()), states(&py.gateway_record()));
+    assert_eq!(a.len(), b.len());
+    let same = a.iter().zip(&b).all(|(r, p)| {
+        (
+            r.seq,
+            r.twist_angle_rad.to_bits(),
+            r.skew_position_1_m.to_bits(),
+            r.status,
+        ) == (
+            p.seq,
+            p.twist_angle_rad.to_bits(),
+            p.skew_position_1_m.to_bits(),
+            p.status,
+        )
+    });
+    println!(
+        "paper-digital LQR through the gateway and the emulated CAN crane: {} samples, the Python \
+         law's run the same bits as the Rust law's: {same}; Rust {:?}, Python {:?}",
+        a.len(),
+        rust_outcome
+            .gateway
+            .as_ref()
+            .map(|g| g.edge.commands_accepted),
+        g.edge.commands_accepted
+    );
+    assert!(
+        same,
+        "the HIL chain's samples differ between the Rust and the Python LQR"
+    );
+    for dir in [&rust.work_dir, &py.work_dir] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }
