@@ -14,6 +14,7 @@
 """
 
 from ._rtg import (  # noqa: F401
+    BUILD_PROFILE,
     KINDS,
     WIRE_VERSION,
     RecordFile,

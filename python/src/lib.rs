@@ -365,6 +365,15 @@ fn unix_now_ns() -> u64 {
 fn _rtg(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("WIRE_VERSION", protocol::wire::WIRE_VERSION)?;
     m.add("KINDS", KINDS.to_vec())?;
+    // Benchmarks say which build they measured (maturin develop: "dev").
+    m.add(
+        "BUILD_PROFILE",
+        if cfg!(debug_assertions) {
+            "dev"
+        } else {
+            "release"
+        },
+    )?;
     m.add_function(wrap_pyfunction!(decode, m)?)?;
     m.add_function(wrap_pyfunction!(encode, m)?)?;
     m.add_function(wrap_pyfunction!(encode_command, m)?)?;

@@ -425,3 +425,94 @@ fn the_same_python_law_drives_the_hil_chain_as_its_rust_twin_does() {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
+
+#[test]
+#[ignore = "needs the rtg Python package (maturin) and eclipse-zenoh (PyPI): ./test.sh sets them up"]
+fn the_python_law_joins_a_site_through_its_router_with_make_sites_client_config() {
+    let python = python();
+    let c = crane(40);
+    let site = rtg_tests::site::TestSite::for_cranes("python-law", &[c]).unwrap();
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
+    let mut children = distributed::Children::default();
+    site.start_router(&mut children, &demo).unwrap();
+    let mut spec = spec("site", c);
+    spec.scenario = repository().join("scenarios/ci-short.toml");
+    spec.deadline_ms = 2000;
+    spec.via_router = Some(distributed::RouterClients {
+        plant: site.site.crane_client_config("gateway", c),
+        controller: site.site.crane_client_config("controller", c),
+        plants_in_one_process: false,
+    });
+    let outcome = run(
+        &launcher((
+            python,
+            vec![repository()
+                .join("python/examples/lqr.py")
+                .display()
+                .to_string()],
+        )),
+        &spec,
+    );
+    let plant = &outcome.plants[0];
+    println!(
+        "ci-short LQR, the Python law through the site's router ({}): {plant:?}",
+        site.site.crane_client_config("controller", c).display()
+    );
+    assert_eq!(plant.samples, 601, "{plant:?}");
+    assert_eq!(plant.commands_rejected, 0, "{plant:?}");
+    assert_eq!(
+        plant.commands_accepted + plant.missed_deadlines,
+        600,
+        "{plant:?}"
+    );
+    assert!(plant.commands_accepted >= 590, "{plant:?}");
+}
+
+#[test]
+#[ignore = "needs the rtg Python package (maturin) and eclipse-zenoh (PyPI): ./test.sh sets them up"]
+fn the_python_law_in_real_time_at_100_hz_settles_as_the_rust_law_in_lockstep() {
+    let python = python();
+    let mut reference = spec("realtime-reference", crane(50));
+    reference.scenario = repository().join("scenarios/ci-short.toml");
+    run(
+        &launcher((
+            PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed")),
+            vec!["controller".into()],
+        )),
+        &reference,
+    );
+    let mut live = spec("realtime", crane(51));
+    live.scenario = reference.scenario.clone();
+    live.realtime = true;
+    live.deadline_ms = 1000;
+    let outcome = run(
+        &launcher((
+            python,
+            vec![repository()
+                .join("python/examples/lqr.py")
+                .display()
+                .to_string()],
+        )),
+        &live,
+    );
+    let plant = &outcome.plants[0];
+    let (expected, settled) = (
+        settling_time_s(&reference, LawName::Lqr),
+        settling_time_s(&live, LawName::Lqr),
+    );
+    println!(
+        "ci-short LQR, the Python law in real time at 100 Hz: {} of {} deadlines missed, round trip \
+         p50 {} us p99 {} us; settled after {settled:.3} s against {expected:.3} s for the Rust law in lockstep",
+        plant.missed_deadlines,
+        plant.samples - 1,
+        plant.round_trip.p50_ns / 1000,
+        plant.round_trip.p99_ns / 1000
+    );
+    // As loop_lockstep's real-time test holds rtg-controller: a missed
+    // period holds the last command, so real time may settle a little later.
+    assert!(
+        settled <= expected + 0.5,
+        "{settled} s against {expected} s"
+    );
+    assert_eq!(plant.commands_rejected, 0, "{plant:?}");
+}
