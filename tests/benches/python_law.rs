@@ -55,7 +55,7 @@ fn main() -> anyhow::Result<()> {
             ),
         ),
     ];
-    let mut rates = vec![Vec::new(), Vec::new()];
+    let mut rates = [Vec::new(), Vec::new()];
     // Three rounds, alternating, so that a busy moment costs both alike.
     for round in 0..3 {
         for (i, (name, controller)) in controllers.iter().enumerate() {
