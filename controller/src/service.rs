@@ -11,7 +11,10 @@
 //!   sample ([`CraneController`]), runs the law, publishes the command at
 //!   once, and only then builds and publishes telemetry. Refusals are
 //!   counted in atomics; nothing on this path logs or blocks on I/O other
-//!   than the command's own put.
+//!   than the command's own put;
+//! - with `--law-on-receive` (lockstep), the receive thread runs the
+//!   crane's loop itself once its first command is out, and the control
+//!   thread only watches it ([`control_thread::OnReceive`]).
 //!
 //! On restart the controller starts from its configured initial gains, not
 //! from its last telemetry: a restart is usually the answer to something
@@ -40,7 +43,7 @@ use crate::config::{ControllerConfig, LawName};
 use crate::crane::CraneController;
 
 mod control_thread;
-use control_thread::{control_loop, spawn_recorder, Outputs, RecorderThread};
+use control_thread::{control_loop, spawn_recorder, CraneLoop, OnReceive, Outputs, RecorderThread};
 
 /// How long a plant must have sent nothing before `--until-plants-leave`
 /// asks whether it is gone.
@@ -52,6 +55,10 @@ const GONE_CHECK_EVERY: Duration = Duration::from_millis(250);
 /// How often the controller repeats its health event (version, config
 /// hash) for monitors that joined later.
 const HEALTH_EVERY: Duration = Duration::from_secs(5);
+
+/// A crane's latest sample and its receive time, from the state callback
+/// to the control thread.
+type Slot = LatestSlot<(StateSample, u64)>;
 
 /// `rtg-controller` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -81,6 +88,15 @@ pub struct ControllerArgs {
     /// which on a 2-core machine doubled the loop's p99 (BENCHMARKS.md).
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
+    /// Run each crane's law on Zenoh's receive thread as its sample
+    /// arrives, instead of handing the sample to the crane's control
+    /// thread: one thread wake-up less per sample. For lockstep, where
+    /// nothing else waits on that thread (lab's launcher passes it there);
+    /// in real time the hand-off keeps a slow law off Zenoh's receive
+    /// path. The first sample still goes through the control thread,
+    /// which waits for the plant's command subscriber.
+    #[arg(long)]
+    pub law_on_receive: bool,
     /// Exit once every served crane's plant has appeared and gone again
     /// (its liveliness token), as at the end of a simulated run.
     #[arg(long)]
@@ -246,11 +262,12 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
             .with_context(|| format!("designing the law for crane {crane}"))?;
         let slot = Arc::new(LatestSlot::<(StateSample, u64)>::new());
         let counters = Arc::new(Counters::default());
+        let on_receive = args.law_on_receive.then(|| Arc::new(OnReceive::default()));
         all_counters.push((crane, counters.clone()));
         subscriptions.push(subscribe_state(
             &session,
             crane,
-            slot.clone(),
+            (slot.clone(), on_receive.clone()),
             counters.clone(),
         )?);
         let (worker, recorder_thread, crane_health) = start_crane(
@@ -258,7 +275,7 @@ pub fn run(args: &ControllerArgs) -> anyhow::Result<Vec<CraneSummary>> {
             &config,
             &session,
             (crane, controller),
-            (slot.clone(), counters),
+            (slot.clone(), counters, on_receive),
             config_hash,
             (epoch, stop.clone()),
         )?;
@@ -360,7 +377,7 @@ fn start_crane<'s>(
     config: &ControllerConfig,
     session: &'s net::zenoh::Session,
     (crane, controller): (CraneId, CraneController),
-    (slot, counters): (Arc<LatestSlot<(StateSample, u64)>>, Arc<Counters>),
+    (slot, counters, on_receive): (Arc<Slot>, Arc<Counters>, Option<Arc<OnReceive>>),
     config_hash: u64,
     (epoch, stop): (Instant, Arc<AtomicBool>),
 ) -> anyhow::Result<(
@@ -404,8 +421,8 @@ fn start_crane<'s>(
                 &format!("crane {crane}'s control loop"),
             );
             let outputs = Outputs {
-                command: &command_pub,
-                telemetry: &telemetry_pub,
+                command: command_pub,
+                telemetry: telemetry_pub,
                 recorder,
                 telemetry_every: every,
                 spin: Duration::from_micros(spin_us),
@@ -413,13 +430,15 @@ fn start_crane<'s>(
                 epoch,
                 hang_after,
             };
-            control_loop(crane, controller, &slot, &outputs, &counters, &stop)
+            let crane_loop = CraneLoop::new(crane, controller, outputs, counters);
+            control_loop(crane_loop, &slot, on_receive.as_deref(), &stop)
         })
         .context("spawning a control thread")?;
     Ok((worker, recorder_thread, health))
 }
 
-/// The crane's state samples into its slot, from Zenoh's receive thread.
+/// The crane's state samples into its slot, from Zenoh's receive thread
+/// (with `--law-on-receive`, once the loop runs there, into its loop).
 /// Decoding there (about 50 ns) keeps garbage out of the slot: a malformed
 /// payload never displaces a real sample. Samples for another crane, or
 /// not newer than the newest one seen, are refused there for the same
@@ -428,7 +447,7 @@ fn start_crane<'s>(
 fn subscribe_state(
     session: &net::zenoh::Session,
     crane: CraneId,
-    slot: Arc<LatestSlot<(StateSample, u64)>>,
+    (slot, on_receive): (Arc<Slot>, Option<Arc<OnReceive>>),
     counters: Arc<Counters>,
 ) -> anyhow::Result<net::zenoh::pubsub::Subscriber<()>> {
     // Zenoh may call back from one receive thread per link at once: the
@@ -444,9 +463,14 @@ fn subscribe_state(
                         .lock()
                         .unwrap_or_else(|e| e.into_inner())
                         .admit(state.seq);
-                    if admitted {
+                    let taken = || {
+                        on_receive
+                            .as_ref()
+                            .is_some_and(|r| r.take(&state, received))
+                    };
+                    if admitted && !taken() {
                         slot.put((state, received))
-                    } else {
+                    } else if !admitted {
                         counters.rejected.fetch_add(1, Ordering::Relaxed);
                     }
                 }

@@ -514,6 +514,9 @@ pub fn start_controller(l: &Launcher, spec: &LoopSpec) -> anyhow::Result<Child> 
             spec.realtime_priority,
             spec.loop_cpus.as_deref(),
         ));
+    } else {
+        // Nothing else waits on the receive thread in lockstep.
+        cmd.arg("--law-on-receive");
     }
     for &crane in &spec.cranes {
         cmd.args(["--crane", &crane.to_string()]);

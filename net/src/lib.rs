@@ -17,6 +17,8 @@ mod session;
 pub mod systemd;
 mod timing;
 
+/// The latency histogram's type ([`latency_histogram`]).
+pub use hdrhistogram::Histogram;
 pub use latest::{LatestSlot, SlotStats};
 pub use session::{
     config_string, config_strings, open, open_config, publisher, wait_for_liveliness,

@@ -117,6 +117,7 @@ def parse_args(argv=None):
     p.add_argument("--record-dir", help="record every command into DIR/crane-<id>.rtgrun")
     p.add_argument("--until-plants-leave", action="store_true")
     p.add_argument("--spin-us", type=int, default=0, help="accepted; a Python law never spins")
+    p.add_argument("--law-on-receive", action="store_true", help="accepted; a Python law runs on its own thread")
     p.add_argument("--zenoh-config")
     p.add_argument("--mode")
     p.add_argument("--connect", action="append", default=[])

@@ -443,6 +443,32 @@ fn the_python_law_joins_a_site_through_its_router_with_make_sites_client_config(
         controller: site.site.crane_client_config("controller", c),
         plants_in_one_process: false,
     });
+    // A Python monitor from elsewhere: the site's monitor user, over TLS.
+    let monitor_config = site.client("monitor");
+    let script = r#"
+import sys, time, zenoh, rtg
+session = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
+seen = []
+sub = session.declare_subscriber(rtg.key(int(sys.argv[2]), "state"),
+                                 lambda s: seen.append(rtg.decode(bytes(s.payload))[1]["seq"]))
+print("ready", flush=True)
+deadline = time.monotonic() + 60
+while time.monotonic() < deadline and not (seen and seen[-1] >= 600):
+    time.sleep(0.05)
+print(len(seen), seen[-1] if seen else -1, flush=True)
+"#;
+    let mut monitor = Command::new(&python)
+        .args(["-c", script])
+        .arg(&monitor_config)
+        .arg(c.to_string())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines =
+        std::io::BufRead::lines(std::io::BufReader::new(monitor.stdout.take().unwrap()));
+    assert_eq!(lines.next().unwrap().unwrap(), "ready");
+    // Its subscription reaches the router before the plant starts.
+    std::thread::sleep(std::time::Duration::from_millis(500));
     let outcome = run(
         &launcher((
             python,
@@ -466,6 +492,18 @@ fn the_python_law_joins_a_site_through_its_router_with_make_sites_client_config(
         "{plant:?}"
     );
     assert!(plant.commands_accepted >= 590, "{plant:?}");
+    let seen = lines.next().unwrap().unwrap();
+    let _ = monitor.wait();
+    println!(
+        "the Python monitor over TLS ({}): {seen} (samples received, the last seq)",
+        monitor_config.display()
+    );
+    let (count, last): (usize, i64) = match seen.split_whitespace().collect::<Vec<_>>()[..] {
+        [a, b] => (a.parse().unwrap(), b.parse().unwrap()),
+        _ => panic!("the monitor said {seen:?}"),
+    };
+    assert_eq!(last, 600, "{seen}");
+    assert!(count >= 590, "{seen}");
 }
 
 #[test]
@@ -515,4 +553,60 @@ fn the_python_law_in_real_time_at_100_hz_settles_as_the_rust_law_in_lockstep() {
         "{settled} s against {expected} s"
     );
     assert_eq!(plant.commands_rejected, 0, "{plant:?}");
+}
+
+#[test]
+#[ignore = "needs the rtg Python package (maturin), pandas and mcap (PyPI): ./test.sh sets them up"]
+fn a_run_record_and_rtg_monitors_mcap_export_of_it_load_into_the_same_frames() {
+    let python = external::python(&["rtg", "pandas", "mcap"]);
+    let dir = tempfile::tempdir().unwrap();
+    let records = dir.path().join("runs");
+    std::fs::create_dir_all(&records).unwrap();
+    let (scenario, _) = lab::scenario::Scenario::resolve("ci-short", &[]).unwrap();
+    lab::experiment::run_recorded(&scenario, LawName::Lqr, || {}, &records, "python test").unwrap();
+    let record = records.join("ci-short-lqr.rtgrun");
+    let out = dir.path().join("export");
+    let exported = Command::new(env!("CARGO_BIN_EXE_rtg-testbed"))
+        .args(["monitor", "export", "--mcap-only", "--record"])
+        .arg(&record)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        exported.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exported.stderr)
+    );
+    let mcap = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("an MCAP file");
+    // Both loaders, one call each; the state frames compared column by column.
+    let script = r#"
+import sys
+from rtg.frames import mcap_frames, record_frames
+record = record_frames(sys.argv[1])
+mcap = mcap_frames(sys.argv[2])
+topic = next(t for t in mcap if t.endswith("/state"))
+a, b = record["state"], mcap[topic]
+assert len(a) == len(b) == 601, (len(a), len(b))
+for column in ("seq", "sample_time_ns", "twist_angle_rad", "twist_rate_rad_s", "rope_length_m", "skew_position_1_m"):
+    assert (a[column].to_numpy() == b[column].to_numpy()).all(), column
+print(f"{len(a)} states, {sorted(record)} in the record, {sorted(mcap)} in the MCAP export")
+"#;
+    let read = Command::new(python)
+        .args(["-c", script])
+        .arg(&record)
+        .arg(&mcap)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&read.stdout),
+        String::from_utf8_lossy(&read.stderr)
+    );
+    println!("{text}");
+    assert!(read.status.success(), "{text}");
 }

@@ -4,10 +4,10 @@
 
 use super::*;
 
-/// Where a control thread's results go.
-pub(super) struct Outputs<'a> {
-    pub(super) command: &'a Publisher<'static>,
-    pub(super) telemetry: &'a Publisher<'static>,
+/// Where a crane's results go.
+pub(super) struct Outputs {
+    pub(super) command: Publisher<'static>,
+    pub(super) telemetry: Publisher<'static>,
     pub(super) recorder: Option<RecorderInput>,
     pub(super) telemetry_every: u64,
     pub(super) spin: Duration,
@@ -57,21 +57,47 @@ pub(super) fn spawn_recorder(
     Ok((tx, thread))
 }
 
-pub(super) fn control_loop(
-    crane: CraneId,
-    mut controller: CraneController,
-    slot: &LatestSlot<(StateSample, u64)>,
-    out: &Outputs<'_>,
-    counters: &Counters,
-    stop: &AtomicBool,
-) -> anyhow::Result<CraneSummary> {
-    let mut ready = false;
-    let mut last_received: Option<Instant> = None;
-    let mut residence = net::latency_histogram();
-    while !stop.load(Ordering::SeqCst) {
-        counters
-            .alive_ns
-            .store(out.epoch.elapsed().as_nanos() as u64, Ordering::Relaxed);
+/// One crane's law with what it answers through: the sample's checks,
+/// the law, the command published at once, then the telemetry and the
+/// record. The crane's control thread runs it, or, with
+/// `--law-on-receive`, Zenoh's receive thread once the first command is
+/// out ([`OnReceive`]).
+pub(super) struct CraneLoop {
+    pub(super) crane: CraneId,
+    pub(super) controller: CraneController,
+    pub(super) out: Outputs,
+    pub(super) counters: Arc<Counters>,
+    residence: net::Histogram<u64>,
+    /// The plant's command subscriber is known (the first command may go).
+    ready: bool,
+}
+
+impl CraneLoop {
+    pub(super) fn new(
+        crane: CraneId,
+        controller: CraneController,
+        out: Outputs,
+        counters: Arc<Counters>,
+    ) -> Self {
+        CraneLoop {
+            crane,
+            controller,
+            out,
+            counters,
+            residence: net::latency_histogram(),
+            ready: false,
+        }
+    }
+
+    /// One sample, received at `received` (`received_unix_ns` on the wall
+    /// clock): its checks, the law, the command, the telemetry.
+    pub(super) fn on_sample(
+        &mut self,
+        sample: &StateSample,
+        received_unix_ns: u64,
+        received: Instant,
+    ) -> anyhow::Result<()> {
+        let (crane, counters, out) = (self.crane, &*self.counters, &self.out);
         if out
             .hang_after
             .is_some_and(|n| counters.sent.load(Ordering::Relaxed) >= n)
@@ -82,32 +108,14 @@ pub(super) fn control_loop(
                 std::thread::sleep(Duration::from_secs(3600));
             }
         }
-        let next = match (last_received, out.spin.is_zero()) {
-            // Block until shortly before the next sample is due, then spin
-            // through its expected arrival.
-            (Some(last), false) => {
-                let expected = last + out.period;
-                let early = expected.checked_sub(out.spin).unwrap_or(expected);
-                slot.take_timeout(early.saturating_duration_since(Instant::now()))
-                    .or_else(|| slot.take_spinning(expected + out.spin, Duration::from_millis(100)))
-            }
-            _ => slot.take_timeout(Duration::from_millis(100)),
-        };
-        let Some((sample, received_unix_ns)) = next else {
-            continue;
-        };
-        // One clock reading for the loop's pacing, the plant-lost rule and
-        // the residence time.
-        let received = Instant::now();
-        last_received = Some(received);
         counters.sample_ns.store(
             received.duration_since(out.epoch).as_nanos() as u64,
             Ordering::Relaxed,
         );
-        if !ready {
+        if !self.ready {
             // The plant's command subscriber must be known before the first
             // command, or Zenoh drops it at the source.
-            net::wait_for_subscriber(out.command, Duration::from_secs(5)).with_context(|| {
+            net::wait_for_subscriber(&out.command, Duration::from_secs(5)).with_context(|| {
                 // The plant is there (its sample came): what hides its
                 // subscriber is most likely the router's access control.
                 format!(
@@ -118,16 +126,16 @@ pub(super) fn control_loop(
                          unauthorized)"
                 )
             })?;
-            ready = true;
+            self.ready = true;
         }
         let started = Instant::now();
-        let step = match controller.on_sample(&sample, received_unix_ns) {
+        let step = match self.controller.on_sample(sample, received_unix_ns) {
             Ok(step) => step,
             Err(refused) => {
                 tracing::debug!(crane, %refused, "sample refused");
                 counters.rejected.fetch_add(1, Ordering::Relaxed);
                 counters.refused_in_a_row.fetch_add(1, Ordering::Relaxed);
-                continue;
+                return Ok(());
             }
         };
         counters.refused_in_a_row.store(0, Ordering::Relaxed);
@@ -141,7 +149,7 @@ pub(super) fn control_loop(
             .map_err(|e| anyhow!("publishing the command: {e}"))?;
         // Everything below happens after the command has left.
         let residence_ns = received.elapsed().as_nanos() as u32;
-        residence.saturating_record(u64::from(residence_ns));
+        self.residence.saturating_record(u64::from(residence_ns));
         let used = counters.used.fetch_add(1, Ordering::Relaxed) + 1;
         counters.sent.fetch_add(1, Ordering::Relaxed);
         if let Some(r) = &out.recorder {
@@ -149,7 +157,9 @@ pub(super) fn control_loop(
             let _ = r.send((command.publish_unix_ns, command_bytes));
         }
         if (used - 1).is_multiple_of(out.telemetry_every) {
-            let telemetry = controller.telemetry(protocol::unix_now_ns(), step_ns, residence_ns);
+            let telemetry =
+                self.controller
+                    .telemetry(protocol::unix_now_ns(), step_ns, residence_ns);
             let bytes = encode(&telemetry);
             if let Err(e) = out.telemetry.put(bytes.clone()).wait() {
                 tracing::warn!(crane, error = %e, "telemetry not published");
@@ -158,15 +168,135 @@ pub(super) fn control_loop(
                 let _ = r.send((telemetry.publish_unix_ns, bytes));
             }
         }
+        Ok(())
     }
-    Ok(CraneSummary {
-        crane_id: crane,
-        samples_used: counters.used.load(Ordering::Relaxed),
-        commands_sent: counters.sent.load(Ordering::Relaxed),
-        samples_malformed: counters.malformed.load(Ordering::Relaxed),
-        samples_rejected: counters.rejected.load(Ordering::Relaxed),
-        samples_overwritten: 0,
-        period_mismatches: controller.period_mismatches(),
-        residence: net::percentiles(&residence),
-    })
+
+    /// What the crane's loop did.
+    pub(super) fn summary(&self) -> CraneSummary {
+        let c = &self.counters;
+        CraneSummary {
+            crane_id: self.crane,
+            samples_used: c.used.load(Ordering::Relaxed),
+            commands_sent: c.sent.load(Ordering::Relaxed),
+            samples_malformed: c.malformed.load(Ordering::Relaxed),
+            samples_rejected: c.rejected.load(Ordering::Relaxed),
+            samples_overwritten: 0,
+            period_mismatches: self.controller.period_mismatches(),
+            residence: net::percentiles(&self.residence),
+        }
+    }
+}
+
+/// `--law-on-receive`: where the state callback finds its crane's loop.
+/// Until the first command is out (the wait for the plant's subscriber
+/// must not block Zenoh's receive thread) samples go through the slot to
+/// the control thread; from then on the callback runs the loop itself,
+/// one thread wake-up less per sample. The control thread keeps the
+/// systemd watchdog's account: it takes the lock every round, so a law
+/// hung on the receive thread stalls it too.
+#[derive(Default)]
+pub(super) struct OnReceive {
+    ready: AtomicBool,
+    crane_loop: std::sync::Mutex<Option<CraneLoop>>,
+    failed: std::sync::Mutex<Option<anyhow::Error>>,
+}
+
+impl OnReceive {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Option<CraneLoop>> {
+        self.crane_loop.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// From the state callback: whether it took the sample (else it goes
+    /// to the slot).
+    pub(super) fn take(&self, sample: &StateSample, received_unix_ns: u64) -> bool {
+        if !self.ready.load(Ordering::Acquire) {
+            return false;
+        }
+        let received = Instant::now();
+        if let Some(l) = self.lock().as_mut() {
+            if let Err(e) = l.on_sample(sample, received_unix_ns, received) {
+                self.failed
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .get_or_insert(e);
+            }
+        }
+        true
+    }
+}
+
+/// The crane's control thread: samples from the slot into the loop, and,
+/// with `on_receive`, the hand-over of the loop to the receive thread
+/// after the first command.
+pub(super) fn control_loop(
+    crane_loop: CraneLoop,
+    slot: &LatestSlot<(StateSample, u64)>,
+    on_receive: Option<&OnReceive>,
+    stop: &AtomicBool,
+) -> anyhow::Result<CraneSummary> {
+    let (counters, epoch, spin, period) = (
+        crane_loop.counters.clone(),
+        crane_loop.out.epoch,
+        crane_loop.out.spin,
+        crane_loop.out.period,
+    );
+    let mut owned = Some(crane_loop);
+    if let Some(r) = on_receive {
+        *r.lock() = owned.take();
+    }
+    let mut last_received: Option<Instant> = None;
+    while !stop.load(Ordering::SeqCst) {
+        if let Some(r) = on_receive {
+            // A law hung on the receive thread holds this lock.
+            drop(r.lock());
+            if let Some(e) = r.failed.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                return Err(e);
+            }
+        }
+        counters
+            .alive_ns
+            .store(epoch.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        let next = match (last_received, spin.is_zero()) {
+            // Block until shortly before the next sample is due, then spin
+            // through its expected arrival.
+            (Some(last), false) => {
+                let expected = last + period;
+                let early = expected.checked_sub(spin).unwrap_or(expected);
+                slot.take_timeout(early.saturating_duration_since(Instant::now()))
+                    .or_else(|| slot.take_spinning(expected + spin, Duration::from_millis(100)))
+            }
+            _ => slot.take_timeout(Duration::from_millis(100)),
+        };
+        let Some((sample, received_unix_ns)) = next else {
+            continue;
+        };
+        // One clock reading for the loop's pacing, the plant-lost rule and
+        // the residence time.
+        let received = Instant::now();
+        last_received = Some(received);
+        match (&mut owned, on_receive) {
+            (Some(l), _) => l.on_sample(&sample, received_unix_ns, received)?,
+            (None, Some(r)) => {
+                let mut guard = r.lock();
+                let l = guard.as_mut().expect("the loop is shared while it runs");
+                l.on_sample(&sample, received_unix_ns, received)?;
+                if l.ready {
+                    r.ready.store(true, Ordering::Release);
+                }
+            }
+            (None, None) => unreachable!("a loop is owned or shared"),
+        }
+    }
+    let summary = match (owned, on_receive) {
+        (Some(l), _) => l.summary(),
+        (None, Some(r)) => {
+            r.ready.store(false, Ordering::Release);
+            // Taken out, so that its outputs close here (the recorder's
+            // channel among them), not when the subscription goes.
+            let taken = r.lock().take();
+            taken.as_ref().map(CraneLoop::summary).unwrap_or_default()
+        }
+        (None, None) => unreachable!("a loop is owned or shared"),
+    };
+    Ok(summary)
 }
