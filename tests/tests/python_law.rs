@@ -456,6 +456,8 @@ deadline = time.monotonic() + 60
 while time.monotonic() < deadline and not (seen and seen[-1] >= 600):
     time.sleep(0.05)
 print(len(seen), seen[-1] if seen else -1, flush=True)
+sub.undeclare()
+session.close()
 "#;
     let mut monitor = Command::new(&python)
         .args(["-c", script])
@@ -493,6 +495,8 @@ print(len(seen), seen[-1] if seen else -1, flush=True)
     );
     assert!(plant.commands_accepted >= 590, "{plant:?}");
     let seen = lines.next().unwrap().unwrap();
+    // What it saw is said; its exit is not what is tested.
+    let _ = monitor.kill();
     let _ = monitor.wait();
     println!(
         "the Python monitor over TLS ({}): {seen} (samples received, the last seq)",
