@@ -378,6 +378,29 @@ pub struct RouterClients {
 }
 
 impl LoopSpec {
+    /// A lockstep run over direct Unix sockets, as the tests and benches
+    /// mostly make one: a 5 s deadline, no real-time flags, no router.
+    pub fn lockstep(
+        scenario: PathBuf,
+        law: LawName,
+        cranes: Vec<CraneId>,
+        work_dir: PathBuf,
+    ) -> Self {
+        LoopSpec {
+            scenario,
+            law,
+            cranes,
+            deadline_ms: 5000,
+            work_dir,
+            realtime: false,
+            spin_us: 0,
+            realtime_priority: None,
+            loop_cpus: None,
+            controller_connect: vec![],
+            via_router: None,
+        }
+    }
+
     /// A plant's Zenoh flags: its own socket, or the router's client config.
     fn plant_zenoh(&self, crane: CraneId) -> Vec<String> {
         match &self.via_router {

@@ -67,19 +67,7 @@ fn main() -> anyhow::Result<()> {
     .into_iter()
     .enumerate()
     {
-        let spec = LoopSpec {
-            scenario: scenario.clone(),
-            law,
-            cranes: vec![1],
-            deadline_ms: 5000,
-            work_dir: dir.join(format!("run-{i}")),
-            realtime: false,
-            spin_us: 0,
-            realtime_priority: None,
-            loop_cpus: None,
-            controller_connect: vec![],
-            via_router: None,
-        };
+        let spec = LoopSpec::lockstep(scenario.clone(), law, vec![1], dir.join(format!("run-{i}")));
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
         let plant = &outcome.plants[0];
         anyhow::ensure!(plant.deterministic, "run {i} missed deadlines: {plant:?}");

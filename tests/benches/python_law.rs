@@ -63,19 +63,12 @@ fn main() -> anyhow::Result<()> {
                 plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
                 controller: controller.clone(),
             };
-            let spec = LoopSpec {
-                scenario: repository.join("scenarios/paper-digital.toml"),
-                law: LawName::Lqr,
-                cranes: vec![std::process::id() % 100_000 * 10 + i as u32],
-                deadline_ms: 5000,
-                work_dir: dir.join(format!("{round}-{i}")),
-                realtime: false,
-                spin_us: 0,
-                realtime_priority: None,
-                loop_cpus: None,
-                controller_connect: vec![],
-                via_router: None,
-            };
+            let spec = LoopSpec::lockstep(
+                repository.join("scenarios/paper-digital.toml"),
+                LawName::Lqr,
+                vec![std::process::id() % 100_000 * 10 + i as u32],
+                dir.join(format!("{round}-{i}")),
+            );
             let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
             let plant = &outcome.plants[0];
             anyhow::ensure!(plant.deterministic, "{name} missed deadlines: {plant:?}");

@@ -34,19 +34,24 @@ fn spec(name: &str, crane: CraneId) -> LoopSpec {
     let dir = std::env::temp_dir().join(format!("rtg-python-law-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    LoopSpec {
-        scenario: repository().join("scenarios/paper-digital.toml"),
-        law: LawName::Lqr,
-        cranes: vec![crane],
-        deadline_ms: 5000,
-        work_dir: dir,
-        realtime: false,
-        spin_us: 0,
-        realtime_priority: None,
-        loop_cpus: None,
-        controller_connect: vec![],
-        via_router: None,
-    }
+    LoopSpec::lockstep(
+        repository().join("scenarios/paper-digital.toml"),
+        LawName::Lqr,
+        vec![crane],
+        dir,
+    )
+}
+
+/// A Python command's success and what it printed, stdout then stderr.
+fn python_output(command: &mut Command) -> (bool, String) {
+    let out = command.output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{text}");
+    (out.status.success(), text)
 }
 
 fn crane(test: u32) -> CraneId {
@@ -196,19 +201,12 @@ fn the_python_mrac_settles_as_the_rust_mrac_does() {
 #[ignore = "needs the rtg Python package (maturin), numpy, pandas and pytest (PyPI): ./test.sh sets them up"]
 fn the_python_packages_own_tests_pass() {
     let python = external::python(&["rtg", "pytest", "pandas"]);
-    let out = Command::new(python)
-        .args(["-m", "pytest", "-q", "python/tests"])
-        .current_dir(repository())
-        .env("RTG_SCENARIOS", repository().join("scenarios"))
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let (passed, text) = python_output(
+        Command::new(python)
+            .args(["-m", "pytest", "-q", "python/tests"])
+            .current_dir(repository()),
     );
-    println!("{text}");
-    assert!(out.status.success(), "pytest python/tests failed:\n{text}");
+    assert!(passed, "pytest python/tests failed:\n{text}");
 }
 
 /// What a failing Python law left behind: the plant's account and states,
@@ -600,17 +598,11 @@ for column in ("seq", "sample_time_ns", "twist_angle_rad", "twist_rate_rad_s", "
     assert (a[column].to_numpy() == b[column].to_numpy()).all(), column
 print(f"{len(a)} states, {sorted(record)} in the record, {sorted(mcap)} in the MCAP export")
 "#;
-    let read = Command::new(python)
-        .args(["-c", script])
-        .arg(&record)
-        .arg(&mcap)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&read.stdout),
-        String::from_utf8_lossy(&read.stderr)
+    let (read, text) = python_output(
+        Command::new(python)
+            .args(["-c", script])
+            .arg(&record)
+            .arg(&mcap),
     );
-    println!("{text}");
-    assert!(read.status.success(), "{text}");
+    assert!(read, "{text}");
 }
