@@ -42,7 +42,7 @@ fn run(
 ) -> (Trace, StateSample, f64) {
     let scenario = PlantScenario::from_toml_str(&SCENARIO.replace("ROPE", &l.to_string()))
         .expect("the bench's scenario");
-    let mut sim = Simulation::new(&scenario);
+    let mut sim = Simulation::new(&scenario).expect("a native plant loads");
     let mut at_rest = state(sim.sample(), 0);
     for k in 0..100 {
         at_rest = state(sim.sample(), k);

@@ -16,7 +16,7 @@ mod crane;
 fn main() {
     let scenario = PlantScenario::from_toml_str(&crane::SCENARIO.replace("ROPE", "20.0"))
         .expect("the bench's scenario");
-    let mut sim = Simulation::new(&scenario);
+    let mut sim = Simulation::new(&scenario).expect("a native plant loads");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let n = 6000;
     let mut trace = Trace {

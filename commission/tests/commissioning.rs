@@ -140,7 +140,7 @@ fn container(name: &'static str, length_m: f64, mass_kg: f64, rope_length_m: f64
 fn test_run(crane: &Crane, seed: u64, excite_s: f64, duration_s: f64) -> Trace {
     let text = crane.toml.replace("seed = 1", &format!("seed = {seed}"));
     let scenario = PlantScenario::from_toml_str(&text).unwrap();
-    let mut sim = Simulation::new(&scenario);
+    let mut sim = Simulation::new(&scenario).expect("a native plant loads");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let n = (duration_s / 0.01) as usize;
     let mut trace = Trace {
@@ -495,7 +495,8 @@ fn closed_loop(
         "initial_twist_deg = 0.0",
         &format!("initial_twist_deg = {twist_deg}"),
     );
-    let mut sim = Simulation::new(&PlantScenario::from_toml_str(&text).unwrap());
+    let mut sim = Simulation::new(&PlantScenario::from_toml_str(&text).unwrap())
+        .expect("a native plant loads");
     let mut law = controller::CraneController::new(1, config).unwrap();
     let (mut last_out, mut overshoot) = (None, 0.0f64);
     let n = 6000;

@@ -177,7 +177,8 @@ pub struct Functions {
     /// fmi2GetReal.
     pub get_real: unsafe extern "C" fn(Component, *const ValueReference, usize, *mut f64) -> c_int,
     /// fmi2SetReal.
-    pub set_real: unsafe extern "C" fn(Component, *const ValueReference, usize, *const f64) -> c_int,
+    pub set_real:
+        unsafe extern "C" fn(Component, *const ValueReference, usize, *const f64) -> c_int,
     /// fmi2SetInteger.
     pub set_integer:
         unsafe extern "C" fn(Component, *const ValueReference, usize, *const c_int) -> c_int,
@@ -206,12 +207,13 @@ impl Functions {
                 // SAFETY: the symbol's type is the standard's for that
                 // name; the pointer is copied out while the library lives
                 // in the same table.
-                let symbol = unsafe { library.get(concat!($name, "\0").as_bytes()) }.map_err(
-                    |_| FmiError::MissingFunction {
-                        path: path.to_owned(),
-                        function: $name,
-                    },
-                )?;
+                let symbol =
+                    unsafe { library.get(concat!($name, "\0").as_bytes()) }.map_err(|_| {
+                        FmiError::MissingFunction {
+                            path: path.to_owned(),
+                            function: $name,
+                        }
+                    })?;
                 *symbol
             }};
         }

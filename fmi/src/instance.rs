@@ -45,8 +45,8 @@ impl Fmu {
             path: path.to_owned(),
             source,
         })?;
-        let mut archive =
-            zip::ZipArchive::new(file).map_err(|e| not_an_fmu(format!("not a zip archive ({e})")))?;
+        let mut archive = zip::ZipArchive::new(file)
+            .map_err(|e| not_an_fmu(format!("not a zip archive ({e})")))?;
         let unpacked = tempfile::Builder::new()
             .prefix("rtg-fmu-")
             .tempdir()
@@ -129,7 +129,10 @@ impl Fmu {
         let singleton = md.co_simulation.can_be_instantiated_only_once_per_process;
         if singleton {
             let mut live = LIVE_SINGLETONS.lock().unwrap_or_else(|e| e.into_inner());
-            if !live.get_or_insert_with(HashSet::new).insert(md.guid.clone()) {
+            if !live
+                .get_or_insert_with(HashSet::new)
+                .insert(md.guid.clone())
+            {
                 return Err(FmiError::OncePerProcess {
                     model: md.model_name.clone(),
                 });
@@ -243,15 +246,17 @@ impl Instance {
     /// fmi2SetReal of one variable.
     pub fn set_real(&mut self, value_reference: u32, value: f64) -> crate::Result<()> {
         // SAFETY: one value reference, one value, a live instance.
-        let raw = unsafe { (self.fmu.functions.set_real)(self.component, &value_reference, 1, &value) };
+        let raw =
+            unsafe { (self.fmu.functions.set_real)(self.component, &value_reference, 1, &value) };
         self.check("fmi2SetReal", f64::NAN, raw)
     }
 
     /// fmi2SetInteger of one variable.
     pub fn set_integer(&mut self, value_reference: u32, value: i32) -> crate::Result<()> {
         // SAFETY: as set_real.
-        let raw =
-            unsafe { (self.fmu.functions.set_integer)(self.component, &value_reference, 1, &value) };
+        let raw = unsafe {
+            (self.fmu.functions.set_integer)(self.component, &value_reference, 1, &value)
+        };
         self.check("fmi2SetInteger", f64::NAN, raw)
     }
 
@@ -259,14 +264,19 @@ impl Instance {
     pub fn set_boolean(&mut self, value_reference: u32, value: bool) -> crate::Result<()> {
         let value = c_int::from(value);
         // SAFETY: as set_real.
-        let raw =
-            unsafe { (self.fmu.functions.set_boolean)(self.component, &value_reference, 1, &value) };
+        let raw = unsafe {
+            (self.fmu.functions.set_boolean)(self.component, &value_reference, 1, &value)
+        };
         self.check("fmi2SetBoolean", f64::NAN, raw)
     }
 
     /// fmi2SetReal of several variables at once.
     pub fn set_reals(&mut self, value_references: &[u32], values: &[f64]) -> crate::Result<()> {
-        assert_eq!(value_references.len(), values.len(), "one value per reference");
+        assert_eq!(
+            value_references.len(),
+            values.len(),
+            "one value per reference"
+        );
         // SAFETY: two arrays of the same length, a live instance.
         let raw = unsafe {
             (self.fmu.functions.set_real)(
@@ -281,7 +291,11 @@ impl Instance {
 
     /// fmi2GetReal of several variables into `values`.
     pub fn get_reals(&mut self, value_references: &[u32], values: &mut [f64]) -> crate::Result<()> {
-        assert_eq!(value_references.len(), values.len(), "one value per reference");
+        assert_eq!(
+            value_references.len(),
+            values.len(),
+            "one value per reference"
+        );
         // SAFETY: two arrays of the same length, a live instance.
         let raw = unsafe {
             (self.fmu.functions.get_real)(

@@ -201,10 +201,12 @@ impl ModelDescription {
         role: &str,
         expected: Causality,
     ) -> crate::Result<&ScalarVariable> {
-        let v = self.variable(name).ok_or_else(|| FmiError::MissingVariable {
-            name: name.to_owned(),
-            role: role.to_owned(),
-        })?;
+        let v = self
+            .variable(name)
+            .ok_or_else(|| FmiError::MissingVariable {
+                name: name.to_owned(),
+                role: role.to_owned(),
+            })?;
         if v.causality != expected {
             return Err(FmiError::Causality {
                 name: name.to_owned(),
@@ -294,7 +296,9 @@ mod tests {
         assert!(md.co_simulation.can_be_instantiated_only_once_per_process);
         assert_eq!(md.default_step_s, Some(0.001));
         assert_eq!(md.variables.len(), 3);
-        let phi = md.real("phi", "the twist angle", Causality::Output).unwrap();
+        let phi = md
+            .real("phi", "the twist angle", Causality::Output)
+            .unwrap();
         assert_eq!(phi.value_reference, 1);
         assert_eq!(phi.unit.as_deref(), Some("rad"));
     }
@@ -332,6 +336,9 @@ mod tests {
             .real("n", "a parameter", Causality::Parameter)
             .unwrap_err()
             .to_string();
-        assert_eq!(e, "variable \"n\" (a parameter) is of type Integer, needs Real");
+        assert_eq!(
+            e,
+            "variable \"n\" (a parameter) is of type Integer, needs Real"
+        );
     }
 }

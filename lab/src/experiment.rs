@@ -111,7 +111,7 @@ pub fn run<W: std::io::Write>(
     {
         return run_impaired(scenario, law, controller, link, progress, record);
     }
-    let mut edge = DirectEdge::new(&scenario.plant, CRANE);
+    let mut edge = DirectEdge::new(&scenario.plant, CRANE).context("building the plant")?;
     let samples = scenario.plant.sample_count();
     let mut trace = Trace::new(samples, record);
     let outcome = (|| -> anyhow::Result<()> {
@@ -154,7 +154,8 @@ fn run_impaired<W: std::io::Write>(
     mut progress: impl FnMut(),
     record: Option<&mut RecordWriter<W>>,
 ) -> anyhow::Result<Run> {
-    let mut edge = plant_sim::ImpairedEdge::new(DirectEdge::new(&scenario.plant, CRANE), link);
+    let plant = DirectEdge::new(&scenario.plant, CRANE).context("building the plant")?;
+    let mut edge = plant_sim::ImpairedEdge::new(plant, link);
     let samples = scenario.plant.sample_count();
     let mut trace = Trace::new(samples, record);
     let mut command_m = 0.0;

@@ -69,6 +69,7 @@ impl Accounting {
                 loop_wall_s: 0.0,
                 overruns: 0,
                 impairment: None,
+                fmu_step: None,
             },
             record,
             rtt: histogram(),

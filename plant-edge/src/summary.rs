@@ -50,6 +50,11 @@ pub struct EdgeSummary {
     /// and command, and the gate's verdict on each command delivered.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub impairment: Option<crate::impairment::ImpairmentReport>,
+    /// An FMU plant: the wall time of each of its communication steps
+    /// (fmi2DoStep), ns: in real time the FMU keeps up while its p99 stays
+    /// well under the physics step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fmu_step: Option<Percentiles>,
 }
 
 /// What became of one payload on the command key.

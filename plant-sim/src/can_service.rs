@@ -169,7 +169,9 @@ pub fn serve_can(args: &ServeCanArgs) -> anyhow::Result<ServeCanSummary> {
     let config = CraneBusConfig::from_crane_file(&can_text)
         .with_context(|| format!("in {}", args.can_config.display()))?;
     let bitrate = args.bitrate.unwrap_or(config.bitrate_bit_s);
-    let mut emulated = EmulatedCrane::new(Simulation::new(&scenario), config);
+    let sim = Simulation::new(&scenario)
+        .with_context(|| format!("in scenario {}", args.scenario.display()))?;
+    let mut emulated = EmulatedCrane::new(sim, config);
     emulated.schedule(&args.inject);
     let crane = Arc::new(Mutex::new(emulated));
     if let Some(iface) = &args.can_interface {

@@ -18,6 +18,10 @@ pub enum ModelKind {
     /// The four-rope suspension with its gravity restoring torque (see
     /// [`crate::suspension`]): the model that oscillates, as the lab rig does.
     Physical,
+    /// A co-simulation FMU of the user's own (`[plant.fmu]`): its physics
+    /// replaces the twist model; plant-sim keeps the trolleys' servos, the
+    /// rope profile it feeds in, the encoder and the rate estimator.
+    Fmu,
 }
 
 /// `[plant]`: the true crane.
@@ -43,6 +47,88 @@ pub struct PlantConfig {
     pub actuator: ActuatorConfig,
     /// `[plant.encoder]`.
     pub encoder: EncoderConfig,
+    /// `[plant.fmu]`: the FMU, with `model = "fmu"` only.
+    pub fmu: Option<FmuConfig>,
+}
+
+/// `[plant.fmu]`: a user's FMU as the crane's twist, its variables mapped to
+/// the loop's signals by name. The `[plant]` numbers stay the crane's
+/// nominal ones (the rope-length bounds, the emulated devices' scaling);
+/// the FMU's own parameters are set in `[plant.fmu.parameters]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FmuConfig {
+    /// The `.fmu` file (relative paths from the working directory).
+    pub file: std::path::PathBuf,
+    /// The communication step, s: a whole number of physics steps that
+    /// divides the sample period. Absent: the physics step.
+    pub step_s: Option<f64>,
+    /// `[plant.fmu.inputs]`.
+    pub inputs: FmuInputs,
+    /// `[plant.fmu.outputs]`.
+    pub outputs: FmuOutputs,
+    /// `[plant.fmu.initial]`.
+    #[serde(default)]
+    pub initial: FmuInitial,
+    /// `[plant.fmu.parameters]`: start values by variable name (a float for
+    /// a Real, an integer for an Integer, true/false for a Boolean).
+    #[serde(default)]
+    pub parameters: std::collections::BTreeMap<String, toml::Value>,
+}
+
+/// `[plant.fmu.inputs]`: which FMU input receives which signal. The skew
+/// trolleys are either one couple (`skew_displacement`, u = x_s1 = -x_s2 as
+/// eq. 17 writes it) or the two positions.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FmuInputs {
+    /// u = (x_s1 - x_s2) / 2, m.
+    pub skew_displacement: Option<String>,
+    /// x_s1, m.
+    pub skew_position_1: Option<String>,
+    /// x_s2, m.
+    pub skew_position_2: Option<String>,
+    /// l(t) from `[profile]`, m: the rope length, or the hoist's command
+    /// where the FMU models its hoist (then map its length as an output).
+    pub rope_length: Option<String>,
+    /// tau_w from `[disturbance]`, N m. Without it `[disturbance]` is
+    /// refused: the wind would silently not blow.
+    pub disturbance_torque: Option<String>,
+}
+
+/// `[plant.fmu.outputs]`: the FMU outputs plant-sim reads.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FmuOutputs {
+    /// phi, rad.
+    pub twist_angle: String,
+    /// phi', rad/s. Without it the published rate must be estimated
+    /// (`[plant.encoder] rate = "estimated"`) and the record's true rate is
+    /// the angle's difference quotient over each communication step.
+    pub twist_rate: Option<String>,
+    /// The rope length the FMU computes, m (published instead of l(t)).
+    pub rope_length: Option<String>,
+}
+
+/// `[plant.fmu.initial]`: the parameters that receive `[simulation]`'s
+/// initial state, in SI (rad, rad/s). Without them the FMU starts from its
+/// own initial state, and a nonzero initial twist or rate is refused.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FmuInitial {
+    /// Receives `initial_twist_deg`, in rad.
+    pub twist_angle: Option<String>,
+    /// Receives `initial_rate_deg_s`, in rad/s.
+    pub twist_rate: Option<String>,
+}
+
+impl FmuConfig {
+    /// Physics steps per communication step (validated scenario).
+    pub fn steps_per_communication(&self, physics_step_s: f64) -> u32 {
+        self.step_s
+            .map_or(1, |h| (h / physics_step_s).round() as u32)
+            .max(1)
+    }
 }
 
 /// `[plant.actuator]`: the two skew trolley servo drives.
@@ -341,7 +427,108 @@ impl PlantScenario {
         if let Some(i) = &self.impairment {
             i.validate("impairment")?;
         }
+        self.validate_fmu()?;
         self.validate_profile()
+    }
+
+    /// `[plant.fmu]` against the rest of the scenario, without the file:
+    /// what the FMU itself declares is checked when it is loaded.
+    fn validate_fmu(&self) -> Result<(), ConfigError> {
+        let p = &self.plant;
+        let fmu = match (p.model, &p.fmu) {
+            (ModelKind::Fmu, Some(fmu)) => fmu,
+            (ModelKind::Fmu, None) => {
+                return Err(ConfigError::new(
+                    "plant.fmu",
+                    "model = \"fmu\" needs a [plant.fmu] table (the file and its variables)",
+                ))
+            }
+            (_, Some(_)) => {
+                return Err(ConfigError::new(
+                    "plant.fmu",
+                    "is only read with model = \"fmu\"",
+                ))
+            }
+            (_, None) => return Ok(()),
+        };
+        let s = &self.simulation;
+        if let Some(h) = fmu.step_s {
+            require_positive("plant.fmu.step_s", h)?;
+            let steps = h / s.physics_step_s;
+            let per_period = s.sample_period_s / h;
+            if steps < 1.0 - 1e-9
+                || (steps - steps.round()).abs() > 1e-6
+                || (per_period - per_period.round()).abs() > 1e-6
+            {
+                return Err(ConfigError::new(
+                    "plant.fmu.step_s",
+                    format!(
+                        "{h} s must be a whole number of physics steps ({} s) that divides the \
+                         sample period ({} s)",
+                        s.physics_step_s, s.sample_period_s
+                    ),
+                ));
+            }
+        }
+        let i = &fmu.inputs;
+        match (&i.skew_displacement, &i.skew_position_1, &i.skew_position_2) {
+            (Some(_), None, None) | (None, Some(_), Some(_)) => {}
+            _ => {
+                return Err(ConfigError::new(
+                    "plant.fmu.inputs",
+                    "map either skew_displacement (the couple) or both skew_position_1 and \
+                     skew_position_2",
+                ))
+            }
+        }
+        let d = &self.disturbance;
+        if i.disturbance_torque.is_none() && (d.steady_torque_nm != 0.0 || !d.gusts.is_empty()) {
+            return Err(ConfigError::new(
+                "disturbance",
+                "the FMU plant has no disturbance torque input: map one in [plant.fmu.inputs] \
+                 disturbance_torque, or leave out [disturbance]",
+            ));
+        }
+        if fmu.outputs.twist_rate.is_none() && p.encoder.rate == RateSource::True {
+            return Err(ConfigError::new(
+                "plant.encoder.rate",
+                "\"true\" needs the FMU's rate: map [plant.fmu.outputs] twist_rate, or set \
+                 rate = \"estimated\"",
+            ));
+        }
+        if fmu.initial.twist_angle.is_none() && s.initial_twist_deg != 0.0 {
+            return Err(ConfigError::new(
+                "simulation.initial_twist_deg",
+                "the FMU starts from its own state: map a parameter to receive it in \
+                 [plant.fmu.initial] twist_angle, or set 0",
+            ));
+        }
+        if fmu.initial.twist_rate.is_none() && s.initial_rate_deg_s != 0.0 {
+            return Err(ConfigError::new(
+                "simulation.initial_rate_deg_s",
+                "the FMU starts from its own state: map a parameter to receive it in \
+                 [plant.fmu.initial] twist_rate, or set 0",
+            ));
+        }
+        for (name, value) in &fmu.parameters {
+            let key = format!("plant.fmu.parameters.{name}");
+            match value {
+                toml::Value::Float(v) if !v.is_finite() => {
+                    return Err(ConfigError::new(key, "must be finite"))
+                }
+                toml::Value::Float(_) | toml::Value::Integer(_) | toml::Value::Boolean(_) => {}
+                other => {
+                    return Err(ConfigError::new(
+                        key,
+                        format!(
+                            "a {} cannot be set: a Real, Integer or Boolean only",
+                            other.type_str()
+                        ),
+                    ))
+                }
+            }
+        }
+        Ok(())
     }
 
     fn validate_profile(&self) -> Result<(), ConfigError> {

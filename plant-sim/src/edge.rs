@@ -15,10 +15,10 @@ use plant_edge::acceptance::{AcceptanceConfig, Accepted, CommandGate, Rejection,
 use protocol::{ActuatorCommand, CraneId, StateSample, StatusBits};
 
 use crate::config::PlantScenario;
-use crate::sim::{PlantSample, SimError, Simulation};
+use crate::sim::{LoadError, PlantSample, SimError, Simulation};
 
 /// The simulated crane behind the acceptance rules.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct DirectEdge {
     sim: Simulation,
     gate: CommandGate,
@@ -32,8 +32,9 @@ pub struct DirectEdge {
 }
 
 impl DirectEdge {
-    /// The crane `crane_id` in the scenario's initial state.
-    pub fn new(scenario: &PlantScenario, crane_id: CraneId) -> Self {
+    /// The crane `crane_id` in the scenario's initial state (its FMU
+    /// loaded, for an FMU plant).
+    pub fn new(scenario: &PlantScenario, crane_id: CraneId) -> Result<Self, LoadError> {
         let actuator = &scenario.plant.actuator;
         let gate = CommandGate::new(AcceptanceConfig {
             crane_id,
@@ -42,9 +43,9 @@ impl DirectEdge {
             max_age_samples: scenario.simulation.command_max_age_samples,
             watchdog_periods: scenario.simulation.watchdog_periods,
         });
-        let sim = Simulation::new(scenario);
+        let sim = Simulation::new(scenario)?;
         let delay_steps = scenario.simulation.actuation_delay_periods * sim.substeps();
-        DirectEdge {
+        Ok(DirectEdge {
             sim,
             gate,
             crane_id,
@@ -52,7 +53,12 @@ impl DirectEdge {
             rejected: 0,
             watchdog_trips: 0,
             in_flight: std::iter::repeat_n(0.0, delay_steps as usize).collect(),
-        }
+        })
+    }
+
+    /// The crane this edge is.
+    pub fn crane_id(&self) -> CraneId {
+        self.crane_id
     }
 
     /// Adds status flags to every published sample (e.g. LOCKSTEP).

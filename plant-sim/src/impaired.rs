@@ -34,7 +34,7 @@ use crate::edge::DirectEdge;
 use crate::sim::SimError;
 
 /// The direct edge behind an impaired network.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ImpairedEdge {
     edge: DirectEdge,
     net: ImpairedNetwork,
@@ -124,7 +124,7 @@ mod tests {
     /// A controller that answers each state with a fixed setpoint.
     fn run(link: &LinkImpairment, periods: u64) -> (Vec<f64>, ImpairmentReport) {
         let s = scenario();
-        let mut edge = ImpairedEdge::new(DirectEdge::new(&s, 1), link);
+        let mut edge = ImpairedEdge::new(DirectEdge::new(&s, 1).unwrap(), link);
         let mut seq = 0;
         let mut applied = Vec::new();
         for _ in 0..periods {
@@ -199,8 +199,8 @@ mod tests {
                 reorder_ms: 7.0,
                 ..LinkImpairment::default()
             };
-            let mut stepped = ImpairedEdge::new(DirectEdge::new(&s, 1), &link);
-            let mut reference = DirectEdge::new(&s, 1);
+            let mut stepped = ImpairedEdge::new(DirectEdge::new(&s, 1).unwrap(), &link);
+            let mut reference = DirectEdge::new(&s, 1).unwrap();
             let mut net = ImpairedNetwork::new(&link);
             for k in 0..300 {
                 let a = stepped

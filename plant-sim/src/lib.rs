@@ -37,6 +37,8 @@ pub mod devices;
 pub mod disturbance;
 pub mod edge;
 pub mod encoder;
+#[cfg(feature = "fmu")]
+pub mod fmu_plant;
 pub mod impaired;
 pub mod model;
 pub mod profile;
@@ -50,4 +52,4 @@ pub mod vbus;
 pub use config::{PlantScenario, ScenarioError};
 pub use edge::DirectEdge;
 pub use impaired::{ImpairedEdge, ImpairmentReport};
-pub use sim::{PlantSample, SimError, Simulation};
+pub use sim::{LoadError, PlantSample, SimError, Simulation};

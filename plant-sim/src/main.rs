@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
+use plant_sim::simulate::SkewInput;
 use plant_sim::PlantScenario;
 
 #[derive(Parser)]
@@ -57,8 +58,18 @@ enum Command {
         csv: PathBuf,
         /// Hold this skew displacement u = x_s1 = -x_s2, metres (default 0:
         /// uncontrolled).
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            allow_negative_numbers = true,
+            conflicts_with = "input"
+        )]
         skew_m: f64,
+        /// Command u(t) from this CSV instead (columns time_s and
+        /// skew_displacement_m or setpoint_m; each sample gets the last row
+        /// at or before its time): a recorded input, open loop.
+        #[arg(long)]
+        input: Option<PathBuf>,
     },
 }
 
@@ -120,10 +131,20 @@ fn main() -> anyhow::Result<()> {
             scenario,
             csv,
             skew_m,
+            input,
         } => {
             if !skew_m.is_finite() {
                 bail!("--skew-m must be a finite number of metres, got {skew_m}");
             }
+            let input = match &input {
+                None => SkewInput::Hold(skew_m),
+                Some(path) => {
+                    let file = File::open(path)
+                        .with_context(|| format!("opening --input {}", path.display()))?;
+                    SkewInput::from_csv(file)
+                        .with_context(|| format!("--input {}", path.display()))?
+                }
+            };
             let text = std::fs::read_to_string(&scenario)
                 .with_context(|| format!("reading scenario {}", scenario.display()))?;
             let scenario_cfg = PlantScenario::from_toml_str(&text)
@@ -131,13 +152,13 @@ fn main() -> anyhow::Result<()> {
             let rows = if csv.as_os_str() == "-" {
                 plant_sim::simulate::simulate_to_csv(
                     &scenario_cfg,
-                    skew_m,
+                    &input,
                     std::io::stdout().lock(),
                 )?
             } else {
                 let file =
                     File::create(&csv).with_context(|| format!("creating {}", csv.display()))?;
-                plant_sim::simulate::simulate_to_csv(&scenario_cfg, skew_m, BufWriter::new(file))
+                plant_sim::simulate::simulate_to_csv(&scenario_cfg, &input, BufWriter::new(file))
                     .with_context(|| format!("writing {}", csv.display()))?
             };
             tracing::info!(rows, "trajectory written");

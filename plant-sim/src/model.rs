@@ -59,7 +59,9 @@ impl TwistDynamics {
     ) -> Result<f64, RopeGeometryError> {
         let s = &self.suspension;
         let rope_torque = match self.kind {
-            ModelKind::Paper => {
+            // An FMU plant integrates its own physics (crate::fmu_plant);
+            // its nominal model here is the paper's, for what asks for one.
+            ModelKind::Paper | ModelKind::Fmu => {
                 s.mass_kg
                     * s.gravity_m_s2
                     * s.length_m

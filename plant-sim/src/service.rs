@@ -141,6 +141,17 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
         .iter()
         .map(|c| record_of(*c))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    // Each crane's plant before any Zenoh: an FMU that is wrong for the
+    // scenario (or allows one instance per process, and a fleet is asked
+    // for) fails here, before the crane is announced.
+    let edges = args
+        .cranes
+        .iter()
+        .map(|&crane| {
+            DirectEdge::new(&scenario, crane)
+                .with_context(|| format!("crane {crane}: in scenario {}", args.scenario.display()))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let session = net::open(&args.zenoh).context("opening the Zenoh session")?;
     net::systemd::lock_memory_or_warn(args.realtime_priority.is_some(), "the plant");
     // The sample and the command pass through Zenoh's receive and
@@ -156,7 +167,8 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
             .cranes
             .iter()
             .zip(records)
-            .map(|(crane, record)| {
+            .zip(edges)
+            .map(|((crane, record), edge)| {
                 let (session, text, scenario) = (&session, &text, &scenario);
                 std::thread::Builder::new()
                     .name(format!("plant-{crane}"))
@@ -166,7 +178,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<Vec<ServeSummary>> {
                             args.loop_cpus.as_ref(),
                             &format!("the plant's loop of crane {crane}"),
                         );
-                        serve_crane(args, session, text, scenario, *crane, record)
+                        serve_crane(args, session, text, scenario, edge, record)
                     })
             })
             .collect();
@@ -193,9 +205,10 @@ fn serve_crane(
     session: &net::zenoh::Session,
     text: &str,
     scenario: &PlantScenario,
-    crane: CraneId,
+    mut edge: DirectEdge,
     record: Option<PathBuf>,
 ) -> anyhow::Result<ServeSummary> {
+    let crane = edge.crane_id();
     let state_pub = net::publisher(session, keys::state(crane), Flow::Loop)?;
     let loop_pub = net::publisher(session, keys::loop_telemetry(crane), Flow::Telemetry)?;
     let mut health = Health::new(
@@ -245,7 +258,6 @@ fn serve_crane(
         None => None,
     };
 
-    let mut edge = DirectEdge::new(scenario, crane);
     if !args.realtime {
         edge = edge.with_status(StatusBits::LOCKSTEP);
     }
@@ -292,6 +304,7 @@ fn serve_crane(
     summary.setpoints_outside_travel = edge.edge.simulation().setpoints_outside_travel();
     summary.round_trip = percentiles(&run.rtt);
     summary.controller_residence = percentiles(&run.residence);
+    summary.fmu_step = edge.edge.simulation().fmu_step_times().map(percentiles);
     health.publish(NodeState::Stopping, None);
     Ok(summary)
 }

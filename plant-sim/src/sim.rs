@@ -15,6 +15,15 @@ use crate::model::TwistDynamics;
 use crate::profile::RopeProfile;
 use crate::suspension::RopeGeometryError;
 
+#[cfg(feature = "fmu")]
+use crate::fmu_plant::{FmuTwist, TwistInput};
+
+/// A build without FMI support has no FMU plant: the type has no value, and
+/// [`Simulation::new`] refuses an FMU scenario with [`LoadError::NoFmiSupport`].
+#[cfg(not(feature = "fmu"))]
+#[derive(Debug)]
+enum FmuTwist {}
+
 /// The integrated state: twist angle, twist rate, trolley 1 and 2 positions.
 type State = [f64; 4];
 
@@ -67,8 +76,27 @@ impl PlantSample {
     }
 }
 
+/// The plant cannot be built from a (valid) scenario: its FMU.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// An FMU scenario, and this build has no FMI.
+    #[error(
+        "[plant.fmu]: this build of plant-sim has no FMI support (built without its `fmu` feature)"
+    )]
+    NoFmiSupport,
+    /// The FMU is wrong for the scenario, or would not start.
+    #[cfg(feature = "fmu")]
+    #[error("[plant.fmu] {}: {source}", file.display())]
+    Fmu {
+        /// The FMU's file.
+        file: std::path::PathBuf,
+        /// What is wrong.
+        source: fmi::FmiError,
+    },
+}
+
 /// The simulation failed: the state left the model's domain.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     /// A rope would be horizontal: the twist grew beyond the geometry.
     #[error("at t = {time_s:.3} s: {source}")]
@@ -84,10 +112,42 @@ pub enum SimError {
         /// Plant time, s.
         time_s: f64,
     },
+    /// The FMU plant refused a step or returned garbage.
+    #[error("at t = {time_s:.3} s: the FMU plant: {message}")]
+    Fmu {
+        /// Plant time, s.
+        time_s: f64,
+        /// What the FMU did.
+        message: String,
+    },
+}
+
+/// One classical RK4 step of y' = f(t, y) from `t` over `h`. The one
+/// integrator of the plant: the native model's twist and trolleys, the
+/// trolleys beside an FMU's twist, and the exported FMU's twist all step
+/// through it, so that the same model and step give the same bits.
+pub fn rk4_step<const N: usize, E>(
+    t: f64,
+    h: f64,
+    y: [f64; N],
+    mut f: impl FnMut(f64, &[f64; N]) -> Result<[f64; N], E>,
+) -> Result<[f64; N], E> {
+    let add = |a: &[f64; N], k: &[f64; N], s: f64| -> [f64; N] {
+        std::array::from_fn(|i| a[i] + s * k[i])
+    };
+    let k1 = f(t, &y)?;
+    let k2 = f(t + 0.5 * h, &add(&y, &k1, 0.5 * h))?;
+    let k3 = f(t + 0.5 * h, &add(&y, &k2, 0.5 * h))?;
+    let k4 = f(t + h, &add(&y, &k3, h))?;
+    let mut next = y;
+    for i in 0..N {
+        next[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    Ok(next)
 }
 
 /// The crane's twist, sampled and actuated once per sample period.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Simulation {
     dynamics: TwistDynamics,
     servo: SkewServo,
@@ -108,11 +168,16 @@ pub struct Simulation {
     /// see it; whatever drives the plant (the plant edge's gate, a
     /// gateway) must send none, and the tests count them here.
     setpoints_outside_travel: u64,
+    /// The user's FMU in place of the twist model (`model = "fmu"`).
+    fmu: Option<FmuTwist>,
+    /// The FMU's rope length, where it computes one.
+    fmu_rope_length_m: Option<f64>,
 }
 
 impl Simulation {
-    /// A plant at the scenario's initial state (validated scenario).
-    pub fn new(scenario: &PlantScenario) -> Self {
+    /// A plant at the scenario's initial state (validated scenario); an FMU
+    /// plant's FMU is opened, checked and initialized here.
+    pub fn new(scenario: &PlantScenario) -> Result<Self, LoadError> {
         let sim = &scenario.simulation;
         let enc = &scenario.plant.encoder;
         let period_ns = (sim.sample_period_s * 1e9).round() as u64;
@@ -124,12 +189,29 @@ impl Simulation {
                 sim.sample_period_s,
             )),
         };
-        let state = [
+        #[cfg_attr(not(feature = "fmu"), allow(unused_mut))]
+        let mut state = [
             sim.initial_twist_deg.to_radians(),
             sim.initial_rate_deg_s.to_radians(),
             0.0,
             0.0,
         ];
+        let (fmu, fmu_rope_length_m) = match &scenario.plant.fmu {
+            None => (None, None),
+            #[cfg(feature = "fmu")]
+            Some(config) => {
+                let (fmu, first) =
+                    FmuTwist::load(scenario, "rtg-plant").map_err(|source| LoadError::Fmu {
+                        file: config.file.clone(),
+                        source,
+                    })?;
+                state[0] = first.twist_angle_rad;
+                state[1] = first.twist_rate_rad_s.unwrap_or(state[1]);
+                (Some(fmu), first.rope_length_m)
+            }
+            #[cfg(not(feature = "fmu"))]
+            Some(_) => return Err(LoadError::NoFmiSupport),
+        };
         let mut s = Simulation {
             dynamics: TwistDynamics::new(&scenario.plant),
             servo: SkewServo::new(&scenario.plant.actuator),
@@ -143,6 +225,8 @@ impl Simulation {
             substeps,
             stepping: None,
             setpoints_outside_travel: 0,
+            fmu,
+            fmu_rope_length_m,
             last_sample: PlantSample {
                 seq: 0,
                 sample_time_ns: 0,
@@ -158,7 +242,7 @@ impl Simulation {
         // The estimator primes itself on the first reading (angle from the
         // encoder, rate zero), as a gateway's does at bring-up.
         s.last_sample = s.measure();
-        s
+        Ok(s)
     }
 
     /// The sample at the current instant (taken once per period, so that the
@@ -254,7 +338,11 @@ impl Simulation {
             y[3] = setpoints[1];
         }
         let t = self.time_s() + f64::from(i) * h;
-        y = self.rk4_step(t, h, y, setpoints)?;
+        y = if self.fmu.is_some() {
+            self.fmu_step(i, t, h, y, setpoints)?
+        } else {
+            self.rk4_step(t, h, y, setpoints)?
+        };
         self.stepping = Some((y, i + 1, setpoints_m));
         Ok(())
     }
@@ -294,23 +382,80 @@ impl Simulation {
     }
 
     fn rk4_step(&self, t: f64, h: f64, y: State, u: [f64; 2]) -> Result<State, SimError> {
-        let add = |a: &State, k: &State, s: f64| -> State {
-            [
-                a[0] + s * k[0],
-                a[1] + s * k[1],
-                a[2] + s * k[2],
-                a[3] + s * k[3],
-            ]
-        };
-        let k1 = self.derivative(t, &y, u)?;
-        let k2 = self.derivative(t + 0.5 * h, &add(&y, &k1, 0.5 * h), u)?;
-        let k3 = self.derivative(t + 0.5 * h, &add(&y, &k2, 0.5 * h), u)?;
-        let k4 = self.derivative(t + h, &add(&y, &k3, h), u)?;
-        let mut next = y;
-        for i in 0..4 {
-            next[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        rk4_step(t, h, y, |t, y| self.derivative(t, y, u))
+    }
+
+    /// Physics step `i` of the period on an FMU plant: the trolleys by RK4
+    /// as on the native plant; at each communication point the FMU steps
+    /// over the communication step with the inputs of that instant held.
+    #[cfg(feature = "fmu")]
+    fn fmu_step(
+        &mut self,
+        i: u32,
+        t: f64,
+        h: f64,
+        y: State,
+        u: [f64; 2],
+    ) -> Result<State, SimError> {
+        let servo = self.servo;
+        let mut next = rk4_step(t, h, y, |_, y| {
+            Ok::<_, SimError>([
+                0.0,
+                0.0,
+                servo.speed_m_s(y[2], u[0]),
+                servo.speed_m_s(y[3], u[1]),
+            ])
+        })?;
+        let fmu = self.fmu.as_mut().expect("called on an FMU plant");
+        let k = fmu.steps_per_communication();
+        if i % k == 0 {
+            let input = TwistInput {
+                skew_positions_m: [y[2], y[3]],
+                rope_length_m: self.profile.rope_length_m(t),
+                disturbance_torque_nm: self.wind.torque_nm(t),
+            };
+            let step_s = h * f64::from(k);
+            let out = fmu
+                .communicate(t, step_s, &input)
+                .map_err(|e| SimError::Fmu {
+                    time_s: t,
+                    message: e.to_string(),
+                })?;
+            next[0] = out.twist_angle_rad;
+            // Without the FMU's rate, the record's truth is the angle's
+            // difference quotient (the published rate is estimated).
+            next[1] = out
+                .twist_rate_rad_s
+                .unwrap_or((out.twist_angle_rad - y[0]) / step_s);
+            self.fmu_rope_length_m = out.rope_length_m;
         }
         Ok(next)
+    }
+
+    #[cfg(not(feature = "fmu"))]
+    fn fmu_step(
+        &mut self,
+        _: u32,
+        _: f64,
+        _: f64,
+        _: State,
+        _: [f64; 2],
+    ) -> Result<State, SimError> {
+        match &self.fmu {
+            Some(never) => match *never {},
+            None => unreachable!("called on an FMU plant"),
+        }
+    }
+
+    /// The wall time of each of the FMU's steps so far, ns (an FMU plant).
+    pub fn fmu_step_times(&self) -> Option<&hdrhistogram::Histogram<u64>> {
+        #[cfg(feature = "fmu")]
+        return self.fmu.as_ref().map(FmuTwist::step_times);
+        #[cfg(not(feature = "fmu"))]
+        match &self.fmu {
+            Some(never) => match *never {},
+            None => None,
+        }
     }
 
     fn measure(&mut self) -> PlantSample {
@@ -325,7 +470,9 @@ impl Simulation {
             sample_time_ns: self.seq * self.period_ns,
             twist_angle_rad: angle,
             twist_rate_rad_s: published_rate,
-            rope_length_m: self.profile.rope_length_m(self.time_s()),
+            rope_length_m: self
+                .fmu_rope_length_m
+                .unwrap_or_else(|| self.profile.rope_length_m(self.time_s())),
             skew_positions_m: [x1, x2],
             true_twist_angle_rad: phi,
             true_twist_rate_rad_s: rate,

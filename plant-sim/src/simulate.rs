@@ -1,12 +1,13 @@
-//! `rtg-plant-sim simulate`: the plant alone, uncontrolled or with a fixed
-//! skew displacement, so that the model can be inspected before any
-//! controller exists.
+//! `rtg-plant-sim simulate`: the plant alone, uncontrolled, with a fixed
+//! skew displacement or with a recorded u(t), so that the model can be
+//! inspected before any controller exists, and compared open loop with
+//! another tool's run of the same u(t) (FMPy's of the exported FMU).
 
-use std::io::Write;
+use std::io::{Read, Write};
 
 use crate::config::PlantScenario;
 use crate::edge::DirectEdge;
-use crate::sim::SimError;
+use crate::sim::{LoadError, SimError};
 use protocol::{ActuatorCommand, CommandMode};
 
 /// One row of the trajectory, in the units of the CSV header.
@@ -32,16 +33,123 @@ pub struct TrajectoryRow {
     pub skew_position_2_m: f64,
 }
 
-/// Runs the scenario with the skew setpoint held at `skew_displacement_m`
-/// (through the same acceptance gate and rate limit as a controlled run) and
-/// hands every sample to `sink`.
+/// The skew displacement the open-loop plant is commanded.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SkewInput {
+    /// u held at this value, m.
+    Hold(f64),
+    /// u(t) as (time_s, u_m) rows, times increasing: sample k is commanded
+    /// the last row at or before its time (zero before the first row).
+    Series(Vec<(f64, f64)>),
+}
+
+impl SkewInput {
+    /// u at `time_s`.
+    pub fn at(&self, time_s: f64) -> f64 {
+        match self {
+            SkewInput::Hold(u) => *u,
+            SkewInput::Series(rows) => {
+                // A sample's time is a whole number of nanoseconds; a row
+                // written at that time in decimal may sit a rounding below.
+                let n = rows.partition_point(|(t, _)| *t <= time_s + 1e-9);
+                n.checked_sub(1).map_or(0.0, |i| rows[i].1)
+            }
+        }
+    }
+
+    /// u(t) from a CSV file with a header naming `time_s` and
+    /// `skew_displacement_m` (or `setpoint_m`, as `simulate` writes it);
+    /// other columns are ignored.
+    pub fn from_csv(reader: impl Read) -> Result<Self, InputError> {
+        let mut csv = csv::Reader::from_reader(reader);
+        let headers = csv
+            .headers()
+            .map_err(|e| InputError::Csv(e.to_string()))?
+            .clone();
+        let column = |name: &'static str| {
+            headers
+                .iter()
+                .position(|h| h == name)
+                .ok_or(InputError::MissingColumn(name))
+        };
+        let t_col = column("time_s")?;
+        let u_col = column("skew_displacement_m").or_else(|_| column("setpoint_m"))?;
+        let mut rows: Vec<(f64, f64)> = Vec::new();
+        for (i, record) in csv.records().enumerate() {
+            let line = i + 2;
+            let record = record.map_err(|e| InputError::Csv(e.to_string()))?;
+            let number = |col: usize, name: &'static str| -> Result<f64, InputError> {
+                record
+                    .get(col)
+                    .and_then(|v| v.trim().parse::<f64>().ok())
+                    .filter(|v| v.is_finite())
+                    .ok_or(InputError::NotANumber { line, column: name })
+            };
+            let (t, u) = (
+                number(t_col, "time_s")?,
+                number(u_col, "skew_displacement_m")?,
+            );
+            if rows.last().is_some_and(|(last, _)| t <= *last) {
+                return Err(InputError::TimeNotIncreasing { line });
+            }
+            rows.push((t, u));
+        }
+        if rows.is_empty() {
+            return Err(InputError::Empty);
+        }
+        Ok(SkewInput::Series(rows))
+    }
+}
+
+/// A u(t) file that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputError {
+    /// Not readable as CSV.
+    #[error("not a CSV file: {0}")]
+    Csv(String),
+    /// A required column is absent from the header.
+    #[error("no column {0} in the header")]
+    MissingColumn(&'static str),
+    /// A cell is not a finite number.
+    #[error("line {line}: {column} is not a finite number")]
+    NotANumber {
+        /// 1-based line in the file.
+        line: usize,
+        /// The column.
+        column: &'static str,
+    },
+    /// Times must increase.
+    #[error("line {line}: time_s does not increase")]
+    TimeNotIncreasing {
+        /// 1-based line in the file.
+        line: usize,
+    },
+    /// No rows.
+    #[error("no rows")]
+    Empty,
+}
+
+/// Why an open-loop run stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// The plant could not be built (its FMU).
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    /// The plant left its domain, or its FMU failed.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+}
+
+/// Runs the scenario with the skew setpoint `input` (through the same
+/// acceptance gate and rate limit as a controlled run) and hands every
+/// sample to `sink`.
 pub fn simulate(
     scenario: &PlantScenario,
-    skew_displacement_m: f64,
+    input: &SkewInput,
     mut sink: impl FnMut(&TrajectoryRow),
-) -> Result<(), SimError> {
+) -> Result<(), SimulateError> {
     const CRANE: protocol::CraneId = 0;
-    let mut edge = DirectEdge::new(scenario, CRANE);
+    let mut edge = DirectEdge::new(scenario, CRANE)?;
     for seq in 0..=scenario.sample_count() {
         let s = *edge.plant_sample();
         sink(&TrajectoryRow {
@@ -64,11 +172,12 @@ pub fn simulate(
             answers_state_seq: seq,
             state_receive_unix_ns: 0,
             publish_unix_ns: 0,
-            skew_displacement_m,
+            skew_displacement_m: input.at(s.sample_time_ns as f64 * 1e-9),
             mode: CommandMode::Track,
         };
-        // The hold command always passes the gate: same crane, fresh
-        // sequence, answers the latest sample, finite (checked by the CLI).
+        // The command always passes the gate: same crane, fresh sequence,
+        // answers the latest sample, finite (checked by the CLI and the
+        // file's reader).
         let _ = edge.offer(&cmd);
         edge.advance()?;
     }
@@ -78,13 +187,13 @@ pub fn simulate(
 /// Runs [`simulate`] and writes the trajectory as CSV with a header row.
 pub fn simulate_to_csv<W: Write>(
     scenario: &PlantScenario,
-    skew_displacement_m: f64,
+    input: &SkewInput,
     out: W,
 ) -> anyhow::Result<u64> {
     let mut writer = csv::Writer::from_writer(out);
     let mut rows = 0u64;
     let mut write_error = None;
-    simulate(scenario, skew_displacement_m, |row| {
+    simulate(scenario, input, |row| {
         if write_error.is_none() {
             match writer.serialize(row) {
                 Ok(()) => rows += 1,

@@ -18,7 +18,12 @@ fn lab_rig_with_noise(seed: u64) -> PlantScenario {
 
 fn run(scenario: &PlantScenario, skew_m: f64) -> Vec<TrajectoryRow> {
     let mut rows = Vec::new();
-    simulate(scenario, skew_m, |r| rows.push(*r)).unwrap();
+    simulate(
+        scenario,
+        &plant_sim::simulate::SkewInput::Hold(skew_m),
+        |r| rows.push(*r),
+    )
+    .unwrap();
     rows
 }
 
@@ -73,7 +78,7 @@ fn another_seed_gives_other_measurements_but_the_same_physics() {
 fn setpoints_outside_the_travel_are_counted_before_the_servo_clamps_them() {
     let scenario = lab_rig_with_noise(1);
     let travel = scenario.plant.actuator.travel_limit_m;
-    let mut sim = plant_sim::Simulation::new(&scenario);
+    let mut sim = plant_sim::Simulation::new(&scenario).expect("a native plant loads");
     sim.advance_trolleys([0.9 * travel, -0.9 * travel]).unwrap();
     assert_eq!(sim.setpoints_outside_travel(), 0);
     let steps = (scenario.simulation.sample_period_s / scenario.simulation.physics_step_s).round();

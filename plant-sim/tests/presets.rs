@@ -1,6 +1,6 @@
 //! Every preset under scenarios/ loads, and behaves as its comments say.
 
-use plant_sim::simulate::simulate;
+use plant_sim::simulate::{simulate, SkewInput};
 use plant_sim::PlantScenario;
 
 fn preset(name: &str) -> PlantScenario {
@@ -29,7 +29,10 @@ fn all_presets_load() {
 #[test]
 fn paper_model_uncontrolled_is_a_near_double_integrator() {
     let mut last = 0.0;
-    simulate(&preset("paper-digital"), 0.0, |r| last = r.twist_angle_deg).unwrap();
+    simulate(&preset("paper-digital"), &SkewInput::Hold(0.0), |r| {
+        last = r.twist_angle_deg
+    })
+    .unwrap();
     assert!((last - 2.5).abs() < 1e-3, "{last}");
 }
 
@@ -39,7 +42,7 @@ fn paper_model_uncontrolled_is_a_near_double_integrator() {
 #[test]
 fn lab_rig_uncontrolled_oscillates_at_the_pendulum_frequency_and_decays() {
     let mut rows = Vec::new();
-    simulate(&preset("lab-rig"), 0.0, |r| rows.push(*r)).unwrap();
+    simulate(&preset("lab-rig"), &SkewInput::Hold(0.0), |r| rows.push(*r)).unwrap();
     let crossings: Vec<f64> = rows
         .windows(2)
         .filter(|w| w[0].twist_angle_deg > 0.0 && w[1].twist_angle_deg <= 0.0)

@@ -321,7 +321,10 @@ impl Bench {
         let (plant, config) = crane_files_with(setup.crane, overrides);
         let mut wiring = config.can.clone();
         truth(&mut wiring);
-        let mut emulated = EmulatedCrane::new(Simulation::new(&plant), wiring);
+        let mut emulated = EmulatedCrane::new(
+            Simulation::new(&plant).expect("a native plant loads"),
+            wiring,
+        );
         for (i, at) in setup.power_up.iter().enumerate() {
             if let Some(counts) = at {
                 emulated.power_drive_up_at(i, *counts);

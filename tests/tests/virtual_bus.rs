@@ -403,7 +403,7 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
     let (scenario, config) = lab_rig();
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     bus.attach(Box::new(EmulatedCrane::new(
-        Simulation::new(&scenario),
+        Simulation::new(&scenario).expect("a native plant loads"),
         config.clone(),
     )));
     wait_for_boot(&bus, 4);
@@ -447,7 +447,7 @@ fn the_emulated_crane_steps_its_physics_per_sync() {
         inverted: config.encoder_inverted,
     };
     let mut reference = Vec::new();
-    simulate(&scenario, 0.0, |r| {
+    simulate(&scenario, &plant_sim::simulate::SkewInput::Hold(0.0), |r| {
         reference.push(scaling.position(r.twist_angle_deg.to_radians()))
     })
     .unwrap();
@@ -486,7 +486,10 @@ fn bus_faults_reach_clients_and_the_candump_log_holds_every_frame() {
     let log = dir.path().join("bus.log");
     let bus = VirtualBus::start("127.0.0.1:0", "can0", 500_000).unwrap();
     bus.record(Box::new(std::fs::File::create(&log).unwrap()));
-    let mut crane = EmulatedCrane::new(Simulation::new(&scenario), config);
+    let mut crane = EmulatedCrane::new(
+        Simulation::new(&scenario).expect("a native plant loads"),
+        config,
+    );
     crane.schedule(&[
         "2:bus-error".parse().unwrap(),
         "3:malformed".parse().unwrap(),

@@ -347,7 +347,10 @@ mod tests {
             &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
         )
         .unwrap();
-        let mut crane = EmulatedCrane::new(Simulation::new(&scenario), config);
+        let mut crane = EmulatedCrane::new(
+            Simulation::new(&scenario).expect("a native plant loads"),
+            config,
+        );
         assert_eq!(crane.next_poll_ns(), Some(0));
         let boot = crane.poll(0);
         assert_eq!(boot.len(), 4, "{boot:?}");
@@ -365,7 +368,10 @@ mod tests {
             &std::fs::read_to_string(format!("{root}/deploy/can/lab-rig.toml")).unwrap(),
         )
         .unwrap();
-        let mut crane = EmulatedCrane::new(Simulation::new(&scenario), config);
+        let mut crane = EmulatedCrane::new(
+            Simulation::new(&scenario).expect("a native plant loads"),
+            config,
+        );
         crane.poll(0);
         crane.on_frame(&parse_frame("000#0100").unwrap(), 0);
         crane
