@@ -1,0 +1,381 @@
+//! A crane model the project did not write as plant-sim's plant: the twist
+//! of tests/fmu/twist_paper.c (the paper's eq. 17 in C against the FMI 2.0
+//! headers, its own RK4), compiled by the test and loaded through rtg-fmi
+//! as `[plant] model = "fmu"`, against the native plant, with every law;
+//! and each way a broken FMU must be refused by name, never run.
+
+use std::path::{Path, PathBuf};
+
+use controller::LawName;
+use lab::experiment;
+use lab::scenario::Scenario;
+use rtg_tests::fmu;
+
+fn repository() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+fn work_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rtg-fmu-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn paper_digital() -> String {
+    std::fs::read_to_string(repository().join("scenarios/paper-digital.toml")).unwrap()
+}
+
+/// paper-digital with the C twist as its plant, the FMU written in `dir`.
+fn fmu_scenario_text(dir: &Path) -> String {
+    let fmu = fmu::twist_paper_fmu(&dir.join("twist_paper.fmu"));
+    fmu::with_fmu_plant(&paper_digital(), &fmu::twist_paper_plant(&fmu))
+}
+
+fn scenario(name: &str, text: &str) -> Scenario {
+    Scenario::from_str(name, text, &[]).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn run(scenario: &Scenario, law: LawName) -> experiment::Run {
+    experiment::run::<std::io::Sink>(scenario, law, || {}, None).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+/// The largest difference of the true twist angle between two runs, deg.
+fn max_twist_difference_deg(a: &experiment::Run, b: &experiment::Run) -> f64 {
+    assert_eq!(a.points.len(), b.points.len());
+    a.points
+        .iter()
+        .zip(&b.points)
+        .map(|(p, q)| (p.twist_angle_deg - q.twist_angle_deg).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn the_c_twist_fmu_as_the_plant_matches_the_native_plant_with_each_law() {
+    let dir = work_dir("laws");
+    let native = scenario("paper-digital", &paper_digital());
+    let on_fmu = scenario("paper-digital-on-fmu", &fmu_scenario_text(&dir));
+    for law in [LawName::Lqr, LawName::Adaptive, LawName::Irl] {
+        let (a, b) = (run(&native, law), run(&on_fmu, law));
+        assert_eq!(b.aborted, None, "{}", law.key());
+        let diff = max_twist_difference_deg(&a, &b);
+        let (ta, tb) = (a.metrics.settling_time_s, b.metrics.settling_time_s);
+        println!(
+            "{}: settling native {ta:?} s, on the C FMU {tb:?} s; max |phi difference| {diff:.3e} deg",
+            law.key()
+        );
+        assert!(diff < 1e-4, "{}: {diff} deg", law.key());
+        let (ta, tb) = (ta.unwrap(), tb.unwrap());
+        assert!(
+            (ta - tb).abs() <= 0.01 + 1e-9,
+            "{}: {ta} vs {tb}",
+            law.key()
+        );
+    }
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn with_a_constant_rope_the_fmu_plant_is_the_native_plant_to_rounding() {
+    // What is left of the difference above is the rope length: the native
+    // plant evaluates l(t) inside each RK4 step, an FMU input holds it over
+    // the communication step. On a constant rope the two integrate the same
+    // equation with the same step.
+    let dir = work_dir("constant-rope");
+    let constant = |text: &str| {
+        text.replace(
+            "kind = \"paper-hoist-hold-lower\"",
+            "kind = \"constant\"\nrope_length_m = 20.0",
+        )
+    };
+    let native = scenario("native", &constant(&paper_digital()));
+    let on_fmu = scenario("on-fmu", &constant(&fmu_scenario_text(&dir)));
+    let (a, b) = (run(&native, LawName::Lqr), run(&on_fmu, LawName::Lqr));
+    let diff = max_twist_difference_deg(&a, &b);
+    println!("constant rope, LQR: max |phi difference| {diff:.3e} deg");
+    assert!(diff < 1e-9, "{diff} deg");
+}
+
+/// The error of building paper-digital's plant on an FMU packaged from
+/// `model_description` and `library` (its bytes) under `platform/name`,
+/// with `edit` applied to the scenario's text.
+fn load_error(
+    name: &str,
+    model_description: &str,
+    (platform, library_name, library): (&str, &str, &[u8]),
+    edit: impl Fn(String) -> String,
+) -> String {
+    let dir = work_dir(name);
+    let path = dir.join(format!("{name}.fmu"));
+    fmu::package_bytes(&path, model_description, platform, library_name, library);
+    let text = edit(fmu::with_fmu_plant(
+        &paper_digital(),
+        &fmu::twist_paper_plant(&path),
+    ));
+    let s = scenario(name, &text);
+    match plant_sim::DirectEdge::new(&s.plant, 1) {
+        Ok(_) => panic!("{name}: the broken FMU was accepted"),
+        Err(e) => {
+            let text = format!("{e}");
+            println!("{name}: {text}");
+            text
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn a_broken_fmu_is_refused_by_name_before_it_runs() {
+    let library = std::fs::read(fmu::twist_paper_library()).unwrap();
+    let linux = (fmi::PLATFORM, "twist_paper.so", library.as_slice());
+    let md = fmu::TWIST_PAPER_MD;
+    let same = |t: String| t;
+
+    let e = load_error("missing-output", md, linux, |t| {
+        t.replace("twist_angle = \"phi\"", "twist_angle = \"psi\"")
+    });
+    assert!(
+        e.ends_with("the FMU has no variable \"psi\" ([plant.fmu.outputs] twist_angle)"),
+        "{e}"
+    );
+    let e = load_error("wrong-causality", md, linux, |t| {
+        t.replace("skew_displacement = \"u\"", "skew_displacement = \"phi\"")
+    });
+    assert!(
+        e.ends_with(
+            "variable \"phi\" ([plant.fmu.inputs] skew_displacement) has causality output, needs input"
+        ),
+        "{e}"
+    );
+    let integer_u = md.replace(
+        r#"causality="input" variability="continuous"><Real start="0" unit="m"/>"#,
+        r#"causality="input" variability="discrete"><Integer start="0"/>"#,
+    );
+    let e = load_error("wrong-type", &integer_u, linux, same);
+    assert!(
+        e.contains(
+            "variable \"u\" ([plant.fmu.inputs] skew_displacement) is of type Integer, needs Real"
+        ),
+        "{e}"
+    );
+    let e = load_error("unknown-parameter", md, linux, |t| {
+        t.replace(
+            "[profile]",
+            "[plant.fmu.parameters]\nmass = 40000.0\n\n[profile]",
+        )
+    });
+    assert!(
+        e.ends_with("the FMU has no variable \"mass\" ([plant.fmu.parameters] mass)"),
+        "{e}"
+    );
+    let e = load_error("parameter-type", md, linux, |t| {
+        t.replace("[profile]", "[plant.fmu.parameters]\nM = true\n\n[profile]")
+    });
+    assert!(
+        e.contains("variable \"M\" ([plant.fmu.parameters] M) is of type Real"),
+        "{e}"
+    );
+
+    let model_exchange = md.replace(
+        r#"<CoSimulation modelIdentifier="twist_paper" canHandleVariableCommunicationStepSize="true"
+      canBeInstantiatedOnlyOncePerProcess="false"/>"#,
+        r#"<ModelExchange modelIdentifier="twist_paper"/>"#,
+    );
+    let e = load_error("model-exchange", &model_exchange, linux, same);
+    assert!(
+        e.contains("the FMU \"twist_paper\" is model exchange only"),
+        "{e}"
+    );
+    let e = load_error(
+        "fmi3",
+        &md.replace("fmiVersion=\"2.0\"", "fmiVersion=\"3.0\""),
+        linux,
+        same,
+    );
+    assert!(
+        e.contains("fmiVersion is \"3.0\": this build imports FMI 2.0 co-simulation FMUs only"),
+        "{e}"
+    );
+    let e = load_error(
+        "windows-only",
+        md,
+        ("win64", "twist_paper.dll", library.as_slice()),
+        same,
+    );
+    assert!(
+        e.contains(
+            "the FMU has no binary for linux64 (binaries/linux64/twist_paper.so); it has: win64"
+        ),
+        "{e}"
+    );
+    let e = load_error(
+        "not-a-library",
+        md,
+        (
+            fmi::PLATFORM,
+            "twist_paper.so",
+            b"MZ this is not an ELF shared object".as_slice(),
+        ),
+        same,
+    );
+    assert!(
+        e.contains("loading ") && e.contains("twist_paper.so"),
+        "{e}"
+    );
+    // A shared library that is not an FMU: the C library's own.
+    let libm = std::fs::read(libm_path()).unwrap();
+    let e = load_error(
+        "not-an-fmu-library",
+        md,
+        (fmi::PLATFORM, "twist_paper.so", libm.as_slice()),
+        same,
+    );
+    assert!(
+        e.contains("the FMU's library has no function fmi2Instantiate"),
+        "{e}"
+    );
+    let e = load_error(
+        "wrong-guid",
+        &md.replace("{7c3e0f2a-twist-paper}", "{other}"),
+        linux,
+        same,
+    );
+    assert!(
+        e.contains("fmi2Instantiate of \"twist_paper\" returned no instance"),
+        "{e}"
+    );
+}
+
+/// The system's libm, a shared library without any fmi2 function.
+fn libm_path() -> PathBuf {
+    [
+        "/lib/x86_64-linux-gnu/libm.so.6",
+        "/usr/lib/x86_64-linux-gnu/libm.so.6",
+        "/lib64/libm.so.6",
+    ]
+    .iter()
+    .map(PathBuf::from)
+    .find(|p| p.exists())
+    .expect("libm.so.6")
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn an_fmu_that_fails_a_step_or_returns_nan_stops_the_run_before_any_command_uses_it() {
+    let dir = work_dir("misbehaving");
+    for (name, parameter, expected) in [
+        (
+            "refuses",
+            "fail_after_s",
+            "fmi2DoStep at t = 1 s returned fmi2Error",
+        ),
+        (
+            "nan",
+            "nan_after_s",
+            "variable \"phi\" is NaN at t = 1.001 s: the FMU's output is not finite",
+        ),
+    ] {
+        let text = fmu_scenario_text(&dir).replace(
+            "[profile]",
+            &format!("[plant.fmu.parameters]\n{parameter} = 1.0\n\n[profile]"),
+        );
+        let s = scenario(name, &text);
+        let run = run(&s, LawName::Lqr);
+        let reason = run
+            .aborted
+            .clone()
+            .unwrap_or_else(|| panic!("{name}: the run went on"));
+        println!("{name}: {reason}");
+        assert!(reason.contains(expected), "{name}: {reason}");
+        // Nothing after the failure was published or answered: the last
+        // sample is the one before the failing step, every one finite.
+        let last = run.samples.last().unwrap();
+        assert_eq!(last.sample_time_ns, 1_000_000_000, "{name}");
+        assert!(run
+            .samples
+            .iter()
+            .all(|s| s.twist_angle_rad.is_finite() && s.twist_rate_rad_s.is_finite()));
+        assert!(
+            run.commands.iter().all(|c| c.answers_state_seq <= last.seq),
+            "{name}"
+        );
+    }
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn an_fmu_that_allows_one_instance_per_process_gets_one_crane() {
+    let dir = work_dir("singleton");
+    let path = dir.join("singleton.fmu");
+    fmu::package(
+        &path,
+        &fmu::TWIST_PAPER_MD.replace(
+            "canBeInstantiatedOnlyOncePerProcess=\"false\"",
+            "canBeInstantiatedOnlyOncePerProcess=\"true\"",
+        ),
+        fmi::PLATFORM,
+        "twist_paper.so",
+    );
+    let s = scenario(
+        "singleton",
+        &fmu::with_fmu_plant(&paper_digital(), &fmu::twist_paper_plant(&path)),
+    );
+    let first = plant_sim::DirectEdge::new(&s.plant, 1).unwrap();
+    let e = plant_sim::DirectEdge::new(&s.plant, 2)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("can be instantiated only once per process"),
+        "{e}"
+    );
+    drop(first);
+    plant_sim::DirectEdge::new(&s.plant, 2).expect("the one instance is free again");
+}
+
+#[test]
+fn a_scenario_that_an_fmu_plant_cannot_honour_is_refused_by_key() {
+    let plant = fmu::twist_paper_plant(Path::new("/nonexistent.fmu"));
+    let text = fmu::with_fmu_plant(&paper_digital(), &plant);
+    let err = |text: &str| match Scenario::from_str("x", text, &[]) {
+        Ok(_) => panic!("accepted"),
+        Err(e) => e.to_string(),
+    };
+    let no_wind_input = text.replace("disturbance_torque = \"tau_w\"\n", "")
+        + "\n[disturbance]\nsteady_torque_nm = 10.0\n";
+    let e = err(&no_wind_input);
+    assert!(
+        e.starts_with("disturbance: the FMU plant has no disturbance torque input"),
+        "{e}"
+    );
+    let e = err(&text.replace(
+        "twist_rate = \"phi_dot\"\n[plant.fmu.initial]",
+        "[plant.fmu.initial]",
+    ));
+    assert!(
+        e.starts_with("plant.encoder.rate: \"true\" needs the FMU's rate"),
+        "{e}"
+    );
+    let e = err(&text.replace("twist_angle = \"phi0\"\n", ""));
+    assert!(
+        e.starts_with("simulation.initial_twist_deg: the FMU starts from its own state"),
+        "{e}"
+    );
+    let e = err(&text.replace("skew_displacement = \"u\"", "skew_position_1 = \"u\""));
+    assert!(
+        e.starts_with("plant.fmu.inputs: map either skew_displacement"),
+        "{e}"
+    );
+    let e = err(&text.replace("[plant.fmu.inputs]", "step_s = 0.0015\n[plant.fmu.inputs]"));
+    assert!(
+        e.starts_with("plant.fmu.step_s: 0.0015 s must be a whole number of physics steps"),
+        "{e}"
+    );
+    let e = err(&text.replace("model = \"fmu\"", "model = \"paper\""));
+    assert!(
+        e.starts_with("plant.fmu: is only read with model = \"fmu\""),
+        "{e}"
+    );
+    // The FMU file itself is read when the plant is built, not here.
+    Scenario::from_str("x", &text, &[]).expect("valid without opening the file");
+}
