@@ -379,3 +379,160 @@ fn a_scenario_that_an_fmu_plant_cannot_honour_is_refused_by_key() {
     // The FMU file itself is read when the plant is built, not here.
     Scenario::from_str("x", &text, &[]).expect("valid without opening the file");
 }
+
+/// ci-short (6 s of the paper's hoist) with the C twist as its plant, as a
+/// file in `dir` for the services to read.
+fn ci_short_on_fmu(dir: &Path) -> PathBuf {
+    let fmu = fmu::twist_paper_fmu(&dir.join("twist_paper.fmu"));
+    let text = std::fs::read_to_string(repository().join("scenarios/ci-short.toml")).unwrap();
+    let path = dir.join("ci-short-on-fmu.toml");
+    std::fs::write(
+        &path,
+        fmu::with_fmu_plant(&text, &fmu::twist_paper_plant(&fmu)),
+    )
+    .unwrap();
+    path
+}
+
+/// What the physics and the commands decide in a sample.
+fn physics(s: &protocol::StateSample) -> (u64, u64, u64, u64, u64, u64) {
+    (
+        s.seq,
+        s.twist_angle_rad.to_bits(),
+        s.twist_rate_rad_s.to_bits(),
+        s.rope_length_m.to_bits(),
+        s.skew_position_1_m.to_bits(),
+        s.skew_position_2_m.to_bits(),
+    )
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn the_fmu_plant_serves_each_law_in_lockstep_over_zenoh_as_in_process() {
+    use lab::distributed::{self, Launcher, LoopSpec};
+    let dir = work_dir("lockstep");
+    let scenario_file = ci_short_on_fmu(&dir);
+    let on_fmu = Scenario::load(&scenario_file, &[]).unwrap();
+    let native = Scenario::load(&repository().join("scenarios/ci-short.toml"), &[]).unwrap();
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
+    let launcher = Launcher {
+        plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
+        controller: (demo, vec!["controller".into()]),
+    };
+    for (i, law) in [LawName::Lqr, LawName::Adaptive, LawName::Irl]
+        .into_iter()
+        .enumerate()
+    {
+        let crane = (std::process::id() % 100_000) * 100 + 10 + i as u32;
+        let law_dir = dir.join(law.key());
+        std::fs::create_dir_all(&law_dir).unwrap();
+        let spec = LoopSpec::lockstep(scenario_file.clone(), law, vec![crane], law_dir);
+        let outcome =
+            distributed::run_lockstep(&launcher, &spec, std::time::Duration::from_secs(120))
+                .unwrap_or_else(|e| panic!("{}: {e:#}", law.key()));
+        let plant = &outcome.plants[0];
+        let (states, _) = distributed::read_record(&spec.record(crane)).unwrap();
+        let in_process = run(&on_fmu, law);
+        let reference = run(&native, law);
+        assert_eq!(states.len(), in_process.samples.len(), "{}", law.key());
+        let same = states
+            .iter()
+            .zip(&in_process.samples)
+            .all(|(a, b)| physics(a) == physics(b));
+        let diff = states
+            .iter()
+            .zip(&reference.samples)
+            .map(|(a, b)| (a.twist_angle_rad - b.twist_angle_rad).abs().to_degrees())
+            .fold(0.0, f64::max);
+        let step = plant
+            .fmu_step
+            .clone()
+            .expect("an FMU plant reports its step times");
+        println!(
+            "{}: {} samples over Zenoh, the in-process FMU run's bits: {same}; max |phi - native| \
+             {diff:.3e} deg; fmi2DoStep p50 {} ns, p99 {} ns, max {} ns; {} commands accepted",
+            law.key(),
+            states.len(),
+            step.p50_ns,
+            step.p99_ns,
+            step.max_ns,
+            plant.commands_accepted
+        );
+        assert!(
+            same,
+            "{}: the lockstep run differs from the in-process run",
+            law.key()
+        );
+        assert!(
+            diff < 1e-4,
+            "{}: {diff} deg from the native plant",
+            law.key()
+        );
+        assert_eq!(plant.commands_rejected, 0, "{plant:?}");
+    }
+}
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn the_fmu_plant_drives_the_hil_chain_as_the_native_plant_does() {
+    use lab::hil::{run_hil, HilLauncher, HilSpec};
+    let dir = work_dir("hil");
+    let scenario_file = ci_short_on_fmu(&dir);
+    let periods = Scenario::load(&scenario_file, &[])
+        .unwrap()
+        .plant
+        .sample_count();
+    let spec = |name: &str, scenario: PathBuf| HilSpec {
+        scenario,
+        can_config: repository().join("deploy/can/full-size.toml"),
+        law: LawName::Lqr,
+        periods,
+        work_dir: dir.join(name),
+        inject: vec![],
+        deadline_ms: 1000,
+        realtime: false,
+        can_interface: None,
+        realtime_priority: None,
+        loop_cpus: None,
+        via_router: None,
+    };
+    let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
+    let timeout = std::time::Duration::from_secs(180);
+    let (native, on_fmu) = (
+        spec("native", repository().join("scenarios/ci-short.toml")),
+        spec("fmu", scenario_file),
+    );
+    run_hil(&launcher, &native, timeout).unwrap_or_else(|e| panic!("{e:#}"));
+    let outcome = run_hil(&launcher, &on_fmu, timeout).unwrap_or_else(|e| panic!("{e:#}"));
+    let g = outcome.gateway.as_ref().expect("the gateway's summary");
+    assert_eq!(g.edge.commands_accepted, periods + 1, "{g:?}");
+    assert!(g.edge.deterministic && g.faults.is_empty(), "{g:?}");
+    let read = |s: &HilSpec| distributed_states(&s.gateway_record());
+    let (a, b) = (read(&native), read(&on_fmu));
+    assert_eq!(a.len(), b.len());
+    let differing = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| x.twist_angle_rad != y.twist_angle_rad)
+        .count();
+    let diff = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x.twist_angle_rad - y.twist_angle_rad).abs().to_degrees())
+        .fold(0.0, f64::max);
+    println!(
+        "ci-short LQR through the gateway and the emulated CAN crane: {} samples; the encoder's \
+         angle on the FMU plant differs from the native plant's in {differing}, by at most \
+         {diff:.3e} deg (one count of the full-size encoder, 65536 per turn: {:.3e} deg)",
+        a.len(),
+        COUNT_DEG
+    );
+    assert!(diff <= COUNT_DEG + 1e-12, "{diff} deg");
+}
+
+/// One count of deploy/can/full-size.toml's twist encoder, degrees.
+const COUNT_DEG: f64 = 360.0 / 65536.0;
+
+fn distributed_states(record: &Path) -> Vec<protocol::StateSample> {
+    lab::distributed::read_record(record).unwrap().0
+}
