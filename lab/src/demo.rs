@@ -144,6 +144,8 @@ enum Service {
 enum PlantCommand {
     Serve(plant_sim::service::ServeArgs),
     ServeCan(plant_sim::can_service::ServeCanArgs),
+    Simulate(plant_sim::simulate::SimulateArgs),
+    ExportFmu(plant_sim::fmu_export::ExportFmuArgs),
 }
 
 #[derive(Subcommand)]
@@ -184,6 +186,12 @@ pub fn main() -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())
         }
+        Some(Service::PlantSim {
+            command: PlantCommand::Simulate(args),
+        }) => plant_sim::simulate::run(&args),
+        Some(Service::PlantSim {
+            command: PlantCommand::ExportFmu(args),
+        }) => plant_sim::fmu_export::run(&args),
         Some(Service::Gateway {
             command: GatewayCommand::Run(args),
         }) => {

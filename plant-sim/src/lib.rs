@@ -37,6 +37,7 @@ pub mod devices;
 pub mod disturbance;
 pub mod edge;
 pub mod encoder;
+pub mod fmu_export;
 #[cfg(feature = "fmu")]
 pub mod fmu_plant;
 pub mod impaired;

@@ -1,13 +1,10 @@
 //! `rtg-plant-sim`: the simulated crane.
 
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::PathBuf;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::{Parser, Subcommand};
-use plant_sim::simulate::SkewInput;
-use plant_sim::PlantScenario;
 
 #[derive(Parser)]
 #[command(
@@ -49,28 +46,11 @@ enum Command {
         candump: Option<PathBuf>,
     },
     /// Run a scenario on the plant alone and write its trajectory.
-    Simulate {
-        /// Scenario file (TOML).
-        #[arg(long)]
-        scenario: PathBuf,
-        /// Write the trajectory as CSV here ("-" for stdout).
-        #[arg(long)]
-        csv: PathBuf,
-        /// Hold this skew displacement u = x_s1 = -x_s2, metres (default 0:
-        /// uncontrolled).
-        #[arg(
-            long,
-            default_value_t = 0.0,
-            allow_negative_numbers = true,
-            conflicts_with = "input"
-        )]
-        skew_m: f64,
-        /// Command u(t) from this CSV instead (columns time_s and
-        /// skew_displacement_m or setpoint_m; each sample gets the last row
-        /// at or before its time): a recorded input, open loop.
-        #[arg(long)]
-        input: Option<PathBuf>,
-    },
+    Simulate(plant_sim::simulate::SimulateArgs),
+    /// Package the scenario's crane model as an FMI 2.0 co-simulation FMU
+    /// (its shared library, librtg_crane_fmu.so, is found beside this
+    /// binary: `cargo build -p rtg-crane-fmu` builds it).
+    ExportFmu(plant_sim::fmu_export::ExportFmuArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -127,42 +107,8 @@ fn main() -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string(&summary)?);
             }
         }
-        Command::Simulate {
-            scenario,
-            csv,
-            skew_m,
-            input,
-        } => {
-            if !skew_m.is_finite() {
-                bail!("--skew-m must be a finite number of metres, got {skew_m}");
-            }
-            let input = match &input {
-                None => SkewInput::Hold(skew_m),
-                Some(path) => {
-                    let file = File::open(path)
-                        .with_context(|| format!("opening --input {}", path.display()))?;
-                    SkewInput::from_csv(file)
-                        .with_context(|| format!("--input {}", path.display()))?
-                }
-            };
-            let text = std::fs::read_to_string(&scenario)
-                .with_context(|| format!("reading scenario {}", scenario.display()))?;
-            let scenario_cfg = PlantScenario::from_toml_str(&text)
-                .with_context(|| format!("in scenario {}", scenario.display()))?;
-            let rows = if csv.as_os_str() == "-" {
-                plant_sim::simulate::simulate_to_csv(
-                    &scenario_cfg,
-                    &input,
-                    std::io::stdout().lock(),
-                )?
-            } else {
-                let file =
-                    File::create(&csv).with_context(|| format!("creating {}", csv.display()))?;
-                plant_sim::simulate::simulate_to_csv(&scenario_cfg, &input, BufWriter::new(file))
-                    .with_context(|| format!("writing {}", csv.display()))?
-            };
-            tracing::info!(rows, "trajectory written");
-        }
+        Command::Simulate(args) => plant_sim::simulate::run(&args)?,
+        Command::ExportFmu(args) => plant_sim::fmu_export::run(&args)?,
     }
     Ok(())
 }

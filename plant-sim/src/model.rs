@@ -20,6 +20,39 @@
 use crate::config::{ModelKind, PlantConfig};
 use crate::suspension::{RopeGeometryError, Suspension};
 
+/// The numbers of `[plant]` the twist model uses, by their keys' names.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwistParameters {
+    /// M, kg.
+    pub mass_kg: f64,
+    /// g, m/s^2.
+    pub gravity_m_s2: f64,
+    /// a, m.
+    pub container_length_m: f64,
+    /// b, m.
+    pub container_width_m: f64,
+    /// k_l, N m/rad.
+    pub twist_stiffness_nm_rad: f64,
+    /// k_c, N m s/(rad m).
+    pub air_damping_coefficient: f64,
+}
+
+/// `[plant]`'s model kind and twist parameters.
+pub fn kind_and_parameters(plant: &PlantConfig) -> (ModelKind, TwistParameters) {
+    (
+        plant.model,
+        TwistParameters {
+            mass_kg: plant.mass_kg,
+            gravity_m_s2: plant.gravity_m_s2,
+            container_length_m: plant.container_length_m,
+            container_width_m: plant.container_width_m,
+            twist_stiffness_nm_rad: plant.twist_stiffness_nm_rad,
+            air_damping_coefficient: plant.air_damping_coefficient,
+        },
+    )
+}
+
 /// The twist model with its parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwistDynamics {
@@ -33,18 +66,24 @@ pub struct TwistDynamics {
 impl TwistDynamics {
     /// The model of `[plant]`.
     pub fn new(plant: &PlantConfig) -> Self {
+        Self::from_parameters(kind_and_parameters(plant))
+    }
+
+    /// The model of `kind` with these parameters (what the exported FMU's
+    /// parameters set).
+    pub fn from_parameters((kind, p): (ModelKind, TwistParameters)) -> Self {
         let suspension = Suspension {
-            mass_kg: plant.mass_kg,
-            gravity_m_s2: plant.gravity_m_s2,
-            length_m: plant.container_length_m,
-            width_m: plant.container_width_m,
+            mass_kg: p.mass_kg,
+            gravity_m_s2: p.gravity_m_s2,
+            length_m: p.container_length_m,
+            width_m: p.container_width_m,
         };
         TwistDynamics {
-            kind: plant.model,
+            kind,
             suspension,
             inertia_kg_m2: suspension.inertia_kg_m2(),
-            twist_stiffness_nm_rad: plant.twist_stiffness_nm_rad,
-            damping_nm_s_rad: plant.air_damping_coefficient * plant.container_length_m / 2.0,
+            twist_stiffness_nm_rad: p.twist_stiffness_nm_rad,
+            damping_nm_s_rad: p.air_damping_coefficient * p.container_length_m / 2.0,
         }
     }
 

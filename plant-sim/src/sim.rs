@@ -408,7 +408,7 @@ impl Simulation {
         })?;
         let fmu = self.fmu.as_mut().expect("called on an FMU plant");
         let k = fmu.steps_per_communication();
-        if i % k == 0 {
+        if i.is_multiple_of(k) {
             let input = TwistInput {
                 skew_positions_m: [y[2], y[3]],
                 rope_length_m: self.profile.rope_length_m(t),

@@ -207,3 +207,61 @@ pub fn simulate_to_csv<W: Write>(
     writer.flush()?;
     Ok(rows)
 }
+
+/// `simulate`'s flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimulateArgs {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: std::path::PathBuf,
+    /// Write the trajectory as CSV here ("-" for stdout).
+    #[arg(long)]
+    pub csv: std::path::PathBuf,
+    /// Hold this skew displacement u = x_s1 = -x_s2, metres (default 0:
+    /// uncontrolled).
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        allow_negative_numbers = true,
+        conflicts_with = "input"
+    )]
+    pub skew_m: f64,
+    /// Command u(t) from this CSV instead (columns time_s and
+    /// skew_displacement_m or setpoint_m; each sample gets the last row at
+    /// or before its time): a recorded input, open loop.
+    #[arg(long)]
+    pub input: Option<std::path::PathBuf>,
+}
+
+/// `rtg-plant-sim simulate`.
+pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    if !args.skew_m.is_finite() {
+        anyhow::bail!(
+            "--skew-m must be a finite number of metres, got {}",
+            args.skew_m
+        );
+    }
+    let input = match &args.input {
+        None => SkewInput::Hold(args.skew_m),
+        Some(path) => {
+            let file = std::fs::File::open(path)
+                .with_context(|| format!("opening --input {}", path.display()))?;
+            SkewInput::from_csv(file).with_context(|| format!("--input {}", path.display()))?
+        }
+    };
+    let text = std::fs::read_to_string(&args.scenario)
+        .with_context(|| format!("reading scenario {}", args.scenario.display()))?;
+    let scenario = PlantScenario::from_toml_str(&text)
+        .with_context(|| format!("in scenario {}", args.scenario.display()))?;
+    let rows = if args.csv.as_os_str() == "-" {
+        simulate_to_csv(&scenario, &input, std::io::stdout().lock())?
+    } else {
+        let file = std::fs::File::create(&args.csv)
+            .with_context(|| format!("creating {}", args.csv.display()))?;
+        simulate_to_csv(&scenario, &input, std::io::BufWriter::new(file))
+            .with_context(|| format!("writing {}", args.csv.display()))?
+    };
+    tracing::info!(rows, "trajectory written");
+    Ok(())
+}

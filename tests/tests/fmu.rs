@@ -444,10 +444,7 @@ fn the_fmu_plant_serves_each_law_in_lockstep_over_zenoh_as_in_process() {
             .zip(&reference.samples)
             .map(|(a, b)| (a.twist_angle_rad - b.twist_angle_rad).abs().to_degrees())
             .fold(0.0, f64::max);
-        let step = plant
-            .fmu_step
-            .clone()
-            .expect("an FMU plant reports its step times");
+        let step = plant.fmu_step.expect("an FMU plant reports its step times");
         println!(
             "{}: {} samples over Zenoh, the in-process FMU run's bits: {same}; max |phi - native| \
              {diff:.3e} deg; fmi2DoStep p50 {} ns, p99 {} ns, max {} ns; {} commands accepted",
@@ -535,4 +532,183 @@ const COUNT_DEG: f64 = 360.0 / 65536.0;
 
 fn distributed_states(record: &Path) -> Vec<protocol::StateSample> {
     lab::distributed::read_record(record).unwrap().0
+}
+
+/// A command of the testbed binary (the same code as `rtg-plant-sim`),
+/// which must succeed.
+fn plant_sim_command(args: &[&str]) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtg-testbed"))
+        .arg("plant-sim")
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "rtg-plant-sim {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The columns of a CSV file with a header, by name.
+fn csv_columns(path: &Path) -> std::collections::HashMap<String, Vec<f64>> {
+    let mut reader = csv::Reader::from_path(path).unwrap();
+    let names: Vec<String> = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let mut columns: std::collections::HashMap<String, Vec<f64>> =
+        names.iter().map(|n| (n.clone(), Vec::new())).collect();
+    for record in reader.records() {
+        for (name, value) in names.iter().zip(record.unwrap().iter()) {
+            columns.get_mut(name).unwrap().push(value.parse().unwrap());
+        }
+    }
+    columns
+}
+
+/// The exported crane FMU of `scenario_text`, run open loop by FMPy with a
+/// closed-loop LQR run's commands as u(t), against `rtg-plant-sim simulate
+/// --input` of the same u(t): the largest difference of the twist angle,
+/// deg, and whether every sample's angle and rate are the same bits.
+fn fmpy_against_simulate(name: &str, scenario_text: &str) -> (f64, bool) {
+    let python = rtg_tests::external::python(&["fmpy", "numpy"]);
+    let dir = work_dir(name);
+    let scenario_file = dir.join(format!("{name}.toml"));
+    std::fs::write(&scenario_file, scenario_text).unwrap();
+    let (fmu_file, u_file, native_file, fmpy_file) = (
+        dir.join("crane.fmu"),
+        dir.join("u.csv"),
+        dir.join("native.csv"),
+        dir.join("fmpy.csv"),
+    );
+    let path = |p: &Path| p.display().to_string();
+    plant_sim_command(&[
+        "export-fmu",
+        "--scenario",
+        &path(&scenario_file),
+        "--out",
+        &path(&fmu_file),
+    ]);
+
+    // The recorded u(t): a closed-loop LQR run's commands, one per sample.
+    let closed_loop = run(&scenario(name, scenario_text), LawName::Lqr);
+    let mut u = String::from("time_s,skew_displacement_m\n");
+    for c in &closed_loop.commands {
+        let t = closed_loop.samples[c.answers_state_seq as usize].sample_time_ns as f64 * 1e-9;
+        u.push_str(&format!("{t:?},{:?}\n", c.skew_displacement_m));
+    }
+    std::fs::write(&u_file, u).unwrap();
+    plant_sim_command(&[
+        "simulate",
+        "--scenario",
+        &path(&scenario_file),
+        "--input",
+        &path(&u_file),
+        "--csv",
+        &path(&native_file),
+    ]);
+    let native = csv_columns(&native_file);
+    // Open loop on the recorded u(t) is the closed-loop run, to the bit.
+    assert!(
+        native["twist_angle_deg"]
+            .iter()
+            .zip(&closed_loop.points)
+            .all(|(a, p)| a.to_bits() == p.twist_angle_deg.to_bits()),
+        "{name}: simulate --input does not replay the closed-loop run"
+    );
+
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("fmu/fmpy_crane.py");
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args([&fmu_file, &native_file, &fmpy_file])
+        .output()
+        .unwrap();
+    let printed = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{name}: {printed}");
+    assert!(out.status.success(), "{name}: FMPy failed:\n{printed}");
+    assert!(printed.contains("validate_fmu: no problems"), "{printed}");
+    let fmpy = csv_columns(&fmpy_file);
+    let (angle, rate) = (&fmpy["twist_angle_rad"], &fmpy["twist_rate_rad_s"]);
+    assert_eq!(angle.len(), native["twist_angle_deg"].len(), "{name}");
+    let mut same = true;
+    let mut largest = 0.0f64;
+    for (k, (a, r)) in angle.iter().zip(rate).enumerate() {
+        let (na, nr) = (native["twist_angle_deg"][k], native["twist_rate_deg_s"][k]);
+        same &=
+            a.to_degrees().to_bits() == na.to_bits() && r.to_degrees().to_bits() == nr.to_bits();
+        largest = largest.max((a.to_degrees() - na).abs());
+    }
+    (largest, same)
+}
+
+#[test]
+#[ignore = "needs FMPy and numpy (PyPI): ./test.sh sets them up"]
+fn fmpy_validates_the_exported_crane_and_runs_it_as_plant_sim_does() {
+    let text = std::fs::read_to_string(repository().join("scenarios/ci-short.toml")).unwrap();
+    // The same integrator, step and inputs: the same bits.
+    let constant = text.replace(
+        "kind = \"paper-hoist-hold-lower\"",
+        "kind = \"constant\"\nrope_length_m = 20.0",
+    );
+    let (diff, same) = fmpy_against_simulate("fmpy-constant-rope", &constant);
+    println!("ci-short on a 20 m rope, LQR's u(t): FMPy's trajectory of the FMU is plant-sim's bit for bit: {same} (largest difference {diff:.3e} deg)");
+    assert!(same, "{diff} deg");
+    // The hoist moving: the FMU holds l over each sample period, the native
+    // plant evaluates l(t) within its RK4 steps.
+    let (diff, same) = fmpy_against_simulate("fmpy-hoist", &text);
+    println!("ci-short with the paper's hoist, LQR's u(t): largest difference {diff:.3e} deg (bits the same: {same})");
+    assert!(diff < 1e-3, "{diff} deg");
+}
+
+#[test]
+#[ignore = "needs FMPy (PyPI): ./test.sh sets them up"]
+fn fmpys_validator_refuses_a_broken_description_so_its_yes_means_something() {
+    let python = rtg_tests::external::python(&["fmpy"]);
+    let dir = work_dir("fmpy-broken");
+    let scenario_file = repository().join("scenarios/ci-short.toml");
+    let fmu_file = dir.join("crane.fmu");
+    plant_sim_command(&[
+        "export-fmu",
+        "--scenario",
+        &scenario_file.display().to_string(),
+        "--out",
+        &fmu_file.display().to_string(),
+    ]);
+    // The same FMU with an input that lost its start value.
+    let unpacked = dir.join("unpacked");
+    let mut archive = zip_archive(&fmu_file);
+    archive.extract(&unpacked).unwrap();
+    let md = unpacked.join("modelDescription.xml");
+    let text = std::fs::read_to_string(&md).unwrap();
+    std::fs::write(
+        &md,
+        text.replacen("<Real unit=\"m\" start=\"0.0\"/>", "<Real unit=\"m\"/>", 1),
+    )
+    .unwrap();
+    let broken = dir.join("broken.fmu");
+    fmi::package::zip_dir(&unpacked, &broken).unwrap();
+    let check = "import sys; from fmpy.validation import validate_fmu; p = validate_fmu(sys.argv[1]); print(p); sys.exit(1 if p else 0)";
+    let status = |fmu: &Path| {
+        std::process::Command::new(&python)
+            .args(["-c", check])
+            .arg(fmu)
+            .status()
+            .unwrap()
+            .success()
+    };
+    assert!(status(&fmu_file), "the exported FMU");
+    assert!(
+        !status(&broken),
+        "FMPy accepted an input without a start value"
+    );
+}
+
+fn zip_archive(path: &Path) -> zip::ZipArchive<std::fs::File> {
+    zip::ZipArchive::new(std::fs::File::open(path).unwrap()).unwrap()
 }
