@@ -18,7 +18,8 @@
 #   independent implementations the tests check ours against; virtme-ng,
 #   which boots the VM; maturin, eclipse-zenoh, numpy, pandas and pytest
 #   for the project's own Python package, python/, which is then built
-#   into the venv);
+#   into the venv; FMPy, which validates and runs the crane FMU and whose
+#   FMI headers compile the tests' C FMU with the system's cc);
 # - tests/node/node_modules from tests/node/package-lock.json (npm ci: the
 #   Foxglove WebSocket protocol's reference client, @foxglove/ws-protocol),
 #   with Debian's nodejs and npm when missing.
@@ -48,6 +49,8 @@ dpkg -s busybox-static >/dev/null 2>&1 || need_debian+=(busybox-static)
 command -v candump >/dev/null 2>&1 || need_debian+=(can-utils)
 command -v ip >/dev/null 2>&1 || need_debian+=(iproute2)
 command -v modprobe >/dev/null 2>&1 || need_debian+=(kmod)
+# The tests' own FMU is C (tests/fmu/twist_paper.c); cargo links with cc too.
+command -v cc >/dev/null 2>&1 || need_debian+=(gcc)
 command -v node >/dev/null 2>&1 || need_debian+=(nodejs)
 command -v npm >/dev/null 2>&1 || need_debian+=(npm)
 if [ ${#need_debian[@]} -gt 0 ]; then
