@@ -188,6 +188,29 @@ impl ModelDescription {
         })
     }
 
+    /// The model description inside the FMU file at `path`, read without
+    /// unpacking the rest.
+    pub fn read_from_fmu(path: &std::path::Path) -> crate::Result<Self> {
+        use std::io::Read;
+        let not_an_fmu = |reason: String| FmiError::NotAnFmu {
+            path: path.to_owned(),
+            reason,
+        };
+        let file = std::fs::File::open(path).map_err(|source| FmiError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut archive = zip::ZipArchive::new(file)
+            .map_err(|e| not_an_fmu(format!("not a zip archive ({e})")))?;
+        let mut xml = String::new();
+        archive
+            .by_name("modelDescription.xml")
+            .map_err(|_| not_an_fmu("it has no modelDescription.xml".into()))?
+            .read_to_string(&mut xml)
+            .map_err(|e| not_an_fmu(format!("modelDescription.xml: {e}")))?;
+        Self::parse(&xml)
+    }
+
     /// The variable called `name`.
     pub fn variable(&self, name: &str) -> Option<&ScalarVariable> {
         self.variables.iter().find(|v| v.name == name)

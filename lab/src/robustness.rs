@@ -242,6 +242,16 @@ pub enum CellError {
     /// The perturbed scenario is invalid (e.g. a rope too short).
     #[error("invalid perturbed scenario: {0}")]
     Invalid(#[from] protocol::sections::ConfigError),
+    /// A parameter row on an FMU plant: the row scales a `[plant]` number
+    /// the FMU's physics does not read, so the cell would be the nominal
+    /// run under another name.
+    #[error("{parameter} scales plant.{key}, which an FMU plant does not read (its physics takes [plant.fmu.parameters]): no cell")]
+    FmuParameter {
+        /// The row's parameter.
+        parameter: &'static str,
+        /// The `[plant]` key it scales.
+        key: &'static str,
+    },
 }
 
 fn scaled(profile: &ProfileConfig, factor: f64) -> ProfileConfig {
@@ -292,13 +302,32 @@ pub fn perturbed(base: &Scenario, perturbation: &Perturbation) -> Result<Scenari
                 s.controller.prediction_delay_s = mean_round_trip_s(link);
             }
         }
-        Perturbation::Parameter { name, factor } => match *name {
-            "M" => plant.plant.mass_kg *= factor,
-            "b" => plant.plant.container_width_m *= factor,
-            "k_c" => plant.plant.air_damping_coefficient *= factor,
-            "k_l" => plant.plant.twist_stiffness_nm_rad *= factor,
-            _ => plant.profile = scaled(&plant.profile, *factor),
-        },
+        Perturbation::Parameter { name, factor } => {
+            let key = match *name {
+                "M" => Some(("mass_kg", &mut plant.plant.mass_kg)),
+                "b" => Some(("container_width_m", &mut plant.plant.container_width_m)),
+                "k_c" => Some((
+                    "air_damping_coefficient",
+                    &mut plant.plant.air_damping_coefficient,
+                )),
+                "k_l" => Some((
+                    "twist_stiffness_nm_rad",
+                    &mut plant.plant.twist_stiffness_nm_rad,
+                )),
+                _ => None,
+            };
+            match key {
+                Some((key, _)) if plant.plant.fmu.is_some() => {
+                    return Err(CellError::FmuParameter {
+                        parameter: name,
+                        key,
+                    })
+                }
+                Some((_, value)) => *value *= factor,
+                // The rope length reaches an FMU as its input.
+                None => plant.profile = scaled(&plant.profile, *factor),
+            }
+        }
         Perturbation::Gust(units) => {
             let peak_torque_nm = units * control_torque_nm(base);
             if peak_torque_nm != 0.0 {
@@ -438,6 +467,17 @@ pub fn run_matrix(
     threads: usize,
     progress: &(dyn Fn() + Sync),
 ) -> Matrix {
+    // An FMU that allows one instance per process runs one cell at a time.
+    let threads = match base
+        .plant
+        .plant
+        .fmu
+        .as_ref()
+        .map(plant_sim::fmu_plant::allows_concurrent_instances)
+    {
+        Some(Ok(false)) => 1,
+        _ => threads,
+    };
     matrix_of(
         base,
         "the plant's",

@@ -295,6 +295,15 @@ impl FmuTwist {
     }
 }
 
+/// Whether `[plant.fmu]`'s FMU may have several live instances in one
+/// process (a fleet, the robustness matrix's parallel cells): its model
+/// description's canBeInstantiatedOnlyOncePerProcess, read without
+/// loading its library.
+pub fn allows_concurrent_instances(config: &FmuConfig) -> fmi::Result<bool> {
+    let md = fmi::ModelDescription::read_from_fmu(&config.file)?;
+    Ok(!md.co_simulation.can_be_instantiated_only_once_per_process)
+}
+
 /// A parameter's start value, typed as the FMU declares it.
 enum Start {
     Real(f64),

@@ -712,3 +712,81 @@ fn fmpys_validator_refuses_a_broken_description_so_its_yes_means_something() {
 fn zip_archive(path: &Path) -> zip::ZipArchive<std::fs::File> {
     zip::ZipArchive::new(std::fs::File::open(path).unwrap()).unwrap()
 }
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn the_robustness_matrix_runs_on_an_fmu_plant_and_refuses_the_rows_it_cannot_reach() {
+    use lab::robustness::{run_cell, Perturbation};
+    let dir = work_dir("robustness");
+    let on_fmu = scenario(
+        "ci-short-on-fmu",
+        &std::fs::read_to_string(ci_short_on_fmu(&dir)).unwrap(),
+    );
+    let native = Scenario::load(&repository().join("scenarios/ci-short.toml"), &[]).unwrap();
+    let cell = |s: &Scenario, p: Perturbation| run_cell(s, LawName::Lqr, &p);
+    // The rope reaches the FMU as its input, the wind as its torque input.
+    for p in [
+        Perturbation::Parameter {
+            name: "l",
+            factor: 1.25,
+        },
+        Perturbation::Gust(1.0),
+        Perturbation::Noise(0.05),
+    ] {
+        let (a, b) = (cell(&native, p.clone()), cell(&on_fmu, p.clone()));
+        println!(
+            "{p:?}: settling native {:?} s, on the FMU {:?} s",
+            a.settling_time_s, b.settling_time_s
+        );
+        assert_eq!(b.error, None, "{p:?}");
+        assert_eq!(a.settling_time_s, b.settling_time_s, "{p:?}");
+    }
+    // The gust does reach the FMU: the twist after it is the native plant's,
+    // and not the calm run's.
+    let after_gust = |s: &Scenario, p: Perturbation| {
+        let run = run(&lab::robustness::perturbed(s, &p).unwrap(), LawName::Lqr);
+        run.points
+            .iter()
+            .filter(|q| q.time_s >= 3.0)
+            .map(|q| q.twist_angle_deg.abs())
+            .fold(0.0, f64::max)
+    };
+    let (gust_native, gust_fmu, calm_fmu) = (
+        after_gust(&native, Perturbation::Gust(2.0)),
+        after_gust(&on_fmu, Perturbation::Gust(2.0)),
+        after_gust(&on_fmu, Perturbation::None),
+    );
+    println!("largest |phi| after 3 s: a gust of 2 units on the native plant {gust_native:.4} deg, on the FMU {gust_fmu:.4} deg; calm on the FMU {calm_fmu:.4} deg");
+    assert!(
+        (gust_native - gust_fmu).abs() < 1e-4,
+        "{gust_native} vs {gust_fmu}"
+    );
+    assert!(gust_fmu > 2.0 * calm_fmu, "{gust_fmu} vs calm {calm_fmu}");
+    let e = cell(
+        &on_fmu,
+        Perturbation::Parameter {
+            name: "M",
+            factor: 1.25,
+        },
+    )
+    .error
+    .unwrap();
+    assert!(
+        e.contains("M scales plant.mass_kg, which an FMU plant does not read"),
+        "{e}"
+    );
+    let windless = Scenario::from_str(
+        "no-wind-input",
+        &std::fs::read_to_string(ci_short_on_fmu(&dir))
+            .unwrap()
+            .replace("disturbance_torque = \"tau_w\"\n", ""),
+        &[],
+    )
+    .unwrap();
+    let e = cell(&windless, Perturbation::Gust(1.0)).error.unwrap();
+    println!("a gust on an FMU without a torque input: {e}");
+    assert!(
+        e.contains("disturbance: the FMU plant has no disturbance torque input"),
+        "{e}"
+    );
+}
