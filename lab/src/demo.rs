@@ -559,6 +559,10 @@ fn realtime(launcher: &Launcher, spec: &LoopSpec, scenario: &Scenario) -> anyhow
     };
     println!("loop round trip:      {}", p(&plant.round_trip));
     println!("controller residence: {}", p(&plant.controller_residence));
+    if let Some(step) = &plant.fmu_step {
+        // An FMU plant keeps up while its step stays well inside the physics step.
+        println!("FMU step (fmi2DoStep): {}", p(step));
+    }
     let _ = finished;
     Ok(())
 }
