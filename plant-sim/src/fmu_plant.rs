@@ -216,28 +216,28 @@ impl FmuTwist {
     }
 
     fn set_inputs(&mut self, input: &TwistInput) -> fmi::Result<()> {
+        // On the stack: this runs at every communication step.
         let [x1, x2] = input.skew_positions_m;
-        let mut refs = Vec::with_capacity(4);
-        let mut values = Vec::with_capacity(4);
+        let (mut refs, mut values, mut n) = ([0u32; 4], [0.0f64; 4], 0);
+        let mut push = |vr: u32, v: f64| {
+            refs[n] = vr;
+            values[n] = v;
+            n += 1;
+        };
         match self.map.skew {
-            Skew::Couple(vr) => {
-                refs.push(vr);
-                values.push(0.5 * (x1 - x2));
-            }
+            Skew::Couple(vr) => push(vr, 0.5 * (x1 - x2)),
             Skew::Positions(a, b) => {
-                refs.extend([a, b]);
-                values.extend([x1, x2]);
+                push(a, x1);
+                push(b, x2);
             }
         }
         if let Some(vr) = self.map.rope_length {
-            refs.push(vr);
-            values.push(input.rope_length_m);
+            push(vr, input.rope_length_m);
         }
         if let Some(vr) = self.map.disturbance {
-            refs.push(vr);
-            values.push(input.disturbance_torque_nm);
+            push(vr, input.disturbance_torque_nm);
         }
-        self.instance.set_reals(&refs, &values)
+        self.instance.set_reals(&refs[..n], &values[..n])
     }
 
     fn read(&mut self, time_s: f64) -> fmi::Result<TwistOutput> {

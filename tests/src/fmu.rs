@@ -158,3 +158,31 @@ pub fn twist_paper_fmu(out: &Path) -> PathBuf {
     package(out, TWIST_PAPER_MD, fmi::PLATFORM, "twist_paper.so");
     out.to_owned()
 }
+
+/// A scenario's text with its plant replaced by the project's own crane,
+/// exported as an FMU into `dir` (`rtg-plant-sim export-fmu`'s packaging,
+/// crane-fmu's library from beside the running binary).
+pub fn on_exported_crane(dir: &Path, native: &str) -> anyhow::Result<String> {
+    let scenario = plant_sim::PlantScenario::from_toml_str(native)?;
+    let library = plant_sim::fmu_export::find_library(None)?;
+    let fmu = dir.join("crane.fmu");
+    plant_sim::fmu_export::export(&scenario, "rtg_crane", &library, &fmu)?;
+    let table = format!(
+        r#"[plant.fmu]
+file = "{}"
+[plant.fmu.inputs]
+skew_position_1 = "skew_position_1_m"
+skew_position_2 = "skew_position_2_m"
+rope_length = "rope_length_m"
+disturbance_torque = "disturbance_torque_nm"
+[plant.fmu.outputs]
+twist_angle = "twist_angle_rad"
+twist_rate = "twist_rate_rad_s"
+[plant.fmu.initial]
+twist_angle = "initial_twist_rad"
+twist_rate = "initial_rate_rad_s"
+"#,
+        fmu.display()
+    );
+    Ok(with_fmu_plant(native, &table))
+}

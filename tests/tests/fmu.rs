@@ -790,3 +790,31 @@ fn the_robustness_matrix_runs_on_an_fmu_plant_and_refuses_the_rows_it_cannot_rea
         "{e}"
     );
 }
+
+#[test]
+fn the_exported_crane_as_plant_sims_plant_is_the_native_plant() {
+    // Export and import both ours: not the independent check (FMPy and the
+    // C twist are), but the round trip a user makes, and it must not move a
+    // bit where the integrator, the step and the inputs are the same.
+    let dir = work_dir("round-trip");
+    let text = std::fs::read_to_string(repository().join("scenarios/ci-short.toml")).unwrap();
+    let constant = text.replace(
+        "kind = \"paper-hoist-hold-lower\"",
+        "kind = \"constant\"\nrope_length_m = 20.0",
+    );
+    for (name, text) in [("hoist", text), ("constant-rope", constant)] {
+        let on_fmu = fmu::on_exported_crane(&dir, &text).unwrap();
+        let (a, b) = (
+            run(&scenario(name, &text), LawName::Irl),
+            run(&scenario(name, &on_fmu), LawName::Irl),
+        );
+        let diff = max_twist_difference_deg(&a, &b);
+        println!(
+            "{name}: IRL on the exported crane FMU as the plant, max |phi - native| {diff:.3e} deg"
+        );
+        match name {
+            "constant-rope" => assert_eq!(diff, 0.0),
+            _ => assert!(diff < 1e-4, "{diff} deg"),
+        }
+    }
+}
