@@ -14,7 +14,7 @@
 //!
 //! `cargo bench -p rtg-tests --bench fmu`
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use controller::LawName;
