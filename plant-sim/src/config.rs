@@ -690,4 +690,31 @@ anything = "is not ours to check"
             "{e}"
         );
     }
+
+    #[test]
+    fn an_fmu_plant_is_written_as_the_readme_shows() {
+        let text = MINIMAL
+            .replace("model = \"paper\"", "model = \"fmu\"")
+            .replace(
+                "[profile]",
+                r#"[plant.fmu]
+file = "my_crane.fmu"
+inputs = { skew_displacement = "u", rope_length = "l", disturbance_torque = "tau_w" }
+outputs = { twist_angle = "phi", twist_rate = "phi_dot" }
+initial = { twist_angle = "phi0" }
+parameters = { M = 40000.0 }
+
+[profile]"#,
+            );
+        let s = PlantScenario::from_toml_str(&text).unwrap();
+        let fmu = s.plant.fmu.unwrap();
+        assert_eq!(fmu.inputs.skew_displacement.as_deref(), Some("u"));
+        assert_eq!(fmu.outputs.twist_rate.as_deref(), Some("phi_dot"));
+        assert_eq!(fmu.steps_per_communication(0.001), 1);
+        let e = err(&text.replace("twist_angle = \"phi\"", "twist_angel = \"phi\""));
+        assert!(
+            e.starts_with("plant.fmu.outputs.twist_angel: unknown field"),
+            "{e}"
+        );
+    }
 }

@@ -11,14 +11,16 @@
  * tau_w (N m); outputs phi (rad), phi_dot (rad/s). The inputs are held over
  * each communication step.
  *
- * Two parameters make it misbehave on purpose, for the tests of a plant
+ * Three parameters make it misbehave on purpose, for the tests of a plant
  * that must refuse a broken FMU: fail_after_s (fmi2DoStep returns
- * fmi2Error from that time on) and nan_after_s (phi becomes NaN). Both are
- * off (negative) by default.
+ * fmi2Error from that time on), nan_after_s (phi becomes NaN) and
+ * crash_after_s (the FMU's own code segfaults: SIGSEGV raised in
+ * fmi2DoStep). All are off (negative) by default.
  *
  * Built by the tests (tests/src/fmu.rs) with the system's C compiler.
  */
 #include <math.h>
+#include <signal.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -27,7 +29,7 @@
 enum {
     VR_U, VR_L, VR_TAU, VR_PHI, VR_PHI_DOT,
     VR_M, VR_G, VR_A, VR_B, VR_KL, VR_KC, VR_PHI0, VR_PHI_DOT0, VR_H,
-    VR_FAIL, VR_NAN,
+    VR_FAIL, VR_NAN, VR_CRASH,
     VR_COUNT
 };
 
@@ -82,6 +84,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     m->v[VR_H] = 0.001;
     m->v[VR_FAIL] = -1.0;
     m->v[VR_NAN] = -1.0;
+    m->v[VR_CRASH] = -1.0;
     return m;
 }
 
@@ -138,6 +141,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noPri
                           "fail_after_s reached: refusing the step");
         return fmi2Error;
     }
+    if (m->v[VR_CRASH] >= 0.0 && t >= m->v[VR_CRASH]) raise(SIGSEGV);
     if (!(m->v[VR_L] > 0.0)) return fmi2Error;
     const int n = (int)ceil(h / m->v[VR_H] - 1e-9);
     for (int i = 0; i < n; i++) rk4(m, h / n);

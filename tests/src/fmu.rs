@@ -39,6 +39,7 @@ pub const TWIST_PAPER_MD: &str = r#"<?xml version="1.0" encoding="UTF-8"?>
     <ScalarVariable name="internal_step" valueReference="13" causality="parameter" variability="fixed" initial="exact"><Real start="0.001" unit="s"/></ScalarVariable>
     <ScalarVariable name="fail_after_s" valueReference="14" causality="parameter" variability="fixed" initial="exact"><Real start="-1" unit="s"/></ScalarVariable>
     <ScalarVariable name="nan_after_s" valueReference="15" causality="parameter" variability="fixed" initial="exact"><Real start="-1" unit="s"/></ScalarVariable>
+    <ScalarVariable name="crash_after_s" valueReference="16" causality="parameter" variability="fixed" initial="exact"><Real start="-1" unit="s"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>

@@ -818,3 +818,41 @@ fn the_exported_crane_as_plant_sims_plant_is_the_native_plant() {
         }
     }
 }
+
+#[test]
+#[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
+fn an_fmu_that_crashes_takes_plant_sim_down_and_the_controller_sees_the_plant_gone() {
+    use lab::distributed::{self, Children, Launcher, LoopSpec};
+    let dir = work_dir("crash");
+    let scenario_file = ci_short_on_fmu(&dir);
+    let text = std::fs::read_to_string(&scenario_file).unwrap().replace(
+        "[profile]",
+        "[plant.fmu.parameters]\ncrash_after_s = 1.0\n\n[profile]",
+    );
+    std::fs::write(&scenario_file, text).unwrap();
+    let demo = PathBuf::from(env!("CARGO_BIN_EXE_rtg-testbed"));
+    let launcher = Launcher {
+        plant: (demo.clone(), vec!["plant-sim".into(), "serve".into()]),
+        controller: (demo, vec!["controller".into()]),
+    };
+    let crane = (std::process::id() % 100_000) * 100 + 20;
+    let spec = LoopSpec::lockstep(scenario_file, LawName::Lqr, vec![crane], dir.join("run"));
+    let mut children = Children::default();
+    let plants = distributed::start_plants(&launcher, &spec, &mut children).unwrap();
+    let controller = children.push(
+        "controller",
+        distributed::start_controller(&launcher, &spec).unwrap(),
+    );
+    let plant = children.wait_output(plants[0], std::time::Duration::from_secs(60));
+    let plant = plant.expect_err("plant-sim survived its FMU's segfault");
+    println!("the plant: {plant:#}");
+    // The controller, left without samples and the plant's liveliness
+    // token, ends on its own with its account.
+    let summary = children
+        .wait_output(controller, std::time::Duration::from_secs(30))
+        .unwrap_or_else(|e| panic!("the controller did not end: {e:#}"));
+    let summary: serde_json::Value = serde_json::from_str(summary.lines().next().unwrap()).unwrap();
+    println!("the controller: {summary}");
+    let used = summary["samples_used"].as_u64().unwrap();
+    assert!((95..=101).contains(&used), "{summary}");
+}
