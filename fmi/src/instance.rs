@@ -225,7 +225,7 @@ impl std::fmt::Debug for Instance {
 }
 
 impl Instance {
-    fn check(&self, function: &'static str, time_s: f64, raw: c_int) -> crate::Result<()> {
+    fn check(&self, function: &'static str, time_s: Option<f64>, raw: c_int) -> crate::Result<()> {
         let status = Status::from_raw(raw);
         if status.is_ok() {
             Ok(())
@@ -248,7 +248,7 @@ impl Instance {
         // SAFETY: one value reference, one value, a live instance.
         let raw =
             unsafe { (self.fmu.functions.set_real)(self.component, &value_reference, 1, &value) };
-        self.check("fmi2SetReal", f64::NAN, raw)
+        self.check("fmi2SetReal", None, raw)
     }
 
     /// fmi2SetInteger of one variable.
@@ -257,7 +257,7 @@ impl Instance {
         let raw = unsafe {
             (self.fmu.functions.set_integer)(self.component, &value_reference, 1, &value)
         };
-        self.check("fmi2SetInteger", f64::NAN, raw)
+        self.check("fmi2SetInteger", None, raw)
     }
 
     /// fmi2SetBoolean of one variable.
@@ -267,7 +267,7 @@ impl Instance {
         let raw = unsafe {
             (self.fmu.functions.set_boolean)(self.component, &value_reference, 1, &value)
         };
-        self.check("fmi2SetBoolean", f64::NAN, raw)
+        self.check("fmi2SetBoolean", None, raw)
     }
 
     /// fmi2SetReal of several variables at once.
@@ -286,7 +286,7 @@ impl Instance {
                 values.as_ptr(),
             )
         };
-        self.check("fmi2SetReal", f64::NAN, raw)
+        self.check("fmi2SetReal", None, raw)
     }
 
     /// fmi2GetReal of several variables into `values`.
@@ -305,7 +305,7 @@ impl Instance {
                 values.as_mut_ptr(),
             )
         };
-        self.check("fmi2GetReal", f64::NAN, raw)
+        self.check("fmi2GetReal", None, raw)
     }
 
     /// fmi2SetupExperiment (no tolerance, from `start_s`, no stop time) and
@@ -315,17 +315,17 @@ impl Instance {
         let f = &self.fmu.functions;
         // SAFETY: a live instance, scalar arguments.
         let raw = unsafe { (f.setup_experiment)(self.component, 0, 0.0, start_s, 0, 0.0) };
-        self.check("fmi2SetupExperiment", start_s, raw)?;
+        self.check("fmi2SetupExperiment", Some(start_s), raw)?;
         // SAFETY: as above.
         let raw = unsafe { (f.enter_initialization_mode)(self.component) };
-        self.check("fmi2EnterInitializationMode", start_s, raw)
+        self.check("fmi2EnterInitializationMode", Some(start_s), raw)
     }
 
     /// fmi2ExitInitializationMode: the instance is ready to step.
     pub fn exit_initialization(&mut self, start_s: f64) -> crate::Result<()> {
         // SAFETY: a live instance.
         let raw = unsafe { (self.fmu.functions.exit_initialization_mode)(self.component) };
-        self.check("fmi2ExitInitializationMode", start_s, raw)?;
+        self.check("fmi2ExitInitializationMode", Some(start_s), raw)?;
         self.initialized = true;
         Ok(())
     }
@@ -337,7 +337,7 @@ impl Instance {
         let raw = unsafe { (self.fmu.functions.do_step)(self.component, time_s, step_s, 1) };
         let ns = start.elapsed().as_nanos().min(u128::from(u64::MAX)) as u64;
         let _ = self.step_times.histogram.record(ns.max(1));
-        self.check("fmi2DoStep", time_s, raw)
+        self.check("fmi2DoStep", Some(time_s), raw)
     }
 
     /// The wall times of the steps so far.

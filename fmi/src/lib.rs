@@ -142,12 +142,12 @@ pub enum FmiError {
         model: String,
     },
     /// A call into the FMU did not return fmi2OK (or fmi2Warning).
-    #[error("{function} at t = {time_s} s returned {status}")]
+    #[error("{function}{} returned {status}", at(*time_s))]
     Call {
         /// The function.
         function: &'static str,
-        /// Communication point, s.
-        time_s: f64,
+        /// Communication point, s (for the calls that have one).
+        time_s: Option<f64>,
         /// What it returned.
         status: binding::Status,
     },
@@ -161,6 +161,10 @@ pub enum FmiError {
         /// Communication point, s.
         time_s: f64,
     },
+}
+
+fn at(time_s: Option<f64>) -> String {
+    time_s.map_or_else(String::new, |t| format!(" at t = {t} s"))
 }
 
 /// Shorthand for this crate's results.

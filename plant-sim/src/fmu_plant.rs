@@ -113,7 +113,16 @@ impl FmuTwist {
                 input(a, "[plant.fmu.inputs] skew_position_1")?,
                 input(b, "[plant.fmu.inputs] skew_position_2")?,
             ),
-            _ => unreachable!("the scenario's validation maps one form"),
+            // The scenario's validation refuses this; a scenario built by
+            // hand gets the same words.
+            _ => {
+                return Err(FmiError::MissingVariable {
+                    name: String::new(),
+                    role: "[plant.fmu.inputs]: map skew_displacement, or skew_position_1 and \
+                           skew_position_2"
+                        .into(),
+                })
+            }
         };
         let optional_input =
             |name: &Option<String>, role: &str| name.as_deref().map(|n| input(n, role)).transpose();

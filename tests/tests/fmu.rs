@@ -659,6 +659,17 @@ fn fmpy_validates_the_exported_crane_and_runs_it_as_plant_sim_does() {
     let (diff, same) = fmpy_against_simulate("fmpy-constant-rope", &constant);
     println!("ci-short on a 20 m rope, LQR's u(t): FMPy's trajectory of the FMU is plant-sim's bit for bit: {same} (largest difference {diff:.3e} deg)");
     assert!(same, "{diff} deg");
+    // The physical four-rope model, the FMU's parameter model = 1.
+    let physical = std::fs::read_to_string(repository().join("scenarios/paper-physical.toml"))
+        .unwrap()
+        .replace(
+            "kind = \"paper-hoist-hold-lower\"",
+            "kind = \"constant\"\nrope_length_m = 20.0",
+        )
+        .replace("duration_s = 45.0", "duration_s = 6.0");
+    let (diff, same) = fmpy_against_simulate("fmpy-physical", &physical);
+    println!("paper-physical for 6 s on a 20 m rope, LQR's u(t): the same bits: {same} (largest difference {diff:.3e} deg)");
+    assert!(same, "{diff} deg");
     // The hoist moving: the FMU holds l over each sample period, the native
     // plant evaluates l(t) within its RK4 steps.
     let (diff, same) = fmpy_against_simulate("fmpy-hoist", &text);
