@@ -24,11 +24,13 @@ fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(&dir)?;
     let id = std::process::id();
 
-    // The floor: 72-byte round trips through an echo process.
+    // The floor: 72-byte round trips through an echo process, kept up for
+    // the whole bench so that each loop run is paired with a floor
+    // measured just before it (this machine's speed drifts 20-30 % between
+    // runs: a ratio of two numbers taken minutes apart measures the drift).
     let (mut echo, endpoint) = lab::floor::spawn_echo(&demo, id, &dir)?;
-    let h = lab::floor::round_trips(id, &net::ZenohArgs::connecting(&endpoint), 72, 2000, 20_000)?;
-    drop(echo.stdin.take());
-    let _ = echo.wait();
+    let floor_args = net::ZenohArgs::connecting(&endpoint);
+    let h = lab::floor::round_trips(id, &floor_args, 72, 2000, 20_000)?;
     let raw_p50_s = h.value_at_quantile(0.5) as f64 * 1e-9;
 
     // For reference, the same floor over TCP on loopback (a port the OS
@@ -57,6 +59,7 @@ fn main() -> anyhow::Result<()> {
     ));
     let mut rates = Vec::new();
     let mut loop_p50 = Vec::new();
+    let mut paired = Vec::new();
     for (i, law) in [
         LawName::Lqr,
         LawName::Irl,
@@ -67,13 +70,19 @@ fn main() -> anyhow::Result<()> {
     .into_iter()
     .enumerate()
     {
+        let floor = lab::floor::round_trips(id, &floor_args, 72, 1000, 5000)?;
+        let floor_p50_s = floor.value_at_quantile(0.5) as f64 * 1e-9;
         let spec = LoopSpec::lockstep(scenario.clone(), law, vec![1], dir.join(format!("run-{i}")));
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
         let plant = &outcome.plants[0];
         anyhow::ensure!(plant.deterministic, "run {i} missed deadlines: {plant:?}");
-        rates.push((plant.samples - 1) as f64 / plant.loop_wall_s);
+        let rate = (plant.samples - 1) as f64 / plant.loop_wall_s;
+        rates.push(rate);
         loop_p50.push(plant.round_trip.p50_ns as f64 * 1e-3);
+        paired.push((floor_p50_s * 1e6, rate * floor_p50_s));
     }
+    drop(echo.stdin.take());
+    let _ = echo.wait();
     let rate = rates.iter().copied().fold(0.0, f64::max);
     let mut sorted = rates.clone();
     sorted.sort_by(f64::total_cmp);
@@ -88,9 +97,23 @@ fn main() -> anyhow::Result<()> {
     println!("lockstep loop (paper-digital, 4500 steps): {:.0} steps/s best of {:?}; loop round trip p50 {:?} us",
         rate, rates.iter().map(|r| r.round()).collect::<Vec<_>>(), loop_p50.iter().map(|r| (r * 10.0).round() / 10.0).collect::<Vec<_>>());
     println!(
-        "ratio steps/s x raw round trip: median {:.3}, best {:.3} (target: median >= 0.95)",
+        "ratio steps/s x the first raw round trip: median {:.3}, best {:.3}",
         median * raw_p50_s,
         rate * raw_p50_s
+    );
+    let mut ratios: Vec<f64> = paired.iter().map(|(_, r)| *r).collect();
+    ratios.sort_by(f64::total_cmp);
+    println!(
+        "each run against the floor measured just before it (floor p50 us, ratio): {:?}",
+        paired
+            .iter()
+            .map(|(f, r)| ((f * 10.0).round() / 10.0, (r * 1000.0).round() / 1000.0))
+            .collect::<Vec<_>>()
+    );
+    println!(
+        "paired ratio: median {:.3}, best {:.3} (target: median >= 0.95)",
+        ratios[ratios.len() / 2],
+        ratios[ratios.len() - 1]
     );
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
