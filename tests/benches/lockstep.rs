@@ -4,8 +4,9 @@
 //! second of plant-sim and the controller in lockstep on paper-digital,
 //! both over the same kind of link (a Unix socket) on this machine.
 //! Target (issue 34): the median over the runs of steps/s x the raw round
-//! trip's p50 >= 0.95 (the loop adds at most 5 % to the transport's floor);
-//! the bench prints the median and the best.
+//! trip's p50 >= 0.95 (the loop adds at most 5 % to the transport's floor),
+//! each run against a floor measured just before it; the bench prints the
+//! median and the best.
 //!
 //! `cargo bench -p rtg-tests --bench lockstep`
 
