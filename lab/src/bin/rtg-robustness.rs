@@ -122,6 +122,14 @@ set to the link's mean round trip, 2.5 d in the delay rows, 20 ms in the
 target cell. Off by default, as in the paper; the rows show what a
 deployment gains by measuring its round trip and configuring it.
 
+A scenario whose plant is an FMU (`[plant] model = \"fmu\"`, docs/fmu.md)
+runs the same matrix on it, but for the rows it cannot take: the plant
+parameter rows (M, b, k_c, k_l) scale `[plant]` numbers the FMU's physics
+does not read, and each of their cells says so instead of repeating the
+nominal run; the gust rows need the FMU to have a torque input
+(`[plant.fmu.inputs] disturbance_torque`), else their cells name it; the
+rope-length and noise rows reach it as its input and its encoder.
+
 ";
 
 const HIL_HEADER: &str = "# The network rows through the HIL chain
