@@ -549,7 +549,155 @@ unsupported! {
 
 #[cfg(test)]
 mod tests {
-    use super::resource_path;
+    use super::*;
+    use plant_sim::config::ModelKind;
+    use plant_sim::model::TwistParameters;
+
+    fn defaults() -> CraneFmuDefaults {
+        CraneFmuDefaults {
+            model: 0,
+            twist: TwistParameters {
+                mass_kg: 40000.0,
+                gravity_m_s2: 9.81,
+                container_length_m: 12.0,
+                container_width_m: 2.438,
+                twist_stiffness_nm_rad: 0.01,
+                air_damping_coefficient: 0.01,
+            },
+            physics_step_s: 0.001,
+            initial_twist_rad: 2.5f64.to_radians(),
+            initial_rate_rad_s: 0.0,
+            rope_length_m: 20.0,
+        }
+    }
+
+    /// An instance whose resources/crane.toml holds `d`.
+    fn instance(dir: &std::path::Path, d: &CraneFmuDefaults) -> *mut c_void {
+        std::fs::write(dir.join("crane.toml"), toml::to_string(d).unwrap()).unwrap();
+        let uri = CString::new(format!("file://{}", dir.display())).unwrap();
+        // SAFETY: valid strings; no callbacks (the FMU logs nowhere).
+        unsafe {
+            fmi2Instantiate(
+                c"test".as_ptr(),
+                1,
+                c"{test}".as_ptr(),
+                uri.as_ptr(),
+                std::ptr::null(),
+                0,
+                0,
+            )
+        }
+    }
+
+    fn outputs(c: *mut c_void) -> [f64; 2] {
+        let refs = [vr::TWIST_ANGLE, vr::TWIST_RATE];
+        let mut values = [0.0; 2];
+        // SAFETY: a live instance, two-element arrays.
+        assert_eq!(
+            unsafe { fmi2GetReal(c, refs.as_ptr(), 2, values.as_mut_ptr()) },
+            OK
+        );
+        values
+    }
+
+    #[test]
+    fn a_step_is_the_native_models_rk4_to_the_bit_whatever_the_masters_rounding() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = defaults();
+        let c = instance(dir.path(), &d);
+        assert!(!c.is_null());
+        let refs = [vr::SKEW_POSITION_1, vr::SKEW_POSITION_2];
+        let u = [0.3, -0.3];
+        // SAFETY: a live instance; arrays of the lengths given.
+        unsafe {
+            assert_eq!(
+                fmi2DoStep(c, 0.0, 0.01, 1),
+                ERROR,
+                "stepping before initialization"
+            );
+            assert_eq!(fmi2EnterInitializationMode(c), OK);
+            assert_eq!(fmi2ExitInitializationMode(c), OK);
+            assert_eq!(fmi2SetReal(c, refs.as_ptr(), 2, u.as_ptr()), OK);
+            // FMPy's third step: 0.03 - 0.02, an ulp off 0.01 (whose tenth
+            // is not 0.001): still ten physics steps of 0.001.
+            assert_eq!(fmi2DoStep(c, 0.0, 0.03 - 0.02, 1), OK);
+        }
+        let dynamics = TwistDynamics::from_parameters((ModelKind::Paper, d.twist));
+        let mut y = [d.initial_twist_rad, 0.0];
+        for i in 0..10 {
+            y = rk4_step(f64::from(i) * 0.001, 0.001, y, |_, y| {
+                dynamics
+                    .acceleration(y[0], y[1], [0.3, -0.3], 20.0, 0.0)
+                    .map(|a| [y[1], a])
+            })
+            .unwrap();
+        }
+        assert_eq!(outputs(c).map(f64::to_bits), y.map(f64::to_bits));
+        // SAFETY: made above, freed once.
+        unsafe { fmi2FreeInstance(c) };
+    }
+
+    #[test]
+    fn wrong_calls_and_parameters_are_refused_not_run() {
+        let dir = tempfile::tempdir().unwrap();
+        // No crane.toml: no instance.
+        let uri = CString::new(format!("file://{}/none", dir.path().display())).unwrap();
+        // SAFETY: valid strings, no callbacks.
+        let none = unsafe {
+            fmi2Instantiate(
+                c"x".as_ptr(),
+                1,
+                c"".as_ptr(),
+                uri.as_ptr(),
+                std::ptr::null(),
+                0,
+                0,
+            )
+        };
+        assert!(none.is_null());
+        let mut bad = defaults();
+        bad.twist.mass_kg = -1.0;
+        let c = instance(dir.path(), &bad);
+        // SAFETY: a live instance; arrays of the lengths given.
+        unsafe {
+            assert_eq!(fmi2EnterInitializationMode(c), OK);
+            assert_eq!(fmi2ExitInitializationMode(c), ERROR, "a negative mass");
+            fmi2FreeInstance(c);
+        }
+        let c = instance(dir.path(), &defaults());
+        let (mass, unknown) = ([vr::FIRST_REAL_PARAMETER], [99u32]);
+        // SAFETY: as above.
+        unsafe {
+            assert_eq!(fmi2EnterInitializationMode(c), OK);
+            assert_eq!(fmi2ExitInitializationMode(c), OK);
+            assert_eq!(
+                fmi2SetReal(c, mass.as_ptr(), 1, [1.0].as_ptr()),
+                ERROR,
+                "a fixed parameter"
+            );
+            assert_eq!(fmi2SetReal(c, unknown.as_ptr(), 1, [1.0].as_ptr()), ERROR);
+            assert_eq!(fmi2DoStep(c, 0.0, -0.01, 1), ERROR, "a negative step");
+            assert_eq!(fmi2GetFMUstate(c, std::ptr::null_mut()), ERROR);
+            fmi2FreeInstance(c);
+        }
+        // The rope geometry error of the physical model is a refused step.
+        let mut physical = defaults();
+        physical.model = 1;
+        let c = instance(dir.path(), &physical);
+        let rope = [vr::ROPE_LENGTH];
+        // SAFETY: as above.
+        unsafe {
+            assert_eq!(fmi2EnterInitializationMode(c), OK);
+            assert_eq!(fmi2ExitInitializationMode(c), OK);
+            assert_eq!(fmi2SetReal(c, rope.as_ptr(), 1, [0.01].as_ptr()), OK);
+            assert_eq!(
+                fmi2DoStep(c, 0.0, 0.01, 1),
+                ERROR,
+                "a rope shorter than its offset"
+            );
+            fmi2FreeInstance(c);
+        }
+    }
 
     #[test]
     fn resource_locations_are_file_uris() {

@@ -40,14 +40,14 @@ fn main() -> anyhow::Result<()> {
         .local_addr()?
         .port();
     let tcp = format!("tcp/127.0.0.1:{port}");
-    let mut echo = Command::new(&demo)
+    let mut tcp_echo = Command::new(&demo)
         .args(["echo", "--id", &(id + 1).to_string(), "--listen", &tcp])
         .stdin(Stdio::piped())
         .spawn()?;
     let h_tcp =
         lab::floor::round_trips(id + 1, &net::ZenohArgs::connecting(&tcp), 72, 2000, 20_000)?;
-    drop(echo.stdin.take());
-    let _ = echo.wait();
+    drop(tcp_echo.stdin.take());
+    let _ = tcp_echo.wait();
 
     // The loop, five runs of the 45 s scenario (4500 steps each).
     let launcher = Launcher {
