@@ -471,7 +471,7 @@ fn the_fmu_plant_serves_each_law_in_lockstep_over_zenoh_as_in_process() {
 
 #[test]
 #[ignore = "needs cc and FMPy's FMI headers (PyPI): ./test.sh sets them up"]
-fn the_fmu_plant_drives_the_hil_chain_as_the_native_plant_does() {
+fn the_fmu_plant_drives_the_hil_chain_as_the_native_plant_does_with_each_law() {
     use lab::hil::{run_hil, HilLauncher, HilSpec};
     let dir = work_dir("hil");
     let scenario_file = ci_short_on_fmu(&dir);
@@ -479,10 +479,10 @@ fn the_fmu_plant_drives_the_hil_chain_as_the_native_plant_does() {
         .unwrap()
         .plant
         .sample_count();
-    let spec = |name: &str, scenario: PathBuf| HilSpec {
+    let spec = |name: String, scenario: PathBuf, law: LawName| HilSpec {
         scenario,
         can_config: repository().join("deploy/can/full-size.toml"),
-        law: LawName::Lqr,
+        law,
         periods,
         work_dir: dir.join(name),
         inject: vec![],
@@ -495,36 +495,47 @@ fn the_fmu_plant_drives_the_hil_chain_as_the_native_plant_does() {
     };
     let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
     let timeout = std::time::Duration::from_secs(180);
-    let (native, on_fmu) = (
-        spec("native", repository().join("scenarios/ci-short.toml")),
-        spec("fmu", scenario_file),
-    );
-    run_hil(&launcher, &native, timeout).unwrap_or_else(|e| panic!("{e:#}"));
-    let outcome = run_hil(&launcher, &on_fmu, timeout).unwrap_or_else(|e| panic!("{e:#}"));
-    let g = outcome.gateway.as_ref().expect("the gateway's summary");
-    assert_eq!(g.edge.commands_accepted, periods + 1, "{g:?}");
-    assert!(g.edge.deterministic && g.faults.is_empty(), "{g:?}");
-    let read = |s: &HilSpec| distributed_states(&s.gateway_record());
-    let (a, b) = (read(&native), read(&on_fmu));
-    assert_eq!(a.len(), b.len());
-    let differing = a
-        .iter()
-        .zip(&b)
-        .filter(|(x, y)| x.twist_angle_rad != y.twist_angle_rad)
-        .count();
-    let diff = a
-        .iter()
-        .zip(&b)
-        .map(|(x, y)| (x.twist_angle_rad - y.twist_angle_rad).abs().to_degrees())
-        .fold(0.0, f64::max);
-    println!(
-        "ci-short LQR through the gateway and the emulated CAN crane: {} samples; the encoder's \
-         angle on the FMU plant differs from the native plant's in {differing}, by at most \
-         {diff:.3e} deg (one count of the full-size encoder, 65536 per turn: {:.3e} deg)",
-        a.len(),
-        COUNT_DEG
-    );
-    assert!(diff <= COUNT_DEG + 1e-12, "{diff} deg");
+    for law in [LawName::Lqr, LawName::Adaptive, LawName::Irl] {
+        let (native, on_fmu) = (
+            spec(
+                format!("native-{}", law.key()),
+                repository().join("scenarios/ci-short.toml"),
+                law,
+            ),
+            spec(format!("fmu-{}", law.key()), scenario_file.clone(), law),
+        );
+        run_hil(&launcher, &native, timeout).unwrap_or_else(|e| panic!("{e:#}"));
+        let outcome = run_hil(&launcher, &on_fmu, timeout).unwrap_or_else(|e| panic!("{e:#}"));
+        let g = outcome.gateway.as_ref().expect("the gateway's summary");
+        assert_eq!(g.edge.commands_accepted, periods + 1, "{g:?}");
+        assert!(g.edge.deterministic && g.faults.is_empty(), "{g:?}");
+        let read = |s: &HilSpec| distributed_states(&s.gateway_record());
+        let (a, b) = (read(&native), read(&on_fmu));
+        assert_eq!(a.len(), b.len());
+        let differing = a
+            .iter()
+            .zip(&b)
+            .filter(|(x, y)| x.twist_angle_rad != y.twist_angle_rad)
+            .count();
+        let diff = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x.twist_angle_rad - y.twist_angle_rad).abs().to_degrees())
+            .fold(0.0, f64::max);
+        println!(
+            "ci-short {} through the gateway and the emulated CAN crane: {} samples; the \
+             gateway's angle on the FMU plant differs from the native plant's in {differing}, \
+             by at most {diff:.3e} deg (one count of the full-size encoder, 65536 per turn: \
+             {:.3e} deg)",
+            law.key(),
+            a.len(),
+            COUNT_DEG
+        );
+        // The gateway publishes the rate estimator's angle (a second-order
+        // tracker, which overshoots a step of one count), and the loop
+        // feeds a count that flipped back through the law: two counts.
+        assert!(diff <= 2.0 * COUNT_DEG, "{}: {diff} deg", law.key());
+    }
 }
 
 /// One count of deploy/can/full-size.toml's twist encoder, degrees.
