@@ -37,16 +37,8 @@ impl Fmu {
     /// modelDescription.xml (FMI 2.0, co-simulation, no external tool), and
     /// loads `binaries/linux64/<modelIdentifier>.so`.
     pub fn open(path: &Path) -> crate::Result<Arc<Fmu>> {
-        let not_an_fmu = |reason: String| FmiError::NotAnFmu {
-            path: path.to_owned(),
-            reason,
-        };
-        let file = std::fs::File::open(path).map_err(|source| FmiError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let mut archive = zip::ZipArchive::new(file)
-            .map_err(|e| not_an_fmu(format!("not a zip archive ({e})")))?;
+        let not_an_fmu = |reason: String| crate::package::not_an_fmu(path, reason);
+        let mut archive = crate::package::open_archive(path)?;
         let unpacked = tempfile::Builder::new()
             .prefix("rtg-fmu-")
             .tempdir()

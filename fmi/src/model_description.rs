@@ -192,16 +192,8 @@ impl ModelDescription {
     /// unpacking the rest.
     pub fn read_from_fmu(path: &std::path::Path) -> crate::Result<Self> {
         use std::io::Read;
-        let not_an_fmu = |reason: String| FmiError::NotAnFmu {
-            path: path.to_owned(),
-            reason,
-        };
-        let file = std::fs::File::open(path).map_err(|source| FmiError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let mut archive = zip::ZipArchive::new(file)
-            .map_err(|e| not_an_fmu(format!("not a zip archive ({e})")))?;
+        let not_an_fmu = |reason: String| crate::package::not_an_fmu(path, reason);
+        let mut archive = crate::package::open_archive(path)?;
         let mut xml = String::new();
         archive
             .by_name("modelDescription.xml")

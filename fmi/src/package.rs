@@ -6,6 +6,23 @@ use std::path::Path;
 
 use crate::FmiError;
 
+/// The error of an FMU file at `path` that is not one.
+pub(crate) fn not_an_fmu(path: &Path, reason: String) -> FmiError {
+    FmiError::NotAnFmu {
+        path: path.to_owned(),
+        reason,
+    }
+}
+
+/// The FMU file at `path` as a zip archive (an FMU is one).
+pub(crate) fn open_archive(path: &Path) -> crate::Result<zip::ZipArchive<std::fs::File>> {
+    let file = std::fs::File::open(path).map_err(|source| FmiError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    zip::ZipArchive::new(file).map_err(|e| not_an_fmu(path, format!("not a zip archive ({e})")))
+}
+
 /// Zips every file under `dir` into `out` (deflated, paths relative to
 /// `dir`, sorted so that the same tree gives the same archive).
 pub fn zip_dir(dir: &Path, out: &Path) -> crate::Result<()> {

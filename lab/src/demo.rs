@@ -598,18 +598,15 @@ fn hil(
     );
     for law in laws {
         let spec = crate::hil::HilSpec {
-            scenario: scenario_path.to_owned(),
-            can_config: can_file.to_owned(),
-            law: *law,
-            periods: scenario.plant.sample_count(),
-            work_dir: work_dir.join(format!("hil-{}", law.key())),
-            inject: vec![],
             deadline_ms,
-            realtime: false,
             can_interface: can_interface.map(str::to_owned),
-            realtime_priority: None,
-            loop_cpus: None,
-            via_router: None,
+            ..crate::hil::HilSpec::lockstep(
+                scenario_path.to_owned(),
+                can_file.to_owned(),
+                *law,
+                scenario.plant.sample_count(),
+                work_dir.join(format!("hil-{}", law.key())),
+            )
         };
         let outcome = crate::hil::run_hil(&launcher, &spec, Duration::from_secs(600))
             .with_context(|| format!("the {} HIL loop", law.key()))?;

@@ -94,6 +94,33 @@ pub struct HilRouterClients {
 }
 
 impl HilSpec {
+    /// A lockstep run of `law` on `scenario` and the crane of `can_config`
+    /// over the emulated crane's socketcand bus, for `periods` periods, in
+    /// `work_dir`: the gateway's deadline 1 s, no faults, no router, no
+    /// real-time flags (set the fields for the rest).
+    pub fn lockstep(
+        scenario: PathBuf,
+        can_config: PathBuf,
+        law: LawName,
+        periods: u64,
+        work_dir: PathBuf,
+    ) -> Self {
+        HilSpec {
+            scenario,
+            can_config,
+            law,
+            periods,
+            work_dir,
+            inject: Vec::new(),
+            deadline_ms: 1000,
+            realtime: false,
+            can_interface: None,
+            realtime_priority: None,
+            loop_cpus: None,
+            via_router: None,
+        }
+    }
+
     /// The real-time flags the gateway and the controller share.
     fn realtime_flags(&self) -> Vec<String> {
         crate::distributed::realtime_flags(self.realtime_priority, self.loop_cpus.as_deref())

@@ -685,20 +685,13 @@ fn hil_cell(
     let travel_limit_m = gateway::config::GatewayConfig::from_toml_str(&toml::to_string(can)?)?
         .can
         .drive_limit_m;
-    let spec = crate::hil::HilSpec {
+    let spec = crate::hil::HilSpec::lockstep(
         scenario,
         can_config,
         law,
-        periods: base.scenario.plant.sample_count(),
-        work_dir: work_dir.to_owned(),
-        inject: Vec::new(),
-        deadline_ms: 1000,
-        realtime: false,
-        can_interface: None,
-        realtime_priority: None,
-        loop_cpus: None,
-        via_router: None,
-    };
+        base.scenario.plant.sample_count(),
+        work_dir.to_owned(),
+    );
     let outcome = crate::hil::run_hil(launcher, &spec, std::time::Duration::from_secs(600))?;
     let g = outcome
         .gateway

@@ -54,24 +54,40 @@ pub const TWIST_PAPER_MD: &str = r#"<?xml version="1.0" encoding="UTF-8"?>
 </fmiModelDescription>
 "#;
 
-/// The `[plant]` model line and `[plant.fmu]` tables that make
-/// tests/fmu/twist_paper.c (at `fmu`) the plant of a paper scenario.
+/// `[plant.fmu]` for the FMU at `fmu`: its inputs, outputs and initial
+/// parameters, each table's `key = "variable"` lines.
+pub fn plant_fmu_table(
+    fmu: &Path,
+    inputs: &[(&str, &str)],
+    outputs: &[(&str, &str)],
+    initial: &[(&str, &str)],
+) -> String {
+    let mut text = format!("[plant.fmu]\nfile = \"{}\"\n", fmu.display());
+    for (table, lines) in [
+        ("inputs", inputs),
+        ("outputs", outputs),
+        ("initial", initial),
+    ] {
+        text.push_str(&format!("[plant.fmu.{table}]\n"));
+        for (key, variable) in lines {
+            text.push_str(&format!("{key} = \"{variable}\"\n"));
+        }
+    }
+    text
+}
+
+/// The `[plant.fmu]` tables that make tests/fmu/twist_paper.c (at `fmu`)
+/// the plant of a paper scenario.
 pub fn twist_paper_plant(fmu: &Path) -> String {
-    format!(
-        r#"[plant.fmu]
-file = "{}"
-[plant.fmu.inputs]
-skew_displacement = "u"
-rope_length = "l"
-disturbance_torque = "tau_w"
-[plant.fmu.outputs]
-twist_angle = "phi"
-twist_rate = "phi_dot"
-[plant.fmu.initial]
-twist_angle = "phi0"
-twist_rate = "phi_dot0"
-"#,
-        fmu.display()
+    plant_fmu_table(
+        fmu,
+        &[
+            ("skew_displacement", "u"),
+            ("rope_length", "l"),
+            ("disturbance_torque", "tau_w"),
+        ],
+        &[("twist_angle", "phi"), ("twist_rate", "phi_dot")],
+        &[("twist_angle", "phi0"), ("twist_rate", "phi_dot0")],
     )
 }
 
@@ -168,22 +184,22 @@ pub fn on_exported_crane(dir: &Path, native: &str) -> anyhow::Result<String> {
     let library = plant_sim::fmu_export::find_library(None)?;
     let fmu = dir.join("crane.fmu");
     plant_sim::fmu_export::export(&scenario, "rtg_crane", &library, &fmu)?;
-    let table = format!(
-        r#"[plant.fmu]
-file = "{}"
-[plant.fmu.inputs]
-skew_position_1 = "skew_position_1_m"
-skew_position_2 = "skew_position_2_m"
-rope_length = "rope_length_m"
-disturbance_torque = "disturbance_torque_nm"
-[plant.fmu.outputs]
-twist_angle = "twist_angle_rad"
-twist_rate = "twist_rate_rad_s"
-[plant.fmu.initial]
-twist_angle = "initial_twist_rad"
-twist_rate = "initial_rate_rad_s"
-"#,
-        fmu.display()
+    let table = plant_fmu_table(
+        &fmu,
+        &[
+            ("skew_position_1", "skew_position_1_m"),
+            ("skew_position_2", "skew_position_2_m"),
+            ("rope_length", "rope_length_m"),
+            ("disturbance_torque", "disturbance_torque_nm"),
+        ],
+        &[
+            ("twist_angle", "twist_angle_rad"),
+            ("twist_rate", "twist_rate_rad_s"),
+        ],
+        &[
+            ("twist_angle", "initial_twist_rad"),
+            ("twist_rate", "initial_rate_rad_s"),
+        ],
     );
     Ok(with_fmu_plant(native, &table))
 }

@@ -479,19 +479,14 @@ fn the_fmu_plant_drives_the_hil_chain_as_the_native_plant_does_with_each_law() {
         .unwrap()
         .plant
         .sample_count();
-    let spec = |name: String, scenario: PathBuf, law: LawName| HilSpec {
-        scenario,
-        can_config: repository().join("deploy/can/full-size.toml"),
-        law,
-        periods,
-        work_dir: dir.join(name),
-        inject: vec![],
-        deadline_ms: 1000,
-        realtime: false,
-        can_interface: None,
-        realtime_priority: None,
-        loop_cpus: None,
-        via_router: None,
+    let spec = |name: String, scenario: PathBuf, law: LawName| {
+        HilSpec::lockstep(
+            scenario,
+            repository().join("deploy/can/full-size.toml"),
+            law,
+            periods,
+            dir.join(name),
+        )
     };
     let launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
     let timeout = std::time::Duration::from_secs(180);

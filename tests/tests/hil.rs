@@ -21,18 +21,14 @@ fn spec(name: &str, scenario: &str, can: &str, law: LawName, inject: &[&str]) ->
     let scenario = root().join(format!("scenarios/{scenario}.toml"));
     let periods = Scenario::load(&scenario, &[]).unwrap().plant.sample_count();
     HilSpec {
-        scenario,
-        can_config: root().join(format!("deploy/can/{can}.toml")),
-        law,
-        periods,
-        work_dir: std::env::temp_dir().join(format!("rtg-hil-{}-{name}", std::process::id())),
         inject: inject.iter().map(|s| (*s).to_owned()).collect(),
-        deadline_ms: 1000,
-        realtime: false,
-        can_interface: None,
-        realtime_priority: None,
-        loop_cpus: None,
-        via_router: None,
+        ..HilSpec::lockstep(
+            scenario,
+            root().join(format!("deploy/can/{can}.toml")),
+            law,
+            periods,
+            std::env::temp_dir().join(format!("rtg-hil-{}-{name}", std::process::id())),
+        )
     }
 }
 

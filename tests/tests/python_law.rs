@@ -357,20 +357,14 @@ fn the_same_python_law_drives_the_hil_chain_as_its_rust_twin_does() {
         .unwrap()
         .plant
         .sample_count();
-    let spec = |name: &str| HilSpec {
-        scenario: scenario.clone(),
-        can_config: repository().join("deploy/can/full-size.toml"),
-        law: LawName::Lqr,
-        periods,
-        work_dir: std::env::temp_dir()
-            .join(format!("rtg-python-hil-{}-{name}", std::process::id())),
-        inject: vec![],
-        deadline_ms: 1000,
-        realtime: false,
-        can_interface: None,
-        realtime_priority: None,
-        loop_cpus: None,
-        via_router: None,
+    let spec = |name: &str| {
+        HilSpec::lockstep(
+            scenario.clone(),
+            repository().join("deploy/can/full-size.toml"),
+            LawName::Lqr,
+            periods,
+            std::env::temp_dir().join(format!("rtg-python-hil-{}-{name}", std::process::id())),
+        )
     };
     let rust_launcher = HilLauncher::demo(Path::new(env!("CARGO_BIN_EXE_rtg-testbed")));
     let python_launcher = HilLauncher {
