@@ -37,7 +37,7 @@ use protocol::{
     decode, encode, keys, CraneId, Fault, FaultCode, NodeState, Percentiles, Role, StateSample,
 };
 use serde::Serialize;
-use std::sync::mpsc::{channel, Sender};
+use std::sync::mpsc::{channel, Sender, TryRecvError};
 
 use crate::config::{ControllerConfig, LawName};
 use crate::crane::CraneController;

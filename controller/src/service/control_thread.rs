@@ -21,6 +21,10 @@ pub(super) struct Outputs {
 /// The recorder's thread: its result says whether the record is whole.
 pub(super) type RecorderThread = std::thread::JoinHandle<anyhow::Result<()>>;
 
+/// How often the recorder drains what the control thread sent it: the
+/// record trails the loop by this much at most (a `BufWriter` holds more).
+const RECORDER_DRAIN_EVERY: Duration = Duration::from_millis(10);
+
 /// What the control thread sends its recorder: receive time and payload.
 type RecorderInput = Sender<(u64, Vec<u8>)>;
 
@@ -47,8 +51,16 @@ pub(super) fn spawn_recorder(
     let thread = std::thread::Builder::new()
         .name(format!("record-{crane}"))
         .spawn(move || {
-            for (time, bytes) in rx {
-                writer.append(time, &bytes)?;
+            // Drained on a timer, not woken per message: a sender wakes a
+            // blocked receiver (a system call on the control path, and a
+            // thread that takes a core mid-step, in lockstep 10^4 times a
+            // second on a 2-core machine); one that is asleep it does not.
+            loop {
+                match rx.try_recv() {
+                    Ok((time, bytes)) => writer.append(time, &bytes)?,
+                    Err(TryRecvError::Empty) => std::thread::sleep(RECORDER_DRAIN_EVERY),
+                    Err(TryRecvError::Disconnected) => break,
+                }
             }
             writer.finish()?;
             Ok(())
