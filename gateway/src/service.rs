@@ -242,6 +242,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<GatewaySummary> {
         subscriber: _commands,
         rx,
         overflowed,
+        // The gateway's loop keeps its thread: its CAN cycle is its own.
+        hook: _,
     } = plant_edge::service::command_inbox(&session, crane)?;
     let (_operator, mut operators) =
         OperatorInbox::subscribe(&session, crane, args.operators.as_deref())?;

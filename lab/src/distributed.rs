@@ -486,6 +486,9 @@ pub fn start_plants(
                 spec.realtime_priority,
                 spec.loop_cpus.as_deref(),
             ));
+        } else {
+            // As the controller's law: no thread woken per step.
+            cmd.arg("--period-on-receive");
         }
         let child = cmd
             .stdout(Stdio::piped())

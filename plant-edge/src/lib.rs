@@ -19,6 +19,8 @@
 //! - `matrix` (feature `service`): the loop matrix (lockstep or real
 //!   time, direct or impaired) written once, around any edge that
 //!   implements its small trait; plant-sim and the gateway both run it.
+//! - `on_receive` (feature `service`): the lockstep loop on a direct
+//!   network run on Zenoh's receive thread, no thread woken per step.
 //! - [`rate_estimator`]: the filter from quantized encoder angles to angle
 //!   and angular rate that both edges publish.
 //! - [`summary`]: what an edge tells of a run (its summary line, and what
@@ -36,6 +38,8 @@ pub mod acceptance;
 pub mod impairment;
 #[cfg(feature = "service")]
 pub mod matrix;
+#[cfg(feature = "service")]
+pub mod on_receive;
 pub mod period;
 pub mod rate_estimator;
 #[cfg(feature = "service")]

@@ -194,37 +194,79 @@ pub fn run<E: LoopEdge>(
                 wait.io.run.summary.overruns += 1;
             }
         }
-        let taken = wait.edge.sample(k, &previous, wait.io)?;
-        if taken.watchdog_tripped {
-            wait.io
-                .run
-                .tripped(wait.io.run.summary.crane_id, k, wait.io.health);
-        }
-        let published = taken.sample.is_some();
-        if let Some(sample) = taken.sample {
+        let sample = take_sample(wait.edge, wait.io, k, &previous)?;
+        let published = sample.is_some();
+        if let Some(sample) = sample {
             wait.send(sample, network.as_mut(), k)?;
         }
         if k == flags.last_period && !flags.answer_last {
             break;
         }
         let outcome = wait.commands(k, published, network.as_mut())?;
-        if outcome.missed {
-            match flags.give_up_after_s {
-                Some(give_up) => io.run.missed(k, give_up, io.health)?,
-                None => {
-                    io.run.summary.missed_deadlines += 1;
-                    io.run.summary.deterministic = false;
-                }
-            }
-        }
-        if edge.advance(k, &outcome, io)? {
-            io.run.tripped(io.run.summary.crane_id, k, io.health);
-        }
-        io.run.maybe_report(k + 1, io.loop_pub);
+        end_period(edge, io, flags, k, &outcome)?;
         previous = outcome;
     }
     io.run.summary.loop_wall_s = started.elapsed().as_secs_f64();
     Ok(network.map(|n| n.report()))
+}
+
+/// Sample k taken (`None`: the edge has none this period), a watchdog
+/// trip as the period began counted.
+pub(crate) fn take_sample<E: LoopEdge>(
+    edge: &mut E,
+    io: &mut EdgeIo<'_, '_>,
+    k: u64,
+    previous: &PeriodOutcome,
+) -> anyhow::Result<Option<StateSample>> {
+    let taken = edge.sample(k, previous, io)?;
+    if taken.watchdog_tripped {
+        io.run.tripped(io.run.summary.crane_id, k, io.health);
+    }
+    Ok(taken.sample)
+}
+
+/// Period k's end: its missed deadline counted (the run given up on, if
+/// the flags say so), the edge advanced, the loop telemetry reported.
+pub(crate) fn end_period<E: LoopEdge>(
+    edge: &mut E,
+    io: &mut EdgeIo<'_, '_>,
+    flags: &LoopFlags,
+    k: u64,
+    outcome: &PeriodOutcome,
+) -> anyhow::Result<()> {
+    if outcome.missed {
+        match flags.give_up_after_s {
+            Some(give_up) => io.run.missed(k, give_up, io.health)?,
+            None => {
+                io.run.summary.missed_deadlines += 1;
+                io.run.summary.deterministic = false;
+            }
+        }
+    }
+    if edge.advance(k, outcome, io)? {
+        io.run.tripped(io.run.summary.crane_id, k, io.health);
+    }
+    io.run.maybe_report(k + 1, io.loop_pub);
+    Ok(())
+}
+
+/// A payload to the gate at once, counted toward sample k's answer.
+pub(crate) fn offer_direct<E: LoopEdge>(
+    edge: &mut E,
+    io: &mut EdgeIo<'_, '_>,
+    (bytes, received): Payload,
+    k: u64,
+    outcome: &mut PeriodOutcome,
+) -> anyhow::Result<()> {
+    let handled = io
+        .run
+        .command(&bytes, received, io.health, |c| edge.offer(c))?;
+    outcome.answered |= handled.answers() == Some(k);
+    if let Handled::Accepted { answers } = handled {
+        outcome.offered.accepted_any = true;
+        outcome.offered.accepted_answer |= answers == k;
+    }
+    Ok(())
 }
 
 /// Sleeps until `spin` before `at`, then polls the clock to it (a thread
@@ -312,7 +354,7 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
                     let Some(payload) = self.edge.next_payload(until, self.io)? else {
                         break;
                     };
-                    self.direct(payload, k, &mut outcome)?;
+                    offer_direct(self.edge, self.io, payload, k, &mut outcome)?;
                 }
                 outcome.missed = published && !outcome.answered;
             }
@@ -339,26 +381,6 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
             }
         }
         Ok(outcome)
-    }
-
-    /// A payload to the gate at once, counted toward sample k's answer.
-    fn direct(
-        &mut self,
-        (bytes, received): Payload,
-        k: u64,
-        outcome: &mut PeriodOutcome,
-    ) -> anyhow::Result<()> {
-        let edge = &mut *self.edge;
-        let handled = self
-            .io
-            .run
-            .command(&bytes, received, self.io.health, |c| edge.offer(c))?;
-        outcome.answered |= handled.answers() == Some(k);
-        if let Handled::Accepted { answers } = handled {
-            outcome.offered.accepted_any = true;
-            outcome.offered.accepted_answer |= answers == k;
-        }
-        Ok(())
     }
 
     /// Real time until `until`, the edge's steps on the wall clock. On a
@@ -395,7 +417,7 @@ impl<E: LoopEdge> Wait<'_, '_, '_, E> {
             .unwrap_or(until);
             if let Some(payload) = self.edge.next_payload(wake, self.io)? {
                 match network.as_deref_mut() {
-                    None => self.direct(payload, k, outcome)?,
+                    None => offer_direct(self.edge, self.io, payload, k, outcome)?,
                     Some(network) => {
                         if let Some(command) = arrived(self.io, self.flags.record, payload)? {
                             network.send_command(self.network_now_ns(k), command);

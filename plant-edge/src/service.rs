@@ -9,7 +9,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::bail;
@@ -25,6 +25,7 @@ use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::{Session, Wait};
 
 use crate::acceptance::Verdict;
+use crate::matrix::Payload;
 use crate::summary::{EdgeSummary, Handled};
 
 /// Everything a run counts and records, shared by both clocks.
@@ -332,28 +333,45 @@ impl Accounting {
 
 /// The commands of `crane` as a plant edge takes them: Zenoh's receive
 /// thread copies each payload, with its receive time, into a bounded
-/// channel and never blocks (a full channel counts an overflow). Keep the
-/// subscriber alive as long as the channel is read.
+/// channel and never blocks (a full channel counts an overflow), or, while
+/// a loop runs on the receive thread ([`crate::on_receive`]), hands it to
+/// the loop's [`ReceiveHook`]. Keep the subscriber alive as long as the
+/// channel is read.
 pub struct CommandInbox {
     /// The subscription.
     pub subscriber: Subscriber<()>,
     /// Payloads and their receive times (Unix ns), in arrival order.
-    pub rx: Receiver<(Vec<u8>, u64)>,
+    pub rx: Receiver<Payload>,
     /// Payloads dropped because the channel was full.
     pub overflowed: Arc<AtomicU64>,
+    /// Where payloads go instead of the channel while it is set.
+    pub hook: ReceiveHook,
 }
+
+/// A loop that takes each payload on Zenoh's receive thread, as it arrives.
+pub type ReceiveHook = Arc<Mutex<Option<Box<dyn FnMut(Payload) + Send>>>>;
 
 /// Subscribes to `rtg/<crane>/cmd` into a [`CommandInbox`].
 pub fn command_inbox(session: &Session, crane: CraneId) -> anyhow::Result<CommandInbox> {
-    let (tx, rx) = sync_channel::<(Vec<u8>, u64)>(4096);
+    let (tx, rx) = sync_channel::<Payload>(4096);
     let overflowed = Arc::new(AtomicU64::new(0));
     let overflow_count = overflowed.clone();
+    let hook: ReceiveHook = Arc::default();
+    let receiving = hook.clone();
     let subscriber = session
         .declare_subscriber(protocol::keys::command(crane))
         .callback(move |sample| {
-            let bytes = sample.payload().to_bytes().into_owned();
-            if tx.try_send((bytes, protocol::unix_now_ns())).is_err() {
-                overflow_count.fetch_add(1, Ordering::Relaxed);
+            let payload = (
+                sample.payload().to_bytes().into_owned(),
+                protocol::unix_now_ns(),
+            );
+            match receiving.lock().unwrap_or_else(|e| e.into_inner()).as_mut() {
+                Some(take) => take(payload),
+                None => {
+                    if tx.try_send(payload).is_err() {
+                        overflow_count.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
             }
         })
         .wait()
@@ -362,5 +380,6 @@ pub fn command_inbox(session: &Session, crane: CraneId) -> anyhow::Result<Comman
         subscriber,
         rx,
         overflowed,
+        hook,
     })
 }

@@ -39,6 +39,7 @@ use plant_edge::impairment::ImpairedNetwork;
 use plant_edge::matrix::{
     self, EdgeIo, LoopEdge, LoopFlags, Payload, PeriodOutcome, Record, Taken,
 };
+use plant_edge::on_receive::{self, OwnedIo};
 use plant_edge::period::Steps;
 use plant_edge::service::{Accounting, CommandInbox};
 
@@ -95,6 +96,13 @@ pub struct ServeArgs {
     /// others (docs/realtime.md measures both ways).
     #[arg(long, value_name = "CPUS", requires = "realtime")]
     pub loop_cpus: Option<net::systemd::CpuList>,
+    /// Lockstep on a direct network: run each period on Zenoh's receive
+    /// thread, begun by the command that ends the one before, so that no
+    /// thread is woken per step (plant_edge::on_receive; lab's launcher
+    /// passes it in lockstep). Under `[impairment]` the loop keeps its
+    /// thread: its links hold what the network has not delivered yet.
+    #[arg(long, conflicts_with = "realtime")]
+    pub period_on_receive: bool,
     /// Zenoh flags.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -223,11 +231,13 @@ fn serve_crane(
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
 
-    // Zenoh's receive thread -> the plant loop. The callback never blocks.
+    // Zenoh's receive thread -> the plant loop (the callback never blocks),
+    // or the loop on that thread (--period-on-receive).
     let CommandInbox {
         subscriber: _commands,
         rx,
         overflowed,
+        hook,
     } = plant_edge::service::command_inbox(session, crane)?;
 
     health.publish(NodeState::Starting, None);
@@ -261,7 +271,7 @@ fn serve_crane(
     if !args.realtime {
         edge = edge.with_status(StatusBits::LOCKSTEP);
     }
-    let mut run = Accounting::new(crane, record);
+    let run = Accounting::new(crane, record);
     let impairment = scenario.impairment.as_ref().filter(|l| !l.is_perfect());
     let flags = LoopFlags {
         lockstep: !args.realtime,
@@ -273,24 +283,27 @@ fn serve_crane(
         record: Record::Wire,
         spin: Duration::from_micros(args.spin_us),
     };
-    let mut edge = SimEdge {
+    let edge = SimEdge {
         edge,
-        rx: &rx,
+        rx,
         stepped: args.realtime || impairment.is_some(),
     };
-    let mut io = EdgeIo {
-        run: &mut run,
-        health: &mut health,
-        state_pub: &state_pub,
-        loop_pub: &loop_pub,
+    let io = OwnedIo {
+        run,
+        health,
+        state_pub,
+        loop_pub,
     };
-    let outcome = matrix::run(
-        &mut edge,
-        &flags,
-        impairment.map(ImpairedNetwork::new),
-        &mut io,
-    )
-    .map(|report| report.map(|r| take_report(&mut run, r)));
+    let (edge, io, outcome) = match impairment {
+        None if args.period_on_receive => on_receive::run(edge, io, flags, &hook),
+        _ => run_on_thread(edge, io, &flags, impairment.map(ImpairedNetwork::new)),
+    };
+    let OwnedIo {
+        mut run,
+        mut health,
+        loop_pub,
+        ..
+    } = io;
     if outcome.is_err() {
         health.publish(NodeState::Stopping, None);
     }
@@ -309,17 +322,42 @@ fn serve_crane(
     Ok(summary)
 }
 
+/// The loop on the crane's own thread ([`matrix::run`]): real time, an
+/// impaired network, or lockstep without `--period-on-receive`.
+fn run_on_thread(
+    mut edge: SimEdge,
+    mut owned: OwnedIo,
+    flags: &LoopFlags,
+    network: Option<ImpairedNetwork>,
+) -> (SimEdge, OwnedIo, anyhow::Result<()>) {
+    let OwnedIo {
+        run,
+        health,
+        state_pub,
+        loop_pub,
+    } = &mut owned;
+    let mut io = EdgeIo {
+        run,
+        health,
+        state_pub,
+        loop_pub,
+    };
+    let outcome = matrix::run(&mut edge, flags, network, &mut io)
+        .map(|report| report.map(|r| take_report(&mut owned.run, r)).unwrap_or(()));
+    (edge, owned, outcome)
+}
+
 /// The simulated crane as the loop matrix drives it. `stepped`: in real
 /// time and behind impaired links a command acts from the physics step it
 /// arrives in; in direct lockstep from the period's start, as in the
 /// in-process run.
-struct SimEdge<'a> {
+struct SimEdge {
     edge: DirectEdge,
-    rx: &'a Receiver<Payload>,
+    rx: Receiver<Payload>,
     stepped: bool,
 }
 
-impl Steps for SimEdge<'_> {
+impl Steps for SimEdge {
     type Error = anyhow::Error;
 
     fn offer(&mut self, cmd: &protocol::ActuatorCommand) -> plant_edge::acceptance::Verdict {
@@ -339,7 +377,7 @@ impl Steps for SimEdge<'_> {
     }
 }
 
-impl LoopEdge for SimEdge<'_> {
+impl LoopEdge for SimEdge {
     fn sample(
         &mut self,
         _k: u64,

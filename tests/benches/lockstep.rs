@@ -61,6 +61,7 @@ fn main() -> anyhow::Result<()> {
     let mut rates = Vec::new();
     let mut loop_p50 = Vec::new();
     let mut paired = Vec::new();
+    let mut breakdowns = Vec::new();
     for (i, law) in [
         LawName::Lqr,
         LawName::Irl,
@@ -81,6 +82,7 @@ fn main() -> anyhow::Result<()> {
         rates.push(rate);
         loop_p50.push(plant.round_trip.p50_ns as f64 * 1e-3);
         paired.push((floor_p50_s * 1e6, rate * floor_p50_s));
+        breakdowns.push(step_breakdown(&spec.record(1))?);
     }
     drop(echo.stdin.take());
     let _ = echo.wait();
@@ -116,6 +118,60 @@ fn main() -> anyhow::Result<()> {
         ratios[ratios.len() / 2],
         ratios[ratios.len() - 1]
     );
+    println!(
+        "where a step goes, p50 per run, us (plant -> controller's callback, the law, \
+         controller -> plant's callback, the plant's turn to its next state):"
+    );
+    for (i, b) in breakdowns.iter().enumerate() {
+        println!(
+            "  run {}: {:.1} + {:.1} + {:.1} + {:.1}",
+            i + 1,
+            b[0],
+            b[1],
+            b[2],
+            b[3]
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
+}
+
+/// The p50 of each part of a step, us, from the plant's record: a state's
+/// publication to the controller's receive callback (`state_receive_unix_ns`
+/// in the command), the controller's residence, the command's publication
+/// to the plant's receive callback (the command's entry in the record), and
+/// from there to the next state's publication (the plant's wake-up, its
+/// gate, its physics and its sample). All four are stamps of one wall clock
+/// (both processes on this machine).
+fn step_breakdown(plant_record: &std::path::Path) -> anyhow::Result<[f64; 4]> {
+    use protocol::record::RecordReader;
+    use protocol::Message;
+    let file = std::fs::File::open(plant_record)?;
+    let mut published = std::collections::HashMap::new();
+    let mut parts: [Vec<u64>; 4] = Default::default();
+    let mut last_command_entry = None;
+    for entry in RecordReader::new(std::io::BufReader::new(file))? {
+        let entry = entry?;
+        match entry.message()? {
+            Message::State(s) => {
+                if let Some(t) = last_command_entry.take() {
+                    parts[3].push(s.publish_unix_ns.saturating_sub(t));
+                }
+                published.insert(s.seq, s.publish_unix_ns);
+            }
+            Message::Command(c) => {
+                if let Some(t) = published.get(&c.answers_state_seq) {
+                    parts[0].push(c.state_receive_unix_ns.saturating_sub(*t));
+                    parts[1].push(c.publish_unix_ns.saturating_sub(c.state_receive_unix_ns));
+                    parts[2].push(entry.receive_time_ns.saturating_sub(c.publish_unix_ns));
+                    last_command_entry = Some(entry.receive_time_ns);
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(parts.map(|mut v| {
+        v.sort_unstable();
+        v.get(v.len() / 2).copied().unwrap_or(0) as f64 * 1e-3
+    }))
 }
