@@ -157,10 +157,15 @@ fn tail(text: &str, n: usize) -> String {
 
 /// What a failed child said: its warnings and errors from the whole run
 /// (the cause of an exit is often logged long before the last lines,
-/// which a busy service fills with its routine), then the last `n` lines.
+/// which a busy service fills with its routine), then the last `n` lines
+/// before the error's stack backtrace (with RUST_BACKTRACE set, anyhow
+/// prints one after the error, and its frames would fill the tail).
 fn failure_report(text: &str, n: usize) -> String {
     const MOST_WARNINGS: usize = 60;
-    let lines: Vec<&str> = text.lines().collect();
+    let lines: Vec<&str> = text
+        .lines()
+        .take_while(|l| l.trim() != "Stack backtrace:")
+        .collect();
     let last = lines.len().saturating_sub(n);
     let warnings: Vec<&str> = lines[..last]
         .iter()
