@@ -770,5 +770,14 @@ mod tests {
         assert!(!report.contains("period 100"), "{report}");
         // A short log is given whole, without a heading.
         assert_eq!(failure_report("a\nb", 40), "a\nb");
+        // An error's stack backtrace (RUST_BACKTRACE) does not push the
+        // error out of the tail.
+        let frames: String = (0..60).map(|i| format!("  {i}: frame\n")).collect();
+        let report = failure_report(
+            &format!("Error: no accepted command\n\nStack backtrace:\n{frames}"),
+            5,
+        );
+        assert!(report.contains("no accepted command"), "{report}");
+        assert!(!report.contains("frame"), "{report}");
     }
 }
