@@ -4,7 +4,9 @@
 //! The echo side republishes each ping from inside Zenoh's receive callback;
 //! the measuring side publishes from its own thread and waits on Zenoh's
 //! FIFO handler, so one thread hand-off is part of the floor, as it is of
-//! any service that does not do its work on Zenoh's thread.
+//! any service that does not do its work on Zenoh's thread;
+//! [`callback_round_trips`] measures the transport with no hand-off on
+//! either side.
 
 use std::time::{Duration, Instant};
 
@@ -164,6 +166,65 @@ pub fn paced_round_trips(
             .ok_or_else(|| anyhow!("no pong within 5 s"))?;
         Ok(())
     })
+}
+
+/// Round trips as [`round_trips`], but with no thread hand-off on either
+/// side: the measuring side's pong callback sends the next ping itself, so
+/// that each round trip is timed on Zenoh's receive thread from one pong to
+/// the next. The transport alone; a loop whose both ends work on Zenoh's
+/// threads (lockstep with `--law-on-receive` and `--period-on-receive`)
+/// has this and its own work per step.
+pub fn callback_round_trips(
+    id: u32,
+    zenoh: &ZenohArgs,
+    payload_len: usize,
+    warmup: usize,
+    count: usize,
+) -> anyhow::Result<Histogram<u64>> {
+    use std::sync::{mpsc, Arc, Mutex};
+    let session = net::open(zenoh)?;
+    net::wait_for_liveliness(
+        &session,
+        &format!("rtg/bench/{id}/alive"),
+        Duration::from_secs(20),
+    )?;
+    let ping = Arc::new(net::publisher(&session, ping_key(id), Flow::Loop)?);
+    let payload = vec![0x5a; payload_len];
+    let histogram = Arc::new(Mutex::new(
+        Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).context("histogram")?,
+    ));
+    let (done_tx, done_rx) = mpsc::channel();
+    let (sender, recorded) = (ping.clone(), histogram.clone());
+    let next = payload.clone();
+    let mut pongs = 0usize;
+    let mut last: Option<Instant> = None;
+    let _pong = session
+        .declare_subscriber(pong_key(id))
+        .callback_mut(move |_| {
+            let now = Instant::now();
+            pongs += 1;
+            if pongs > warmup {
+                if let Some(at) = last {
+                    let mut h = recorded.lock().unwrap_or_else(|e| e.into_inner());
+                    h.saturating_record(now.duration_since(at).as_nanos() as u64);
+                }
+            }
+            last = Some(now);
+            if pongs > warmup + count {
+                let _ = done_tx.send(());
+            } else {
+                let _ = sender.put(next.clone()).wait();
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    net::wait_for_subscriber(&ping, Duration::from_secs(20))?;
+    ping.put(payload).wait().map_err(|e| anyhow!("{e}"))?;
+    done_rx
+        .recv_timeout(Duration::from_secs(60))
+        .map_err(|_| anyhow!("the callback ping-pong did not finish within 60 s"))?;
+    let h = histogram.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    Ok(h)
 }
 
 /// A UDP echo on loopback (the OS floor): prints its port, then echoes

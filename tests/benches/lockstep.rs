@@ -6,7 +6,10 @@
 //! Target (issue 34): the median over the runs of steps/s x the raw round
 //! trip's p50 >= 0.95 (the loop adds at most 5 % to the transport's floor),
 //! each run against a floor measured just before it; the bench prints the
-//! median and the best.
+//! median and the best. That floor's measuring side waits on Zenoh's FIFO
+//! handler (one thread hand-off per round trip); the bench also prints the
+//! ratio against the transport alone (a ping-pong between two receive
+//! callbacks), and where each step's time goes.
 //!
 //! `cargo bench -p rtg-tests --bench lockstep`
 
@@ -62,6 +65,7 @@ fn main() -> anyhow::Result<()> {
     let mut loop_p50 = Vec::new();
     let mut paired = Vec::new();
     let mut breakdowns = Vec::new();
+    let mut bare_paired = Vec::new();
     for (i, law) in [
         LawName::Lqr,
         LawName::Irl,
@@ -74,6 +78,8 @@ fn main() -> anyhow::Result<()> {
     {
         let floor = lab::floor::round_trips(id, &floor_args, 72, 1000, 5000)?;
         let floor_p50_s = floor.value_at_quantile(0.5) as f64 * 1e-9;
+        let bare = lab::floor::callback_round_trips(id, &floor_args, 72, 1000, 5000)?;
+        let bare_p50_s = bare.value_at_quantile(0.5) as f64 * 1e-9;
         let spec = LoopSpec::lockstep(scenario.clone(), law, vec![1], dir.join(format!("run-{i}")));
         let outcome = distributed::run_lockstep(&launcher, &spec, Duration::from_secs(300))?;
         let plant = &outcome.plants[0];
@@ -83,6 +89,7 @@ fn main() -> anyhow::Result<()> {
         loop_p50.push(plant.round_trip.p50_ns as f64 * 1e-3);
         paired.push((floor_p50_s * 1e6, rate * floor_p50_s));
         breakdowns.push(step_breakdown(&spec.record(1))?);
+        bare_paired.push((bare_p50_s * 1e6, rate * bare_p50_s));
     }
     drop(echo.stdin.take());
     let _ = echo.wait();
@@ -117,6 +124,17 @@ fn main() -> anyhow::Result<()> {
         "paired ratio: median {:.3}, best {:.3} (target: median >= 0.95)",
         ratios[ratios.len() / 2],
         ratios[ratios.len() - 1]
+    );
+    let mut bare: Vec<f64> = bare_paired.iter().map(|(_, r)| *r).collect();
+    bare.sort_by(f64::total_cmp);
+    println!(
+        "against the transport alone, no hand-off on either side (callback ping-pong p50 us, \
+         ratio): {:?}; median {:.3}",
+        bare_paired
+            .iter()
+            .map(|(f, r)| ((f * 10.0).round() / 10.0, (r * 1000.0).round() / 1000.0))
+            .collect::<Vec<_>>(),
+        bare[bare.len() / 2]
     );
     println!(
         "where a step goes, p50 per run, us (plant -> controller's callback, the law, \
