@@ -113,6 +113,11 @@ impl SocketcandBus {
                 {
                     return Ok(None)
                 }
+                // A signal (SIGTERM, systemd's stop) is not a bus event:
+                // the read goes on until its deadline, and the caller sees
+                // the stop between periods (it was the gateway's exit with
+                // "Interrupted system call" instead of its summary).
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(e) => return Err(BusError::Io(e)),
             }
         }
