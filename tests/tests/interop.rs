@@ -117,21 +117,37 @@ fn ctl_with(verb: &[&str], endpoint: &str) -> Result<String, String> {
 
 /// Polls `rtg-ctl status` until it contains `text`.
 fn status_shows(endpoint: &str, text: &str, children: &mut Children) -> String {
+    status_until(endpoint, children, text, |s| s.contains(text))
+}
+
+/// Polls `rtg-ctl status` until `shows` holds (`what` names it).
+fn status_until(
+    endpoint: &str,
+    children: &mut Children,
+    what: &str,
+    shows: impl Fn(&str) -> bool,
+) -> String {
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         children.check_running().unwrap();
         if let Ok(s) = ctl("status", endpoint) {
-            if s.contains(text) {
+            if shows(&s) {
                 return s;
             }
             assert!(
                 Instant::now() < deadline,
-                "status never showed {text:?}:\n{s}"
+                "status never showed {what:?}:\n{s}"
             );
         }
-        assert!(Instant::now() < deadline, "no status showing {text:?}");
+        assert!(Instant::now() < deadline, "no status showing {what:?}");
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// The couple `rtg-ctl status` reports (its "couple at +0.0123 m").
+fn couple_m(status: &str) -> Option<f64> {
+    let after = status.split("couple at ").nth(1)?;
+    after.split(" m").next()?.trim().parse().ok()
 }
 
 /// The gateway on full-size.toml and an LQR controller on paper-digital,
@@ -375,7 +391,7 @@ fn drives_powered_up_anywhere_a_lost_position_and_a_shifted_encoder() {
         endpoint,
         gateway,
         ..
-    } = Chain::start(dir.path(), &bus, 3500);
+    } = Chain::start(dir.path(), &bus, 12_000);
 
     // Drive 2 stands outside: not enabled, named; the acknowledge refused.
     let outside = status_shows(&endpoint, "OutsideTravel", &mut children);
@@ -425,7 +441,23 @@ fn drives_powered_up_anywhere_a_lost_position_and_a_shifted_encoder() {
         "{jumped}"
     );
     ctl_with(&["confirm", "--node", "5"], &endpoint).unwrap_or_else(|e| panic!("confirm 5: {e}"));
-    std::thread::sleep(Duration::from_secs(2));
+    // The loop runs again: the couple moves under no latched fault (the
+    // controller answers the 5.5 deg the encoder now reads). These devices
+    // have no physics, so the encoder's count stays put under the skew and
+    // the gateway's frozen-encoder rule latches EncoderSilent after
+    // `encoder_freeze_periods`, as the faults below show: the commands
+    // accepted are about that many, whatever the run's length, so the
+    // gateway is stopped (as systemd stops it) once the couple was seen
+    // moving, and its periods are only the test's bound.
+    let moving = status_until(
+        &endpoint,
+        &mut children,
+        "the couple moving, no fault latched",
+        |s| s.contains("no fault latched") && couple_m(s).is_some_and(|m| m.abs() > 1e-4),
+    );
+    println!("after the last confirmation: {moving}");
+    std::thread::sleep(Duration::from_secs(1));
+    rtg_tests::site::terminate(children.pid(gateway)).unwrap();
 
     let out = children
         .wait_output(gateway, Duration::from_secs(90))
@@ -444,7 +476,7 @@ fn drives_powered_up_anywhere_a_lost_position_and_a_shifted_encoder() {
             .map(|n| (n["node"].clone(), n["largest_step"].clone(), n["clamped"].clone()))
             .collect::<Vec<_>>()
     );
-    assert!(summary.edge.commands_accepted > 100, "{:?}", summary.edge);
+    assert!(summary.edge.commands_accepted > 50, "{:?}", summary.edge);
     for n in nodes.iter().filter(|n| n["state"].is_string()) {
         // Full size: 1 m/s at 10 ms and 100 000 counts per metre.
         assert!(
