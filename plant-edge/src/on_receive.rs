@@ -40,7 +40,8 @@ pub struct OwnedIo {
 }
 
 impl OwnedIo {
-    fn io(&mut self) -> EdgeIo<'_, 'static> {
+    /// Lent as the loop matrix takes it.
+    pub fn io(&mut self) -> EdgeIo<'_, 'static> {
         EdgeIo {
             run: &mut self.run,
             health: &mut self.health,

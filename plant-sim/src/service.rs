@@ -330,20 +330,8 @@ fn run_on_thread(
     flags: &LoopFlags,
     network: Option<ImpairedNetwork>,
 ) -> (SimEdge, OwnedIo, anyhow::Result<()>) {
-    let OwnedIo {
-        run,
-        health,
-        state_pub,
-        loop_pub,
-    } = &mut owned;
-    let mut io = EdgeIo {
-        run,
-        health,
-        state_pub,
-        loop_pub,
-    };
-    let outcome = matrix::run(&mut edge, flags, network, &mut io)
-        .map(|report| report.map(|r| take_report(&mut owned.run, r)).unwrap_or(()));
+    let report = matrix::run(&mut edge, flags, network, &mut owned.io());
+    let outcome = report.map(|r| r.map_or((), |r| take_report(&mut owned.run, r)));
     (edge, owned, outcome)
 }
 
