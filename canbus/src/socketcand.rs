@@ -222,6 +222,65 @@ mod tests {
         );
     }
 
+    /// A signal while a read waits (SIGTERM, systemd's stop, to a gateway
+    /// on socketcand) is not a bus error: the read goes on to its deadline.
+    /// A socket read with a timeout returns EINTR whatever SA_RESTART says
+    /// (signal(7)), which the gateway took for "CAN I/O" and exited on.
+    #[test]
+    fn a_signal_during_a_read_is_not_a_bus_error() {
+        extern "C" fn ignore(_: libc::c_int) {}
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (quiet_tx, quiet_rx) = std::sync::mpsc::channel::<()>();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().unwrap();
+            s.write_all(b"< hi >").unwrap();
+            let mut d = Decoder::new();
+            let (mut buf, mut answered) = ([0u8; 256], 0);
+            while answered < 2 {
+                let n = s.read(&mut buf).unwrap();
+                d.feed(&buf[..n]);
+                while let Some(Ok(_)) = d.next_element() {
+                    s.write_all(b"< ok >").unwrap();
+                    answered += 1;
+                }
+            }
+            // Quiet until the test is done: no frame arrives.
+            let _ = quiet_rx.recv();
+        });
+        let mut bus = SocketcandBus::connect(addr, "can0", Duration::from_secs(5)).unwrap();
+        // SAFETY: a handler that does nothing, for a signal nothing else in
+        // this test binary uses; no SA_RESTART, as a plain handler has.
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = ignore as extern "C" fn(libc::c_int) as usize;
+            libc::sigemptyset(&mut action.sa_mask);
+            assert_eq!(
+                libc::sigaction(libc::SIGUSR1, &action, std::ptr::null_mut()),
+                0
+            );
+        }
+        // SAFETY: this thread's own handle, valid while it runs (it waits
+        // for the signaller below to be joined).
+        let reader = unsafe { libc::pthread_self() } as usize;
+        let signaller = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(100));
+            // SAFETY: the reading thread is blocked in recv, alive.
+            unsafe { libc::pthread_kill(reader as libc::pthread_t, libc::SIGUSR1) };
+        });
+        let started = Instant::now();
+        let got = bus.recv(Duration::from_millis(500));
+        let waited = started.elapsed();
+        signaller.join().unwrap();
+        assert!(matches!(got, Ok(None)), "{got:?}");
+        assert!(
+            waited >= Duration::from_millis(450),
+            "returned after {waited:?}"
+        );
+        let _ = quiet_tx.send(());
+        server.join().unwrap();
+    }
+
     #[test]
     fn a_refusing_server_is_a_clear_error() {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
