@@ -93,8 +93,12 @@ impl Accounting {
         publisher: &Publisher<'_>,
     ) -> anyhow::Result<()> {
         sample.publish_unix_ns = protocol::unix_now_ns();
-        self.record_sample(&sample)?;
-        self.put_sample(sample, publisher)
+        // Encoded once, for the record and the wire.
+        let bytes = encode(&sample);
+        if let Some(r) = self.record.as_mut() {
+            r.append(sample.publish_unix_ns, &bytes)?;
+        }
+        self.put_sample(sample.seq, bytes, publisher)
     }
 
     /// Records a sample without publishing it: under `[impairment]` the
@@ -116,15 +120,20 @@ impl Accounting {
         publisher: &Publisher<'_>,
     ) -> anyhow::Result<()> {
         sample.publish_unix_ns = protocol::unix_now_ns();
-        self.put_sample(sample, publisher)
+        self.put_sample(sample.seq, encode(&sample), publisher)
     }
 
-    fn put_sample(&mut self, sample: StateSample, publisher: &Publisher<'_>) -> anyhow::Result<()> {
-        self.published[(sample.seq % 8) as usize] = (sample.seq, Some(Instant::now()));
+    fn put_sample(
+        &mut self,
+        seq: u64,
+        bytes: Vec<u8>,
+        publisher: &Publisher<'_>,
+    ) -> anyhow::Result<()> {
+        self.published[(seq % 8) as usize] = (seq, Some(Instant::now()));
         publisher
-            .put(encode(&sample))
+            .put(bytes)
             .wait()
-            .map_err(|e| anyhow::anyhow!("publishing state {}: {e}", sample.seq))?;
+            .map_err(|e| anyhow::anyhow!("publishing state {seq}: {e}"))?;
         self.summary.samples += 1;
         self.window.0 += 1;
         Ok(())
