@@ -513,7 +513,7 @@ fn operator(v: &ZenohVerb, action: OperatorAction) -> anyhow::Result<String> {
     let session = net::open(&v.zenoh).context("opening the Zenoh session")?;
     let timeout = Duration::from_secs_f64(v.timeout_s);
     let before = query_status(&session, v.crane, timeout)?;
-    let publisher = net::publisher(&session, keys::operator(v.crane), Flow::Event)?;
+    let publisher = net::publisher(&session, keys::operator(v.crane), Flow::Operator)?;
     net::wait_for_subscriber(&publisher, timeout).context(
         "no gateway subscribes to operator commands (through a router: is this session's \
              user the operator? the access control lets no other role send them)",

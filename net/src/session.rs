@@ -241,6 +241,14 @@ pub enum Flow {
     /// telemetry, express, still Drop (a stalled monitor must not stall a
     /// plant edge).
     Event,
+    /// An operator's command from a console (rtg-ctl): as an event, but
+    /// Block. Zenoh drops a Drop message that waits more than a
+    /// millisecond for its priority's batch, at the publisher and at each
+    /// router on the way; a loaded site lost an Enable so, and the
+    /// operator was left to guess. The console waits instead (nothing of
+    /// the loop publishes on this flow), and the routers forward it as it
+    /// was sent.
+    Operator,
 }
 
 /// Declares a publisher with the flow's QoS.
@@ -249,16 +257,17 @@ pub fn publisher(
     key: String,
     flow: Flow,
 ) -> Result<Publisher<'static>, NetError> {
-    let (priority, express) = match flow {
-        Flow::Loop => (Priority::RealTime, true),
-        Flow::Telemetry => (Priority::DataLow, false),
-        Flow::Event => (Priority::InteractiveHigh, true),
+    let (priority, express, congestion) = match flow {
+        Flow::Loop => (Priority::RealTime, true, CongestionControl::Drop),
+        Flow::Telemetry => (Priority::DataLow, false, CongestionControl::Drop),
+        Flow::Event => (Priority::InteractiveHigh, true, CongestionControl::Drop),
+        Flow::Operator => (Priority::InteractiveHigh, true, CongestionControl::Block),
     };
     session
         .declare_publisher(key)
         .priority(priority)
         .express(express)
-        .congestion_control(CongestionControl::Drop)
+        .congestion_control(congestion)
         .wait()
         .map_err(zerr)
 }
